@@ -1,0 +1,107 @@
+"""Typed configuration objects: one place for each default, with description, unit and bounds per field.
+
+Every config is a frozen pydantic model whose fields are declared with :func:`field`, which records the unit
+next to the description. ``to_yaml`` dumps all values (and derived ones, via ``derived()``) so a run's
+``config.yaml`` is complete; ``reference_table`` lists every field for the docs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Self
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from icpslam.errors import ConfigError
+
+
+def field(
+    default: Any,
+    description: str,
+    unit: str = "-",
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+) -> Any:
+    """Declare a config field with its description, unit and bounds (the unit lands in the JSON schema)."""
+    return Field(
+        default,
+        description=description,
+        ge=ge,
+        gt=gt,
+        le=le,
+        lt=lt,
+        json_schema_extra={"unit": unit},
+    )
+
+
+class Config(BaseModel):
+    """Base of every icpslam configuration object."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    @classmethod
+    def create(cls, **values: Any) -> Self:
+        """Build a config, turning pydantic's validation error into a :class:`ConfigError`."""
+        try:
+            return cls(**values)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            loc = ".".join(str(p) for p in first["loc"])
+            raise ConfigError(f"{cls.__name__}.{loc}: {first['msg']}") from None
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with some fields changed, validated."""
+        return self.create(**{**self.model_dump(), **changes})
+
+    def derived(self) -> dict[str, Any]:
+        """Values computed from the fields, saved in config.yaml beside them (override in subclasses)."""
+        return {}
+
+    def to_dict(self) -> dict[str, Any]:
+        out = self.model_dump(mode="json")
+        derived = self.derived()
+        if derived:
+            out["derived"] = derived
+        return out
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> Self:
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{path}: cannot read config: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping of config fields")
+        data.pop("derived", None)
+        return cls.create(**data)
+
+    @classmethod
+    def reference_table(cls) -> list[dict[str, str]]:
+        """One row per field: name, type, default, unit, bounds, description."""
+        rows = []
+        for name, info in cls.model_fields.items():
+            extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+            bounds = []
+            for meta in info.metadata:
+                for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+                    val = getattr(meta, attr, None)
+                    if val is not None:
+                        bounds.append(f"{sym} {val}")
+            rows.append(
+                {
+                    "name": name,
+                    "type": getattr(info.annotation, "__name__", str(info.annotation)),
+                    "default": repr(info.default),
+                    "unit": str(extra.get("unit", "-")),
+                    "bounds": ", ".join(bounds),
+                    "description": info.description or "",
+                }
+            )
+        return rows

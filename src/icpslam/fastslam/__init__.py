@@ -1,0 +1,1 @@
+"""fastslam (built by later issues)."""

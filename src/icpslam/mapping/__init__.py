@@ -1,0 +1,1 @@
+"""mapping (built by later issues)."""

@@ -1,0 +1,1 @@
+"""multirobot (built by later issues)."""

@@ -1,0 +1,103 @@
+"""Run outputs: atomic file writes and the standard ``--out`` folder layout.
+
+Every pipeline command writes ``config.yaml``, ``metrics.json`` (flat keys with the unit in the name),
+``log.txt`` and its own products into one folder. Each file is written to a temporary file in the same folder and
+renamed into place, so an interrupted run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+from icpslam.config import Config
+
+
+@contextmanager
+def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success it is fsynced and renamed onto ``path``."""
+    if mode not in ("w", "wb"):
+        raise ValueError("atomic_open supports modes 'w' and 'wb'")
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def write_with(path: str | Path, writer: Callable[[Path], None]) -> Path:
+    """Let ``writer`` write a temporary path (e.g. matplotlib's savefig), then rename it onto ``path``."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
+    os.close(fd)
+    try:
+        writer(Path(tmp))
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "item"):  # numpy scalar
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+class RunDir:
+    """The ``--out`` folder of one run: config.yaml, metrics.json, log.txt and products."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._log: list[str] = []
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def save_config(self, *configs: Config, extra: dict[str, Any] | None = None) -> Path:
+        import yaml
+
+        doc: dict[str, Any] = {type(c).__name__: c.to_dict() for c in configs}
+        if extra:
+            doc.update(extra)
+        return write_text(self.file("config.yaml"), yaml.safe_dump(doc, sort_keys=False))
+
+    def save_metrics(self, metrics: dict[str, Any]) -> Path:
+        flat = {k: _jsonable(v) for k, v in metrics.items()}
+        return write_text(self.file("metrics.json"), json.dumps(flat, indent=2, sort_keys=True) + "\n")
+
+    def log(self, line: str) -> None:
+        self._log.append(line)
+
+    def save_log(self) -> Path:
+        return write_text(self.file("log.txt"), "\n".join(self._log) + ("\n" if self._log else ""))

@@ -1,0 +1,48 @@
+"""What every ICP variant provides to the shared iteration loop in :mod:`icpslam.registration.icp`."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.registration.config import RegistrationConfig
+from icpslam.registration.correspondences import Matches, TargetModel, nearest
+
+FloatArray = NDArray[np.float64]
+
+
+class IcpMethod:
+    """One ICP variant: how pairs are formed, what the residual is, and how one step is solved.
+
+    ``closed_form`` methods solve for the absolute transform from the original source points each iteration, so
+    a repeated correspondence set is a fixed point; the others take a Gauss-Newton step from the current estimate.
+    """
+
+    name: ClassVar[str] = ""
+    closed_form: ClassVar[bool] = False
+    dims: ClassVar[tuple[int, ...]] = (2, 3)
+
+    def __init__(self, config: RegistrationConfig) -> None:
+        self.config = config
+
+    def prepare(self, model: TargetModel, source: FloatArray) -> None:
+        """Per-registration precomputation (normals, covariances)."""
+
+    def associate(self, model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
+        return nearest(model, src_w, max_dist)
+
+    def residuals(self, m: Matches, src_w: FloatArray) -> FloatArray:
+        """The scalar residual of each pair (used by trimming, kernels and the inlier RMSE)."""
+        raise NotImplementedError
+
+    def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:
+        """The next transform estimate given accepted pairs and their weights."""
+        raise NotImplementedError
+
+    def information(
+        self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Gauss-Newton Hessian H = sum w J^T J of the method's cost at T and the whitened residuals."""
+        raise NotImplementedError

@@ -1,0 +1,250 @@
+"""The shared ICP loop and the one entry point, :func:`register`.
+
+    T <- init
+    repeat:  pair T * source with the target       (method.associate, max correspondence distance)
+             reject: duplicates, trimming            (correspondences.reject_duplicates / trim)
+             weight: robust kernel on the residuals  (kernels.kernel_weights)
+             T <- method.solve(...)                  (closed form or one Gauss-Newton step)
+    until the step is below tolerance, the correspondence set repeats (closed-form methods), or max_iterations.
+
+A voxel pyramid (coarse to fine) can run before the full-resolution level. At the end the pairs are formed once
+more at the final T to report fitness, covariance and degeneracy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from threadpoolctl import ThreadpoolController
+
+from icpslam.errors import ConfigError, DegenerateGeometryError, InputError
+from icpslam.registration import degeneracy as degen
+from icpslam.registration.base import IcpMethod
+from icpslam.registration.config import Method, RegistrationConfig
+from icpslam.registration.correspondences import Matches, TargetModel, reject_duplicates, trim
+from icpslam.registration.covariance import censi_covariance, hessian_covariance
+from icpslam.registration.gicp import Gicp
+from icpslam.registration.kernels import kernel_weights
+from icpslam.registration.linearize import pose_delta
+from icpslam.registration.point_to_line import PointToLine
+from icpslam.registration.point_to_plane import PointToPlane
+from icpslam.registration.point_to_point import PointToPoint
+from icpslam.registration.result import Registration, Status
+from icpslam.spatial.voxel import voxel_downsample
+
+FloatArray = NDArray[np.float64]
+
+METHODS: dict[str, type[IcpMethod]] = {
+    m.name: m for m in (PointToPoint, PointToLine, PointToPlane, Gicp)
+}
+
+_THREADS = ThreadpoolController()
+
+
+def _as_cloud(points: ArrayLike, name: str) -> FloatArray:
+    try:
+        P = np.asarray(points, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} cloud is not a numeric array: {exc}") from None
+    if P.ndim != 2 or P.shape[1] not in (2, 3):
+        raise InputError(f"{name} cloud must be an (N, 2) or (N, 3) array, got shape {P.shape}")
+    if P.shape[0] == 0:
+        raise InputError(f"{name} cloud is empty")
+    bad = ~np.all(np.isfinite(P), axis=1)
+    if np.any(bad):
+        first = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"{name} cloud has {int(bad.sum())} points with NaN or inf coordinates (first at row {first}); "
+            "drop invalid returns before registering"
+        )
+    return np.ascontiguousarray(P)
+
+
+def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
+    if init is None:
+        return np.eye(D + 1)
+    T = np.asarray(init, dtype=float)
+    if T.shape != (D + 1, D + 1):
+        raise InputError(f"init must be a {D + 1}x{D + 1} homogeneous transform for {D}D clouds, got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise InputError("init transform contains NaN or inf")
+    R = T[:D, :D]
+    if not np.allclose(R @ R.T, np.eye(D), atol=1e-6) or np.linalg.det(R) < 0:
+        raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
+    return T.copy()
+
+
+@dataclass
+class _LevelResult:
+    T: FloatArray
+    iterations: int
+    status: Status
+    message: str
+
+
+def _iterate(
+    method: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float
+) -> _LevelResult:
+    cfg = method.config
+    use_repeat = method.closed_form and cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
+    prev_key: tuple[bytes, ...] | None = None
+    D = source.shape[1]
+    for it in range(1, cfg.max_iterations + 1):
+        src_w = source @ T[:D, :D].T + T[:D, D]
+        m = method.associate(model, src_w, max_dist)
+        if cfg.reject_duplicates:
+            m = reject_duplicates(m)
+        r = method.residuals(m, src_w)
+        m, r = trim(m, r, cfg.trim_fraction)
+        if len(m) < cfg.min_correspondences:
+            return _LevelResult(
+                T, it - 1, Status.TOO_FEW_CORRESPONDENCES,
+                f"{len(m)} pairs within {max_dist:g} m at iteration {it}, need {cfg.min_correspondences}",
+            )
+        key = m.key() if use_repeat else None
+        if key is not None and key == prev_key:
+            return _LevelResult(T, it - 1, Status.CONVERGED, "correspondence set repeated")
+        prev_key = key
+        w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
+        if not np.any(w > 0):
+            return _LevelResult(T, it - 1, Status.TOO_FEW_CORRESPONDENCES, "robust kernel gave every pair weight 0")
+        try:
+            T_new = method.solve(source, src_w, m, w, T)
+        except DegenerateGeometryError as exc:
+            return _LevelResult(T, it, Status.DEGENERATE, str(exc))
+        if not np.all(np.isfinite(T_new)):
+            return _LevelResult(T, it, Status.DIVERGED, "the step produced a non-finite transform")
+        dt, dr = pose_delta(T_new, T)
+        T = T_new
+        if dt < cfg.translation_tolerance and dr < cfg.rotation_tolerance:
+            return _LevelResult(T, it, Status.CONVERGED, "step below tolerance")
+    return _LevelResult(T, cfg.max_iterations, Status.MAX_ITERATIONS, f"no convergence in {cfg.max_iterations}")
+
+
+def _failed(T: FloatArray, status: Status, message: str, method: str, iterations: int = 0) -> Registration:
+    return Registration(
+        T_target_source=T, covariance=None, iterations=iterations, n_correspondences=0, inlier_rmse=float("nan"),
+        fitness=0.0, fitness_score=float("nan"), converged=False, status=status, method=method, message=message,
+    )
+
+
+def register(
+    source: ArrayLike,
+    target: ArrayLike,
+    method: Method | None = None,
+    init: ArrayLike | None = None,
+    config: RegistrationConfig | None = None,
+) -> Registration:
+    """Register ``source`` onto ``target``: the transform T_target_source with p_target = T p_source.
+
+    ``source`` and ``target`` are (N, 2) or (M, 2) clouds in 2D, (N, 3) / (M, 3) in 3D, finite. ``method``
+    overrides ``config.method``; ``init`` is the first guess (identity if omitted). Bad input raises an
+    :class:`~icpslam.errors.InputError`; a registration that runs but fails is returned with its ``status``
+    (too_few_correspondences, max_iterations, diverged, degenerate) and ``valid`` False.
+    """
+    cfg = config or RegistrationConfig()
+    if method is not None and method != cfg.method:
+        cfg = cfg.replace(method=method)
+    if cfg.method not in METHODS:
+        raise ConfigError(f"unknown registration method {cfg.method!r}: expected one of {sorted(METHODS)}")
+    src = _as_cloud(source, "source")
+    tgt = _as_cloud(target, "target")
+    D = src.shape[1]
+    if tgt.shape[1] != D:
+        raise InputError(f"source is {D}D but target is {tgt.shape[1]}D")
+    impl = METHODS[cfg.method](cfg)
+    if D not in impl.dims:
+        raise InputError(f"method {cfg.method} works in {' or '.join(f'{d}D' for d in impl.dims)}, got {D}D clouds")
+    T = _as_init(init, D)
+    if min(src.shape[0], tgt.shape[0]) < cfg.min_correspondences:
+        return _failed(
+            T, Status.TOO_FEW_CORRESPONDENCES,
+            f"source has {src.shape[0]} and target {tgt.shape[0]} points, need {cfg.min_correspondences}",
+            cfg.method,
+        )
+    with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
+        return _register(impl, src, tgt, T)
+
+
+def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
+    cfg = impl.config
+    level_iters: list[int] = []
+    for voxel in cfg.pyramid_voxel_sizes:
+        s_l = voxel_downsample(src, voxel, "closest")
+        t_l = voxel_downsample(tgt, voxel, "closest")
+        if min(s_l.shape[0], t_l.shape[0]) < cfg.min_correspondences:
+            level_iters.append(0)
+            continue
+        model_l = TargetModel(t_l, cfg.normal_neighbors, cfg.workers)
+        impl.prepare(model_l, s_l)
+        dist = max(cfg.max_correspondence_distance, cfg.pyramid_distance_factor * voxel)
+        res_l = _iterate(impl, s_l, model_l, T, dist)
+        level_iters.append(res_l.iterations)
+        if res_l.status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+            T = res_l.T
+    model = TargetModel(tgt, cfg.normal_neighbors, cfg.workers)
+    try:
+        impl.prepare(model, src)
+    except InputError as exc:
+        return _failed(T, Status.DEGENERATE, str(exc), cfg.method)
+    res = _iterate(impl, src, model, T, cfg.max_correspondence_distance)
+    level_iters.append(res.iterations)
+    return _finish(impl, src, model, res, tuple(level_iters))
+
+
+def _finish(
+    impl: IcpMethod, src: FloatArray, model: TargetModel, res: _LevelResult, level_iters: tuple[int, ...]
+) -> Registration:
+    cfg = impl.config
+    T = res.T
+    D = src.shape[1]
+    iterations = sum(level_iters)
+    src_w = src @ T[:D, :D].T + T[:D, D]
+    m: Matches = impl.associate(model, src_w, cfg.max_correspondence_distance)
+    if cfg.reject_duplicates:
+        m = reject_duplicates(m)
+    r = impl.residuals(m, src_w)
+    m, r = trim(m, r, cfg.trim_fraction)
+    if len(m) < max(cfg.min_correspondences, 3 if D == 2 else 6) or res.status is Status.TOO_FEW_CORRESPONDENCES:
+        return _failed(T, Status.TOO_FEW_CORRESPONDENCES if res.status is not Status.DEGENERATE else res.status,
+                       res.message or "too few pairs at the solution", cfg.method, iterations)
+    w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
+    inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
+    fitness = len(m) / src.shape[0]
+    fitness_score = float(np.mean(m.dist**2))
+    dof = 3 if D == 2 else 6
+    # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
+    dg = degen.analyse(src_w[m.src], model.normals[m.tgt], cfg.degeneracy_threshold)
+    covariance = None
+    if cfg.covariance != "none":
+        if cfg.covariance == "censi":
+            if m.tgt2 is None:
+                raise ConfigError("covariance='censi' is Censi's point-to-line formula: use method='point_to_line'")
+            covariance = censi_covariance(T, src, model.points, m, cfg.measurement_noise_std, cfg.noise_model)
+        else:
+            H, rw = impl.information(src, src_w, m, w, T)
+            covariance = hessian_covariance(H, rw, dof)
+    status = res.status
+    message = res.message
+    if status is Status.CONVERGED and dg.degenerate:
+        status = Status.DEGENERATE
+        message = f"degenerate along {', '.join(dg.axes)} (relative eigenvalues {np.round(dg.eigenvalues, 5).tolist()})"
+    return Registration(
+        T_target_source=T,
+        covariance=covariance,
+        iterations=iterations,
+        n_correspondences=len(m),
+        inlier_rmse=inlier_rmse,
+        fitness=fitness,
+        fitness_score=fitness_score,
+        converged=res.status is Status.CONVERGED,
+        status=status,
+        degenerate_axes=dg.axes,
+        degenerate_directions=dg.directions,
+        hessian_eigenvalues=dg.eigenvalues,
+        method=cfg.method,
+        message=message,
+        level_iterations=level_iters,
+    )

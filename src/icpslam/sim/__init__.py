@@ -1,0 +1,1 @@
+"""sim (built by later issues)."""

@@ -1,0 +1,1 @@
+"""slam (built by later issues)."""

@@ -1,0 +1,66 @@
+"""Voxel-grid downsampling: one point per occupied voxel, vectorized with a sort over voxel keys."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from icpslam.errors import InputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+VoxelMode = Literal["first", "mean", "closest"]
+
+
+def voxel_indices(points: ArrayLike, voxel_size: float) -> tuple[IntArray, IntArray]:
+    """For each occupied voxel, the index of its first point, and per point the voxel number.
+
+    Returns ``(first, inverse)``: ``first[k]`` is the lowest point index in voxel k (voxels in order of first
+    appearance), ``inverse[i]`` the voxel of point i.
+    """
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] not in (2, 3):
+        raise InputError(f"voxel downsampling needs (N, 2) or (N, 3) points, got shape {P.shape}")
+    if not voxel_size > 0 or not np.isfinite(voxel_size):
+        raise InputError(f"voxel_size must be a positive finite length (m), got {voxel_size}")
+    if P.shape[0] == 0:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    if not np.all(np.isfinite(P)):
+        raise InputError("voxel downsampling: points contain NaN or inf")
+    keys = np.floor(P / voxel_size).astype(np.int64)
+    keys -= keys.min(axis=0)
+    # Pack the integer voxel coordinates into one int64 key (each axis gets 21 bits in 3D, 31 in 2D).
+    bits = 63 // P.shape[1]
+    if np.any(keys >= (1 << bits)):
+        raise InputError("voxel grid too fine for the extent of the cloud (more than 2^21 voxels per axis)")
+    flat = keys[:, 0].copy()
+    for d in range(1, P.shape[1]):
+        flat = (flat << bits) | keys[:, d]
+    _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+    # Renumber voxels by first appearance so that "first" mode keeps the input order.
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order].astype(np.intp), rank[inverse].astype(np.intp)
+
+
+def voxel_downsample(points: ArrayLike, voxel_size: float, mode: VoxelMode = "first") -> FloatArray:
+    """One point per voxel: the ``first`` point seen, the ``mean`` of its points, or the point ``closest`` to it."""
+    P = np.asarray(points, dtype=float)
+    first, inverse = voxel_indices(P, voxel_size)
+    if mode == "first":
+        return P[first]
+    n_vox = first.size
+    counts = np.bincount(inverse, minlength=n_vox).astype(float)
+    means = np.stack([np.bincount(inverse, weights=P[:, d], minlength=n_vox) for d in range(P.shape[1])], 1)
+    means /= counts[:, None]
+    if mode == "mean":
+        return means
+    if mode == "closest":
+        d2 = np.sum((P - means[inverse]) ** 2, axis=1)
+        order = np.lexsort((d2, inverse))  # by voxel, then by distance to the voxel's centroid
+        starts = np.searchsorted(inverse[order], np.arange(n_vox))
+        return P[order[starts]]
+    raise InputError(f"unknown voxel mode {mode!r}: expected 'first', 'mean' or 'closest'")

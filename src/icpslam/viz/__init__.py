@@ -1,0 +1,1 @@
+"""viz (built by later issues)."""
