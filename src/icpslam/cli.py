@@ -18,7 +18,8 @@ from icpslam.errors import IcpSlamError
 
 # (subcommand name, module with a typer app called ``app``, help)
 _SUBCOMMANDS: list[tuple[str, str, str]] = [
-    ("register", "icpslam.registration.commands", "Register two point clouds or scans; registration experiments."),
+    ("register", "icpslam.registration.commands", "Register two point clouds or scans; list the options."),
+    ("experiment", "icpslam.experiments.commands", "Reproducible studies (paper tables, dataset evaluations)."),
 ]
 
 app = typer.Typer(

@@ -1,0 +1,1 @@
+"""Reproducible studies: each a function returning its table, and an ``icpslam experiment ...`` command."""
