@@ -238,8 +238,11 @@ def matrix_to_rpy(R: ArrayLike) -> FloatArray:
 def rotation_angle(R: ArrayLike) -> FloatArray:
     """Angle (rad) of a rotation matrix, in [0, pi]."""
     M = np.asarray(R, dtype=float)
+    # atan2(sin, cos) rather than arccos(cos): arccos cannot resolve angles below ~1e-8 rad.
     c = (np.trace(M, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
+    skew = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
+    s = np.linalg.norm(skew, axis=-1) / 2.0
+    return np.arctan2(s, c)
 
 
 def slerp(q0: ArrayLike, q1: ArrayLike, alpha: float) -> FloatArray:

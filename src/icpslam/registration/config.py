@@ -85,7 +85,7 @@ class RegistrationConfig(Config):
         None, "censi covariance: noise of a measurement; None estimates it from the residuals", "m", gt=0
     )
     degeneracy_threshold: float = field(
-        0.02,
+        0.05,
         "An axis of the normalized point-to-plane Hessian whose eigenvalue is below this fraction of the largest "
         "is reported degenerate",
         "-", gt=0, lt=1,

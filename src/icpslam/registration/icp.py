@@ -89,7 +89,9 @@ def _iterate(
 ) -> _LevelResult:
     cfg = method.config
     use_repeat = method.closed_form and cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
-    prev_key: tuple[bytes, ...] | None = None
+    # Hashes of every correspondence set seen: a repeat means a fixed point (period 1) or a limit cycle between
+    # sets (period > 1, as CSM also detects); either way the closed-form iteration can make no more progress.
+    seen: dict[int, int] = {}
     D = source.shape[1]
     for it in range(1, cfg.max_iterations + 1):
         src_w = source @ T[:D, :D].T + T[:D, D]
@@ -103,10 +105,13 @@ def _iterate(
                 T, it - 1, Status.TOO_FEW_CORRESPONDENCES,
                 f"{len(m)} pairs within {max_dist:g} m at iteration {it}, need {cfg.min_correspondences}",
             )
-        key = m.key() if use_repeat else None
-        if key is not None and key == prev_key:
-            return _LevelResult(T, it - 1, Status.CONVERGED, "correspondence set repeated")
-        prev_key = key
+        if use_repeat:
+            key = hash(m.key())
+            if key in seen:
+                period = it - seen[key]
+                what = "repeated" if period == 1 else f"cycled with period {period}"
+                return _LevelResult(T, it - 1, Status.CONVERGED, f"correspondence set {what}")
+            seen[key] = it
         w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
         if not np.any(w > 0):
             return _LevelResult(T, it - 1, Status.TOO_FEW_CORRESPONDENCES, "robust kernel gave every pair weight 0")
@@ -228,9 +233,14 @@ def _finish(
             covariance = hessian_covariance(H, rw, dof)
     status = res.status
     message = res.message
-    if status is Status.CONVERGED and dg.degenerate:
+    if status in (Status.CONVERGED, Status.MAX_ITERATIONS) and dg.degenerate:
+        # The geometry cannot fix these axes: say so, whatever stopped the iteration (GN methods often slide
+        # along the weak axis until max_iterations).
         status = Status.DEGENERATE
-        message = f"degenerate along {', '.join(dg.axes)} (relative eigenvalues {np.round(dg.eigenvalues, 5).tolist()})"
+        message = (
+            f"degenerate along {', '.join(dg.axes)} (relative eigenvalues {np.round(dg.eigenvalues, 5).tolist()}); "
+            f"iteration: {message}"
+        )
     return Registration(
         T_target_source=T,
         covariance=covariance,
