@@ -27,9 +27,7 @@ def test_se2_roundtrip_and_inverse(x: float, y: float, th: float) -> None:
 def test_se2_pose_composition_matches_matrices(a: tuple, b: tuple) -> None:
     ab = se2.compose_poses(a, b)
     np.testing.assert_allclose(se2.from_xytheta(ab), se2.from_xytheta(a) @ se2.from_xytheta(b), atol=1e-9)
-    np.testing.assert_allclose(
-        se2.from_xytheta(se2.relative_pose(a, ab)), se2.from_xytheta(b), atol=1e-8
-    )
+    np.testing.assert_allclose(se2.from_xytheta(se2.relative_pose(a, ab)), se2.from_xytheta(b), atol=1e-8)
 
 
 def test_se2_batched_and_wrap() -> None:

@@ -35,14 +35,20 @@ def _box_scene(rng: np.random.Generator, n: int = 2400) -> np.ndarray:
 
 @settings(max_examples=15, deadline=None)
 @given(
-    x=st.floats(-0.3, 0.3), y=st.floats(-0.3, 0.3), th=st.floats(-0.15, 0.15), method=st.sampled_from(METHODS_2D)
+    x=st.floats(-0.3, 0.3),
+    y=st.floats(-0.3, 0.3),
+    th=st.floats(-0.15, 0.15),
+    method=st.sampled_from(METHODS_2D),
 )
 def test_recovers_random_se2_exactly(x: float, y: float, th: float, method: str) -> None:
     T_true = se2.from_xytheta([x, y, th])  # T_target_source
     target = ROOM_SCAN
     source = se2.transform_points(se2.inverse(T_true), target)
     cfg = RegistrationConfig(
-        max_correspondence_distance=1.0, ordered_target=True, max_iterations=200, translation_tolerance=1e-10,
+        max_correspondence_distance=1.0,
+        ordered_target=True,
+        max_iterations=200,
+        translation_tolerance=1e-10,
         rotation_tolerance=1e-10,
     )
     res = register(source, target, method=method, config=cfg)  # type: ignore[arg-type]
@@ -61,7 +67,10 @@ def test_recovers_random_se3_exactly(seed: int, method: str) -> None:
     target = _box_scene(rng)
     source = se3.transform_points(se3.inverse(T_true), target)
     cfg = RegistrationConfig(
-        max_correspondence_distance=1.5, max_iterations=200, translation_tolerance=1e-10, rotation_tolerance=1e-10
+        max_correspondence_distance=1.5,
+        max_iterations=200,
+        translation_tolerance=1e-10,
+        rotation_tolerance=1e-10,
     )
     res = register(source, target, method=method, config=cfg)  # type: ignore[arg-type]
     assert res.status is Status.CONVERGED, res.message
@@ -73,8 +82,7 @@ def test_init_is_used_and_returned_frame_convention() -> None:
     T_true = se2.from_xytheta([2.0, -1.0, 1.0])  # far outside the basin from identity
     source = se2.transform_points(se2.inverse(T_true), ROOM_SCAN)
     init = se2.from_xytheta([1.9, -1.05, 0.95])
-    res = register(source, ROOM_SCAN, method="point_to_line", init=init,
-                   config=RegistrationConfig(ordered_target=True))
+    res = register(source, ROOM_SCAN, method="point_to_line", init=init, config=RegistrationConfig(ordered_target=True))
     assert res.valid
     np.testing.assert_allclose(res.T_target_source, T_true, atol=1e-9)
 
@@ -90,8 +98,12 @@ def test_plicp_needs_fewer_iterations_than_point_to_point() -> None:
         ref = simulate_scan(room_world(), pose_ref, laser, rng).points()
         cur = simulate_scan(room_world(), pose_cur, laser, rng).points()
         for m in its:
-            r = register(cur, ref, method=m,  # type: ignore[arg-type]
-                         config=RegistrationConfig(ordered_target=True, max_correspondence_distance=0.5))
+            r = register(
+                cur,
+                ref,
+                method=m,  # type: ignore[arg-type]
+                config=RegistrationConfig(ordered_target=True, max_correspondence_distance=0.5),
+            )
             assert r.converged
             its[m].append(r.iterations)
     assert np.mean(its["point_to_line"]) < 0.6 * np.mean(its["point_to_point"]), its
@@ -115,8 +127,12 @@ def test_collinear_points_are_degenerate_not_confident() -> None:
     line = np.column_stack([x, 0.5 * x])
     shifted = line + [0.05, 0.025]  # a slide along the line: unobservable
     for method in METHODS_2D:
-        res = register(shifted, line, method=method,  # type: ignore[arg-type]
-                       config=RegistrationConfig(ordered_target=True))
+        res = register(
+            shifted,
+            line,
+            method=method,  # type: ignore[arg-type]
+            config=RegistrationConfig(ordered_target=True),
+        )
         assert res.status in (Status.DEGENERATE, Status.TOO_FEW_CORRESPONDENCES), (method, res.status)
         assert not res.valid
     line3 = np.column_stack([x, 0 * x, 0 * x])
@@ -164,9 +180,17 @@ def _with_outliers(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np
     return source, ROOM_SCAN, T_true
 
 
-@pytest.mark.parametrize("option", [{"kernel": "huber"}, {"kernel": "cauchy"}, {"kernel": "geman_mcclure"},
-                                    {"kernel": "tukey", "kernel_scale": 0.05}, {"trim_fraction": 0.75},
-                                    {"reject_duplicates": True}])
+@pytest.mark.parametrize(
+    "option",
+    [
+        {"kernel": "huber"},
+        {"kernel": "cauchy"},
+        {"kernel": "geman_mcclure"},
+        {"kernel": "tukey", "kernel_scale": 0.05},
+        {"trim_fraction": 0.75},
+        {"reject_duplicates": True},
+    ],
+)
 def test_robust_options_reduce_outlier_error(option: dict, rng: np.random.Generator) -> None:
     source, target, T_true = _with_outliers(rng)
     # A tracking-like first guess (2 cm, 0.6 deg off): redescending kernels (Tukey) need one.

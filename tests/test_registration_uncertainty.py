@@ -20,8 +20,12 @@ def test_censi_covariance_matches_monte_carlo() -> None:
     rng = np.random.default_rng(2024)
     T_true = se2.inverse(se2.from_xytheta(POSE_REF)) @ se2.from_xytheta(POSE_CUR)
     cfg = RegistrationConfig(
-        method="point_to_line", ordered_target=True, max_correspondence_distance=0.3, covariance="censi",
-        noise_model="range", measurement_noise_std=SICK.range_noise_std,
+        method="point_to_line",
+        ordered_target=True,
+        max_correspondence_distance=0.3,
+        covariance="censi",
+        noise_model="range",
+        measurement_noise_std=SICK.range_noise_std,
     )
     errors, covs = [], []
     for _ in range(150):
@@ -47,8 +51,13 @@ def test_censi_noise_estimate_close_to_true_sigma() -> None:
     ref = simulate_scan(room_world(), POSE_REF, SICK, rng).points()
     cur = simulate_scan(room_world(), POSE_CUR, SICK, rng).points()
     init = se2.inverse(se2.from_xytheta(POSE_REF)) @ se2.from_xytheta(POSE_CUR)
-    cfg = RegistrationConfig(method="point_to_line", ordered_target=True, max_correspondence_distance=0.3,
-                             covariance="censi", noise_model="range")
+    cfg = RegistrationConfig(
+        method="point_to_line",
+        ordered_target=True,
+        max_correspondence_distance=0.3,
+        covariance="censi",
+        noise_model="range",
+    )
     known = register(cur, ref, init=init, config=cfg.replace(measurement_noise_std=0.01))
     estimated = register(cur, ref, init=init, config=cfg)
     assert known.covariance is not None and estimated.covariance is not None

@@ -19,7 +19,11 @@ from icpslam.errors import IcpSlamError
 # (subcommand name, module with a typer app called ``app``, help)
 _SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("register", "icpslam.registration.commands", "Register two point clouds or scans; list the options."),
-    ("experiment", "icpslam.experiments.commands", "Reproducible studies (paper tables, dataset evaluations)."),
+    (
+        "experiment",
+        "icpslam.experiments.commands",
+        "Reproducible studies (paper tables, dataset evaluations).",
+    ),
 ]
 
 app = typer.Typer(
@@ -51,6 +55,27 @@ for _name, _module, _help in _SUBCOMMANDS:
     app.add_typer(_mod.app, name=_name, help=_help)
 
 
+@app.command("demo")
+def demo(
+    out: Annotated[str, typer.Option("--out", help="Output folder for tables, figures and metrics.")] = "out",
+    seed: Annotated[int, typer.Option(help="Seed of the simulated data.")] = 0,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (needs matplotlib).")] = True,
+) -> None:
+    """The showcase on built-in simulated data: prints a summary table, writes figures to --out."""
+    from rich.table import Table
+
+    from icpslam.demo import run_demo
+
+    result = run_demo(out, seed=seed, plots=plots)
+    table = Table(title="icpslam demo: registration core")
+    for col in ("case", "method", "iterations", "error", "status"):
+        table.add_column(col, no_wrap=col == "method")
+    for row in result["summary"]:
+        table.add_row(*(str(row[c]) for c in ("case", "method", "iterations", "error", "status")))
+    Console().print(table)
+    Console().print(f"figures, tables and metrics written to {out}/")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point: run the app, mapping IcpSlamError to a one-line message and exit code 1."""
     err = Console(stderr=True)
@@ -67,12 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err.print("interrupted")
         return 130
-    except Exception as exc:  # click usage errors arrive here with standalone_mode=False
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
+    except Exception as exc:
+        # Usage errors (click's, or the copy typer vendors) arrive here with standalone_mode=False.
+        show = getattr(exc, "show", None)
+        if callable(show) and isinstance(getattr(exc, "exit_code", None), int):
+            show()
+            return int(exc.exit_code)  # type: ignore[attr-defined]
         raise
     return 0
 

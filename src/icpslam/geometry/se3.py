@@ -191,7 +191,12 @@ def matrix_to_quat(R: ArrayLike) -> FloatArray:
         if k == 0:
             s = np.sqrt(1.0 + tr[idx]) * 2
             q[idx] = np.stack(
-                [0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s],
+                [
+                    0.25 * s,
+                    (m[:, 2, 1] - m[:, 1, 2]) / s,
+                    (m[:, 0, 2] - m[:, 2, 0]) / s,
+                    (m[:, 1, 0] - m[:, 0, 1]) / s,
+                ],
                 -1,
             )
         else:

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from icpslam.geometry import se3
+
 
 @dataclass
 class AdaptiveThreshold:
@@ -27,8 +29,7 @@ class AdaptiveThreshold:
         T = np.asarray(T_correction, dtype=float)
         D = T.shape[0] - 1
         R = T[:D, :D]
-        cos_theta = (np.trace(R) - (D - 2) - 1.0) / 2.0 if D == 3 else R[0, 0]
-        theta = math.acos(float(np.clip(cos_theta, -1.0, 1.0)))
+        theta = float(se3.rotation_angle(R)) if D == 3 else abs(math.atan2(R[1, 0], R[0, 0]))
         return 2.0 * self.max_range * math.sin(theta / 2.0) + float(np.linalg.norm(T[:D, D]))
 
     def update(self, T_correction: ArrayLike, T_motion: ArrayLike) -> None:

@@ -22,22 +22,35 @@ class RegistrationConfig(Config):
     )
     max_iterations: int = field(50, "Maximum number of ICP iterations per pyramid level", "iterations", ge=1, le=100000)
     max_correspondence_distance: float = field(
-        1.0, "Pairs farther apart than this (point-to-point distance to the closest target point) are ignored", "m", gt=0
+        1.0,
+        "Pairs farther apart than this (point-to-point distance to the closest target point) are ignored",
+        "m",
+        gt=0,
     )
     min_correspondences: int = field(
-        6, "Fewer accepted pairs than this stops the registration with status too_few_correspondences", "pairs", ge=3
+        6,
+        "Fewer accepted pairs than this stops the registration with status too_few_correspondences",
+        "pairs",
+        ge=3,
     )
     trim_fraction: float = field(
-        1.0, "Keep only this fraction of pairs, those with the smallest residuals (trimmed ICP); 1 keeps all", "-",
-        gt=0, le=1,
+        1.0,
+        "Keep only this fraction of pairs, those with the smallest residuals (trimmed ICP); 1 keeps all",
+        "-",
+        gt=0,
+        le=1,
     )
     reject_duplicates: bool = field(
         False, "When several source points share a target point, keep only the closest pair"
     )
     kernel: Kernel = field("none", "Robust kernel applied by iteratively reweighted least squares")
-    kernel_scale: float = field(0.1, "Scale k of the robust kernel (residual at which down-weighting starts)", "m", gt=0)
+    kernel_scale: float = field(
+        0.1, "Scale k of the robust kernel (residual at which down-weighting starts)", "m", gt=0
+    )
     translation_tolerance: float = field(
-        1e-6, "Converged when the translation step is below this (and the rotation step below its tolerance)", "m",
+        1e-6,
+        "Converged when the translation step is below this (and the rotation step below its tolerance)",
+        "m",
         gt=0,
     )
     rotation_tolerance: float = field(1e-6, "Converged when the rotation step is below this", "rad", gt=0)
@@ -55,12 +68,18 @@ class RegistrationConfig(Config):
         0.5, "point_to_line: a target segment longer than this (gap between two beams) is not used", "m", gt=0
     )
     normal_neighbors: int = field(
-        10, "Neighbours used by PCA for normals (point_to_plane, degeneracy analysis) and covariances (gicp)",
-        "points", ge=3, le=200,
+        10,
+        "Neighbours used by PCA for normals (point_to_plane, degeneracy analysis) and covariances (gicp)",
+        "points",
+        ge=3,
+        le=200,
     )
     gicp_epsilon: float = field(
-        1e-3, "GICP: smallest eigenvalue given to each regularized (plane-like) covariance, relative to 1", "-",
-        gt=0, lt=1,
+        1e-3,
+        "GICP: smallest eigenvalue given to each regularized (plane-like) covariance, relative to 1",
+        "-",
+        gt=0,
+        lt=1,
     )
     pyramid_voxel_sizes: tuple[float, ...] = field(
         (),
@@ -68,8 +87,10 @@ class RegistrationConfig(Config):
         "m",
     )
     pyramid_distance_factor: float = field(
-        3.0, "At a pyramid level of voxel v the correspondence distance is max(max_correspondence_distance, f * v)",
-        "-", gt=0,
+        3.0,
+        "At a pyramid level of voxel v the correspondence distance is max(max_correspondence_distance, f * v)",
+        "-",
+        gt=0,
     )
     covariance: CovarianceModel = field(
         "hessian",
@@ -88,12 +109,16 @@ class RegistrationConfig(Config):
         0.05,
         "An axis of the normalized point-to-plane Hessian whose eigenvalue is below this fraction of the largest "
         "is reported degenerate",
-        "-", gt=0, lt=1,
+        "-",
+        gt=0,
+        lt=1,
     )
     workers: int = field(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
     blas_threads: int = field(
-        1, "BLAS threads inside the iterations (tall N x 3 products are slower with more on small machines)",
-        "threads", ge=1,
+        1,
+        "BLAS threads inside the iterations (tall N x 3 products are slower with more on small machines)",
+        "threads",
+        ge=1,
     )
 
     def derived(self) -> dict[str, Any]:

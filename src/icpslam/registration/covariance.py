@@ -35,9 +35,7 @@ def hessian_covariance(H: FloatArray, whitened_residuals: FloatArray, dof: int) 
     return sigma2 * _sym_inv(H)
 
 
-def _p2l_gradient(
-    t: FloatArray, c: float, s: float, p: FloatArray, q1: FloatArray, q2: FloatArray
-) -> FloatArray:
+def _p2l_gradient(t: FloatArray, c: float, s: float, p: FloatArray, q1: FloatArray, q2: FloatArray) -> FloatArray:
     """d/dx of e^2 for e = n^T (R p + t - q1), x = (t_x, t_y, theta): (K, 3)."""
     u = q2 - q1
     n = (u @ _PERP.T) / np.linalg.norm(u, axis=1)[:, None]

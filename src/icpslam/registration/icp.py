@@ -36,9 +36,7 @@ from icpslam.spatial.voxel import voxel_downsample
 
 FloatArray = NDArray[np.float64]
 
-METHODS: dict[str, type[IcpMethod]] = {
-    m.name: m for m in (PointToPoint, PointToLine, PointToPlane, Gicp)
-}
+METHODS: dict[str, type[IcpMethod]] = {m.name: m for m in (PointToPoint, PointToLine, PointToPlane, Gicp)}
 
 _THREADS = ThreadpoolController()
 
@@ -84,9 +82,7 @@ class _LevelResult:
     message: str
 
 
-def _iterate(
-    method: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float
-) -> _LevelResult:
+def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float) -> _LevelResult:
     cfg = method.config
     use_repeat = method.closed_form and cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
     # Hashes of every correspondence set seen: a repeat means a fixed point (period 1) or a limit cycle between
@@ -102,7 +98,9 @@ def _iterate(
         m, r = trim(m, r, cfg.trim_fraction)
         if len(m) < cfg.min_correspondences:
             return _LevelResult(
-                T, it - 1, Status.TOO_FEW_CORRESPONDENCES,
+                T,
+                it - 1,
+                Status.TOO_FEW_CORRESPONDENCES,
                 f"{len(m)} pairs within {max_dist:g} m at iteration {it}, need {cfg.min_correspondences}",
             )
         if use_repeat:
@@ -130,8 +128,17 @@ def _iterate(
 
 def _failed(T: FloatArray, status: Status, message: str, method: str, iterations: int = 0) -> Registration:
     return Registration(
-        T_target_source=T, covariance=None, iterations=iterations, n_correspondences=0, inlier_rmse=float("nan"),
-        fitness=0.0, fitness_score=float("nan"), converged=False, status=status, method=method, message=message,
+        T_target_source=T,
+        covariance=None,
+        iterations=iterations,
+        n_correspondences=0,
+        inlier_rmse=float("nan"),
+        fitness=0.0,
+        fitness_score=float("nan"),
+        converged=False,
+        status=status,
+        method=method,
+        message=message,
     )
 
 
@@ -165,7 +172,8 @@ def register(
     T = _as_init(init, D)
     if min(src.shape[0], tgt.shape[0]) < cfg.min_correspondences:
         return _failed(
-            T, Status.TOO_FEW_CORRESPONDENCES,
+            T,
+            Status.TOO_FEW_CORRESPONDENCES,
             f"source has {src.shape[0]} and target {tgt.shape[0]} points, need {cfg.min_correspondences}",
             cfg.method,
         )
@@ -213,8 +221,13 @@ def _finish(
     r = impl.residuals(m, src_w)
     m, r = trim(m, r, cfg.trim_fraction)
     if len(m) < max(cfg.min_correspondences, 3 if D == 2 else 6) or res.status is Status.TOO_FEW_CORRESPONDENCES:
-        return _failed(T, Status.TOO_FEW_CORRESPONDENCES if res.status is not Status.DEGENERATE else res.status,
-                       res.message or "too few pairs at the solution", cfg.method, iterations)
+        return _failed(
+            T,
+            Status.TOO_FEW_CORRESPONDENCES if res.status is not Status.DEGENERATE else res.status,
+            res.message or "too few pairs at the solution",
+            cfg.method,
+            iterations,
+        )
     w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
     inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
     fitness = len(m) / src.shape[0]

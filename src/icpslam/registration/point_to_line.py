@@ -16,6 +16,7 @@ steps on dJ/dtheta then polish theta to machine precision.
 from __future__ import annotations
 
 import numpy as np
+
 from icpslam.registration.base import FloatArray, IcpMethod
 from icpslam.registration.correspondences import Matches, TargetModel
 from icpslam.registration.linearize import normal_jacobians
@@ -174,4 +175,3 @@ class PointToLine(IcpMethod):
         J = normal_jacobians(rotated, m.n)
         r = self.residuals(m, src_w)
         return (J * w[:, None]).T @ J, r * np.sqrt(w)
-

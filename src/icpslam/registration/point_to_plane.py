@@ -28,7 +28,9 @@ class PointToPlane(IcpMethod):
         assert m.n is not None
         return np.einsum("kd,kd->k", m.n, src_w[m.src] - m.q)
 
-    def _linear(self, source: FloatArray, src_w: FloatArray, m: Matches, T: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _linear(
+        self, source: FloatArray, src_w: FloatArray, m: Matches, T: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         assert m.n is not None
         D = source.shape[1]
         rotated = source[m.src] @ T[:D, :D].T

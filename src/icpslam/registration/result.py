@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """Why the registration stopped."""
 
     CONVERGED = "converged"

@@ -54,8 +54,8 @@ def voxel_downsample(points: ArrayLike, voxel_size: float, mode: VoxelMode = "fi
         return P[first]
     n_vox = first.size
     counts = np.bincount(inverse, minlength=n_vox).astype(float)
-    means = np.stack([np.bincount(inverse, weights=P[:, d], minlength=n_vox) for d in range(P.shape[1])], 1)
-    means /= counts[:, None]
+    sums = np.stack([np.bincount(inverse, weights=P[:, d], minlength=n_vox) for d in range(P.shape[1])], 1)
+    means: FloatArray = sums.astype(float) / counts[:, None]
     if mode == "mean":
         return means
     if mode == "closest":

@@ -1,0 +1,101 @@
+"""The command line: version, help, error mapping, and the commands of the registration core."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from icpslam import __version__
+from icpslam.cli import main
+
+
+def test_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"icpslam {__version__}"
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "register" in out and "experiment" in out and "demo" in out
+
+
+def test_console_script_maps_errors_to_one_line_and_exit_1(tmp_path: Path) -> None:
+    """An IcpSlamError becomes one line on stderr and exit code 1, no traceback."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- not a mapping\n")
+    code = (
+        "import sys; from icpslam.cli import app, main;"
+        "from icpslam.registration import RegistrationConfig;"
+        f"RegistrationConfig.from_yaml({str(bad)!r})"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode != 0 and "ConfigError" in proc.stderr  # raised as a library error...
+    # ...and through the CLI: an option out of bounds is a one-line message with exit code 1.
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "icpslam.cli",
+            "experiment",
+            "table1",
+            "--trials",
+            "0",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and "trials" in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_usage_error_exit_code(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["experiment", "no-such-command"]) == 2
+
+
+def test_register_methods_lists_every_option(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["register", "methods"]) == 0
+    out = capsys.readouterr().out
+    for name in ("max_correspondence_distance", "kernel", "trim_fraction", "degeneracy_threshold"):
+        assert name in out
+
+
+def test_experiment_table1_writes_run_folder(tmp_path: Path) -> None:
+    out = tmp_path / "t1"
+    assert main(["experiment", "table1", "--trials", "2", "--out", str(out)]) == 0
+    for name in ("config.yaml", "metrics.json", "log.txt", "table1.md"):
+        assert (out / name).is_file(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    # Noise-free: every method exact to 1e-9 (the paper's ICP still had 0.97 / 0.36 deg of error).
+    for method in ("point_to_point", "point_to_line", "point_to_plane", "gicp"):
+        for n in (500, 1000):
+            key = f"{method}_{n}pts_noise0mm"
+            assert metrics[f"{key}_converged_fraction"] == 1.0
+            assert metrics[f"{key}_max_abs_rot_err_deg"] < 1e-9 * 180 / 3.14159
+            assert metrics[f"{key}_max_abs_trans_err_m"] < 1e-9
+        assert metrics[f"{method}_500pts_noise10mm_max_abs_rot_err_deg"] < 0.2
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert cfg["Table1Config"]["trials"] == 2
+
+
+def test_demo_runs_and_reports(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["corridor_degenerate"] == 1.0
+    assert metrics["room_point_to_line_trans_err_m"] < 0.02
+    assert metrics["room_point_to_line_iterations"] < metrics["room_point_to_point_iterations"]
+    for name in (
+        "room_point_to_line.png",
+        "room_point_to_point.png",
+        "corridor.png",
+        "summary.md",
+        "config.yaml",
+    ):
+        assert (out / name).stat().st_size > 0, name
