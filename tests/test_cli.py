@@ -99,3 +99,12 @@ def test_demo_runs_and_reports(tmp_path: Path) -> None:
         "config.yaml",
     ):
         assert (out / name).stat().st_size > 0, name
+
+
+def test_docs_list_every_registration_option() -> None:
+    """docs/registration.md's options table must name every field with its current default."""
+    from icpslam.registration.config import RegistrationConfig
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "registration.md").read_text()
+    for row in RegistrationConfig.reference_table():
+        assert f"| `{row['name']}` | `{row['default']}` |" in doc, row["name"]

@@ -50,3 +50,57 @@ def table1(
         )
     Console().print(table)
     Console().print(f"paper: 31 / 44 iterations, 0.97 / 0.36 deg rotation error; written to {out}")
+
+
+@app.command("uncertainty")
+def uncertainty(
+    out: OutOption = Path("out/uncertainty"),
+    trials: Annotated[int, typer.Option(help="Monte Carlo trials per setting.")] = 150,
+    seed: Annotated[int, typer.Option(help="Seed of the simulated noise.")] = 2024,
+) -> None:
+    """Predicted covariance (Censi, Hessian) against Monte Carlo spread; degeneracy in a room and a corridor."""
+    import numpy as np
+    from rich.console import Console
+
+    from icpslam.experiments.uncertainty import covariance_monte_carlo, degeneracy_table, sick_like
+    from icpslam.outputs import RunDir, write_text
+
+    run = RunDir(out)
+    lines = [
+        "| covariance | noise model | beam spacing (deg) | range noise (m) | MC std x, y (mm), theta (mrad) "
+        "| predicted std | predicted / MC |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    metrics: dict[str, float] = {}
+    settings = [(1.0, 0.01), (1.0, 0.005), (0.5, 0.01), (0.5, 0.002), (0.25, 0.01)]
+    for covariance in ("censi", "hessian"):
+        for spacing, noise in settings:
+            chk = covariance_monte_carlo(
+                sick_like(spacing, noise), trials, np.random.default_rng([seed, round(spacing * 100)]), covariance
+            )
+            mc = np.asarray(chk.mc_std) * 1e3
+            pr = np.asarray(chk.predicted_std) * 1e3
+            ratio = ", ".join(f"{r:.2f}" for r in chk.ratio)
+            lines.append(
+                f"| {covariance} | {chk.noise_model if covariance == 'censi' else '-'} | {spacing:g} | {noise:g} "
+                f"| {mc[0]:.2f}, {mc[1]:.2f}, {mc[2]:.2f} | {pr[0]:.2f}, {pr[1]:.2f}, {pr[2]:.2f} | {ratio} |"
+            )
+            key = f"{covariance}_{spacing:g}deg_{round(noise * 1000)}mm"
+            for axis, r in zip(("x", "y", "theta"), chk.ratio, strict=True):
+                metrics[f"{key}_ratio_{axis}"] = r
+            run.log(f"{key}: {chk}")
+    deg_lines = ["| scene | method | status | degenerate axes | relative eigenvalues | error along x (m) |",
+                 "|---|---|---|---|---|---|"]
+    for row in degeneracy_table(np.random.default_rng(seed)):
+        ev = ", ".join(f"{v:.4f}" for v in row.relative_eigenvalues)
+        deg_lines.append(
+            f"| {row.scene} | {row.method} | {row.status} | {','.join(row.degenerate_axes) or '-'} | {ev} "
+            f"| {row.error_along_x_m:.3f} |"
+        )
+        metrics[f"degeneracy_{row.scene}_{row.method}_min_rel_eigenvalue"] = min(row.relative_eigenvalues)
+    write_text(run.file("covariance.md"), "\n".join(lines) + "\n")
+    write_text(run.file("degeneracy.md"), "\n".join(deg_lines) + "\n")
+    run.save_config(extra={"trials": trials, "seed": seed, "settings": [list(s) for s in settings]})
+    run.save_metrics(metrics)
+    run.save_log()
+    Console().print("\n".join(lines + [""] + deg_lines), highlight=False)
