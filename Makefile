@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
+LINT   := $(wildcard src tests benchmarks scripts)
 
 .PHONY: demo test lint typecheck bench clean help
 
@@ -33,8 +34,8 @@ demo: $(VENV)/.stamp-core
 	$(BIN)/icpslam demo --out $(OUT)
 
 lint: $(VENV)/.stamp-test
-	$(BIN)/ruff check src tests benchmarks scripts
-	$(BIN)/ruff format --check src tests benchmarks scripts
+	$(BIN)/ruff check $(LINT)
+	$(BIN)/ruff format --check $(LINT)
 
 typecheck: $(VENV)/.stamp-test
 	$(BIN)/mypy
