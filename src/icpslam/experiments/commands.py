@@ -89,8 +89,10 @@ def uncertainty(
             for axis, r in zip(("x", "y", "theta"), chk.ratio, strict=True):
                 metrics[f"{key}_ratio_{axis}"] = r
             run.log(f"{key}: {chk}")
-    deg_lines = ["| scene | method | status | degenerate axes | relative eigenvalues | error along x (m) |",
-                 "|---|---|---|---|---|---|"]
+    deg_lines = [
+        "| scene | method | status | degenerate axes | relative eigenvalues | error along x (m) |",
+        "|---|---|---|---|---|---|",
+    ]
     for row in degeneracy_table(np.random.default_rng(seed)):
         ev = ", ".join(f"{v:.4f}" for v in row.relative_eigenvalues)
         deg_lines.append(
