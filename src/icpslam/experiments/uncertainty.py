@@ -50,8 +50,8 @@ def covariance_monte_carlo(
         method="point_to_line",
         ordered_target=True,
         max_correspondence_distance=0.3,
-        covariance=covariance,  # type: ignore[arg-type]
-        noise_model=noise_model,  # type: ignore[arg-type]
+        covariance=covariance,
+        noise_model=noise_model,
         measurement_noise_std=laser.range_noise_std if covariance == "censi" else None,
     )
     errors, covs, valid = [], [], 0
@@ -113,7 +113,7 @@ def degeneracy_table(rng: np.random.Generator) -> list[DegeneracyRow]:
         cur = simulate_scan(world, p_cur, laser, rng).points()
         T_true = se2.inverse(se2.from_xytheta(p_ref)) @ se2.from_xytheta(p_cur)
         for method in ("point_to_point", "point_to_line", "point_to_plane", "gicp"):
-            res = register(cur, ref, method=method, config=cfg)  # type: ignore[arg-type]
+            res = register(cur, ref, method=method, config=cfg)
             err = se2.to_xytheta(se2.inverse(T_true) @ res.T_target_source)
             ev = res.hessian_eigenvalues if res.hessian_eigenvalues is not None else np.full(3, np.nan)
             rows.append(

@@ -30,7 +30,7 @@ class LaserModel(Config):
 
     @property
     def angles(self) -> FloatArray:
-        return self.angle_min + self.angle_increment * np.arange(self.beams)
+        return np.asarray(self.angle_min + self.angle_increment * np.arange(self.beams), dtype=float)
 
 
 def segments_from_polygon(vertices: ArrayLike, closed: bool = True) -> FloatArray:
@@ -101,7 +101,7 @@ def simulate_scan(
 
 def room_world(width: float = 8.0, height: float = 6.0) -> FloatArray:
     """A rectangular room with a box and an L-shaped bench: structured in every direction."""
-    walls = segments_from_polygon([[0, 0], [width, 0], [width, height], [0, height]])
+    walls = segments_from_polygon(np.array([[0.0, 0.0], [width, 0.0], [width, height], [0.0, height]]))
     box = segments_from_polygon([[1.5, 1.0], [2.5, 1.0], [2.5, 1.8], [1.5, 1.8]])
     bench = segments_from_polygon([[5.0, 4.0], [6.8, 4.0], [6.8, 4.6], [5.6, 4.6], [5.6, 5.2], [5.0, 5.2]])
     return np.vstack([walls, box, bench])
