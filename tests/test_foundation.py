@@ -98,3 +98,16 @@ def test_adaptive_threshold() -> None:
     correction[0, 3] = 0.05
     thr.update(correction, motion)
     assert thr.threshold() == pytest.approx(3 * 0.05)
+
+
+def test_registry_discovers_reader_modules_without_imports() -> None:
+    """reader_for finds readers whose modules nobody imported yet."""
+    import subprocess
+    import sys
+
+    code = (
+        "from icpslam.datasets.registry import readers;"
+        "names = {r.name for r in readers()}; assert 'mrclam' in names and 'bailey_world' in names, names"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
