@@ -19,6 +19,7 @@ from icpslam.errors import IcpSlamError
 # (subcommand name, module with a typer app called ``app``, help)
 _SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("register", "icpslam.registration.commands", "Register two point clouds or scans; list the options."),
+    ("graph", "icpslam.slam.commands", "Pose graphs: optimize (GTSAM), inspect, convert g2o / TORO / iSAM."),
     ("fastslam", "icpslam.fastslam.commands", "FastSLAM 1.0/2.0 on landmark maps: Bailey simulator, MR.CLAM."),
     (
         "experiment",
