@@ -50,6 +50,13 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
             raise RuntimeError("interrupted")
     assert target.read_text() == "old\n"
     assert sorted(os.listdir(tmp_path)) == ["map.yaml"]  # no temp file left behind
+    # Readable by others like any file open() creates (a map_server running as another user must read maps).
+    mask = os.umask(0o022)
+    try:
+        write_text(tmp_path / "map2.yaml", "x\n")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "map2.yaml").stat().st_mode & 0o777 == 0o644
 
 
 def test_run_dir_files(tmp_path: Path) -> None:
