@@ -20,6 +20,8 @@ from icpslam.errors import IcpSlamError
 _SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("register", "icpslam.registration.commands", "Register two point clouds or scans; list the options."),
     ("graph", "icpslam.slam.commands", "Pose graphs: optimize (GTSAM), inspect, convert g2o / TORO / iSAM."),
+    ("map2d", "icpslam.mapping.commands", "Occupancy grid from a 2D laser log (CARMEN, ROS bag) at known poses."),
+    ("sim", "icpslam.sim.commands", "Simulators with ground truth (2D laser: CARMEN, ROS 2 bag; 3D LiDAR: KITTI)."),
     ("fastslam", "icpslam.fastslam.commands", "FastSLAM 1.0/2.0 on landmark maps: Bailey simulator, MR.CLAM."),
     (
         "experiment",
