@@ -43,8 +43,10 @@ typecheck: $(VENV)/.stamp-test
 test: lint typecheck
 	$(BIN)/python -m pytest -q
 
+# Every benchmark script, one after the other; each writes its table to benchmarks/results/.
+# (open3d, one of the peers, needs the Debian package libusb-1.0-0.)
 bench: $(VENV)/.stamp-bench
-	$(BIN)/python benchmarks/registration.py
+	@for script in benchmarks/*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .mypy_cache .ruff_cache
