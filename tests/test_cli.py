@@ -108,3 +108,29 @@ def test_docs_list_every_registration_option() -> None:
     doc = (Path(__file__).resolve().parents[1] / "docs" / "registration.md").read_text()
     for row in RegistrationConfig.reference_table():
         assert f"| `{row['name']}` | `{row['default']}` |" in doc, row["name"]
+
+
+def test_register_pair_on_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+
+    from icpslam.geometry import se2
+    from icpslam.sim.laser2d import LaserModel, room_world, simulate_scan
+
+    laser = LaserModel(range_noise_std=0.0)
+    target = simulate_scan(room_world(), [3.6, 2.8, 0.3], laser).points()
+    T = se2.from_xytheta([0.1, -0.05, 0.04])
+    np.savetxt(tmp_path / "target.txt", target)
+    np.savetxt(tmp_path / "source.csv", se2.transform_points(se2.inverse(T), target), delimiter=",")
+    out = tmp_path / "run"
+    args = ["register", "pair", str(tmp_path / "source.csv"), str(tmp_path / "target.txt")]
+    assert main([*args, "--method", "point_to_line", "--out", str(out)]) == 0
+    est = np.loadtxt(out / "transform.txt")
+    np.testing.assert_allclose(est, T, atol=1e-9)
+    assert json.loads((out / "metrics.json").read_text())["status"] == "converged"
+    assert main([*args, "--init", "0.1 -0.05 0.04"]) == 0
+    assert main([*args, "--init", "1 2"]) == 1
+    assert "3 numbers" in capsys.readouterr().err
+    (tmp_path / "bad.txt").write_text("1 2\nthree four\n")
+    assert main(["register", "pair", str(tmp_path / "bad.txt"), str(tmp_path / "target.txt")]) == 1
+    assert "bad.txt" in capsys.readouterr().err
+    assert main(["register", "pair", str(tmp_path / "missing.pcd"), str(tmp_path / "target.txt")]) == 1

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
 import typer
 
 app = typer.Typer(no_args_is_help=True)
@@ -23,3 +27,107 @@ def methods() -> None:
         unit = f" {row['unit']}" if row["unit"] != "-" else ""
         console.print(f"[bold cyan]{row['name']}[/] = {escape(row['default'])}{unit}{bounds}")
         console.print(f"    {escape(row['description'])}", highlight=False)
+
+
+_TEXT_SUFFIXES = (".txt", ".csv", ".xyz", ".pts")
+
+
+def load_points(path: Path) -> np.ndarray:
+    """An (N, 2) or (N, 3) cloud from a text file (2 or 3+ columns; x y [z] first) or a PCD / PLY / NPY / BIN."""
+    from icpslam.datasets.pointcloud import read_scan_file
+    from icpslam.errors import DataFormatError, DataNotFoundError
+
+    if not path.is_file():
+        raise DataNotFoundError(f"{path}: no such point-cloud file")
+    if path.suffix.lower() in _TEXT_SUFFIXES:
+        try:
+            data = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2, comments="#")
+        except ValueError as exc:
+            raise DataFormatError(path, None, f"expected rows of numbers (x y [z] ...): {exc}") from None
+        if data.shape[1] < 2:
+            raise DataFormatError(path, None, f"expected at least 2 columns (x y), found {data.shape[1]}")
+        return np.asarray(data[:, :3] if data.shape[1] >= 3 else data[:, :2], dtype=float)
+    return read_scan_file(path).points
+
+
+@app.command("pair")
+def pair(
+    source: Annotated[Path, typer.Argument(help="Source cloud: .pcd .ply .npy .bin, or text x y [z] per line.")],
+    target: Annotated[Path, typer.Argument(help="Target cloud, same formats.")],
+    method: Annotated[str, typer.Option(help="point_to_point, point_to_line (2D), point_to_plane or gicp.")] = "",
+    config: Annotated[Path | None, typer.Option(help="RegistrationConfig YAML (as written in config.yaml).")] = None,
+    init: Annotated[
+        str, typer.Option(help="First guess: 'x y theta' (2D) or 'x y z rx ry rz' (3D, rotation vector, rad).")
+    ] = "",
+    voxel: Annotated[float, typer.Option(help="Voxel-downsample both clouds first (m); 0 keeps every point.")] = 0.0,
+    max_distance: Annotated[float, typer.Option(help="max_correspondence_distance (m); 0 keeps the config's.")] = 0.0,
+    out: Annotated[Path | None, typer.Option("--out", help="Write transform.txt, metrics.json, config.yaml.")] = None,
+) -> None:
+    """Register SOURCE onto TARGET and print T_target_source with the result's diagnostics."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from icpslam.errors import InputError
+    from icpslam.geometry import se2, se3
+    from icpslam.outputs import RunDir, write_text
+    from icpslam.registration import RegistrationConfig, register
+    from icpslam.spatial import voxel_downsample
+
+    cfg = RegistrationConfig.from_yaml(config) if config else RegistrationConfig()
+    changes: dict[str, object] = {}
+    if method:
+        changes["method"] = method
+    if max_distance > 0:
+        changes["max_correspondence_distance"] = max_distance
+    cfg = cfg.replace(**changes) if changes else cfg
+    src, tgt = load_points(source), load_points(target)
+    if voxel > 0:
+        src, tgt = voxel_downsample(src, voxel, "closest"), voxel_downsample(tgt, voxel, "closest")
+    T0 = None
+    if init:
+        try:
+            vals = [float(v) for v in init.replace(",", " ").split()]
+        except ValueError:
+            raise InputError(f"--init must be numbers, got {init!r}") from None
+        if len(vals) == 3:
+            T0 = se2.from_xytheta(vals)
+        elif len(vals) == 6:
+            T0 = se3.from_rt(se3.so3_exp(vals[3:]), vals[:3])
+        else:
+            raise InputError(f"--init takes 3 numbers (2D) or 6 (3D), got {len(vals)}")
+    res = register(src, tgt, init=T0, config=cfg)
+    table = Table(title=f"{cfg.method}: {source.name} -> {target.name}")
+    table.add_column("quantity")
+    table.add_column("value")
+    for name, value in (
+        ("status", res.status.value),
+        ("iterations", str(res.iterations)),
+        ("pairs", str(res.n_correspondences)),
+        ("fitness (inlier fraction)", f"{res.fitness:.3f}"),
+        ("inlier RMSE (m)", f"{res.inlier_rmse:.4g}"),
+        ("degenerate axes", ", ".join(res.degenerate_axes) or "-"),
+    ):
+        table.add_row(name, value)
+    console = Console()
+    console.print(table)
+    console.print("T_target_source =")
+    console.print(np.array2string(res.T_target_source, precision=6, suppress_small=True), highlight=False)
+    if out is not None:
+        run = RunDir(out)
+        run.save_config(cfg)
+        write_text(
+            run.file("transform.txt"),
+            "\n".join(" ".join(f"{v:.12g}" for v in row) for row in res.T_target_source) + "\n",
+        )
+        run.save_metrics(
+            {
+                "status": res.status.value,
+                "iterations": res.iterations,
+                "n_correspondences": res.n_correspondences,
+                "fitness": res.fitness,
+                "fitness_score_m2": res.fitness_score,
+                "inlier_rmse_m": res.inlier_rmse,
+            }
+        )
+        run.log(res.message)
+        run.save_log()
