@@ -106,3 +106,117 @@ def uncertainty(
     run.save_metrics(metrics)
     run.save_log()
     Console().print("\n".join(lines + [""] + deg_lines), highlight=False)
+
+
+@app.command("laserazos")
+def laserazos(
+    out: OutOption = Path("out/laserazos"),
+    pairs: Annotated[str, typer.Option(help="Pair set: xy0.1_th5, xy0.3_th15 or both.")] = "both",
+    every: Annotated[int, typer.Option(help="Use every n-th pair (1 = all 778).")] = 1,
+    repeats: Annotated[int, typer.Option(help="Runs per match; the fastest is the time reported.")] = 1,
+    restarts: Annotated[
+        bool, typer.Option(help="CSM's restart heuristic where tuning chose it (point-to-point); off: none.")
+    ] = True,
+    tune: Annotated[
+        bool, typer.Option("--tune", help="Also run the settings grid on xy0.1_th5 and check the best on xy0.3_th15.")
+    ] = False,
+) -> None:
+    """Laserazos displaced-copy pairs: point-to-point ICP and PLICP beside CSM's reference figures."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from icpslam.errors import ConfigError
+    from icpslam.experiments import laserazos as lz
+    from icpslam.outputs import RunDir, write_text
+
+    choices = {"xy0.1_th5": ("xy0.1_th5",), "xy0.3_th15": ("xy0.3_th15",), "both": ("xy0.1_th5", "xy0.3_th15")}
+    if pairs not in choices:
+        raise ConfigError(f"--pairs must be one of {', '.join(choices)}, got {pairs!r}")
+    cfg = lz.LaserazosConfig.create(pair_sets=choices[pairs], every=every, repeats=repeats)
+    if not restarts:
+        cfg = cfg.replace(restart_methods=())
+    run = RunDir(out)
+    run.save_config(cfg)
+    log: list[str] = []
+    summaries, records = lz.run_laserazos(cfg, log)
+    write_text(run.file("results.md"), lz.results_markdown(summaries))
+    write_text(run.file("matches.csv"), lz.records_csv(records))
+    metrics = lz.metrics(summaries)
+    if tune:
+        rows = lz.tune(cfg, log=log)
+        write_text(run.file("tuning.md"), lz.tune_markdown(rows, "xy0.1_th5", "xy0.3_th15"))
+        for r in rows:
+            if r.check is not None:
+                metrics[f"tuned_{r.method}_xy0.1_th5_success_pct"] = r.tune.success_pct
+                metrics[f"tuned_{r.method}_xy0.3_th15_success_pct"] = r.check.success_pct
+    run.save_metrics(metrics)
+    for line in log:
+        run.log(line)
+    run.save_log()
+    table = Table(title="laserazos pairs: ours beside CSM (success = error < 1 cm and < 0.1 deg)")
+    for col in ("pairs", "method", "success", "CSM", "mean it.", "CSM it.", "median ms", "CSM ms"):
+        table.add_column(col)
+    for s in summaries:
+        ref = lz.CSM_REFERENCE[(s.pair_set, s.method)]
+        table.add_row(
+            s.pair_set,
+            s.method,
+            f"{s.success_pct:.1f} %",
+            f"{ref[2]:.1f} %",
+            f"{s.mean_iterations:.1f}",
+            f"{ref[1]:.1f}",
+            f"{s.median_ms:.2f}",
+            f"{ref[0]:.2f}",
+        )
+    Console().print(table)
+    Console().print(f"written to {out}")
+
+
+@app.command("kitti-pairs")
+def kitti_pairs(
+    out: OutOption = Path("out/kitti_pairs"),
+    voxel: Annotated[float, typer.Option(help="Voxel size of the downsampling (m).")] = 1.0,
+    pyramid: Annotated[
+        str, typer.Option(help="Comma-separated coarse voxel sizes (m) of the multi-level rows; '' for none.")
+    ] = "2.0",
+) -> None:
+    """KITTI consecutive frame pairs (sequences 01, 03, 05; 27 pairs) against LiDAR-frame ground truth."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from icpslam.errors import ConfigError
+    from icpslam.experiments import kitti_pairs as kp
+    from icpslam.outputs import RunDir, write_text
+
+    try:
+        levels = tuple(float(v) for v in pyramid.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"--pyramid must be comma-separated voxel sizes in metres, got {pyramid!r}") from None
+    cfg = kp.KittiPairsConfig.create(voxel_size=voxel, pyramid_voxel_sizes=levels)
+    run = RunDir(out)
+    run.save_config(cfg)
+    log: list[str] = []
+    summaries, records = kp.run_kitti_pairs(cfg, log)
+    write_text(run.file("results.md"), kp.results_markdown(summaries, cfg.voxel_size, cfg.pyramid_voxel_sizes))
+    write_text(run.file("pairs.csv"), kp.records_csv(records))
+    run.save_metrics(kp.metrics(summaries))
+    for line in log:
+        run.log(line)
+    run.save_log()
+    table = Table(title=f"KITTI pairs, voxel {voxel:g} m, from the identity")
+    for col in ("method", "levels", "valid", "med t cm", "max t cm", "med r deg", "max r deg", "iters", "ms"):
+        table.add_column(col)
+    for s in summaries:
+        table.add_row(
+            s.method,
+            s.variant,
+            f"{s.valid}/{s.n_pairs}",
+            f"{100 * s.median_translation_error_m:.1f}",
+            f"{100 * s.max_translation_error_m:.1f}",
+            f"{s.median_rotation_error_deg:.3f}",
+            f"{s.max_rotation_error_deg:.3f}",
+            f"{s.mean_iterations:.1f}",
+            f"{s.median_ms:.1f}",
+        )
+    Console().print(table)
+    Console().print(f"written to {out}")

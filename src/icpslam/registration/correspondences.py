@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.spatial.kdtree import KDTree
-from icpslam.spatial.normals import estimate_covariances, normals_from_covariances
+from icpslam.spatial.normals import estimate_covariances
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -23,9 +23,27 @@ class TargetModel:
     normal_neighbors: int = 10
     workers: int = 1
     tree: KDTree = field(init=False)
+    _nn: _NearestCache | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.tree = KDTree(self.points)
+
+    def query_nearest(self, queries: FloatArray, max_dist: float) -> tuple[FloatArray, IntArray]:
+        """Exact nearest target point of each query row within ``max_dist`` (strictly closer), as
+        ``tree.query(queries, k=1, distance_upper_bound=max_dist)`` returns it: (distances, indices, -1 = none).
+
+        ICP queries the same rows again and again while they move less and less, so the answer of the last tree
+        search of each row is kept with the distance to its second-nearest point: a row that moved by delta
+        since then still has the same nearest point j if d_1 + delta < d_2 - delta (triangle inequality; a
+        strict, tie-free test with a rounding margin), and only the other rows are searched again. The result
+        does not depend on which source the rows come from, only on their coordinates.
+        """
+        Q = np.ascontiguousarray(queries, dtype=float)
+        c = self._nn
+        if c is None or c.anchor.shape != Q.shape or c.max_dist != max_dist:
+            c = self._nn = _NearestCache.search(self, Q, max_dist)
+            return c.answer(Q)
+        return c.update(self, Q)
 
     @property
     def dim(self) -> int:
@@ -38,9 +56,27 @@ class TargetModel:
         return cov
 
     @cached_property
+    def forward_segments(self) -> tuple[FloatArray, FloatArray]:
+        """For a 2D target whose rows are consecutive beams: the unit normal perp(s) / |s| (perp(x, y) = (-y, x))
+        and the length |s| of each segment s = P[j + 1] - P[j], (N - 1, 2) and (N - 1,); zero-length segments
+        get a zero normal."""
+        seg = self.points[1:] - self.points[:-1]
+        length = np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1])
+        safe = np.where(length > 0, length, 1.0)
+        normal = np.column_stack([-seg[:, 1], seg[:, 0]]) / safe[:, None]
+        return normal, length
+
+    @cached_property
+    def eigen(self) -> tuple[FloatArray, FloatArray]:
+        """numpy.linalg.eigh of the covariances (ascending eigenvalues, eigenvectors), shared by the normals and
+        GICP's plane regularization."""
+        evals, evecs = np.linalg.eigh(self.covariances)
+        return evals, evecs
+
+    @cached_property
     def normals(self) -> FloatArray:
-        normals, _ = normals_from_covariances(self.covariances)
-        return normals
+        # The smallest-eigenvalue eigenvector, as normals_from_covariances returns it.
+        return self.eigen[1][..., :, 0]
 
 
 @dataclass
@@ -76,9 +112,75 @@ class Matches:
         return tuple(parts)
 
 
+# Rows are searched a little beyond the correspondence distance, so that a row with no target point in reach
+# stays known as such while it moves by less than the slack.
+_SEARCH_SLACK = 1.1
+
+
+@dataclass
+class _NearestCache:
+    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the nearest
+    target point ``idx`` (-1: none within the bound) and ``lim2``, the square of how far (times two) the row may
+    move with that answer still exact: for a hit, gap = d_2 - d_1 (d_2 = second-nearest distance, or the bound);
+    for a miss, 2 (bound - max_dist). Negative when the row must be searched again."""
+
+    points: FloatArray  # the target points (not a copy)
+    max_dist: float
+    anchor: FloatArray
+    idx: IntArray
+    safe: IntArray  # idx with misses replaced by 0, for gathering
+    lim2: FloatArray
+    margin: float
+
+    @classmethod
+    def search(cls, model: TargetModel, Q: FloatArray, max_dist: float) -> _NearestCache:
+        # Far above the rounding error of the distances (~1e-16 * scale), far below any useful distance.
+        scale = max(float(np.abs(model.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
+        n = Q.shape[0]
+        c = cls(
+            points=model.points,
+            max_dist=max_dist,
+            anchor=Q.copy(),
+            idx=np.empty(n, dtype=np.intp),
+            safe=np.empty(n, dtype=np.intp),
+            lim2=np.empty(n),
+            margin=1e-10 * scale,
+        )
+        c._search_rows(model, Q, np.arange(n))
+        return c
+
+    def _search_rows(self, model: TargetModel, Q: FloatArray, rows: IntArray) -> None:
+        bound = self.max_dist * _SEARCH_SLACK
+        d, i = model.tree.query(Q[rows], k=2, distance_upper_bound=bound, workers=model.workers)
+        d, i = d.reshape(-1, 2), i.reshape(-1, 2)
+        hit = i[:, 0] >= 0
+        limit = np.where(hit, np.minimum(d[:, 1], bound) - d[:, 0], 2.0 * (bound - self.max_dist))
+        limit -= 2.0 * self.margin
+        self.anchor[rows] = Q[rows]
+        self.idx[rows] = i[:, 0]
+        self.safe[rows] = np.where(hit, i[:, 0], 0)
+        self.lim2[rows] = np.where(limit > 0, limit * limit, -1.0)
+
+    def update(self, model: TargetModel, Q: FloatArray) -> tuple[FloatArray, IntArray]:
+        diff = Q - self.anchor
+        # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
+        redo = np.flatnonzero(4.0 * np.einsum("ij,ij->i", diff, diff) >= self.lim2)
+        if redo.size:
+            self._search_rows(model, Q, redo)
+        return self.answer(Q)
+
+    def answer(self, Q: FloatArray) -> tuple[FloatArray, IntArray]:
+        """Distances (inf = none) and indices (-1 = none) of the nearest point within ``max_dist`` of each row."""
+        diff = Q - self.points[self.safe]
+        # Squared distance summed coordinate by coordinate and compared with the squared bound, as the tree does.
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        inside = (self.idx >= 0) & (d2 < self.max_dist * self.max_dist)
+        return np.where(inside, np.sqrt(d2), np.inf), np.where(inside, self.idx, -1)
+
+
 def nearest(model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
     """Closest target point of each transformed source point within ``max_dist``."""
-    d, i = model.tree.query(src_w, k=1, distance_upper_bound=max_dist, workers=model.workers)
+    d, i = model.query_nearest(src_w, max_dist)
     ok = i >= 0
     src = np.flatnonzero(ok)
     tgt = i[ok]

@@ -26,7 +26,10 @@ class KDTree:
         if not np.all(np.isfinite(P)):
             raise InputError("KDTree: points contain NaN or inf")
         self.points = P
-        self._tree = cKDTree(P, leafsize=leafsize, balanced_tree=False, compact_nodes=False)
+        # A median-split, shrunk-box tree costs twice the (sub-millisecond) build but answered ICP's repeated
+        # queries 5-12 % faster on laserazos scans and 1 m / 0.5 m voxelized KITTI clouds (one k=10 and four k=2
+        # query sets per build). Exact either way; only ties between equidistant points may break differently.
+        self._tree = cKDTree(P, leafsize=leafsize, balanced_tree=True, compact_nodes=True)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
