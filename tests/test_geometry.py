@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -130,3 +132,19 @@ def test_rigid_align_bad_input() -> None:
     line2 = np.column_stack([np.arange(5.0), np.zeros(5)])
     T = se2.from_xytheta([1, 2, 0.5])
     np.testing.assert_allclose(rigid_align(line2, se2.transform_points(T, line2)), T, atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-8, 1e-6, 1e-4, 0.0199, 0.0201, 0.5, 3.0])
+def test_exp_log_accurate_at_small_angles(angle: float) -> None:
+    """No precision lost near 0 or at the series switch (at 1e-8 the [w]x v / 2 term was once dropped)."""
+    xi3 = np.array([0.0, 0.0, 3.0, 0.0, angle, 0.0])
+    T = se3.exp(xi3)
+    # w = (0, t, 0), v = (0, 0, 3): the translation is v + B (w x v) + C w x (w x v) = (3 t B, 0, 3 - 3 t^2 C),
+    # with B = (1 - cos t) / t^2 = 2 sin^2(t/2) / t^2 and C = (t - sin t) / t^3 (long series: exact here).
+    B = 0.5 if angle == 0 else 2 * np.sin(angle / 2) ** 2 / angle**2
+    C = sum((-1) ** k * angle ** (2 * k) / math.factorial(2 * k + 3) for k in range(12))
+    np.testing.assert_allclose(T[:3, 3], [3 * angle * B, 0.0, 3 - 3 * angle**2 * C], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(se3.log(T), xi3, rtol=1e-13, atol=1e-15)
+    T2 = se2.exp([0.0, 3.0, angle])
+    np.testing.assert_allclose(T2[0, 2], -3 * angle * B, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(se2.log(T2), [0.0, 3.0, angle], rtol=1e-13, atol=1e-15)

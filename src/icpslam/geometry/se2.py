@@ -92,15 +92,24 @@ def transform_points(T: ArrayLike, points: ArrayLike) -> FloatArray:
     return P @ M[:2, :2].T + M[:2, 2]
 
 
+def _AB(w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """V = [[A, -B], [B, A]] of the SE(2) exponential: A = sin(w)/w, B = (1 - cos(w))/w.
+
+    B is computed as 2 sin^2(w/2) / w: 1 - cos w cancels (it is exactly 0 in floating point at w = 1e-8).
+    """
+    zero = np.abs(w) < 1e-150
+    ws = np.where(zero, 1.0, w)
+    A = np.where(zero, 1.0, np.sin(ws) / ws)
+    s = np.sin(ws / 2.0)
+    B = np.where(zero, 0.0, 2.0 * s * s / ws)
+    return A, B
+
+
 def exp(xi: ArrayLike) -> FloatArray:
     """Exponential map se(2) -> SE(2); xi = (v_x, v_y, omega), batched over leading dims."""
     v = np.asarray(xi, dtype=float)
     w = v[..., 2]
-    small = np.abs(w) < 1e-9
-    ws = np.where(small, 1.0, w)
-    # V = [[A, -B], [B, A]] with A = sin(w)/w, B = (1 - cos(w))/w; Taylor series near 0.
-    A = np.where(small, 1.0 - w**2 / 6.0, np.sin(ws) / ws)
-    B = np.where(small, w / 2.0 - w**3 / 24.0, (1.0 - np.cos(ws)) / ws)
+    A, B = _AB(w)
     T = np.zeros((*v.shape[:-1], 3, 3))
     T[..., :2, :2] = rot2(w)
     T[..., 0, 2] = A * v[..., 0] - B * v[..., 1]
@@ -113,10 +122,7 @@ def log(T: ArrayLike) -> FloatArray:
     """Logarithm SE(2) -> se(2) as (v_x, v_y, omega), omega in (-pi, pi]."""
     M = np.asarray(T, dtype=float)
     w = np.arctan2(M[..., 1, 0], M[..., 0, 0])
-    small = np.abs(w) < 1e-9
-    ws = np.where(small, 1.0, w)
-    A = np.where(small, 1.0 - w**2 / 6.0, np.sin(ws) / ws)
-    B = np.where(small, w / 2.0 - w**3 / 24.0, (1.0 - np.cos(ws)) / ws)
+    A, B = _AB(w)
     det = A**2 + B**2
     tx, ty = M[..., 0, 2], M[..., 1, 2]
     vx = (A * tx + B * ty) / det

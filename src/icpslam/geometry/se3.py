@@ -13,6 +13,20 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.errors import InputError
 
 FloatArray = NDArray[np.float64]
+# Below this angle (rad) the terms with a true cancellation, (t - sin t) / t^3 and the inverse Jacobian's
+# 1/t^2 - (1 + cos t) / (2 t sin t), switch to their Taylor series (truncation < 1e-21 there).
+_SERIES = 0.02
+
+
+def _sinc_terms(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A = sin(t) / t and B = (1 - cos t) / t^2, the latter as 2 sin^2(t/2) / t^2: no cancellation at any t
+    (1 - cos t is exactly 0 in floating point at t = 1e-8)."""
+    zero = theta < 1e-150
+    ts = np.where(zero, 1.0, theta)
+    A = np.where(zero, 1.0, np.sin(ts) / ts)
+    h = np.sin(ts / 2.0) / ts
+    B = np.where(zero, 0.5, 2.0 * h * h)
+    return A, B
 
 
 def hat(w: ArrayLike) -> FloatArray:
@@ -33,10 +47,7 @@ def so3_exp(w: ArrayLike) -> FloatArray:
     v = np.asarray(w, dtype=float)
     theta = np.linalg.norm(v, axis=-1)[..., None, None]
     K = hat(v)
-    small = theta < 1e-8
-    ts = np.where(small, 1.0, theta)
-    A = np.where(small, 1.0 - theta**2 / 6.0, np.sin(ts) / ts)
-    B = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    A, B = _sinc_terms(theta)
     return np.eye(3) + A * K + B * (K @ K)
 
 
@@ -61,21 +72,22 @@ def so3_log(R: ArrayLike) -> FloatArray:
 def _left_jacobian(w: FloatArray) -> FloatArray:
     theta = np.linalg.norm(w, axis=-1)[..., None, None]
     K = hat(w)
-    small = theta < 1e-8
+    _, B = _sinc_terms(theta)
+    small = theta < _SERIES
     ts = np.where(small, 1.0, theta)
-    B = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
-    C = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (ts - np.sin(ts)) / ts**3)
+    t2 = theta**2
+    C = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0 - t2**3 / 362880.0, (ts - np.sin(ts)) / ts**3)
     return np.eye(3) + B * K + C * (K @ K)
 
 
 def _left_jacobian_inv(w: FloatArray) -> FloatArray:
     theta = np.linalg.norm(w, axis=-1)[..., None, None]
     K = hat(w)
-    small = theta < 1e-6
+    small = theta < _SERIES  # the closed form subtracts two ~1/t^2 terms
     ts = np.where(small, 1.0, theta)
     D = np.where(
         small,
-        1.0 / 12.0 + theta**2 / 720.0,
+        1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0 + theta**6 / 1209600.0,
         (1.0 / ts**2) - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))),
     )
     return np.eye(3) - 0.5 * K + D * (K @ K)
