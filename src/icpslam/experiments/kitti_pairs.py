@@ -119,6 +119,7 @@ class PairRecord:
     status: str
     n_source: int
     n_target: int
+    min_rel_eigenvalue: float  # smallest relative eigenvalue of the degeneracy Hessian (see registration.degeneracy)
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,7 @@ class KittiSummary:
     max_rotation_error_deg: float
     mean_iterations: float
     median_ms: float
+    min_rel_eigenvalue: float
 
 
 def run_kitti_pairs(cfg: KittiPairsConfig, log: list[str] | None = None) -> tuple[list[KittiSummary], list[PairRecord]]:
@@ -165,6 +167,7 @@ def run_kitti_pairs(cfg: KittiPairsConfig, log: list[str] | None = None) -> tupl
                         res.status.value,
                         p.source.shape[0],
                         p.target.shape[0],
+                        float(np.min(res.hessian_eigenvalues)) if res.hessian_eigenvalues is not None else np.nan,
                     )
                 )
                 if log is not None:
@@ -191,6 +194,7 @@ def summarize(recs: Sequence[PairRecord]) -> KittiSummary:
         max_rotation_error_deg=float(a.max()),
         mean_iterations=float(np.mean([r.iterations for r in recs])),
         median_ms=float(np.median([r.ms for r in recs])),
+        min_rel_eigenvalue=float(np.min([r.min_rel_eigenvalue for r in recs])),
     )
 
 
@@ -199,15 +203,15 @@ def results_markdown(summaries: Sequence[KittiSummary], voxel_size: float, level
         f"Voxel {voxel_size:g} m; pyramid rows run coarse levels {', '.join(f'{v:g}' for v in levels) or '-'} m first.",
         "",
         "| method | levels | pairs | valid | median t err (cm) | max t err (cm) | median r err (deg) | max r err (deg) "
-        "| mean iterations | median ms |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| mean iterations | median ms | smallest relative eigenvalue |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summaries:
         lines.append(
             f"| {s.method} | {s.variant} | {s.n_pairs} | {s.valid} | {100 * s.median_translation_error_m:.1f} "
             f"| {100 * s.max_translation_error_m:.1f} | {s.median_rotation_error_deg:.3f} "
             f"| {s.max_rotation_error_deg:.3f} "
-            f"| {s.mean_iterations:.1f} | {s.median_ms:.1f} |"
+            f"| {s.mean_iterations:.1f} | {s.median_ms:.1f} | {s.min_rel_eigenvalue:.3f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -222,6 +226,7 @@ def metrics(summaries: Sequence[KittiSummary]) -> dict[str, float]:
         out[f"{key}_max_rotation_error_deg"] = s.max_rotation_error_deg
         out[f"{key}_mean_iterations"] = s.mean_iterations
         out[f"{key}_median_ms"] = s.median_ms
+        out[f"{key}_min_relative_hessian_eigenvalue"] = s.min_rel_eigenvalue
         out[f"{key}_valid_pairs"] = s.valid
         out[f"{key}_pairs"] = s.n_pairs
     return out
@@ -230,11 +235,11 @@ def metrics(summaries: Sequence[KittiSummary]) -> dict[str, float]:
 def records_csv(records: Sequence[PairRecord]) -> str:
     head = (
         "sequence,index,method,levels,translation_error_m,rotation_error_deg,gt_translation_m,iterations,ms,"
-        "status,n_source,n_target"
+        "status,n_source,n_target,min_rel_eigenvalue"
     )
     rows = [
         f"{r.sequence},{r.index},{r.method},{r.variant},{r.translation_error_m:.6g},{r.rotation_error_deg:.6g},"
-        f"{r.gt_translation_m:.4f},{r.iterations},{r.ms:.3f},{r.status},{r.n_source},{r.n_target}"
+        f"{r.gt_translation_m:.4f},{r.iterations},{r.ms:.3f},{r.status},{r.n_source},{r.n_target},{r.min_rel_eigenvalue:.4f}"
         for r in records
     ]
     return "\n".join([head, *rows]) + "\n"
