@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _machine import cpu_model
 from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
 from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, pose_errors, run_metrics, to_world
@@ -29,14 +30,7 @@ OUT = Path(__file__).parent / "results" / "fastslam.md"
 
 
 def machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import os
 
     return (

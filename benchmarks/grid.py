@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _machine import cpu_model, load_average
 from icpslam.data import data_path
 from icpslam.datasets.carmen import read_carmen
 from icpslam.datasets.laserscan import Laser2DLog
@@ -78,15 +79,8 @@ def run_opencv(log: Laser2DLog, poses: np.ndarray) -> tuple[OccupancyGrid, list[
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpu = cpu_model()
+    load = load_average()
     cv = _opencv()
     return (
         f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, NumPy {np.__version__}, "

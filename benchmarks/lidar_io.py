@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from _machine import cpu_model
 from icpslam.data import data_path
 from icpslam.datasets.kitti import KittiSequence
 from icpslam.datasets.lidar import LidarScan, NoPointTimeWarning
@@ -46,14 +47,7 @@ OUT = Path(__file__).parent / "results" / "lidar_io.md"
 
 
 def machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return (
         f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, NumPy {np.__version__}, "
         f"{platform.system()} {platform.release()}"

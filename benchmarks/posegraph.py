@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _machine import cpu_model, load_average
 from icpslam.data import data_root
 from icpslam.outputs import write_text
 from icpslam.slam.graph_io import read_graph, read_poses, write_graph
@@ -67,17 +68,10 @@ REPLAYS = ("intel", "M3500", "csail_sesync", "ring")
 
 
 def machine_info() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     from importlib.metadata import version
 
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    load = load_average()
     return (
         f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}; Python "
         f"{platform.python_version()}, numpy {np.__version__}, gtsam {version('gtsam')}, g2opy {version('g2opy')}; "

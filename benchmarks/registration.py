@@ -35,6 +35,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # Open3D: one OpenMP thread (read
 
 import numpy as np
 
+from _machine import cpu_model
 from icpslam.datasets.laserazos import read_laserazos_pairs
 from icpslam.experiments import kitti_pairs as kp
 from icpslam.experiments import laserazos as lz
@@ -136,14 +137,7 @@ def machine_info() -> list[str]:
     import scipy
     from threadpoolctl import threadpool_info
 
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     versions = [f"python {platform.python_version()}", f"numpy {np.__version__}", f"scipy {scipy.__version__}"]
     for mod in ("small_gicp", "open3d"):
         try:
