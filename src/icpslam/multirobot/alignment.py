@@ -1,0 +1,362 @@
+"""Map alignment updating on landmark maps: the paper's Table I loop (PLICP, eqs 13-14) and our variants.
+
+Table I, with a = ``max_iterations`` (10), b = ``max_distance_m`` (2 m), c = ``min_correspondences`` (5):
+
+    T = T_0 (the rendezvous estimate); iter = 0
+    while iter < a and not converged:
+        iter += 1
+        transform map B into A with T
+        correspondences: for each landmark of B its nearest landmark of A (K-D tree), rejected beyond b
+        sub-maps A' (the matched landmarks of A) and B' (the matched landmarks of B)
+        if |B'| > c:
+            for each landmark p of B': the two closest landmarks q1, q2 of A' and the normal n of q1-q2
+            T = argmin sum (n^T (R p + t - q1))^2                                           (eq 14)
+    (converged: two consecutive estimates agree, or the correspondence set repeats)
+
+If the first iteration finds c or fewer correspondences the rendezvous estimate is kept (the paper's first 27
+rendezvous steps). Eq 14 is solved exactly by the registration core's closed form
+(:func:`icpslam.registration.point_to_line.solve_point_to_line`) on the *original* coordinates of B', so every
+iteration yields an absolute transform.
+
+Variants (same loop, same gating, selectable with ``method`` / ``ransac`` / ``fuse``):
+
+- ``point_to_point``: eq 13, sum ||R p + t - q||^2 in closed form (:func:`icpslam.geometry.rigid_align`);
+- ``mahalanobis``: sum e^T (C_q + R C_p R^T)^-1 e, e = q - R p - t, with the landmark covariances of eq 6
+  (Gauss-Newton on (t_x, t_y, theta), :func:`mahalanobis_solve`);
+- ``ransac``: before the loop, 2-point RANSAC over candidate correspondences within ``ransac_search_radius_m``
+  of the rendezvous prediction; the loop then starts from the consensus transform (the paper's future work for
+  high noise); if no consensus of more than c landmarks is found the rendezvous estimate is kept;
+- ``fuse``: the map alignment and the rendezvous estimate combined by their covariances (information-weighted)
+  instead of the first replacing the second.
+
+Covariance of a map alignment (needed by ``fuse``): the inverse of the information of the method's own cost with
+each pair's noise from the landmark covariances: point-to-point and Mahalanobis J^T (C_q + R C_p R^T)^-1 J,
+point-to-line J^T n n^T J / (n^T (C_q + R C_p R^T) n), with J = [I, perp(R p)]. It treats landmarks as
+independent, which FastSLAM's maps are not (their errors share the robot's drift), so it is optimistic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.config import Config
+from icpslam.config import field as cfield
+from icpslam.errors import DegenerateGeometryError, InputError
+from icpslam.fastslam.estimate import LocalMap
+from icpslam.geometry import se2
+from icpslam.geometry.alignment import rigid_align
+from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates
+from icpslam.registration.point_to_line import solve_point_to_line
+from icpslam.spatial import KDTree
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+AlignMethod = Literal["point_to_line", "point_to_point", "mahalanobis"]
+
+_PERP = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+class MapAlignmentConfig(Config):
+    """The Table I loop (paper defaults a = 10, b = 2 m, c = 5) and the variants' options."""
+
+    method: AlignMethod = cfield(
+        "point_to_line",
+        "update step: point_to_line (PLICP, eq 14, the paper), point_to_point (eq 13), mahalanobis (landmark "
+        "covariances of eq 6)",
+    )
+    max_iterations: int = cfield(10, "a: maximum iterations of the update loop", "iterations", ge=1)
+    max_distance_m: float = cfield(2.0, "b: correspondences farther apart than this are rejected", "m", gt=0.0)
+    min_correspondences: int = cfield(
+        5, "c: the update runs only with more than this many correspondences", "pairs", ge=2
+    )
+    translation_tolerance_m: float = cfield(
+        1e-6, "converged when consecutive estimates differ by less than this in translation", "m", gt=0.0
+    )
+    rotation_tolerance_rad: float = cfield(1e-6, "... and by less than this in rotation", "rad", gt=0.0)
+    gauss_newton_iterations: int = cfield(
+        10, "mahalanobis: Gauss-Newton steps per correspondence set", "iterations", ge=1
+    )
+    ransac: bool = cfield(False, "2-point RANSAC over candidate correspondences before the update loop")
+    ransac_iterations: int = cfield(200, "RANSAC hypotheses", "hypotheses", ge=1)
+    ransac_search_radius_m: float = cfield(
+        10.0, "RANSAC candidate pairs: landmarks of A within this of a landmark of B mapped by the prior", "m", gt=0.0
+    )
+    ransac_inlier_m: float = cfield(1.0, "RANSAC inlier distance", "m", gt=0.0)
+    fuse: bool = cfield(False, "combine the map alignment with the prior (rendezvous) estimate by their covariances")
+
+
+@dataclass(frozen=True)
+class MapAlignment:
+    """Outcome of :func:`align_maps`.
+
+    ``estimate`` is the answer to use (the prior when the map could not update it); ``map_estimate`` is the map
+    alignment alone (None when not updated). ``status``: ``updated``, ``too_few_correspondences``,
+    ``empty_map``, ``degenerate`` or ``no_consensus`` (RANSAC)."""
+
+    estimate: AlignmentEstimate
+    prior: AlignmentEstimate
+    map_estimate: AlignmentEstimate | None
+    status: str
+    iterations: int
+    n_correspondences: int
+    converged: bool
+    ransac_inliers: int = 0
+
+    @property
+    def updated(self) -> bool:
+        return self.status == "updated"
+
+
+def _points(m: LocalMap, what: str) -> tuple[FloatArray, FloatArray]:
+    P = np.asarray(m.means, dtype=float).reshape(-1, 2)
+    C = np.asarray(m.covs, dtype=float).reshape(-1, 2, 2)
+    if C.shape[0] != P.shape[0]:
+        raise InputError(f"{what}: {P.shape[0]} landmark means but {C.shape[0]} covariances")
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(C))):
+        raise InputError(f"{what}: landmark means or covariances contain NaN or inf")
+    return P, C
+
+
+def correspondences(tree_a: KDTree, points_b_in_a: FloatArray, max_distance: float) -> tuple[IntArray, IntArray]:
+    """Nearest landmark of A for every landmark of B (already in A's frame) within ``max_distance``:
+    (indices into B, indices into A)."""
+    _, j = tree_a.query(points_b_in_a, k=1, distance_upper_bound=max_distance)
+    ib = np.flatnonzero(j >= 0).astype(np.intp)
+    return ib, j[ib].astype(np.intp)
+
+
+def _rotated_perp(T: FloatArray, p: FloatArray) -> FloatArray:
+    """d(R(theta) p)/d theta = perp(R p), row per point."""
+    return (p @ T[:2, :2].T) @ _PERP.T
+
+
+def _jacobians(T: FloatArray, p: FloatArray) -> FloatArray:
+    """(N, 2, 3) Jacobians of R p + t with respect to (t_x, t_y, theta)."""
+    J = np.zeros((p.shape[0], 2, 3))
+    J[:, 0, 0] = 1.0
+    J[:, 1, 1] = 1.0
+    J[:, :, 2] = _rotated_perp(T, p)
+    return J
+
+
+def _pair_covs(T: FloatArray, Cp: FloatArray, Cq: FloatArray) -> FloatArray:
+    R = T[:2, :2]
+    return Cq + R @ Cp @ R.T
+
+
+def _inv_info(H: FloatArray) -> FloatArray | None:
+    if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
+        return None
+    C = np.linalg.inv(H)
+    return 0.5 * (C + C.T)
+
+
+def mahalanobis_solve(
+    p: FloatArray, q: FloatArray, Cp: FloatArray, Cq: FloatArray, T0: FloatArray, iterations: int = 10
+) -> tuple[FloatArray, FloatArray | None]:
+    """argmin over (t, theta) of sum e^T (C_q + R C_p R^T)^-1 e, e = q - (R p + t), by Gauss-Newton from T0.
+
+    Returns (T, covariance over (t_x, t_y, theta) = inverse information at the solution, or None if singular)."""
+    x = se2.to_xytheta(T0)
+    H = np.eye(3)
+    for _ in range(iterations):
+        T = se2.from_xytheta(x)
+        W = np.linalg.inv(_pair_covs(T, Cp, Cq))
+        e = q - (p @ T[:2, :2].T + T[:2, 2])
+        J = _jacobians(T, p)
+        JtW = np.einsum("nki,nkl->nil", J, W)
+        H = np.einsum("nil,nlj->ij", JtW, J)
+        g = np.einsum("nil,nl->i", JtW, e)
+        try:
+            dx = np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            raise DegenerateGeometryError("Mahalanobis alignment: singular normal equations") from None
+        x = x + dx
+        x[2] = float(se2.wrap_angle(x[2]))
+        if np.all(np.abs(dx) < 1e-12):
+            break
+    T = se2.from_xytheta(x)
+    W = np.linalg.inv(_pair_covs(T, Cp, Cq))
+    J = _jacobians(T, p)
+    H = np.einsum("nki,nkl,nlj->ij", J, W, J)
+    return T, _inv_info(H)
+
+
+def point_to_line_covariance(
+    T: FloatArray, p: FloatArray, n: FloatArray, Cp: FloatArray, Cq: FloatArray
+) -> FloatArray | None:
+    """Covariance of the eq 14 solution with each residual's variance n^T (C_q + R C_p R^T) n."""
+    J = _jacobians(T, p)
+    nJ = np.einsum("nk,nki->ni", n, J)  # (N, 3)
+    var = np.einsum("nk,nkl,nl->n", n, _pair_covs(T, Cp, Cq), n)
+    var = np.maximum(var, 1e-18)
+    return _inv_info((nJ / var[:, None]).T @ nJ)
+
+
+def point_to_point_covariance(T: FloatArray, p: FloatArray, Cp: FloatArray, Cq: FloatArray) -> FloatArray | None:
+    J = _jacobians(T, p)
+    W = np.linalg.inv(_pair_covs(T, Cp, Cq))
+    return _inv_info(np.einsum("nki,nkl,nlj->ij", J, W, J))
+
+
+def _plicp_step(Pb: FloatArray, Pa_sub: FloatArray, T: FloatArray) -> tuple[FloatArray, IntArray, FloatArray] | None:
+    """Table I lines 9-13: for each landmark of B' its two closest landmarks of A', the normal of their
+    segment, and the eq 14 minimiser. Returns (T_new, index in A' of each closest landmark, normals), or None
+    when the pairs cannot fix the transform."""
+    if Pa_sub.shape[0] < 2:
+        return None
+    tree = KDTree(Pa_sub)
+    _, jj = tree.query(se2.transform_points(T, Pb), k=2)
+    q1, q2 = Pa_sub[jj[:, 0]], Pa_sub[jj[:, 1]]
+    seg = q2 - q1
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    if np.any(length <= 0):
+        return None
+    n = (seg @ _PERP.T) / length[:, None]
+    T_new, determined = solve_point_to_line(Pb, q1, n)
+    if not determined or not np.all(np.isfinite(T_new)):
+        return None
+    return T_new, jj[:, 0].astype(np.intp), n
+
+
+def ransac_prior(
+    Pa: FloatArray,
+    Pb: FloatArray,
+    T0: FloatArray,
+    config: MapAlignmentConfig,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, int] | None:
+    """2-point RANSAC: hypotheses from two candidate pairs (landmarks of A within ``ransac_search_radius_m`` of
+    a landmark of B mapped by T0), scored by the number of landmarks of B with a landmark of A within
+    ``ransac_inlier_m``; the best is refined on its inliers. None when no hypothesis has more than c inliers."""
+    tree = KDTree(Pa)
+    Bw = se2.transform_points(T0, Pb)
+    near = tree.query_radius(Bw, config.ransac_search_radius_m)
+    ib = np.array([i for i, js in enumerate(near) for _ in js], dtype=np.intp)
+    ja = np.array([j for js in near for j in js], dtype=np.intp)
+    c = config.min_correspondences
+    if ib.size < 2 or np.unique(ib).size <= c:
+        return None
+    H = config.ransac_iterations
+    k1 = rng.integers(0, ib.size, H)
+    k2 = rng.integers(0, ib.size, H)
+    b1, b2, a1, a2 = Pb[ib[k1]], Pb[ib[k2]], Pa[ja[k1]], Pa[ja[k2]]
+    db, da = b2 - b1, a2 - a1
+    lb, la = np.hypot(db[:, 0], db[:, 1]), np.hypot(da[:, 0], da[:, 1])
+    # A rigid motion keeps the distance between the two landmarks; both pairs must be distinct.
+    ok = (ib[k1] != ib[k2]) & (ja[k1] != ja[k2]) & (lb > 1e-6) & (np.abs(lb - la) < 2.0 * config.ransac_inlier_m)
+    if not np.any(ok):
+        return None
+    b1, db, a1, da = b1[ok], db[ok], a1[ok], da[ok]
+    theta = np.arctan2(da[:, 1], da[:, 0]) - np.arctan2(db[:, 1], db[:, 0])
+    R = se2.rot2(theta)  # (h, 2, 2)
+    # The midpoints correspond: t = mid_a - R mid_b.
+    t = (a1 + 0.5 * da) - np.einsum("hij,hj->hi", R, b1 + 0.5 * db)
+    moved = np.einsum("hij,nj->hni", R, Pb) + t[:, None, :]  # (h, NB, 2)
+    d, _ = tree.query(moved.reshape(-1, 2), k=1, distance_upper_bound=config.ransac_inlier_m)
+    d = d.reshape(moved.shape[:2])
+    inl = np.isfinite(d)
+    score = inl.sum(axis=1)
+    sse = np.where(inl, d**2, 0.0).sum(axis=1)
+    best = int(np.lexsort((sse, -score))[0])
+    if int(score[best]) <= c:
+        return None
+    Tb = np.eye(3)
+    Tb[:2, :2] = R[best]
+    Tb[:2, 2] = t[best]
+    ib2, ja2 = correspondences(tree, se2.transform_points(Tb, Pb), config.ransac_inlier_m)
+    try:
+        Tb = rigid_align(Pb[ib2], Pa[ja2])
+    except DegenerateGeometryError:
+        pass
+    return Tb, int(score[best])
+
+
+def align_maps(
+    map_a: LocalMap,
+    map_b: LocalMap,
+    prior: AlignmentEstimate,
+    config: MapAlignmentConfig | None = None,
+    rng: np.random.Generator | None = None,
+) -> MapAlignment:
+    """Refine ``T_A_B`` (``prior``, e.g. from a rendezvous) by aligning landmark map B onto map A (Table I).
+
+    ``rng`` is needed only with ``ransac``."""
+    cfg = config or MapAlignmentConfig()
+    Pa, Ca = _points(map_a, "map A")
+    Pb, Cb = _points(map_b, "map B")
+    c = cfg.min_correspondences
+
+    def keep(status: str, iterations: int = 0, n: int = 0, inliers: int = 0) -> MapAlignment:
+        return MapAlignment(prior, prior, None, status, iterations, n, False, inliers)
+
+    if Pa.shape[0] == 0 or Pb.shape[0] == 0:
+        return keep("empty_map")
+    tree_a = KDTree(Pa)
+    T = prior.T
+    inliers = 0
+    if cfg.ransac:
+        if rng is None:
+            raise InputError("align_maps with ransac=True needs a numpy Generator (rng)")
+        found = ransac_prior(Pa, Pb, T, cfg, rng)
+        if found is None:
+            return keep("no_consensus")
+        T, inliers = found
+    prev_sets: set[tuple[tuple[int, int], ...]] = set()
+    n_corr = 0
+    iterations = 0
+    converged = False
+    updated = False
+    last: tuple[IntArray, IntArray, FloatArray | None] | None = None
+    while iterations < cfg.max_iterations and not converged:
+        iterations += 1
+        ib, ja = correspondences(tree_a, se2.transform_points(T, Pb), cfg.max_distance_m)
+        if ib.size <= c:
+            if not updated:
+                return keep("too_few_correspondences", iterations, int(ib.size), inliers)
+            break  # the last update stands
+        key = tuple(zip(ib.tolist(), ja.tolist(), strict=True))
+        if key in prev_sets:  # the same set gives the same closed-form solution: a fixed point
+            converged = True
+            break
+        prev_sets.add(key)
+        n_corr = int(ib.size)
+        normals: FloatArray | None = None
+        try:
+            if cfg.method == "point_to_line":
+                sub = np.unique(ja)
+                step = _plicp_step(Pb[ib], Pa[sub], T)
+                if step is None:
+                    raise DegenerateGeometryError("point-to-line: the correspondences do not fix the transform")
+                T_new, j1, normals = step
+                ja = sub[j1]  # eq 14 pairs each p with its closest landmark of A' (usually its gated match)
+            elif cfg.method == "point_to_point":
+                T_new = rigid_align(Pb[ib], Pa[ja])
+            else:
+                T_new, _ = mahalanobis_solve(Pb[ib], Pa[ja], Cb[ib], Ca[ja], T, cfg.gauss_newton_iterations)
+        except DegenerateGeometryError:
+            if not updated:
+                return keep("degenerate", iterations, n_corr, inliers)
+            break
+        d = se2.to_xytheta(se2.inverse(T) @ T_new)
+        converged = math.hypot(d[0], d[1]) < cfg.translation_tolerance_m and abs(d[2]) < cfg.rotation_tolerance_rad
+        T = T_new
+        updated = True
+        last = (ib, ja, normals)
+    assert last is not None
+    ib, ja, normals = last
+    if cfg.method == "point_to_line" and normals is not None:
+        cov = point_to_line_covariance(T, Pb[ib], normals, Cb[ib], Ca[ja])
+    else:
+        cov = point_to_point_covariance(T, Pb[ib], Cb[ib], Ca[ja])
+    map_est = AlignmentEstimate.from_matrix(T, cov)
+    est = map_est
+    if cfg.fuse:
+        est = fuse_estimates([prior, map_est]) if (prior.cov is not None and cov is not None) else map_est
+    return MapAlignment(est, prior, map_est, "updated", iterations, n_corr, converged, inliers)

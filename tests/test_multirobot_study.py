@@ -1,0 +1,135 @@
+"""The paper's Monte Carlo study: one trial, Dask with 1 and 2 workers, resuming, trials without alignment, CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icpslam.cli import main
+from icpslam.errors import ConfigError, InputError
+from icpslam.experiments import multirobot as mr
+
+# Short runs: 45 s of the routes (72 rendezvous steps, the maps start to overlap after ~30 s), 20 particles.
+SHORT = {"max_time_s": 45.0, "n_particles": 20}
+
+
+def test_one_trial_record_and_the_rendezvous_keeps_until_maps_overlap() -> None:
+    cfg = mr.study_config(trials=1, settings=("paper",), **SHORT)
+    rec = mr.run_trial(cfg, "paper", 0)
+    assert rec["aligned"] and rec["n_steps"] == 72
+    np.testing.assert_allclose(rec["truth"], [74.555, -76.090, 2.618], atol=1e-9)
+    ren, pl = rec["methods"]["rendezvous"], rec["methods"]["plicp"]
+    first = pl["first_update_step"]
+    assert first is not None and first > 10  # no overlap at the start: the rendezvous estimate is kept ...
+    e_r, e_p = np.array(ren["error"]), np.array(pl["error"])
+    np.testing.assert_array_equal(e_r[: first - 1], e_p[: first - 1])
+    assert not np.array_equal(e_r[first - 1], e_p[first - 1])  # ... until more than c correspondences exist
+    n_corr = rec["n_correspondences_plicp"]
+    assert all(n <= 5 for n in n_corr[: first - 1]) and n_corr[first - 1] > 5
+    assert set(rec["methods"]) == set(mr.METHODS)
+    # a trial is a pure function of (study seed, trial index)
+    again = mr.run_trial(cfg, "paper", 0)
+    assert mr.strip_timing(again) == mr.strip_timing(rec)
+    other = mr.run_trial(cfg, "paper", 1)
+    assert other["methods"]["rendezvous"]["error"] != rec["methods"]["rendezvous"]["error"]
+
+
+def test_results_identical_with_1_and_2_dask_workers_and_in_process(tmp_path: Path) -> None:
+    cfg = mr.study_config(trials=2, settings=("paper", "obs_x2"), methods=("plicp",), **SHORT)
+    runs = {}
+    for w in (0, 1, 2):
+        run = mr.run_study(cfg, tmp_path / f"w{w}", workers=w)
+        assert run.computed == 4 and len(run.records) == 4
+        runs[w] = [json.dumps(mr.strip_timing(r), sort_keys=True) for r in run.records]
+    assert runs[1] == runs[0] and runs[2] == runs[0]
+    assert mr.metrics([json.loads(r) for r in runs[2]], cfg) == mr.metrics([json.loads(r) for r in runs[0]], cfg)
+
+
+def test_interrupted_study_resumes_where_it_stopped(tmp_path: Path) -> None:
+    cfg = mr.study_config(trials=3, settings=("paper",), methods=("plicp",), **SHORT)
+    first = mr.run_study(cfg, tmp_path, workers=0)
+    path = tmp_path / "trials.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    # as if killed while writing the third record: two complete lines and half of the third
+    path.write_text("".join(lines[:2]) + lines[2][: len(lines[2]) // 2])
+    seen: list[tuple[int, int]] = []
+    again = mr.run_study(cfg, tmp_path, workers=0, progress=lambda d, t: seen.append((d, t)))
+    assert again.resumed == 2 and again.computed == 1
+    assert seen[0] == (2, 3) and seen[-1] == (3, 3)
+    assert [mr.strip_timing(r) for r in again.records] == [mr.strip_timing(r) for r in first.records]
+    assert len(path.read_text().splitlines()) == 3
+    # more trials later: only the new ones run
+    more = mr.run_study(cfg.replace(trials=4), tmp_path, workers=0)
+    assert more.resumed == 3 and more.computed == 1
+    # a different study in the same folder is refused
+    with pytest.raises(ConfigError, match="other settings"):
+        mr.run_study(cfg.replace(seed=99), tmp_path, workers=0)
+    assert mr.run_study(cfg.replace(seed=99), tmp_path, workers=0, restart=True).computed == 3
+
+
+def test_trials_without_alignment_are_reported_and_the_study_completes(tmp_path: Path) -> None:
+    # sensor mode: the robots start 106 m apart and, within 20 s, never come inside each other's 30 m range
+    cfg = mr.study_config(trials=2, settings=("paper",), rendezvous_mode="sensor", max_time_s=20.0, n_particles=10)
+    run = mr.run_study(cfg, tmp_path, workers=0)
+    assert len(run.records) == 2 and not any(r["aligned"] for r in run.records)
+    assert all("never observed each other" in r["message"] for r in run.records)
+    m = mr.write_products(run, cfg, tmp_path, plots=False)
+    assert m["paper_trials_without_alignment"] == 2 and "mae_plicp" not in m
+    assert "trial 1: the robots never observed each other" in (tmp_path / "tables.md").read_text()
+    assert "no alignment: paper trial 0" in (tmp_path / "log.txt").read_text()
+
+
+def test_bad_settings_and_methods_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="unknown setting"):
+        mr.study_config(settings=("noisy",))
+    with pytest.raises(ConfigError, match="unknown methods"):
+        mr.study_config(methods=("magic",))
+    assert mr.setting_multipliers("obs_x4") == (4.0, 1.0) and mr.setting_multipliers("ctrl_x8") == (1.0, 8.0)
+    cfg = mr.study_config(methods=("plicp",))
+    assert cfg.methods == ("rendezvous", "plicp")  # the baseline is always there
+
+
+def test_cli_experiment_writes_metrics_tables_and_fig3(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    args = ["experiment", "multirobot", "--out", str(out), "--trials", "2", "--settings", "paper,ctrl_x2",
+            "--methods", "plicp,point_to_point", "--workers", "0", "--quiet", "--set", "max_time_s=45",
+            "--set", "n_particles=20", "--set", "alignment.max_distance_m=2.5"]  # fmt: skip
+    rc = main(args)
+    assert rc == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("mae_rendezvous", "mae_plicp", "ctrl_x2_mae_rendezvous", "ctrl_x2_mae_point_to_point"):
+        assert len(m[key]) == 3 and all(v >= 0 for v in m[key])
+    assert m["paper_trials"] == 2
+    cfg = (out / "config.yaml").read_text()
+    assert "max_distance_m: 2.5" in cfg
+    tables = (out / "tables.md").read_text()
+    assert "Table III" in tables and "(1.686)" in tables  # the paper's number beside ours
+    fig = (out / "fig3.csv").read_text().splitlines()
+    assert fig[0].startswith("step,rendezvous_std_t_x") and len(fig) == 73
+    assert (out / "fig3.png").stat().st_size > 1000
+    assert main(["experiment", "multirobot", "--out", str(out), "--settings", "bogus", "--workers", "0"]) == 1
+
+
+def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
+    from icpslam.fastslam import run_fastslam
+    from icpslam.multirobot.runner import run_with_queries
+    from icpslam.sim.landmarks import paper_scenario, preset, simulate_fleet
+
+    sim_cfg, fs_cfg = preset("paper", None, {"n_particles": 20})
+    world, vehicles = paper_scenario(np.random.default_rng(0))
+    log = simulate_fleet(world, vehicles, sim_cfg, np.random.default_rng(1))[0].truncated(200)
+    args = (log, fs_cfg, sim_cfg.motion_model(), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad)
+    plain = run_fastslam(*args, np.random.default_rng(2))
+    steps = [int(log.scan_step[3]), int(log.scan_step[3]) + 3, 150]  # on a scan step, between scans
+    q = run_with_queries(*args, np.random.default_rng(2), steps)
+    # (the prediction blocks are cut at the query steps: the same filter up to round-off)
+    np.testing.assert_allclose(q.final.map.means, plain.final.map.means, atol=1e-9)
+    np.testing.assert_allclose(q.final.pose, plain.final.pose, atol=1e-9)
+    # at a scan step the query reads the same weighted estimate as run_fastslam (before resampling)
+    np.testing.assert_allclose(q.at(steps[0]).pose, plain.scan_pose[3], atol=1e-12)
+    np.testing.assert_allclose(q.at(steps[0]).pose_cov, plain.scan_pose_cov[3], atol=1e-12)
+    with pytest.raises(InputError, match="no estimate"):
+        q.at(5)
