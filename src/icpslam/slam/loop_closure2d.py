@@ -1,0 +1,507 @@
+"""Loop closure for the 2D pipeline: candidates near the current estimate, a coarse search, ICP, gates.
+
+For a new keyframe c:
+
+1. **Candidates**: older keyframes j (at least ``min_index_gap`` keyframes and ``min_travel`` metres of path
+   before c) whose estimate lies within their search radius of c's. The radius grows with the uncertainty of c
+   relative to j, ``r_j = clip(search_radius + sigma_factor * sigma_j, search_radius, max_search_radius)``,
+   sigma_j propagated along the keyframe chain and through the last accepted loop edges
+   (:class:`RelativeUncertainty`); the angular window likewise. At most ``max_candidates`` are tried, nearest
+   (relative to their window) first, at least ``candidate_spacing`` keyframes apart.
+2. **Coarse search** (:mod:`icpslam.slam.correlative`): c's scan is matched by branch and bound over the
+   whole window (+-r, +-angle) on the likelihood field of j's submap (keyframes j-h .. j+h and the older
+   keyframes within ``submap_radius`` of j, in j's frame: other passes see the place from other directions),
+   so drift far beyond ICP's basin is recovered. Gate: ``min_correlative_score``.
+3. **ICP** (PLICP by default) from the coarse pose against the same submap. Gates: converged (or, with
+   ``accept_unconverged``, at max_iterations) or degenerate (with ``accept_degenerate``: an edge without
+   information along the weak directions), inlier fraction ``min_fitness``, residual ``max_rmse``, ICP within
+   ``max_refine_shift`` of the coarse pose, and ``min_overlap``: for the submap keyframe that overlaps most, the
+   fraction of its points that have a point of c's scan within ``overlap_distance`` (a symmetric check: a scan
+   can fit inside a bigger map and still see a different place).
+4. **Ambiguity** (windows wider than ``ambiguity_window``): the best coarse score at least
+   ``ambiguity_exclusion`` away from the match must stay below ``ambiguity_ratio`` of the best.
+5. Passed: an edge j -> c of kind ``loop`` with the registration's covariance (scaled, plus a floor) as
+   information. The pipeline adds it once a second loop confirms it (``confirm``), and the optimizer puts a
+   robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map.
+
+Every candidate is returned as a :class:`LoopCandidate` with its scores and the first gate that rejected it (or
+``accepted``): the pipeline writes them all to the log.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from icpslam.config import Config, field
+from icpslam.geometry import se2
+from icpslam.registration import RegistrationConfig, Status, register
+from icpslam.slam import se2fast as se2f
+from icpslam.slam.correlative import CorrelativeConfig, LikelihoodGrid, correlative_match, likelihood_grid
+from icpslam.slam.submap2d import build_submap
+
+FloatArray = NDArray[np.float64]
+
+
+def default_loop_registration() -> RegistrationConfig:
+    return RegistrationConfig(
+        method="point_to_line",
+        ordered_target=True,
+        max_correspondence_distance=0.2,
+        max_iterations=40,
+        max_segment_length=0.5,
+        kernel="cauchy",
+        kernel_scale=0.05,
+        translation_tolerance=1e-4,
+        rotation_tolerance=1e-4,
+        covariance="hessian",
+        # A loop's weak directions carry no information (see accept_degenerate); counting a direction as weak
+        # from 15 % of the strongest eigenvalue on (the registration's default is 5 %) keeps corridor loops from
+        # locking two passes together along the corridor, where their match is least certain.
+        degeneracy_threshold=0.15,
+    )
+
+
+class LoopClosureConfig(Config):
+    """Loop-closure candidates, verification gates and edge uncertainty."""
+
+    enabled: bool = field(True, "Search for loop closures")
+    min_index_gap: int = field(
+        30, "Candidates are at least this many keyframes older than the current one", "keyframes", ge=1
+    )
+    min_travel: float = field(5.0, "... and at least this much path behind it", "m", ge=0)
+    search_radius: float = field(1.0, "Search radius with no uncertainty (the window of the coarse search)", "m", gt=0)
+    max_search_radius: float = field(8.0, "Largest search radius", "m", gt=0)
+    angular_window: float = field(np.deg2rad(10.0), "Angular search window with no uncertainty (+-)", "rad", gt=0)
+    max_angular_window: float = field(np.deg2rad(45.0), "Largest angular window (+-)", "rad", gt=0)
+    sigma_factor: float = field(3.0, "Window growth per standard deviation of the current estimate", "sigma", ge=0)
+    max_candidates: int = field(2, "Candidates tried per keyframe", "candidates", ge=1)
+    candidate_spacing: int = field(15, "Tried candidates are at least this many keyframes apart", "keyframes", ge=1)
+    submap_half_width: int = field(3, "The candidate's submap holds keyframes j-h .. j+h ...", "keyframes", ge=0)
+    submap_radius: float = field(
+        6.0,
+        "... and the older keyframes within this distance of j (other passes, seen from other directions: a "
+        "180 deg scanner driving the other way sees what those saw)",
+        "m",
+        ge=0,
+    )
+    submap_max_keyframes: int = field(20, "Largest candidate submap (nearest keyframes kept)", "keyframes", ge=1)
+    skip_after_accept: int = field(
+        0,
+        "After a keyframe whose loop closure was accepted, this many keyframes are not searched (revisiting a mapped "
+        "area, every other keyframe still gets loop edges)",
+        "keyframes",
+        ge=0,
+    )
+    correlative: CorrelativeConfig = field(CorrelativeConfig(), "The coarse branch-and-bound search")
+    registration: RegistrationConfig = field(default_loop_registration(), "ICP refinement of the coarse pose")
+    min_correlative_score: float = field(
+        0.55, "Coarse search: least mean likelihood of the scan's points", "-", ge=0, le=1
+    )
+    min_fitness: float = field(0.65, "ICP: least inlier fraction of the scan", "-", ge=0, le=1)
+    max_rmse: float = field(0.05, "ICP: largest residual RMS", "m", gt=0)
+    max_refine_shift: float = field(0.3, "ICP may move the coarse pose by at most this much", "m", gt=0)
+    min_overlap: float = field(
+        0.5, "Least fraction of a submap keyframe's points seen by the current scan", "-", ge=0, le=1
+    )
+    overlap_distance: float = field(0.1, "Distance within which a point counts as seen (overlap gate)", "m", gt=0)
+    accept_degenerate: bool = field(
+        True,
+        "A degenerate match (a corridor) still makes an edge, with no information along its weak directions",
+    )
+    accept_unconverged: bool = field(
+        True, "A refinement that hit max_iterations may still pass the other gates (off: rejected)"
+    )
+    confirm: bool = field(
+        True,
+        "A loop that passed the gates becomes an edge only when another one within confirm_window keyframes agrees "
+        "with it (their cycle through the graph closes within confirm_translation / confirm_rotation)",
+    )
+    confirm_window: int = field(5, "Keyframes within which a loop must be confirmed", "keyframes", ge=1)
+    confirm_translation: float = field(0.1, "Largest translation error of the confirming cycle", "m", gt=0)
+    confirm_rotation: float = field(np.deg2rad(2.0), "Largest rotation error of the confirming cycle", "rad", gt=0)
+    ambiguity_window: float = field(
+        2.0, "Searches with a window wider than this also look for a second-best place (aliasing test)", "m", gt=0
+    )
+    ambiguity_exclusion: float = field(1.0, "The second-best place lies at least this far from the best", "m", gt=0)
+    ambiguity_ratio: float = field(
+        0.9,
+        "A second place scoring at least this fraction of the best makes the match ambiguous (rejected)",
+        "-",
+        gt=0,
+        le=1,
+    )
+    covariance_scale: float = field(
+        10.0,
+        "Loop edge covariance = scale * registration covariance + floor^2 (the Hessian one is optimistic)",
+        "-",
+        gt=0,
+    )
+    sigma_floor_xy: float = field(0.02, "Floor of a loop edge's standard deviation in x and y", "m", gt=0)
+    sigma_floor_theta: float = field(np.deg2rad(0.5), "Floor of a loop edge's standard deviation in theta", "rad", gt=0)
+    cache_size: int = field(300, "Candidate submaps (likelihood grids) kept in memory", "submaps", ge=1)
+
+
+@dataclass(frozen=True)
+class LoopCandidate:
+    """One verified (or rejected) loop-closure candidate, for the log."""
+
+    current: int
+    candidate: int
+    distance: float
+    """Distance between the two estimates before verification (m)."""
+    radius: float
+    angular_window: float
+    correlative_score: float = float("nan")
+    fitness: float = float("nan")
+    rmse: float = float("nan")
+    overlap: float = float("nan")
+    refine_shift: float = float("nan")
+    runner_up_score: float = float("nan")
+    """Best coarse score away from the accepted place (searched for wide windows only)."""
+    status: str = "rejected"
+    gate: str = ""
+    """accepted, or the first gate that rejected the candidate."""
+    measurement: FloatArray | None = None
+    """T_candidate_current (x, y, theta) when accepted."""
+    information: FloatArray | None = None
+    weak: FloatArray | None = None
+    """(k, 3) directions of the edge error (translation in the current keyframe's frame, rotation) the match
+    does not constrain (a corridor): they carry no information, and the confirmation ignores them."""
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "accepted"
+
+    def describe(self) -> str:
+        return (
+            f"loop kf {self.current} -> kf {self.candidate}: distance {self.distance:.2f} m, window "
+            f"+-{self.radius:.2f} m +-{np.degrees(self.angular_window):.1f} deg, corr {self.correlative_score:.3f}, "
+            f"fitness {self.fitness:.3f}, rmse {self.rmse:.4f} m, overlap {self.overlap:.3f}, "
+            f"shift {self.refine_shift:.3f} m"
+            + (f", runner-up {self.runner_up_score:.3f}" if np.isfinite(self.runner_up_score) else "")
+            + f": {self.status}"
+            + (f" ({self.gate})" if self.gate else "")
+            + (" [degenerate: weak direction not constrained]" if self.weak is not None and self.accepted else "")
+        )
+
+
+def cycle_error(z_a: FloatArray, z_b: FloatArray, T_ja_jb: FloatArray, T_ca_cb: FloatArray) -> tuple[float, float]:
+    """(translation (m), |rotation| (rad)) error of the cycle ja -> ca -> cb -> jb -> ja of two loop measurements
+    z_a = T_ja_ca and z_b = T_jb_cb, with the graph's T_ja_jb (old side) and T_ca_cb (new side), all (x, y, th).
+
+    Consistent loops give the identity: T_ja_jb = z_a T_ca_cb z_b^-1.
+    """
+    E = cycle_matrix(z_a, z_b, T_ja_jb, T_ca_cb)
+    return float(np.hypot(E[0, 2], E[1, 2])), float(abs(np.arctan2(E[1, 0], E[0, 0])))
+
+
+def cycle_matrix(z_a: FloatArray, z_b: FloatArray, T_ja_jb: FloatArray, T_ca_cb: FloatArray) -> FloatArray:
+    """The cycle's 3x3 error (T_ja_jb)^-1 z_a T_ca_cb z_b^-1, in the frame of keyframe ja (see cycle_error)."""
+    B = se2.from_xytheta(z_a) @ se2.from_xytheta(T_ca_cb) @ se2.inverse(se2.from_xytheta(z_b))
+    return se2.inverse(se2.from_xytheta(T_ja_jb)) @ B
+
+
+def weak_error_directions(directions: FloatArray, theta: float) -> FloatArray:
+    """The registration's weak directions ((t, L dtheta) in the candidate's frame) as directions of the
+    pose-graph edge error (translation in the frame of the measurement T_j_c, rotation): a translation-like
+    direction u becomes (R(theta)^T u, 0), a rotation-like one (0, 0, 1)."""
+    out = []
+    c, s = np.cos(theta), np.sin(theta)
+    for v in np.asarray(directions, dtype=float).reshape(-1, 3):
+        u = v[:2]
+        if np.hypot(u[0], u[1]) >= abs(v[2]):
+            u = u / max(np.hypot(u[0], u[1]), 1e-12)
+            out.append([c * u[0] + s * u[1], -s * u[0] + c * u[1], 0.0])
+        else:
+            out.append([0.0, 0.0, 1.0])
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def remove_directions(information: FloatArray, weak: FloatArray, floor: float = 1e-6) -> FloatArray:
+    """The information with the directions ``weak`` (k, 3, unit) projected out (a tiny floor keeps it positive
+    definite): a measurement that cannot see along them says nothing there."""
+    W = np.asarray(weak, dtype=float).reshape(-1, 3)
+    if W.shape[0] == 0:
+        return information
+    Q, _ = np.linalg.qr(W.T)
+    P = np.eye(3) - Q @ Q.T
+    info = P @ information @ P + floor * float(np.trace(information)) * (Q @ Q.T)
+    return 0.5 * (info + info.T)
+
+
+def edge_information(covariance: FloatArray | None, scale: float, floor_xy: float, floor_theta: float) -> FloatArray:
+    """Information of an edge: (scale * registration covariance + diag(floor^2))^-1."""
+    C = np.diag([floor_xy**2, floor_xy**2, floor_theta**2])
+    if covariance is not None and np.all(np.isfinite(covariance)):
+        C = C + scale * 0.5 * (covariance + covariance.T)
+    info = np.linalg.inv(C)
+    return 0.5 * (info + info.T)
+
+
+class RelativeUncertainty:
+    """How uncertain the newest keyframe is relative to each older one, for the loop search windows.
+
+    Along the keyframe chain, an edge m (m-1 -> m) with translational variance qt[m] (m^2, per axis) and
+    rotational variance qth[m] (rad^2) adds, to the relative pose between keyframe j and the newest keyframe c,
+    ``qt[m] + qth[m] |p_c - p_m|^2`` (a heading error at m swings everything after it about p_m) for every m in
+    (j, c]. Prefix sums make this O(N) for all j at once. After an accepted loop closure between keyframes j0
+    (old) and k0 (new) the chain is not the only path: c -> k0 -> j0 -> j also links them, so the variance used
+    is the smallest over the chain and the paths through the last few loop edges (first order, ignoring the
+    correlation between the paths).
+    """
+
+    def __init__(self) -> None:
+        self.qt: list[float] = [0.0]
+        self.qth: list[float] = [0.0]
+        self.loops: list[tuple[int, int, float, float]] = []
+        """(j0, k0, var_xy, var_theta) of the last accepted loop edges (at most ``keep``)."""
+        self.keep = 10
+
+    def add_edge(self, covariance: FloatArray) -> None:
+        """Variances of the edge from the newest keyframe to a new one (covariance in the edge's frame)."""
+        self.qt.append(float(np.linalg.eigvalsh(covariance[:2, :2])[-1]))
+        self.qth.append(float(covariance[2, 2]))
+
+    def add_loop(self, old: int, new: int, covariance: FloatArray) -> None:
+        self.loops.append((old, new, float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), float(covariance[2, 2])))
+        del self.loops[: -self.keep]
+
+    def _chain(
+        self, positions: FloatArray, lo: NDArray[np.int64], hi: NDArray[np.int64]
+    ) -> tuple[FloatArray, FloatArray]:
+        """Variance (xy, theta) of the chain segments (lo, hi] (lo <= hi), lever arms to the newest keyframe."""
+        n = positions.shape[0]
+        qt = np.asarray(self.qt[:n])
+        qth = np.asarray(self.qth[:n])
+        rel2 = np.sum((positions - positions[-1]) ** 2, axis=1)
+        A = np.cumsum(qt + qth * rel2)
+        B = np.cumsum(qth)
+        return A[hi] - A[lo], B[hi] - B[lo]
+
+    def to_newest(self, positions: FloatArray, last: int) -> tuple[FloatArray, FloatArray]:
+        """(var_xy, var_theta) of the newest keyframe relative to keyframes 0..last."""
+        c = positions.shape[0] - 1
+        j = np.arange(last + 1)
+        vxy, vth = self._chain(positions, j, np.full(j.shape, c))
+        for j0, k0, lxy, lth in self.loops:
+            if k0 <= c and j0 <= last:
+                sxy, sth = self._chain(positions, np.array([k0]), np.array([c]))
+                bxy, bth = self._chain(positions, np.minimum(j, j0), np.maximum(j, j0))
+                vxy = np.minimum(vxy, sxy[0] + lxy + bxy)
+                vth = np.minimum(vth, sth[0] + lth + bth)
+        return vxy, vth
+
+
+@dataclass
+class _SubmapEntry:
+    grid: LikelihoodGrid
+    points: FloatArray
+    bounds: NDArray[np.int64]
+    """Row ranges of each member keyframe's scan in ``points``."""
+    rel: FloatArray
+    members: tuple[int, ...]
+
+
+class LoopCloser:
+    """Finds and verifies loop closures for new keyframes (one per run)."""
+
+    def __init__(self, config: LoopClosureConfig) -> None:
+        self.config = config
+        self._cache: OrderedDict[int, _SubmapEntry] = OrderedDict()
+
+    def window(self, var_xy: float, var_theta: float) -> tuple[float, float]:
+        """(radius (m), angular window (rad)) for a relative-pose variance (m^2, rad^2)."""
+        cfg = self.config
+        r = float(
+            np.clip(
+                cfg.search_radius + cfg.sigma_factor * np.sqrt(max(var_xy, 0.0)),
+                cfg.search_radius,
+                cfg.max_search_radius,
+            )
+        )
+        a = float(
+            np.clip(
+                cfg.angular_window + cfg.sigma_factor * np.sqrt(max(var_theta, 0.0)),
+                cfg.angular_window,
+                cfg.max_angular_window,
+            )
+        )
+        return r, a
+
+    def candidates(
+        self, positions: FloatArray, travel: FloatArray, uncertainty: RelativeUncertainty
+    ) -> list[tuple[int, float, float, float]]:
+        """(id, distance, radius, angular window) of the candidates for the newest keyframe, nearest (relative
+        to its own window) first. ``positions`` (N, 2) and cumulative path ``travel`` (N,) of keyframes 0..N-1,
+        the newest last."""
+        cfg = self.config
+        n = positions.shape[0]
+        last = n - 1 - cfg.min_index_gap
+        if last < 0:
+            return []
+        d = np.hypot(positions[: last + 1, 0] - positions[-1, 0], positions[: last + 1, 1] - positions[-1, 1])
+        var_xy, var_th = uncertainty.to_newest(positions, last)
+        f = cfg.sigma_factor
+        radius = np.clip(
+            cfg.search_radius + f * np.sqrt(np.maximum(var_xy, 0.0)), cfg.search_radius, cfg.max_search_radius
+        )
+        angular = np.clip(
+            cfg.angular_window + f * np.sqrt(np.maximum(var_th, 0.0)), cfg.angular_window, cfg.max_angular_window
+        )
+        ok = (d <= radius) & (travel[-1] - travel[: last + 1] >= cfg.min_travel)
+        idx = np.flatnonzero(ok)
+        order = idx[np.argsort(d[idx] / radius[idx], kind="stable")]
+        chosen: list[int] = []
+        for k in order:
+            if all(abs(int(k) - c) >= cfg.candidate_spacing for c in chosen):
+                chosen.append(int(k))
+            if len(chosen) >= cfg.max_candidates:
+                break
+        return [(k, float(d[k]), float(radius[k]), float(angular[k])) for k in chosen]
+
+    def _submap(
+        self,
+        j: int,
+        clouds: Mapping[int, FloatArray],
+        poses: Mapping[int, FloatArray],
+        newest: int,
+        positions: FloatArray | None = None,
+    ) -> _SubmapEntry:
+        cfg = self.config
+        members = {
+            k for k in range(j - cfg.submap_half_width, j + cfg.submap_half_width + 1) if k in clouds and k <= newest
+        }
+        if positions is not None and cfg.submap_radius > 0:
+            P = positions[: newest + 1]
+            d = np.hypot(P[:, 0] - poses[j][0], P[:, 1] - poses[j][1])
+            near = np.flatnonzero(d <= cfg.submap_radius)
+            near = near[np.argsort(d[near], kind="stable")][: max(cfg.submap_max_keyframes - len(members), 0)]
+            members.update(int(k) for k in near)
+        order = sorted(members)
+        T_j_map = se2.inverse(se2.from_xytheta(poses[j]))
+        rel = np.array([se2f.relative(poses[j], poses[k]) for k in order])
+        key = tuple(order)
+        hit = self._cache.get(j)
+        if hit is not None and hit.members == key and np.abs(hit.rel - rel).max() < 0.01:
+            self._cache.move_to_end(j)
+            return hit
+        pts = build_submap([clouds[k] for k in order], [poses[k] for k in order], T_j_map, voxel=0.0)
+        sizes = np.cumsum([0] + [clouds[k].shape[0] for k in order])
+        cc = cfg.correlative
+        grid = likelihood_grid(pts, cc.resolution, cc.sigma, cc.levels, margin=2.0)
+        entry = _SubmapEntry(grid, pts, sizes, rel, key)
+        self._cache[j] = entry
+        while len(self._cache) > cfg.cache_size:
+            self._cache.popitem(last=False)
+        return entry
+
+    def _runner_up(
+        self,
+        grid: LikelihoodGrid,
+        src: FloatArray,
+        guess: FloatArray,
+        radius: float,
+        angular: float,
+        pose: FloatArray,
+        best: float,
+    ) -> float:
+        """Best coarse score of the window with the positions within ``ambiguity_exclusion`` of ``pose`` left out
+        (a second place that explains the scan almost as well: perceptual aliasing)."""
+        cfg = self.config
+        ny, nx = grid.shape
+        res = grid.resolution
+        cx = grid.origin[0] + (np.arange(nx) + 0.5) * res
+        cy = grid.origin[1] + (np.arange(ny) + 0.5) * res
+        allowed = (cx[None, :] - pose[0]) ** 2 + (cy[:, None] - pose[1]) ** 2 > cfg.ambiguity_exclusion**2
+        other = correlative_match(
+            grid,
+            src,
+            guess,
+            radius,
+            angular,
+            cfg.correlative,
+            min_score=cfg.ambiguity_ratio * best,
+            allowed=(allowed, grid.origin),
+        )
+        return other.score
+
+    def verify(
+        self,
+        current: int,
+        candidate: int,
+        distance: float,
+        radius: float,
+        angular: float,
+        clouds: Mapping[int, FloatArray],
+        poses: Mapping[int, FloatArray],
+        positions: FloatArray | None = None,
+    ) -> LoopCandidate:
+        """Coarse search, ICP and gates for the pair (candidate j, current c); ``positions`` (N, 2) of all
+        keyframes lets the candidate's submap take in other passes near it."""
+        cfg = self.config
+        newest = current - cfg.min_index_gap
+        base = {
+            "current": current,
+            "candidate": candidate,
+            "distance": distance,
+            "radius": radius,
+            "angular_window": angular,
+        }
+        entry = self._submap(candidate, clouds, poses, newest, positions)
+        src = clouds[current]
+        guess = se2f.relative(poses[candidate], poses[current])  # T_j_c from the estimates
+        coarse = correlative_match(
+            entry.grid, src, guess, radius, angular, cfg.correlative, min_score=0.5 * cfg.min_correlative_score
+        )
+        if coarse.score < cfg.min_correlative_score:
+            return LoopCandidate(**base, correlative_score=coarse.score, gate="correlative score")  # type: ignore[arg-type]
+        res = register(src, entry.points, init=se2.from_xytheta(coarse.pose), config=cfg.registration)
+        pose = se2.to_xytheta(res.T_target_source)
+        shift = float(np.hypot(*(pose[:2] - coarse.pose[:2])))
+        # Overlap: for the submap keyframe that sees most of what c sees, the fraction of its points that have
+        # a point of c's scan nearby (symmetric to the fitness, which counts c's points).
+        tree_c = cKDTree(src @ res.T_target_source[:2, :2].T + res.T_target_source[:2, 2])
+        d_all, _ = tree_c.query(entry.points, k=1, distance_upper_bound=cfg.overlap_distance)
+        seen = np.isfinite(d_all)
+        b = entry.bounds
+        overlap = max(float(seen[b[i] : b[i + 1]].mean()) for i in range(len(b) - 1) if b[i + 1] > b[i])
+        scores = {
+            "correlative_score": coarse.score,
+            "fitness": res.fitness,
+            "rmse": res.inlier_rmse,
+            "overlap": overlap,
+            "refine_shift": shift,
+        }
+        gate = ""
+        weak = None
+        if res.status is Status.DEGENERATE and res.degenerate_directions is not None and cfg.accept_degenerate:
+            weak = weak_error_directions(res.degenerate_directions, float(pose[2]))
+        elif res.status is Status.MAX_ITERATIONS and cfg.accept_unconverged:
+            pass  # IRLS still moving by more than the tolerance: the gates below judge the pose it reached
+        elif not res.valid:
+            gate = f"icp {res.status.value}" + (f" ({','.join(res.degenerate_axes)})" if res.degenerate_axes else "")
+        elif res.fitness < cfg.min_fitness:
+            gate = "fitness"
+        elif res.inlier_rmse > cfg.max_rmse:
+            gate = "rmse"
+        elif shift > cfg.max_refine_shift:
+            gate = "refine shift"
+        elif overlap < cfg.min_overlap:
+            gate = "overlap"
+        if not gate and weak is None and radius > cfg.ambiguity_window:
+            runner_up = self._runner_up(entry.grid, src, guess, radius, angular, pose, coarse.score)
+            scores["runner_up_score"] = runner_up
+            if runner_up >= cfg.ambiguity_ratio * coarse.score:
+                gate = "ambiguous"
+        if gate:
+            return LoopCandidate(**base, **scores, gate=gate)  # type: ignore[arg-type]
+        info = edge_information(res.covariance, cfg.covariance_scale, cfg.sigma_floor_xy, cfg.sigma_floor_theta)
+        if weak is not None:
+            info = remove_directions(info, weak)
+        return LoopCandidate(**base, **scores, status="accepted", measurement=pose, information=info, weak=weak)  # type: ignore[arg-type]
