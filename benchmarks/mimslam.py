@@ -1,0 +1,345 @@
+"""MIM_SLAM against standard ICP and KISS-ICP, in one run, on the same frames; and the KITTI metric against its peers.
+
+1. **KITTI metric** on KISS-ICP's own reference pose files (sequences 00 and 01): our translational and rotational
+   errors and ATE next to the numbers KISS-ICP printed, its C++ implementation (``kiss_icp_pybind``) and evo's
+   APE, with the time each takes.
+2. **kitti_mini** (10 real HDL-64E frames of sequences 01, 03 and 05): relative error per frame (mean +- std) of
+   standard ICP (MIM_SLAM level 1 only: scan-to-scan point-to-plane), MIM_SLAM (all three levels) and KISS-ICP.
+   KISS-ICP reads the frames as its own KITTI loader does (its ``_correct_kitti_scan``, no per-point times).
+3. **Simulated sequences** (``urban`` and ``sparse`` presets of ``icpslam.sim.lidar3d``, HDL-64E at 10 Hz, a
+   figure eight driven twice with a lane change, so every place is revisited): ATE after alignment, the KITTI
+   metric, RPE per frame, loop closures found and false (edge off by more than 1 m from the truth), and time per
+   frame, for standard ICP, MIM_SLAM without loop closure (levels 1 and 2), MIM_SLAM, and KISS-ICP. The frames are
+   simulated once into ``--cache`` (KITTI layout) and read back for every method. KISS-ICP gets the per-point times
+   and deskews to the end of each sweep; its poses are moved back to the sweep start (the frames' stamp, where the
+   ground truth is) with its own last relative motion. It is also run without deskewing, which it does better
+   with on these frames; the frames/s ratio is against that run.
+
+Timing: each method's ``process`` / ``register_frame`` call only (reading the frame from disk excluded), on this
+shared 2-core machine; KISS-ICP runs its C++ core on all cores. Ratios are ours over KISS-ICP's frames/s.
+
+    .venv/bin/python benchmarks/mimslam.py [--length 2000] [--presets urban,sparse] [--cache /tmp/icpslam-bench]
+        [--out benchmarks/results/mimslam.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from _machine import cpu_model, load_average
+from icpslam.data import data_root
+from icpslam.datasets.kitti import KittiSequence
+from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
+from icpslam.eval.kitti_metric import kitti_metric
+from icpslam.eval.trajectory import read_kitti_trajectory
+from icpslam.slam.commands3d import loop_truth
+from icpslam.slam.loop_closure3d import LoopClosureConfig
+from icpslam.slam.mim_slam import MimSlam, MimSlamConfig
+
+FloatArray = np.ndarray
+PAPER = (
+    "standard ICP 0.213 +- 0.148 m / 2.5 +- 1.9 deg; LOAM 0.064 +- 0.057 / 1.8 +- 1.2; "
+    "MIM_SLAM 0.052 +- 0.043 / 1.6 +- 1.4"
+)
+
+
+def rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ------------------------------------------------------------------------------------------------ KITTI metric
+
+
+def metric_section(root: Path) -> list[str]:
+    ref = root / "lidar3d" / "kitti_reference_kissicp"
+    printed = {"00": (0.527, 0.002, 3.515), "01": (0.786, 0.001, 3.150)}
+    lines = [
+        "## 1. KITTI metric on KISS-ICP's reference poses",
+        "",
+        "| seq | implementation | t_err (%) | r_err (deg/m) | ATE (m) | ms |",
+        "|---|---|---|---|---|---|",
+    ]
+    try:
+        from kiss_icp.pybind import kiss_icp_pybind as kp
+    except ImportError:
+        kp = None
+    try:
+        from evo.core import metrics as evo_metrics
+        from evo.tools import file_interface
+    except ImportError:
+        evo_metrics = None
+    for seq in ("00", "01"):
+        gt_f, est_f = ref / f"{seq}_{seq}_gt_kitti.txt", ref / f"{seq}_{seq}_poses_kitti.txt"
+        G, E = read_kitti_trajectory(gt_f).poses, read_kitti_trajectory(est_f).poses
+        t_, r_, a_ = printed[seq]
+        lines.append(f"| {seq} | KISS-ICP's log (printed) | {t_:.3f} | {r_:.3f} | {a_:.3f} | - |")
+        t0 = time.perf_counter()
+        m = kitti_metric(G, E)
+        a = absolute_trajectory_error(G, E)
+        ms = (time.perf_counter() - t0) * 1e3
+        lines.append(
+            f"| {seq} | icpslam.eval | {m.t_err_percent:.4f} | {m.r_err_deg_per_m:.5f} | {a.rmse_m:.4f} | {ms:.0f} |"
+        )
+        if kp is not None:
+            t0 = time.perf_counter()
+            tk, rk = kp._kitti_seq_error(G, E)
+            _, ak = kp._absolute_trajectory_error(G, E)
+            ms = (time.perf_counter() - t0) * 1e3
+            lines.append(f"| {seq} | kiss_icp_pybind (C++) | {tk:.4f} | {rk:.5f} | {ak:.4f} | {ms:.0f} |")
+        if evo_metrics is not None:
+            t0 = time.perf_counter()
+            tg = file_interface.read_kitti_poses_file(str(gt_f))
+            te = file_interface.read_kitti_poses_file(str(est_f))
+            te.align(tg, correct_scale=False)
+            ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+            ape.process_data((tg, te))
+            ms = (time.perf_counter() - t0) * 1e3
+            rmse = ape.get_statistic(evo_metrics.StatisticsType.rmse)
+            lines.append(f"| {seq} | evo APE (SE(3) Umeyama) | - | - | {rmse:.4f} | {ms:.0f} |")
+    lines += [
+        "",
+        "evo has no KITTI segment metric (its RPE uses fixed deltas), so only its ATE is compared. KISS-ICP's printed",
+        "ATE (3.515 / 3.150 m) differs from what its own installed C++ function gives on the same files",
+        "(3.5156 / 3.1485 m, identical to ours and evo's to 1e-6): the logs were produced by another version.",
+        "",
+    ]
+    return lines
+
+
+# ------------------------------------------------------------------------------------------------- methods
+
+
+def run_mim(scans: Callable[[], Iterable[Any]], config: MimSlamConfig, loop: LoopClosureConfig) -> dict[str, Any]:
+    slam = MimSlam(config, loop)
+    ms: list[float] = []
+    for scan in scans():
+        t0 = time.perf_counter()
+        slam.process(scan)
+        ms.append((time.perf_counter() - t0) * 1e3)
+    res = slam.result()
+    return {"poses": res.poses, "ms": np.array(ms), "result": res}
+
+
+def run_kiss(scans: Callable[[], Iterable[Any]], kitti: bool, deskew: bool = True) -> dict[str, Any]:
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+    from kiss_icp.pybind import kiss_icp_pybind as kp
+
+    cfg = load_config(None)
+    cfg.data.deskew = deskew
+    odo = KissICP(cfg)
+    poses, ms = [], []
+    for scan in scans():
+        P = np.ascontiguousarray(scan.points, dtype=np.float64)
+        if kitti:
+            P = np.asarray(kp._correct_kitti_scan(kp._Vector3dVector(P)))
+            ts = np.array([])
+        else:
+            ts = np.asarray(scan.times, dtype=np.float64) if scan.times is not None and deskew else np.array([])
+        t0 = time.perf_counter()
+        odo.register_frame(P, ts)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        T = odo.last_pose.copy()
+        if ts.size:
+            # KISS-ICP deskews to the end of the sweep: back to the stamp (sweep start) with its own last motion.
+            T = T @ np.linalg.inv(odo.last_delta)
+        poses.append(T)
+    return {"poses": np.array(poses), "ms": np.array(ms), "result": None}
+
+
+def methods(loop: LoopClosureConfig) -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
+    return {
+        "standard ICP (level 1)": lambda s, k: run_mim(s, MimSlamConfig(levels=1), loop),
+        "MIM_SLAM levels 1+2 (no loop closure)": lambda s, k: run_mim(s, MimSlamConfig(levels=2), loop),
+        "MIM_SLAM (3 levels)": lambda s, k: run_mim(s, MimSlamConfig(levels=3), loop),
+        "KISS-ICP": lambda s, k: run_kiss(s, k),
+        "KISS-ICP (no deskew)": lambda s, k: run_kiss(s, k, deskew=False),
+    }
+
+
+def scores(gt: FloatArray, out: dict[str, Any], Tr: FloatArray | None) -> dict[str, Any]:
+    E = out["poses"]
+    G = np.linalg.inv(gt[0]) @ gt
+    E = np.linalg.inv(E[0]) @ E
+    rpe = relative_pose_error(G, E)
+    s: dict[str, Any] = {
+        "rpe_t_mean_m": rpe.translation_m.mean,
+        "rpe_t_std_m": rpe.translation_m.std,
+        "rpe_r_mean_deg": rpe.rotation_deg.mean,
+        "rpe_r_std_deg": rpe.rotation_deg.std,
+        "ate_m": absolute_trajectory_error(G, E).rmse_m,
+        "ms_median": float(np.median(out["ms"])),
+        "ms_mean": float(np.mean(out["ms"])),
+        "fps": float(1e3 / np.mean(out["ms"])),
+    }
+    if Tr is not None:
+        km = kitti_metric(Tr @ G @ np.linalg.inv(Tr), Tr @ E @ np.linalg.inv(Tr))
+    else:
+        km = kitti_metric(G, E)
+    s["kitti_t_pct"] = km.t_err_percent
+    s["kitti_r_deg_per_m"] = km.r_err_deg_per_m
+    res = out["result"]
+    if res is not None:
+        s["loops"] = res.n_loops
+        s["candidates"] = len(res.candidates)
+        s.update(loop_truth(res, G))
+        s["keyframe_mb"] = res.keyframes.nbytes / 2**20
+    return s
+
+
+# ---------------------------------------------------------------------------------------------- kitti_mini
+
+
+def kitti_mini_section(root: Path, loop: LoopClosureConfig) -> tuple[list[str], dict[str, Any]]:
+    lines = [
+        "## 2. kitti_mini: 10 real frames per sequence, relative error per frame",
+        "",
+        "| seq | method | trans. error (m) | rot. error (deg) | ms/frame (median) |",
+        "|---|---|---|---|---|",
+    ]
+    raw: dict[str, Any] = {}
+    for seq in ("01", "03", "05"):
+        ks = KittiSequence(root / "lidar3d" / "kitti_mini" / "sequences" / seq)
+        frames = [ks[i] for i in range(len(ks))]
+        gt = ks.ground_truth
+        assert gt is not None
+        for name, fn in methods(loop).items():
+            if "no loop" in name or "no deskew" in name:
+                continue  # identical to the full system on 10 frames (no revisit); KITTI frames carry no times
+            out = fn(lambda frames=frames: frames, True)
+            s = scores(gt, out, ks.Tr)
+            raw[f"{seq}/{name}"] = s
+            lines.append(
+                f"| {seq} | {name} | {s['rpe_t_mean_m']:.4f} +- {s['rpe_t_std_m']:.4f} | "
+                f"{s['rpe_r_mean_deg']:.3f} +- {s['rpe_r_std_deg']:.3f} | {s['ms_median']:.0f} |"
+            )
+    lines += ["", f"For reference, the paper's Table (its own sequences A/B): {PAPER}.", ""]
+    return lines, raw
+
+
+# ------------------------------------------------------------------------------------------------ simulated
+
+
+def simulate(preset: str, length: float, cache: Path, seed: int) -> Path:
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset, write_kitti_sequence
+
+    out = cache / f"{preset}_{int(length)}m_seed{seed}"
+    seq_dir = out / "sequences" / "00"
+    done = out / "done.json"
+    if done.is_file():
+        return seq_dir
+    sc = make_scenario(WorldConfig(preset=preset, length=length, laps=2), sensor_preset("hdl64e"), seed=seed)
+    t0 = time.perf_counter()
+    info = write_kitti_sequence(out, sc.simulator())
+    info["sim_wall_s"] = time.perf_counter() - t0
+    done.write_text(json.dumps({k: v for k, v in info.items() if k != "T_world_lidar0"}))
+    return seq_dir
+
+
+def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosureConfig,
+                log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
+    lines = [
+        f"## 3. Simulated sequences: {length / 1000:g} km, HDL-64E, two laps of a figure eight",
+        "",
+        "| preset | method | ATE (m) | KITTI t_err (%) | KITTI r_err (deg/m) | trans. error/frame (m) | "
+        "rot. error/frame (deg) | loops (false) | ms/frame median (mean) | frames/s | vs KISS-ICP frames/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    raw: dict[str, Any] = {}
+    for preset in presets:
+        seq_dir = simulate(preset, length, cache, seed)
+        info = json.loads((seq_dir.parent.parent / "done.json").read_text())
+        log(
+            f"{preset}: {info['frames']} frames, {info['path_length_m']:.0f} m, {info['revisit_frames']} revisit frames"
+        )
+        ks = KittiSequence(seq_dir)
+        gt = ks.ground_truth
+        assert gt is not None
+        rows = {}
+        for name, fn in methods(loop).items():
+            before = rss_mb()
+            out = fn(lambda ks=ks: iter(ks), False)
+            s = scores(gt, out, ks.Tr)
+            s["peak_rss_mb"] = rss_mb()
+            s["rss_growth_mb"] = rss_mb() - before
+            rows[name] = s
+            raw[f"{preset}/{name}"] = s
+            log(f"  {name}: {json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in s.items()})}")
+        kiss_fps = rows["KISS-ICP (no deskew)"]["fps"]
+        for name, s in rows.items():
+            loops = f"{s['loops']} ({s['loop_closures_false']})" if "loops" in s else "-"
+            lines.append(
+                f"| {preset} | {name} | {s['ate_m']:.3f} | {s['kitti_t_pct']:.3f} | {s['kitti_r_deg_per_m']:.5f} | "
+                f"{s['rpe_t_mean_m']:.4f} +- {s['rpe_t_std_m']:.4f} | {s['rpe_r_mean_deg']:.3f} +- "
+                f"{s['rpe_r_std_deg']:.3f} | {loops} | {s['ms_median']:.0f} ({s['ms_mean']:.0f}) | {s['fps']:.1f} | "
+                f"{s['fps'] / kiss_fps:.2f} |"
+            )
+        lines.append(
+            f"| {preset} | ({info['frames']} frames, {info['path_length_m']:.0f} m, "
+            f"{info['revisit_frames']} frames revisit a place) | | | | | | | | | |"
+        )
+    lines.append("")
+    return lines, raw
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--length", type=float, default=2000.0, help="simulated sequence length (m)")
+    ap.add_argument("--presets", default="urban,sparse")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mimslam.md"))
+    ap.add_argument("--skip-sim", action="store_true")
+    args = ap.parse_args()
+    root = data_root()
+    loop = LoopClosureConfig()
+    t_start = time.perf_counter()
+    load0 = load_average()
+    log_lines: list[str] = []
+
+    def log(line: str) -> None:
+        print(line, flush=True)
+        log_lines.append(line)
+
+    md = [
+        "# MIM_SLAM benchmark",
+        "",
+        f"Command: `.venv/bin/python benchmarks/mimslam.py --length {args.length:g} --presets {args.presets} "
+        f"--seed {args.seed}`",
+        "",
+        f"Machine: {cpu_model()}, {platform.machine()}, Python {platform.python_version()}, NumPy {np.__version__}; "
+        f"load average at start {load0:.2f} (other engineers' jobs share the 2 cores).",
+        "",
+    ]
+    md += metric_section(root)
+    lines, raw_mini = kitti_mini_section(root, loop)
+    md += lines
+    raw: dict[str, Any] = {"kitti_mini": raw_mini}
+    if not args.skip_sim:
+        lines, raw_sim = sim_section(args.presets.split(","), args.length, args.cache, args.seed, loop, log)
+        md += lines
+        raw["sim"] = raw_sim
+    md += [
+        f"Wall time of the whole benchmark: {(time.perf_counter() - t_start) / 60:.1f} min; load average at the end "
+        f"{load_average():.2f}.",
+        "",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(md))
+    args.out.with_suffix(".json").write_text(json.dumps(raw, indent=1, default=float))
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,341 @@
+"""``icpslam slam3d DATA --out DIR``: MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.
+
+Writes into ``--out``: config.yaml, metrics.json, trajectory_tum.txt, trajectory_kitti.txt, map.ply, pose_graph.g2o,
+loop_candidates.csv (every candidate with its score and verdict), frames.csv, log.txt and, with ``--plots``, the
+figures trajectory_top.png and error_vs_distance.png. Every file is written atomically at the end of the run, so
+an interrupted run leaves no half-written product.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from numpy.typing import NDArray
+
+from icpslam.errors import ConfigError, InputError
+
+app = typer.Typer(no_args_is_help=True, invoke_without_command=True, context_settings={"allow_interspersed_args": True})
+
+FloatArray = NDArray[np.float64]
+
+
+# ------------------------------------------------------------------------------------------------- library
+
+
+def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
+    """(MimSlamConfig, LoopClosureConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
+    named after the classes), with ``overrides`` applied to the MimSlamConfig."""
+    import yaml
+
+    from icpslam.slam.loop_closure3d import LoopClosureConfig
+    from icpslam.slam.mim_slam import MimSlamConfig, default_optimizer_config
+    from icpslam.slam.optimizer import OptimizerConfig
+
+    doc: dict[str, Any] = {}
+    if path is not None:
+        try:
+            doc = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{path}: cannot read config: {exc}") from None
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{path}: expected a mapping with MimSlamConfig / LoopClosureConfig / OptimizerConfig")
+        unknown = set(doc) - {"MimSlamConfig", "LoopClosureConfig", "OptimizerConfig", "run"}
+        if unknown:
+            raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
+
+    def section(name: str) -> dict[str, Any]:
+        sec = dict(doc.get(name) or {})
+        sec.pop("derived", None)
+        return sec
+
+    mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
+    loop = LoopClosureConfig.create(**section("LoopClosureConfig"))
+    opt_values = section("OptimizerConfig")
+    opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
+    return mim, loop, opt
+
+
+def ground_truth_for(result: Any, sequence: Any) -> FloatArray | None:
+    """Ground truth T_world_lidar of the processed frames, re-based so that the first processed frame is the
+    identity (the estimate's world frame), or None when the sequence has none."""
+    gt = sequence.ground_truth
+    if gt is None:
+        return None
+    ids = np.asarray(sequence.frame_ids)
+    pos = {int(f): k for k, f in enumerate(ids)}
+    try:
+        sel = np.array([pos[int(i)] for i in result.frame_indices], dtype=np.intp)
+    except KeyError:
+        return None
+    G = np.asarray(gt)[sel]
+    return np.linalg.inv(G[0]) @ G
+
+
+def score(result: Any, gt: FloatArray | None, Tr: FloatArray | None = None) -> dict[str, Any]:
+    """Metrics of a run against ground truth: KITTI metric (in the cam0 frame when ``Tr`` = T_cam0_lidar is known,
+    as KITTI's devkit sees it), ATE after alignment, ATE of the odometry (front end) poses, RPE per frame."""
+    from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
+    from icpslam.eval.kitti_metric import kitti_metric
+
+    out: dict[str, Any] = {}
+    if gt is None:
+        return out
+    E = result.poses
+    if Tr is not None:
+        Tinv = np.linalg.inv(Tr)
+        km = kitti_metric(Tr @ gt @ Tinv, Tr @ E @ Tinv)
+    else:
+        km = kitti_metric(gt, E)
+    out.update(km.metrics())
+    out.update(absolute_trajectory_error(gt, E).metrics())
+    out.update(absolute_trajectory_error(gt, result.poses_odometry).metrics("ate_odometry_"))
+    out.update(relative_pose_error(gt, E, 1).metrics())
+    return out
+
+
+def loop_truth(result: Any, gt: FloatArray | None, tolerance_m: float = 1.0) -> dict[str, Any]:
+    """Accepted loop edges checked against ground truth: a closure whose relative pose is off by more than
+    ``tolerance_m`` is counted false."""
+    out: dict[str, Any] = {}
+    if gt is None:
+        return out
+    errs = []
+    for c in result.candidates:
+        if not c.accepted:
+            continue
+        fi, fj = result.keyframes[c.candidate].frame, result.keyframes[c.query].frame
+        T = np.linalg.inv(gt[fi]) @ gt[fj]
+        errs.append(float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3])))
+    e = np.asarray(errs)
+    out["loop_closures_false"] = int(np.count_nonzero(e > tolerance_m))
+    out["loop_edge_error_median_m"] = float(np.median(e)) if e.size else float("nan")
+    out["loop_edge_error_max_m"] = float(e.max()) if e.size else float("nan")
+    return out
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_outputs(
+    run: Any,
+    result: Any,
+    frames: list[Any],
+    *,
+    Tr: FloatArray | None = None,
+    gt: FloatArray | None = None,
+    map_voxel: float | None = None,
+    plots: bool = True,
+) -> dict[str, Path]:
+    """Write every product of a run into ``run`` (a RunDir), atomically; returns name -> path."""
+    from icpslam.datasets.pointcloud import write_map
+    from icpslam.eval.trajectory import write_kitti_trajectory, write_tum_trajectory
+    from icpslam.outputs import write_text
+    from icpslam.slam.graph_io import write_graph
+
+    paths: dict[str, Path] = {}
+    paths["trajectory_tum"] = write_tum_trajectory(run.file("trajectory_tum.txt"), result.poses, result.stamps)
+    K = result.poses if Tr is None else Tr @ result.poses @ np.linalg.inv(Tr)
+    paths["trajectory_kitti"] = write_kitti_trajectory(run.file("trajectory_kitti.txt"), K)
+    P = result.global_map(map_voxel)
+    if P.shape[0]:
+        paths["map"] = write_map(run.file("map.ply"), P)
+    if len(result.graph):
+        paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
+    paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv([c.row() for c in result.candidates]))
+    rows = [
+        {
+            "index": f.index,
+            "stamp": f"{f.stamp:.6f}",
+            "skipped": f.skipped or "",
+            "level1": f.level1,
+            "level2": f.level2,
+            "fitness_score_m2": f"{f.fitness_score:.5f}",
+            "threshold_m": f"{f.threshold_m:.4f}",
+            "keyframe": "" if f.keyframe is None else f.keyframe,
+            "loops": f.loops,
+            "total_ms": f"{f.time_ms.get('total', float('nan')):.2f}",
+        }
+        for f in frames
+    ]
+    paths["frames"] = write_text(run.file("frames.csv"), _csv(rows))
+    if plots:
+        try:
+            paths.update(write_figures(run, result, gt))
+        except ImportError:  # pragma: no cover - matplotlib is in the plot/test extras
+            run.log("matplotlib not installed: no figures")
+    return paths
+
+
+def write_figures(run: Any, result: Any, gt: FloatArray | None) -> dict[str, Path]:
+    """trajectory_top.png (estimate, odometry and ground truth from above, loop edges) and, with ground truth,
+    error_vs_distance.png (aligned position error against distance travelled)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from icpslam.eval.ate import absolute_trajectory_error
+    from icpslam.outputs import write_with
+
+    out: dict[str, Path] = {}
+    E = result.poses
+    T_align = np.eye(4) if gt is None else absolute_trajectory_error(gt, E).T_gt_est
+    A = T_align @ E
+    O = T_align @ result.poses_odometry
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if gt is not None:
+        ax.plot(gt[:, 0, 3], gt[:, 1, 3], "k-", lw=1.5, label="ground truth")
+    ax.plot(O[:, 0, 3], O[:, 1, 3], "-", color="tab:orange", lw=0.8, label="front end (as estimated)")
+    ax.plot(A[:, 0, 3], A[:, 1, 3], "-", color="tab:blue", lw=1.0, label="MIM_SLAM (optimized)")
+    kfp = (T_align @ result.keyframes.poses())[:, :3, 3] if len(result.keyframes) else np.zeros((0, 3))
+    for c in result.candidates:
+        if c.accepted:
+            a, b = kfp[c.candidate], kfp[c.query]
+            ax.plot([a[0], b[0]], [a[1], b[1]], "g-", lw=0.6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"trajectory, top view ({result.n_loops} loop closures in green)")
+    ax.legend(loc="best", fontsize=8)
+    out["trajectory_top"] = write_with(run.file("trajectory_top.png"), lambda p: fig.savefig(p, dpi=120, format="png"))
+    plt.close(fig)
+    if gt is not None:
+        d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))])
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(d, np.linalg.norm(A[:, :3, 3] - gt[:, :3, 3], axis=1), label="MIM_SLAM (optimized)")
+        T_o = absolute_trajectory_error(gt, result.poses_odometry).T_gt_est
+        O2 = T_o @ result.poses_odometry
+        ax.plot(d, np.linalg.norm(O2[:, :3, 3] - gt[:, :3, 3], axis=1), label="front end (as estimated)")
+        ax.set_xlabel("distance travelled (m)")
+        ax.set_ylabel("position error after alignment (m)")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        out["error_vs_distance"] = write_with(
+            run.file("error_vs_distance.png"), lambda p: fig.savefig(p, dpi=120, format="png")
+        )
+        plt.close(fig)
+    return out
+
+
+# -------------------------------------------------------------------------------------------------- command
+
+
+def _frames_with_progress(sequence: Any, show: bool) -> Iterator[Any]:
+    """Scans of ``sequence`` with a rich progress bar (frames/s of the whole loop) on stderr."""
+    if not show:
+        yield from sequence
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("slam3d"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[fps]:.1f} frames/s"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task("frames", total=len(sequence), fps=0.0)
+        t0 = time.perf_counter()
+        for k, scan in enumerate(sequence, 1):
+            yield scan
+            bar.update(task, advance=1, fps=k / max(time.perf_counter() - t0, 1e-9))
+
+
+@app.callback()
+def slam3d(
+    data: Annotated[Path, typer.Argument(help="KITTI sequence folder, folder of scans, or ROS bag.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/slam3d"),
+    config: Annotated[Path | None, typer.Option(help="config.yaml of a previous run (or a hand-written one).")] = None,
+    levels: Annotated[int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure.")] = None,
+    reader: Annotated[str | None, typer.Option(help="Force a reader: kitti, scan_folder, rosbag.")] = None,
+    sequence: Annotated[str | None, typer.Option(help="KITTI sequence number when DATA is the dataset root.")] = None,
+    start: Annotated[int, typer.Option(help="First frame.", min=0)] = 0,
+    count: Annotated[int | None, typer.Option(help="Number of frames (default: all).", min=1)] = None,
+    stride: Annotated[int, typer.Option(help="Use every n-th frame.", min=1)] = 1,
+    topic: Annotated[str | None, typer.Option(help="PointCloud2 topic of a bag.")] = None,
+    planar: Annotated[bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion.")] = None,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (matplotlib).")] = True,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+) -> None:
+    """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from icpslam.datasets.lidar import open_lidar
+    from icpslam.outputs import RunDir
+    from icpslam.slam.mim_slam import MimSlam
+
+    mim, loop, opt = load_configs(config, levels=levels, planar=planar)
+    options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
+    if sequence is not None:
+        options["sequence"] = sequence
+    if topic is not None:
+        options["topic"] = topic
+    seq = open_lidar(data, reader=reader, **options)
+    if len(seq) == 0:
+        raise InputError(f"{data}: no frames selected (start {start}, count {count}, stride {stride})")
+    lines: list[str] = [f"icpslam slam3d {data} --out {out}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
+    slam = MimSlam(mim, loop, opt, log=lines.append)
+    frames = []
+    t0 = time.perf_counter()
+    for scan in _frames_with_progress(seq, progress):
+        frames.append(slam.process(scan))
+    wall = time.perf_counter() - t0
+    result = slam.result()
+    Tr = getattr(seq, "Tr", None)
+    gt = ground_truth_for(result, seq)
+    metrics: dict[str, Any] = {"input": str(data), "wall_s": wall, "wall_frames_per_s": len(frames) / max(wall, 1e-9)}
+    metrics.update(result.metrics())
+    metrics.update(score(result, gt, Tr))
+    metrics.update(loop_truth(result, gt))
+    run = RunDir(out)
+    for line in result.log:
+        if line not in lines:
+            lines.append(line)
+    for line in lines:
+        run.log(line)
+    write_outputs(run, result, frames, Tr=Tr, gt=gt, plots=plots)
+    run.save_config(mim, loop, opt, extra={"run": {"data": str(data), **options}})
+    run.save_metrics(metrics)
+    run.save_log()
+    table = Table(title=f"slam3d: {data.name} ({len(frames)} frames)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    shown = [
+        ("frames processed", "frames_processed", "{:d}"),
+        ("keyframes", "keyframes", "{:d}"),
+        ("loop closures (candidates)", None, None),
+        ("frames/s (pipeline)", "frames_per_s", "{:.1f}"),
+        ("peak memory (MB)", "peak_rss_mb", "{:.0f}"),
+        ("KITTI t_err (%)", "kitti_t_err_percent", "{:.3f}"),
+        ("KITTI r_err (deg/m)", "kitti_r_err_deg_per_m", "{:.4f}"),
+        ("ATE (m)", "ate_rmse_m", "{:.3f}"),
+        ("ATE odometry (m)", "ate_odometry_rmse_m", "{:.3f}"),
+        ("RPE per frame (m)", "rpe_trans_mean_m", "{:.4f}"),
+    ]
+    for name, key, fmt in shown:
+        if key is None:
+            table.add_row(name, f"{metrics['loop_closures']} ({metrics['loop_candidates']})")
+        elif key in metrics and metrics[key] is not None and fmt is not None:
+            v = metrics[key]
+            if isinstance(v, float) and not np.isfinite(v):
+                continue
+            table.add_row(name, fmt.format(v))
+    Console().print(table)
+    Console().print(f"outputs in {out}/")

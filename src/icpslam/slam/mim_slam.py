@@ -1,0 +1,709 @@
+"""MIM_SLAM: multi-level ICP LiDAR SLAM for large, sparse scenes (Wang, Zhao, Chen, Appl. Sci. 8(12) 2432, 2018).
+
+Per scan (:meth:`MimSlam.process`):
+
+0. Preprocessing: non-finite points dropped, deskewed with the constant-velocity twist when the scan has per-point
+   times (or with times estimated from the azimuth, ``deskew="azimuth"``), cropped to [min_range, max_range],
+   voxel-downsampled twice: a ``map_voxel`` cloud kept for the next scan and the keyframes, and a coarser
+   ``source_voxel`` cloud that is registered (KISS-ICP's double downsampling).
+1. **Level 1, scan-to-scan** (Algorithm 1, point-to-plane ICP): the scan against the previous one, from the
+   constant-velocity prediction T_prev_cur = T_{k-2}^-1 T_{k-1} (or an odometry / IMU prior's relative motion).
+2. **Level 2, scan-to-keyframe**: the result refined against the local map of the most recent keyframes
+   (:mod:`icpslam.slam.keyframes3d`). A new keyframe is made after ``keyframe_distance`` m or
+   ``keyframe_angle_deg`` of motion and keeps its cloud, its pose and its registration covariance.
+3. **Level 3, area-neighbour loop closure** (Algorithm 2, :mod:`icpslam.slam.loop_closure3d`) at each new
+   keyframe, on an incremental pose graph (ISAM2 through :class:`icpslam.slam.optimizer.IncrementalOptimizer`)
+   whose loop edges carry a robust kernel. After an accepted closure the front end is moved by the correction of
+   the current keyframe, and the local map is rebuilt from the optimized keyframes.
+
+``levels`` selects how much runs: 1 is the paper's "standard ICP" baseline (scan-to-scan odometry only), 2 adds the
+keyframe map (odometry without loop closure), 3 is the full system. Frames that cannot be used (no points left,
+stamps out of order) are skipped, logged and counted; a registration that fails keeps the prediction (counted).
+
+The world frame is the LiDAR frame of the first processed scan. The trajectory of every processed frame is kept
+relative to its reference keyframe, so the final trajectory follows the optimized keyframes.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.config import Config
+from icpslam.config import field as cfield
+from icpslam.datasets.lidar import LidarScan
+from icpslam.errors import InputError
+from icpslam.geometry import se3
+from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, register
+from icpslam.registration.config import Kernel
+from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
+from icpslam.slam.loop_closure3d import (
+    LoopCandidate,
+    LoopClosureConfig,
+    correction_limit,
+    find_candidates,
+    floored_information,
+    loop_information,
+    search_radius,
+    verify_candidate,
+)
+from icpslam.slam.optimizer import IncrementalOptimizer, OptimizerConfig
+from icpslam.slam.pose_graph import EdgeKind, PoseGraph, from_matrix, to_matrix
+from icpslam.spatial import voxel_downsample, voxel_indices
+from icpslam.spatial.deskew import azimuth_times, deskew, twist_from_poses
+from icpslam.spatial.preprocess import crop_range, finite_mask
+
+FloatArray = NDArray[np.float64]
+LogFn = Callable[[str], None]
+DeskewMode = Literal["auto", "off", "azimuth"]
+
+
+class MimSlamConfig(Config):
+    """Front end (levels 1 and 2), keyframes and pose-graph options of the MIM_SLAM pipeline."""
+
+    levels: int = cfield(
+        3, "1: scan-to-scan only (standard ICP), 2: + scan-to-keyframe map, 3: + loop closure", ge=1, le=3
+    )
+    method: str = cfield("point_to_plane", "Registration method of levels 1 and 2 (Algorithm 1: point_to_plane)")
+    min_range: float = cfield(1.5, "Drop points closer than this (the vehicle itself)", "m", ge=0)
+    max_range: float = cfield(100.0, "Drop points farther than this", "m", gt=0)
+    deskew: DeskewMode = cfield(
+        "auto", "auto: deskew scans that carry per-point times; azimuth: estimate times from the azimuth; off"
+    )
+    sweep_period: float = cfield(0.1, "Sweep duration used with deskew='azimuth'", "s", gt=0)
+    map_voxel: float = cfield(0.5, "Voxel of the clouds kept (previous scan, keyframes, local map)", "m", gt=0)
+    source_voxel: float = cfield(1.5, "Voxel of the scan that is registered", "m", gt=0)
+    initial_threshold: float = cfield(2.0, "Correspondence distance before the adaptive threshold has data", "m", gt=0)
+    adaptive_threshold: bool = cfield(
+        True,
+        "KISS-ICP's adaptive correspondence distance (3 sigma of the past corrections), kept per level: level 1 "
+        "against the prediction's errors, level 2 against level 1's",
+    )
+    min_threshold: float = cfield(0.3, "Lower bound of the adaptive correspondence distance", "m", gt=0)
+    max_threshold: float = cfield(3.0, "Upper bound of the adaptive correspondence distance", "m", gt=0)
+    fixed_threshold: float = cfield(1.0, "Correspondence distance when adaptive_threshold is off", "m", gt=0)
+    kernel: Kernel = cfield(
+        "geman_mcclure", "Robust kernel of levels 1 and 2 (IRLS), scale = kernel_factor x threshold"
+    )
+    kernel_factor: float = cfield(1.0 / 3.0, "Kernel scale as a fraction of the correspondence distance", "-", gt=0)
+    max_iterations: int = cfield(30, "ICP iterations per level", "iterations", ge=1)
+    translation_tolerance: float = cfield(1e-3, "ICP convergence: translation step", "m", gt=0)
+    rotation_tolerance: float = cfield(1e-4, "ICP convergence: rotation step", "rad", gt=0)
+    keyframe_distance: float = cfield(2.0, "New keyframe after this much translation", "m", gt=0)
+    keyframe_angle_deg: float = cfield(10.0, "New keyframe after this much rotation", "deg", gt=0)
+    local_map_keyframes: int = cfield(20, "Most recent keyframes merged into the level-2 local map", "keyframes", ge=1)
+    local_map_voxel: float = cfield(0.5, "Voxel of the merged level-2 local map (>= map_voxel)", "m", gt=0)
+    archive_voxel: float | None = cfield(
+        0.75,
+        "Keyframes out of the local map keep their cloud at this coarser voxel (loop closure and the global map use "
+        "it): memory grows by a fixed amount per keyframe; None keeps full clouds",
+        "m",
+        gt=0,
+    )
+    odometry_sigma_translation: float = cfield(
+        0.01, "Odometry edge translation std per metre travelled (added to the registration covariance)", "m/m", gt=0
+    )
+    odometry_sigma_rotation: float = cfield(2e-4, "Odometry edge rotation std per metre travelled", "rad/m", gt=0)
+    odometry_sigma_min_translation: float = cfield(0.005, "Smallest odometry edge translation std", "m", gt=0)
+    odometry_sigma_min_rotation: float = cfield(5e-4, "Smallest odometry edge rotation std", "rad", gt=0)
+    covariance_scale: float = cfield(
+        100.0, "Multiplier of the registration (Hessian) covariance in odometry edges", "-", gt=0
+    )
+    loop_update_iterations: int = cfield(3, "ISAM2 updates after a loop edge is added", "updates", ge=1)
+    planar: bool = cfield(
+        False, "Ground robot: keep z, roll and pitch of every pose at those of the first (planar motion)"
+    )
+    workers: int = cfield(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
+
+    def registration(self, max_distance: float) -> RegistrationConfig:
+        return RegistrationConfig.create(
+            method=self.method,
+            max_correspondence_distance=max_distance,
+            kernel=self.kernel,
+            kernel_scale=self.kernel_factor * max_distance,
+            max_iterations=self.max_iterations,
+            translation_tolerance=self.translation_tolerance,
+            rotation_tolerance=self.rotation_tolerance,
+            workers=self.workers,
+        )
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What happened to one input scan."""
+
+    index: int
+    stamp: float
+    T_world_lidar: FloatArray
+    skipped: str | None = None
+    level1: str = ""
+    level2: str = ""
+    fitness_score: float = float("nan")
+    keyframe: int | None = None
+    loops: int = 0
+    threshold_m: float = float("nan")
+    time_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class MimSlamResult:
+    """The outcome of a run: trajectory of the processed frames, keyframes, pose graph, loop candidates, stats."""
+
+    stamps: FloatArray
+    frame_indices: NDArray[np.intp]
+    poses: FloatArray
+    """(N, 4, 4) T_world_lidar of every processed frame, after the last graph optimization."""
+    poses_odometry: FloatArray
+    """(N, 4, 4) the front end's estimate when each frame was processed (no later correction)."""
+    keyframes: KeyframeStore
+    graph: PoseGraph
+    candidates: list[LoopCandidate]
+    counts: dict[str, int]
+    timing_ms: dict[str, FloatArray]
+    log: list[str]
+    peak_rss_mb: float
+
+    @property
+    def n_loops(self) -> int:
+        return sum(1 for c in self.candidates if c.accepted)
+
+    def global_map(self, voxel: float | None = None) -> FloatArray:
+        """All keyframe clouds at their optimized poses, voxel-downsampled (``voxel`` default: the map voxel)."""
+        v = self.keyframes.map_voxel if voxel is None else voxel
+        if len(self.keyframes) == 0:
+            return np.zeros((0, 3))
+        # Merge in chunks so that the peak stays near the size of the result, not of all clouds stacked.
+        out = np.zeros((0, 3))
+        chunk = 50
+        for start in range(0, len(self.keyframes), chunk):
+            part = self.keyframes.merged(range(start, min(start + chunk, len(self.keyframes))), voxel=v)
+            out = voxel_downsample(np.vstack([out, part]), v) if out.shape[0] else part
+        return out
+
+    def metrics(self) -> dict[str, Any]:
+        ms = {k: v for k, v in self.timing_ms.items() if v.size}
+        out: dict[str, Any] = {
+            "frames_processed": int(self.poses.shape[0]),
+            "keyframes": len(self.keyframes),
+            "loop_candidates": len(self.candidates),
+            "loop_closures": self.n_loops,
+            "graph_edges": len(self.graph.edges),
+            "peak_rss_mb": self.peak_rss_mb,
+            "keyframe_memory_mb": self.keyframes.nbytes / 2**20,
+        }
+        for name, count in self.counts.items():
+            out[f"count_{name}"] = int(count)
+        for name, v in ms.items():
+            out[f"{name}_median_ms"] = float(np.median(v))
+            out[f"{name}_mean_ms"] = float(np.mean(v))
+        if "total" in ms and ms["total"].size:
+            out["frames_per_s"] = float(1e3 / np.mean(ms["total"]))
+        if self.poses.shape[0] > 1:
+            steps = np.linalg.norm(np.diff(self.poses[:, :3, 3], axis=0), axis=1)
+            out["path_length_m"] = float(steps.sum())
+        return out
+
+
+# Dynamic Covariance Scaling on loop edges with Phi = 1000 (on the loop's chi^2): a loop whose residual is within
+# about sqrt(1000) ~ 32 of its own sigmas keeps most of its weight, so a true closure after meters of drift (the
+# 5 cm loop sigma floor makes that tens of sigmas) still pulls the trajectory; a false one tens of metres off is
+# scaled down. A Cauchy or DCS kernel at the usual widths (3.55 sigma, Phi = 1) ignores true loops once the drift
+# exceeds a few loop sigmas (tests/test_mimslam_units.py::test_loop_edge_removes_heading_drift).
+DEFAULT_LOOP_KERNEL = "dcs"
+DEFAULT_LOOP_KERNEL_WIDTH = 1000.0
+
+
+def default_optimizer_config() -> OptimizerConfig:
+    """The pose-graph options MIM_SLAM uses unless told otherwise (DCS on loop edges, see above)."""
+    return OptimizerConfig(robust=DEFAULT_LOOP_KERNEL, robust_width=DEFAULT_LOOP_KERNEL_WIDTH)
+
+
+def _peak_rss_mb() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return ru / 2**20 if sys.platform == "darwin" else ru / 1024.0
+
+
+def _body_covariance(cov: FloatArray | None, T_world_body: FloatArray) -> FloatArray | None:
+    """A registration covariance over (dt, dtheta) in the world (target) frame as the body-frame right
+    perturbation of the pose: xi = blockdiag(R^T, R^T) (dt, dtheta)."""
+    if cov is None or not np.all(np.isfinite(cov)):
+        return None
+    R = T_world_body[:3, :3]
+    J = np.zeros((6, 6))
+    J[:3, :3] = R.T
+    J[3:, 3:] = R.T
+    C = J @ cov @ J.T
+    return 0.5 * (C + C.T)
+
+
+def _orthonormalize(T: FloatArray) -> FloatArray:
+    """T with its rotation block projected back onto SO(3) (products of many poses drift off it)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.array(T, dtype=float)
+    out[:3, :3] = R
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
+def _planar(T: FloatArray, T_ref: FloatArray) -> FloatArray:
+    """T with the z, roll and pitch of T_ref (relative to T_ref's frame only yaw and x, y remain)."""
+    D = se3.inverse(T_ref) @ T
+    yaw = math.atan2(D[1, 0], D[0, 0])
+    P = np.eye(4)
+    P[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    P[:2, 3] = D[:2, 3]
+    return T_ref @ P
+
+
+class MimSlam:
+    """The incremental pipeline: feed scans in time order with :meth:`process`, then call :meth:`result`."""
+
+    def __init__(
+        self,
+        config: MimSlamConfig | None = None,
+        loop_config: LoopClosureConfig | None = None,
+        optimizer_config: OptimizerConfig | None = None,
+        log: LogFn | None = None,
+    ) -> None:
+        self.config = config or MimSlamConfig()
+        self.loop_config = loop_config or LoopClosureConfig()
+        self.optimizer_config = optimizer_config or default_optimizer_config()
+        if self.config.min_range >= self.config.max_range:
+            raise InputError(f"min_range {self.config.min_range} m must be below max_range {self.config.max_range} m")
+        self._log_fn = log
+        self._log: list[str] = []
+        cfg = self.config
+        self.keyframes = KeyframeStore(
+            cfg.map_voxel,
+            cfg.local_map_keyframes,
+            max(cfg.local_map_voxel, cfg.map_voxel),
+            archive_voxel=cfg.archive_voxel,
+            # The query submap of a loop search reaches back submap_keyframes: keep those at full resolution too.
+            archive_after=cfg.local_map_keyframes + self.loop_config.submap_keyframes + 1,
+        )
+        self.optimizer = IncrementalOptimizer(3, self.optimizer_config)
+        # One adaptive threshold per level: level 1 absorbs the motion model's errors, level 2 only level 1's.
+        self.adaptive = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
+        self.adaptive2 = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
+        self.candidates: list[LoopCandidate] = []
+        # Recent front-end fitness scores: the baseline of the loop gate (loop_closure3d.fitness_gate).
+        self._scores: deque[float] = deque(maxlen=50)
+        self.counts: dict[str, int] = {
+            "input_frames": 0,
+            "skipped_empty": 0,
+            "skipped_out_of_order": 0,
+            "nonfinite_points": 0,
+            "level1_failures": 0,
+            "level2_failures": 0,
+            "degenerate": 0,
+            "deskewed": 0,
+        }
+        self._timing: dict[str, list[float]] = {
+            k: [] for k in ("preprocess", "level1", "level2", "keyframe", "loop", "total")
+        }
+        # Per processed frame: reference keyframe, pose relative to it, stamp, input index, odometry pose.
+        self._ref_kf: list[int] = []
+        self._T_kf_frame: list[FloatArray] = []
+        self._stamps: list[float] = []
+        self._indices: list[int] = []
+        self._odometry: list[FloatArray] = []
+        # Front-end state.
+        self._T_prev: FloatArray | None = None
+        self._T_prev2: FloatArray | None = None
+        self._prev_cloud: FloatArray | None = None
+        self._prev_stamp: float | None = None
+        self._T_first: FloatArray | None = None
+        self._first_raw: tuple[FloatArray, FloatArray | None] | None = None
+        self._path_m = 0.0
+        self._drift_var = 0.0
+        self._cooldown = 0
+        self._odo_cov_since_kf = np.zeros((6, 6))
+
+    # ------------------------------------------------------------------------------------------- helpers
+    def log(self, line: str) -> None:
+        self._log.append(line)
+        if self._log_fn is not None:
+            self._log_fn(line)
+
+    def _register(self, source: FloatArray, target: FloatArray, init: FloatArray, max_dist: float) -> Registration:
+        return register(source, target, init=init, config=self.config.registration(max_dist))
+
+    def _threshold(self, adaptive: AdaptiveThreshold) -> float:
+        if not self.config.adaptive_threshold:
+            return self.config.fixed_threshold
+        return min(max(adaptive.threshold(), self.config.min_threshold), self.config.max_threshold)
+
+    def _prepare(self, scan: LidarScan) -> tuple[FloatArray, FloatArray | None]:
+        """Finite points within [min_range, max_range] of one scan, with their times (None when unknown or
+        deskewing is off)."""
+        P = np.asarray(scan.points, dtype=float)
+        ok = finite_mask(P) if P.shape[0] else np.zeros(0, dtype=bool)
+        self.counts["nonfinite_points"] += int(ok.size - np.count_nonzero(ok))
+        times = None if scan.times is None or self.config.deskew == "off" else np.asarray(scan.times, float)[ok]
+        P = P[ok]
+        if times is not None and not np.all(np.isfinite(times)):
+            times = None
+        if times is None and self.config.deskew == "azimuth" and P.shape[0]:
+            # Relative to the middle of the sweep (KITTI's stamps are taken when the sensor faces forward).
+            times = azimuth_times(P, self.config.sweep_period) - 0.5 * self.config.sweep_period
+        if P.shape[0]:
+            keep = crop_range(P, self.config.min_range, self.config.max_range)
+            P = P[keep]
+            times = None if times is None else times[keep]
+        return P, times
+
+    def _deskewed(self, P: FloatArray, times: FloatArray | None, twist: FloatArray | None) -> FloatArray:
+        """``P`` in the sensor frame at the stamp under a constant twist (unchanged without times or twist)."""
+        if times is None or twist is None or P.shape[0] == 0:
+            return P
+        return deskew(P, times, twist, reference="stamp")
+
+    # ----------------------------------------------------------------------------------------- per frame
+    def process(self, scan: LidarScan, T_prior_prev_cur: FloatArray | None = None) -> FrameResult:
+        """Process one scan. ``T_prior_prev_cur``: relative motion from an odometry / IMU prior since the previous
+        processed scan (replaces the constant-velocity prediction)."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        self.counts["input_frames"] += 1
+        if self._prev_stamp is not None and not scan.stamp > self._prev_stamp:
+            self.counts["skipped_out_of_order"] += 1
+            self.log(
+                f"frame {scan.index}: stamp {scan.stamp:.6f} s is not after the previous {self._prev_stamp:.6f} s: "
+                "skipped"
+            )
+            return FrameResult(scan.index, scan.stamp, self._current_pose(), skipped="out_of_order")
+        # Constant velocity: the last relative motion, per second for the deskew twist.
+        V = np.eye(4)
+        twist = None
+        if self._T_prev is not None and self._T_prev2 is not None:
+            V = se3.inverse(self._T_prev2) @ self._T_prev
+        if T_prior_prev_cur is not None:
+            V = np.asarray(T_prior_prev_cur, dtype=float)
+        V = _orthonormalize(V)
+        if self._T_prev is not None and self._prev_stamp is not None:
+            dt = scan.stamp - self._prev_stamp
+            if dt > 0 and (self._T_prev2 is not None or T_prior_prev_cur is not None):
+                twist = twist_from_poses(np.eye(4), V, dt)
+        P, times = self._prepare(scan)
+        if P.shape[0] < 10:
+            self.counts["skipped_empty"] += 1
+            self.log(f"frame {scan.index}: {P.shape[0]} usable points after filtering: skipped")
+            return FrameResult(scan.index, scan.stamp, self._current_pose(), skipped="empty")
+        # The points kept (one per map voxel) with their times, so that they can be deskewed again once this
+        # scan's own motion is estimated.
+        first, _ = voxel_indices(P, cfg.map_voxel)
+        P = P[first]
+        times = None if times is None else times[first]
+        cloud = self._deskewed(P, times, twist)
+        if times is not None and twist is not None:
+            self.counts["deskewed"] += 1
+        sidx, _ = voxel_indices(cloud, cfg.source_voxel)
+        source = cloud[sidx]
+        t1 = time.perf_counter()
+        timing = {"preprocess": (t1 - t0) * 1e3}
+
+        if self._T_prev is None:
+            T = np.eye(4)
+            self._T_first = T
+            self._first_raw = (P, times)
+            self._accept_frame(scan, T, cloud, None, float("nan"), force_keyframe=True)
+            self._prev_cloud = cloud
+            self._prev_stamp = scan.stamp
+            timing["total"] = (time.perf_counter() - t0) * 1e3
+            self._record_timing(timing)
+            return FrameResult(scan.index, scan.stamp, T, keyframe=0, time_ms=timing)
+
+        T_pred = self._T_prev @ V
+        thr = self._threshold(self.adaptive)
+        # ---- level 1: scan-to-scan from the prediction
+        assert self._prev_cloud is not None
+        r1 = self._register(source, self._prev_cloud, V, thr)
+        t2 = time.perf_counter()
+        timing["level1"] = (t2 - t1) * 1e3
+        level1 = r1.status.value
+        if r1.status in (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE):
+            T = self._T_prev @ r1.T_target_source
+        else:
+            self.counts["level1_failures"] += 1
+            T = T_pred
+        T_l1 = T
+        if r1.status is Status.DEGENERATE and cfg.levels == 1:
+            self.counts["degenerate"] += 1
+        cov = _body_covariance(r1.covariance, r1.T_target_source)
+        score = float(r1.fitness_score)
+        level2 = ""
+        # ---- level 2: scan-to-keyframe map
+        if cfg.levels >= 2:
+            if times is not None and self._prev_stamp is not None and scan.stamp > self._prev_stamp:
+                # Level 1 measured this scan's motion: deskew the source again with it before level 2 (the
+                # prediction's twist is wrong wherever the motion changes, e.g. entering a turn).
+                twist1 = twist_from_poses(self._T_prev, T_l1, scan.stamp - self._prev_stamp)
+                source = self._deskewed(P[sidx], times[sidx], twist1)
+                self._deskew_first_keyframe(twist1)
+            local = self.keyframes.local_map()
+            thr2 = self._threshold(self.adaptive2)
+            r2 = self._register(source, local, T_l1, thr2)
+            timing["level2"] = (time.perf_counter() - t2) * 1e3
+            level2 = r2.status.value
+            if r2.status in (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE):
+                T = r2.T_target_source
+                cov = _body_covariance(r2.covariance, T)
+                score = float(r2.fitness_score)
+                if r2.status is Status.DEGENERATE:
+                    self.counts["degenerate"] += 1
+            else:
+                self.counts["level2_failures"] += 1
+            self.adaptive2.update(se3.inverse(T_l1) @ T, V)
+        if cfg.planar and self._T_first is not None:
+            T = _planar(T, self._T_first)
+        self.adaptive.update(se3.inverse(T_pred) @ T_l1, V)
+        if times is not None:
+            # Deskew the kept cloud again with the motion just estimated (it ends at this scan): the previous scan
+            # and the keyframes then carry the registration's estimate rather than the prediction's, which keeps
+            # the deskew of the next scans from feeding back on itself.
+            dt = scan.stamp - (self._prev_stamp if self._prev_stamp is not None else scan.stamp)
+            if dt > 0:
+                post = twist_from_poses(self._T_prev, T, dt)
+                cloud = self._deskewed(P, times, post)
+                self._deskew_first_keyframe(post)
+        self._first_raw = None
+        if math.isfinite(score):
+            self._scores.append(score)
+        kf = self._accept_frame(scan, T, cloud, cov, score)
+        self._prev_cloud = cloud
+        self._prev_stamp = scan.stamp
+        loops = 0
+        t3 = time.perf_counter()
+        if kf is not None and cfg.levels >= 3 and self.loop_config.enabled:
+            loops = self._loop_closure(kf)
+        timing["loop"] = (time.perf_counter() - t3) * 1e3
+        timing["total"] = (time.perf_counter() - t0) * 1e3
+        self._record_timing(timing)
+        return FrameResult(
+            scan.index,
+            scan.stamp,
+            self._current_pose(),
+            level1=level1,
+            level2=level2,
+            fitness_score=score,
+            keyframe=None if kf is None else kf.id,
+            loops=loops,
+            threshold_m=thr,
+            time_ms=timing,
+        )
+
+    def _record_timing(self, timing: dict[str, float]) -> None:
+        for k, v in timing.items():
+            self._timing.setdefault(k, []).append(v)
+
+    def _current_pose(self) -> FloatArray:
+        return np.eye(4) if self._T_prev is None else self._T_prev.copy()
+
+    def _accept_frame(
+        self,
+        scan: LidarScan,
+        T: FloatArray,
+        cloud: FloatArray,
+        cov_body: FloatArray | None,
+        score: float,
+        force_keyframe: bool = False,
+    ) -> Keyframe | None:
+        """Advance the front-end state with the frame's pose; make a keyframe when it is due."""
+        cfg = self.config
+        T = _orthonormalize(T)
+        if self._T_prev is not None:
+            step = float(np.linalg.norm((se3.inverse(self._T_prev) @ T)[:3, 3]))
+            self._path_m += step
+        if cov_body is not None:
+            self._odo_cov_since_kf += cov_body
+        self._T_prev2 = self._T_prev
+        self._T_prev = T
+        kf: Keyframe | None = None
+        if force_keyframe or keyframe_needed(
+            self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
+        ):
+            kf = self._add_keyframe(scan, T, cloud, cov_body, score)
+        ref = self.keyframes.last
+        self._ref_kf.append(ref.id)
+        self._T_kf_frame.append(se3.inverse(ref.T_world_kf) @ T)
+        self._stamps.append(scan.stamp)
+        self._indices.append(scan.index)
+        self._odometry.append(T.copy())
+        return kf
+
+    def _add_keyframe(
+        self, scan: LidarScan, T: FloatArray, cloud: FloatArray, cov_body: FloatArray | None, score: float
+    ) -> Keyframe:
+        cfg = self.config
+        t0 = time.perf_counter()
+        kid = len(self.keyframes)
+        kf = Keyframe(
+            id=kid,
+            frame=len(self._stamps),
+            stamp=scan.stamp,
+            cloud=cloud.astype(np.float32),
+            T_world_kf=T.copy(),
+            path_m=self._path_m,
+            covariance=cov_body,
+            fitness_score=score,
+        )
+        if kid == 0 or cfg.levels >= 3:
+            if kid == 0:
+                self.optimizer.add_node(0, from_matrix(T), stamp=scan.stamp, payload=0)
+                self.optimizer.add_prior(0, from_matrix(T), np.eye(6) * 1e6)
+            else:
+                prev = self.keyframes.last
+                Z = se3.inverse(prev.T_world_kf) @ T
+                d = float(np.linalg.norm(Z[:3, 3]))
+                s_t = max(cfg.odometry_sigma_translation * d, cfg.odometry_sigma_min_translation)
+                s_r = max(cfg.odometry_sigma_rotation * d, cfg.odometry_sigma_min_rotation)
+                info = floored_information(self._odo_cov_since_kf, cfg.covariance_scale, s_t, s_r)
+                self._drift_var += float(np.trace(np.linalg.inv(info)[:3, :3]))
+                self.optimizer.add_node(kid, from_matrix(T), stamp=scan.stamp, payload=kid)
+                self.optimizer.add_edge(prev.id, kid, from_matrix(Z), info, kind=EdgeKind.ODOMETRY)
+            self.optimizer.update()
+        self._odo_cov_since_kf = np.zeros((6, 6))
+        self.keyframes.add(kf)
+        self._timing["keyframe"].append((time.perf_counter() - t0) * 1e3)
+        return kf
+
+    def _deskew_first_keyframe(self, twist: FloatArray) -> None:
+        """The first scan had no motion estimate to deskew with: use the second scan's (constant velocity)."""
+        if self._first_raw is None:
+            return
+        P0, t0 = self._first_raw
+        if t0 is not None:
+            self.keyframes[0].cloud = self._deskewed(P0, t0, twist).astype(np.float32)
+            self.keyframes.touch()
+
+    # ---------------------------------------------------------------------------------------- level 3
+    def _loop_closure(self, kf: Keyframe) -> int:
+        """Algorithm 2 for the new keyframe ``kf``: search, verify, add the first accepted edge, re-optimize."""
+        lc = self.loop_config
+        if self._cooldown > 0:
+            self._cooldown -= 1
+            return 0
+        radius = search_radius(lc, self._drift_var)
+        ids, dists = find_candidates(
+            self.keyframes.positions(), self.keyframes.path(), kf.id, radius, lc.min_path_separation
+        )
+        if ids.size == 0:
+            return 0
+        store = self.keyframes
+        n = len(store)
+        q_ids = range(max(0, kf.id - lc.submap_keyframes), kf.id + 1)
+        source = store.merged(q_ids, frame=kf.T_world_kf)
+        source = voxel_downsample(source, self.config.source_voxel) if source.shape[0] else source
+        reg = lc.registration()
+        tried: list[int] = []
+        for cand, dist in zip(ids.tolist(), dists.tolist(), strict=True):
+            # Skip candidates adjacent to one already tried: their submaps overlap almost entirely.
+            if any(abs(cand - t) <= lc.submap_keyframes for t in tried):
+                continue
+            if len(tried) >= lc.max_candidates:
+                break
+            tried.append(cand)
+            ck = store[cand]
+            around = range(max(0, cand - lc.submap_keyframes), min(n, cand + lc.submap_keyframes + 1))
+            c_ids = [k for k in around if store[k].path_m <= kf.path_m - lc.min_path_separation]
+            target = store.merged(c_ids, frame=ck.T_world_kf)
+            T_init = se3.inverse(ck.T_world_kf) @ kf.T_world_kf
+            res = verify_candidate(
+                source, target, T_init, lc, query=kf.id, candidate=cand, distance_m=dist, radius_m=radius,
+                registration=reg, reference_fitness=float(np.median(self._scores)) if self._scores else None,
+                max_correction_m=correction_limit(lc, self._drift_var),
+            )  # fmt: skip
+            self.candidates.append(res)
+            self.log(
+                f"loop candidate kf {kf.id} -> kf {cand}: distance {dist:.2f} m (radius {radius:.2f} m), "
+                f"{res.status}, fitness score {res.fitness_score:.4f} m^2, overlap {res.overlap:.2f}, correction "
+                f"{res.correction_m:.3f} m / {res.correction_deg:.3f} deg: "
+                f"{'ACCEPTED' if res.accepted else 'rejected'} ({res.reason})"
+            )
+            if res.accepted:
+                self._close_loop(kf, res)
+                return 1
+        return 0
+
+    def _close_loop(self, kf: Keyframe, cand: LoopCandidate) -> None:
+        info = loop_information(cand, self.loop_config)
+        self.optimizer.add_edge(cand.candidate, kf.id, from_matrix(cand.T_i_j), info, kind=EdgeKind.LOOP)
+        self.optimizer.update(self.config.loop_update_iterations, full_backsubstitution=True)
+        poses = {k: to_matrix(v) for k, v in self.optimizer.estimate.items()}
+        T_before = kf.T_world_kf.copy()
+        self.keyframes.set_poses(poses)
+        # Move the front end with the correction of the current keyframe (it is the reference of the last frame).
+        C = kf.T_world_kf @ se3.inverse(T_before)
+        assert self._T_prev is not None
+        self._T_prev = C @ self._T_prev
+        if self._T_prev2 is not None:
+            self._T_prev2 = C @ self._T_prev2
+        self._drift_var = 0.0
+        self._cooldown = self.loop_config.cooldown_keyframes
+        self.log(
+            f"loop closed kf {cand.candidate} -> kf {kf.id}: current keyframe moved by "
+            f"{float(np.linalg.norm(C[:3, 3])):.3f} m, {math.degrees(float(se3.rotation_angle(C[:3, :3]))):.3f} deg"
+        )
+
+    # ------------------------------------------------------------------------------------------ output
+    def result(self) -> MimSlamResult:
+        """The trajectory of all processed frames from the final keyframe poses, and the run's statistics."""
+        if not self._stamps:
+            raise InputError(
+                f"no usable frame among {self.counts['input_frames']} input frames "
+                f"({self.counts['skipped_empty']} empty, {self.counts['skipped_out_of_order']} out of order)"
+            )
+        if self.config.levels >= 3 and len(self.keyframes) > 1:
+            est = self.optimizer.estimate
+            self.keyframes.set_poses({k: to_matrix(v) for k, v in est.items()})
+        kf_poses = self.keyframes.poses()
+        ref = np.asarray(self._ref_kf)
+        rel = np.asarray(self._T_kf_frame)
+        poses = kf_poses[ref] @ rel
+        graph = self.optimizer.current_graph() if len(self.optimizer.graph) else PoseGraph(3)
+        if len(self.keyframes) < 2:
+            self.log("only one keyframe: no pose graph to optimize")
+        return MimSlamResult(
+            stamps=np.asarray(self._stamps),
+            frame_indices=np.asarray(self._indices, dtype=np.intp),
+            poses=poses,
+            poses_odometry=np.asarray(self._odometry),
+            keyframes=self.keyframes,
+            graph=graph,
+            candidates=list(self.candidates),
+            counts=dict(self.counts),
+            timing_ms={k: np.asarray(v) for k, v in self._timing.items()},
+            log=list(self._log),
+            peak_rss_mb=_peak_rss_mb(),
+        )
+
+
+def run_mim_slam(
+    scans: Iterable[LidarScan],
+    config: MimSlamConfig | None = None,
+    loop_config: LoopClosureConfig | None = None,
+    optimizer_config: OptimizerConfig | None = None,
+    *,
+    log: LogFn | None = None,
+    progress: Callable[[FrameResult], None] | None = None,
+) -> MimSlamResult:
+    """Run the pipeline over ``scans`` (in time order) and return the result."""
+    slam = MimSlam(config, loop_config, optimizer_config, log=log)
+    for scan in scans:
+        fr = slam.process(scan)
+        if progress is not None:
+            progress(fr)
+    return slam.result()

@@ -1,0 +1,188 @@
+"""The MIM_SLAM pipeline end to end: a simulated loop, determinism, bad input, the CLI, real KITTI frames."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icpslam.cli import main
+from icpslam.datasets.lidar import LidarScan
+from icpslam.errors import InputError
+from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
+from icpslam.geometry import se3
+from icpslam.slam.commands3d import load_configs, loop_truth
+from icpslam.slam.mim_slam import MimSlam, MimSlamConfig, default_optimizer_config, run_mim_slam
+from icpslam.slam.pose_graph import EdgeKind
+
+# A quick simulated loop: the urban figure eight (one 200 m lap, it crosses itself at the centre), a 32-beam
+# spinning sensor with 360 columns, every third sweep (2.4 m between frames). 70 frames reach the crossing.
+N_FRAMES = 70
+FAST = {"local_map_keyframes": 10, "keyframe_distance": 3.0}
+
+
+@pytest.fixture(scope="module")
+def sim_loop() -> tuple[list[LidarScan], np.ndarray]:
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, elevation_split_deg=None)
+    scenario = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0)
+    sim = scenario.simulator()
+    scans = [sim.frame(k).scan for k in range(0, 3 * N_FRAMES, 3)]
+    gt = np.array([s.T_world_lidar for s in scans])
+    return scans, np.linalg.inv(gt[0]) @ gt
+
+
+def _odometry_chain(result: object) -> np.ndarray:
+    """Keyframe poses from the odometry edges alone (what the front end would give without loop closure)."""
+    poses = [np.eye(4)]
+    for e in result.graph.edges:  # type: ignore[attr-defined]
+        if e.kind is EdgeKind.ODOMETRY:
+            poses.append(poses[-1] @ e.matrix)
+    return np.array(poses)
+
+
+@pytest.mark.slow
+def test_simulated_loop_closes(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    scans, gt = sim_loop
+    res = run_mim_slam(scans, MimSlamConfig(**FAST))
+    assert res.poses.shape == (N_FRAMES, 4, 4)
+    assert res.n_loops >= 1
+    truth = loop_truth(res, gt, tolerance_m=0.2)
+    assert truth["loop_closures_false"] == 0
+    ate = absolute_trajectory_error(gt, res.poses).rmse_m
+    assert ate < 0.1
+    # The optimized keyframes are no worse than the odometry chain they started from.
+    kf_gt = gt[[k.frame for k in res.keyframes.keyframes]]
+    odo = absolute_trajectory_error(kf_gt, _odometry_chain(res)).rmse_m
+    opt = absolute_trajectory_error(kf_gt, res.keyframes.poses()).rmse_m
+    assert opt <= odo * 1.05
+    # Every candidate was logged with its score and verdict; the graph holds the accepted loop edges.
+    assert len(res.candidates) >= res.n_loops
+    assert sum(1 for line in res.log if line.startswith("loop candidate")) == len(res.candidates)
+    assert res.graph.count_kinds().get("loop", 0) == res.n_loops
+    # Level 1 alone (standard ICP) drifts more than the multi-level front end on the same frames.
+    base = run_mim_slam(scans, MimSlamConfig(levels=1))
+    assert absolute_trajectory_error(gt, base.poses).rmse_m > ate
+
+
+def test_deterministic(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    scans = sim_loop[0][:12]
+    a = run_mim_slam(scans, MimSlamConfig(**FAST))
+    b = run_mim_slam(scans, MimSlamConfig(**FAST))
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert [c.row() for c in a.candidates] == [c.row() for c in b.candidates]
+
+
+def test_planar_option_and_motion_prior(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    scans, gt = sim_loop
+    scans = scans[:8]
+    res = run_mim_slam(scans, MimSlamConfig(levels=2, planar=True))
+    rpy = se3.matrix_to_rpy(res.poses[:, :3, :3])
+    np.testing.assert_allclose(rpy[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(res.poses[:, 2, 3], 0.0, atol=1e-12)
+    # An odometry prior replaces the constant-velocity guess: with the true motion as prior the result is as good.
+    slam = MimSlam(MimSlamConfig(levels=2))
+    for k, s in enumerate(scans):
+        slam.process(s, None if k == 0 else np.linalg.inv(gt[k - 1]) @ gt[k])
+    prior = slam.result()
+    assert relative_pose_error(gt[:8], prior.poses).translation_m.mean < 0.05
+
+
+# ------------------------------------------------------------------------------------------------- bad input
+
+
+def _scan(points: np.ndarray, stamp: float, index: int) -> LidarScan:
+    return LidarScan(points=points, stamp=stamp, index=index, source=f"test:{index}")
+
+
+def test_bad_frames_are_skipped_and_counted(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    scans = sim_loop[0][:4]
+    empty = _scan(np.zeros((0, 3)), scans[1].stamp + 0.01, 101)
+    nan = _scan(np.full((500, 3), np.nan), scans[1].stamp + 0.02, 102)
+    old = replace(scans[0], index=103)  # stamp earlier than the previous frame
+    frames = [scans[0], scans[1], empty, nan, old, scans[2], scans[3]]
+    res = run_mim_slam(frames, MimSlamConfig(levels=2))
+    assert res.counts["skipped_empty"] == 2
+    assert res.counts["skipped_out_of_order"] == 1
+    assert res.counts["nonfinite_points"] == 500
+    assert res.poses.shape[0] == 4
+    assert list(res.frame_indices) == [s.index for s in scans]
+    assert any("103" in line and "not after" in line for line in res.log)
+
+
+def test_too_short_and_empty_sequences(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    one = run_mim_slam(sim_loop[0][:1], MimSlamConfig())
+    assert one.poses.shape == (1, 4, 4) and len(one.keyframes) == 1
+    assert any("only one keyframe" in line for line in one.log)
+    with pytest.raises(InputError, match="no usable frame among 2 input frames"):
+        run_mim_slam([_scan(np.zeros((0, 3)), 0.0, 0), _scan(np.full((9, 3), np.nan), 0.1, 1)], MimSlamConfig())
+    with pytest.raises(InputError, match="no usable frame among 0"):
+        run_mim_slam([], MimSlamConfig())
+    with pytest.raises(InputError, match="min_range"):
+        MimSlam(MimSlamConfig(min_range=50.0, max_range=40.0))
+
+
+# ---------------------------------------------------------------------------------------------------- CLI
+
+
+@pytest.mark.data
+def test_cli_on_kitti_frames(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    seq = shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05"
+    out = tmp_path / "run"
+    code = main(["slam3d", str(seq), "--out", str(out), "--count", "6", "--no-progress", "--no-plots"])
+    assert code == 0
+    names = {p.name for p in out.iterdir()}
+    for f in ("config.yaml", "metrics.json", "trajectory_tum.txt", "trajectory_kitti.txt", "map.ply",
+              "pose_graph.g2o", "log.txt", "loop_candidates.csv", "frames.csv"):  # fmt: skip
+        assert f in names, f
+    assert not any(n.startswith(".") for n in names)  # no temporary leftovers
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames_processed"] == 6
+    # 6 frames of KITTI 05 (about 4 m): per-frame error a few cm against the official ground truth.
+    assert m["rpe_trans_mean_m"] < 0.05
+    assert "slam3d" in capsys.readouterr().out
+    kitti = np.loadtxt(out / "trajectory_kitti.txt")
+    assert kitti.shape == (6, 12)
+    np.testing.assert_allclose(kitti[0], np.eye(4)[:3].reshape(-1), atol=1e-9)
+    # config.yaml of a run is a valid --config for the next one.
+    mim, _loop, opt = load_configs(out / "config.yaml")
+    assert mim == MimSlamConfig() and opt == default_optimizer_config()
+
+
+def test_interrupted_run_leaves_no_outputs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
+) -> None:
+    from icpslam.datasets import lidar
+
+    scans = sim_loop[0][:3]
+
+    class Interrupted(lidar.ScanSequence):
+        def __len__(self) -> int:
+            return 5
+
+        def _load(self, i: int) -> LidarScan:
+            if i >= 2:
+                raise KeyboardInterrupt
+            return scans[i]
+
+        @property
+        def stamps(self) -> np.ndarray:
+            return np.array([s.stamp for s in scans])
+
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: Interrupted())
+    out = tmp_path / "run"
+    # (The exit code is the shared CLI's business: with click 8.2 an abort is returned, not raised.)
+    main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress"])
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_cli_rejects_bad_config(tmp_path: Path) -> None:
+    bad = tmp_path / "c.yaml"
+    bad.write_text("MimSlamConfig:\n  levels: 7\n")
+    assert main(["slam3d", str(tmp_path), "--config", str(bad), "--out", str(tmp_path / "o")]) == 1
+    bad.write_text("Nonsense: {}\n")
+    assert main(["slam3d", str(tmp_path), "--config", str(bad), "--out", str(tmp_path / "o")]) == 1
