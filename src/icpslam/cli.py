@@ -23,6 +23,15 @@ _SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("map2d", "icpslam.mapping.commands", "Occupancy grid from a 2D laser log (CARMEN, ROS bag) at known poses."),
     ("sim", "icpslam.sim.commands", "Simulators with ground truth (2D laser: CARMEN, ROS 2 bag; 3D LiDAR: KITTI)."),
     ("fastslam", "icpslam.fastslam.commands", "FastSLAM 1.0/2.0 on landmark maps: Bailey simulator, MR.CLAM."),
+    ("eval", "icpslam.eval.commands", "Score trajectories: KITTI odometry metric, ATE and RPE."),
+    ("slam2d", "icpslam.slam.commands2d", "2D ICP-SLAM (scan-to-submap, loop closure) on a CARMEN log or ROS bag."),
+    ("localize2d", "icpslam.slam.localize_commands2d", "Localize a 2D laser log in a saved map (map_server YAML)."),
+    (
+        "slam3d",
+        "icpslam.slam.commands3d",
+        "MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.",
+    ),
+    ("multirobot", "icpslam.multirobot.commands", "Multi-robot map alignment and merging: MR.CLAM pairs, grids."),
     (
         "experiment",
         "icpslam.experiments.commands",

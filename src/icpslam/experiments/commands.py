@@ -172,6 +172,59 @@ def laserazos(
     Console().print(f"written to {out}")
 
 
+@app.command("multirobot")
+def multirobot(
+    out: OutOption = Path("out/multirobot"),
+    trials: Annotated[int, typer.Option(help="Trials per setting (the paper: 200).")] = 200,
+    seed: Annotated[int, typer.Option(help="Study seed: trial i is seeded with (seed, i).")] = 2012,
+    settings: Annotated[str, typer.Option(help="Comma-separated: paper, obs_xN (Table II), ctrl_xN (Table III).")] = (
+        "paper,obs_x2,obs_x4,obs_x8,ctrl_x2,ctrl_x4,ctrl_x8"
+    ),
+    methods: Annotated[str, typer.Option(help="Comma-separated alignment methods, or 'all'.")] = "all",
+    mode: Annotated[str, typer.Option(help="Rendezvous: always (1.6 Hz, the paper) or sensor (range and FOV).")] = (
+        "always"
+    ),
+    workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0 = in this process, no Dask).")] = 2,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Address of a running Dask scheduler, e.g. tcp://HOST:8786.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="KEY=VALUE for StudyConfig, alignment.KEY for Table I.")
+    ] = None,
+    restart: Annotated[bool, typer.Option("--restart", help="Discard the trials already in --out.")] = False,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write fig3.png (needs matplotlib).")] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """The multi-robot PLICP paper's Monte Carlo study on Dask: MAE, Fig. 3, Tables II-III (resumable)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    from icpslam.experiments import multirobot as mr
+
+    values = mr.parse_overrides(set_ or [])
+    values.update(trials=trials, seed=seed, settings=tuple(s.strip() for s in settings.split(",") if s.strip()))
+    values["rendezvous_mode"] = mode
+    if methods != "all":
+        values["methods"] = tuple(m.strip() for m in methods.split(",") if m.strip())
+    cfg = mr.study_config(**values)
+    console = Console()
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TimeRemainingColumn(), console=console, disable=quiet,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("trials", total=None)
+        run = mr.run_study(
+            cfg, out, scheduler=scheduler, workers=workers, restart=restart,
+            progress=lambda done, total: bar.update(task, completed=done, total=total), log=console.log,
+        )  # fmt: skip
+    m = mr.write_products(run, cfg, out, plots)
+    console.print(mr.tables_markdown(run.records, cfg).split("\n\n### Table II")[0], highlight=False)
+    console.print(
+        f"paper: rendezvous {list(mr.PAPER_MAE['rendezvous'])}, PLICP {list(mr.PAPER_MAE['plicp'])}; "
+        f"ours: {m.get('mae_rendezvous')}, {m.get('mae_plicp')}; written to {out}"
+    )
+
+
 @app.command("kitti-pairs")
 def kitti_pairs(
     out: OutOption = Path("out/kitti_pairs"),
