@@ -103,11 +103,11 @@ class LoopClosureConfig(Config):
     min_correlative_score: float = field(
         0.55, "Coarse search: least mean likelihood of the scan's points", "-", ge=0, le=1
     )
-    min_fitness: float = field(0.65, "ICP: least inlier fraction of the scan", "-", ge=0, le=1)
+    min_fitness: float = field(0.55, "ICP: least inlier fraction of the scan", "-", ge=0, le=1)
     max_rmse: float = field(0.05, "ICP: largest residual RMS", "m", gt=0)
     max_refine_shift: float = field(0.3, "ICP may move the coarse pose by at most this much", "m", gt=0)
     min_overlap: float = field(
-        0.5, "Least fraction of a submap keyframe's points seen by the current scan", "-", ge=0, le=1
+        0.4, "Least fraction of a submap keyframe's points seen by the current scan", "-", ge=0, le=1
     )
     overlap_distance: float = field(0.1, "Distance within which a point counts as seen (overlap gate)", "m", gt=0)
     accept_degenerate: bool = field(
@@ -486,6 +486,9 @@ class LoopCloser:
             pass  # IRLS still moving by more than the tolerance: the gates below judge the pose it reached
         elif not res.valid:
             gate = f"icp {res.status.value}" + (f" ({','.join(res.degenerate_axes)})" if res.degenerate_axes else "")
+        # the quality gates apply to every registration that got this far, degenerate or not
+        if gate:
+            pass
         elif res.fitness < cfg.min_fitness:
             gate = "fitness"
         elif res.inlier_rmse > cfg.max_rmse:

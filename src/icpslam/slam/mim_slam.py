@@ -667,6 +667,8 @@ class MimSlam:
                 f"({self.counts['skipped_empty']} empty, {self.counts['skipped_out_of_order']} out of order)"
             )
         if self.config.levels >= 3 and len(self.keyframes) > 1:
+            # One last update with a full back-substitution: ISAM2 skips small ones (its wildfire threshold).
+            self.optimizer.update(1, full_backsubstitution=True)
             est = self.optimizer.estimate
             self.keyframes.set_poses({k: to_matrix(v) for k, v in est.items()})
         kf_poses = self.keyframes.poses()
