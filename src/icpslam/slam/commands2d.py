@@ -137,6 +137,14 @@ def slam2d(
     if rel is not None:
         from icpslam.eval.relations_metric import evaluate_relations
 
+        if max_scans is not None:
+            # a prefix of the log: score the relations it contains, and say how many were left out
+            from icpslam.datasets.relations import Relations
+
+            i1, i2 = rel.match(result.stamps)
+            inside = (i1 >= 0) & (i2 >= 0)
+            result.log.append(f"relations: {int(inside.sum())} of {len(rel)} lie within the first {max_scans} scans")
+            rel = Relations(rel.t1[inside], rel.t2[inside], rel.relation6[inside], rel.path)
         score = evaluate_relations(result.stamps, result.poses, rel)
         metrics.update(score.to_metrics())
     # Outputs only now: a run that failed above leaves no folder behind.
