@@ -84,9 +84,12 @@ def test_experiment_table1_writes_run_folder(tmp_path: Path) -> None:
     assert cfg["Table1Config"]["trials"] == 2
 
 
-def test_demo_runs_and_reports(tmp_path: Path) -> None:
+def test_registration_showcase_runs_and_reports(tmp_path: Path) -> None:
+    # the registration part of `icpslam demo` (the whole demo: tests/test_demo.py)
+    from icpslam.demo import registration_showcase
+
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out)]) == 0
+    registration_showcase(out)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["corridor_degenerate"] == 1.0
     assert metrics["room_point_to_line_trans_err_m"] < 0.02
@@ -134,3 +137,19 @@ def test_register_pair_on_files(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["register", "pair", str(tmp_path / "bad.txt"), str(tmp_path / "target.txt")]) == 1
     assert "bad.txt" in capsys.readouterr().err
     assert main(["register", "pair", str(tmp_path / "missing.pcd"), str(tmp_path / "target.txt")]) == 1
+
+
+def test_main_returns_the_code_of_typer_exit(monkeypatch: pytest.MonkeyPatch) -> None:
+    import typer
+
+    from icpslam import cli
+
+    probe = typer.Typer()
+
+    @probe.command()
+    def fail(code: int) -> None:
+        raise typer.Exit(code)
+
+    monkeypatch.setattr(cli, "app", probe)
+    assert cli.main(["3"]) == 3
+    assert cli.main(["0"]) == 0

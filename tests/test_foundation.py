@@ -14,7 +14,7 @@ from icpslam.config import Config, field
 from icpslam.data import data_path, data_root
 from icpslam.datasets.registry import reader_for, register_reader, strip_compression
 from icpslam.errors import ConfigError, DataFormatError, DataNotFoundError, IcpSlamError
-from icpslam.outputs import RunDir, atomic_open, write_text
+from icpslam.outputs import RunDir, atomic_open, markdown_table, write_text
 from icpslam.registration import AdaptiveThreshold
 
 
@@ -118,3 +118,34 @@ def test_registry_discovers_reader_modules_without_imports() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_markdown_table_and_console_table() -> None:
+    from rich.console import Console
+
+    from icpslam.console import print_table
+
+    md = markdown_table(("a", "b (m)"), [(1, "2.50"), ("x", 3)])
+    assert md.splitlines() == ["| a | b (m) |", "|---|---|", "| 1 | 2.50 |", "| x | 3 |"]
+    with pytest.raises(ValueError, match="2 columns"):
+        markdown_table(("a", "b"), [(1,)])
+    console = Console(record=True, width=60)
+    print_table("title here", ("col", "value"), [("ate", 0.5)], console)
+    text = console.export_text()
+    assert "title here" in text and "ate" in text and "0.5" in text
+
+
+def test_partial_nested_config_keeps_the_parents_defaults(tmp_path: Path) -> None:
+    class Inner(Config):
+        a: int = field(1, "a")
+        b: str = field("x", "b")
+
+    class Outer(Config):
+        inner: Inner = field(Inner(a=5, b="parent"), "nested with a default that differs from Inner()")
+
+    # Keyword and YAML paths both complete a partial nested mapping from the parent's default, not Inner().
+    assert Outer.create(inner={"a": 7}).inner == Inner(a=7, b="parent")
+    (tmp_path / "c.yaml").write_text("inner:\n  b: changed\n")
+    assert Outer.from_yaml(tmp_path / "c.yaml").inner == Inner(a=5, b="changed")
+    with pytest.raises(ConfigError, match="inner"):
+        Outer.create(inner={"nope": 1})

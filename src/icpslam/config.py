@@ -11,9 +11,16 @@ from pathlib import Path
 from typing import Any, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from icpslam.errors import ConfigError
+
+
+def _deep_merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in changes.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def field(
@@ -42,6 +49,21 @@ class Config(BaseModel):
     """Base of every icpslam configuration object."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _complete_nested(cls, data: Any) -> Any:
+        # A partial mapping for a nested config field (from YAML or keyword arguments) is completed from the
+        # *parent's* default for that field, not from the nested model's own defaults: otherwise
+        # `frontend: {registration: {max_iterations: 10}}` would silently drop the front end's other settings.
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for name, value in data.items():
+            info = cls.model_fields.get(name)
+            if info is not None and isinstance(info.default, Config) and isinstance(value, dict):
+                out[name] = _deep_merge(info.default.model_dump(), value)
+        return out
 
     @classmethod
     def create(cls, **values: Any) -> Self:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from icpslam.datasets.lidar import FrameRange, LidarScan, NanPolicy, ScanSequence, natural_key
+from icpslam.datasets.lidar import FileSequence, FrameRange, LidarScan, NanPolicy, natural_key
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.outputs import atomic_open, write_text
@@ -142,7 +142,7 @@ def find_pose_file(seq_dir: Path) -> Path | None:
     return None
 
 
-class KittiSequence(ScanSequence):
+class KittiSequence(FileSequence):
     """Frames of one KITTI odometry sequence, with ground truth in the LiDAR frame (T = Tr^-1 P Tr).
 
     ``path`` is the sequence folder (``.../sequences/05``), its ``velodyne/`` folder, or the dataset root with
@@ -220,21 +220,6 @@ class KittiSequence(ScanSequence):
         if self._ids.size and int(self._ids.max()) >= n:
             last = int(self._ids.max())
             raise DataFormatError(path, None, f"has {n} {what} but frame {last:06d}.bin needs line {last + 1}")
-
-    def __len__(self) -> int:
-        return len(self.files)
-
-    @property
-    def stamps(self) -> FloatArray:
-        return self._stamps
-
-    @property
-    def ground_truth(self) -> FloatArray | None:
-        return self._gt
-
-    @property
-    def frame_ids(self) -> NDArray[np.intp]:
-        return self._ids
 
     @property
     def has_point_times(self) -> bool:

@@ -172,6 +172,31 @@ class ScanSequence(ABC):
         return np.arange(len(self), dtype=np.intp)
 
 
+class FileSequence(ScanSequence):
+    """A sequence with one file per frame: the selected ``files`` with their ``_stamps``, frame ids ``_ids`` and
+    optional ground truth ``_gt``, all set by the subclass's constructor."""
+
+    files: list[Path]
+    _stamps: FloatArray
+    _ids: NDArray[np.intp]
+    _gt: FloatArray | None
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    @property
+    def stamps(self) -> FloatArray:
+        return self._stamps
+
+    @property
+    def ground_truth(self) -> FloatArray | None:
+        return self._gt
+
+    @property
+    def frame_ids(self) -> NDArray[np.intp]:
+        return self._ids
+
+
 # --------------------------------------------------------------------------------------------------- fields
 
 

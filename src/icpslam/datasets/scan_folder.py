@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from icpslam.datasets.lidar import FrameRange, LidarScan, NanPolicy, ScanSequence, TimeUnit, natural_key
+from icpslam.datasets.lidar import FileSequence, FrameRange, LidarScan, NanPolicy, TimeUnit, natural_key
 from icpslam.datasets.pointcloud import CLOUD_SUFFIXES, read_scan_file
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
@@ -36,7 +36,7 @@ def is_scan_folder(path: Path) -> bool:
     return any(f.suffix.lower() in CLOUD_SUFFIXES for f in p.iterdir() if f.is_file())
 
 
-class ScanFolder(ScanSequence):
+class ScanFolder(FileSequence):
     """The scans of one folder as :class:`LidarScan` frames.
 
     ``suffix`` picks one kind of file when the folder mixes them (default: the most common). ``bin_columns`` is
@@ -124,21 +124,6 @@ class ScanFolder(ScanSequence):
             self.stamp_source = f"assumed {1 / period:g} Hz (no stamps in the folder)"
         self._stamps = stamps
         self._gt = gt
-
-    def __len__(self) -> int:
-        return len(self.files)
-
-    @property
-    def stamps(self) -> FloatArray:
-        return self._stamps
-
-    @property
-    def ground_truth(self) -> FloatArray | None:
-        return self._gt
-
-    @property
-    def frame_ids(self) -> NDArray[np.intp]:
-        return self._ids
 
     def _load(self, i: int) -> LidarScan:
         scan = read_scan_file(self.files[i], stamp=float(self._stamps[i]), index=int(self._ids[i]), **self._opts)

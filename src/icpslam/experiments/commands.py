@@ -21,8 +21,8 @@ def table1(
 ) -> None:
     """The lab-robot paper's Table I: 500 / 1000 random points, 10 deg + 0.5 m, every ICP variant."""
     from rich.console import Console
-    from rich.table import Table
 
+    from icpslam.console import print_table
     from icpslam.experiments.table1 import Table1Config, run_table1, table1_markdown, table1_metrics
     from icpslam.outputs import RunDir, write_text
 
@@ -35,20 +35,22 @@ def table1(
     for r in rows:
         run.log(str(r))
     run.save_log()
-    table = Table(title=f"Table I reproduction ({trials} clouds per row)")
-    for col in ("method", "points", "noise m", "iters", "max |rot err| deg", "max |t err| m", "ms"):
-        table.add_column(col)
-    for r in rows:
-        table.add_row(
-            r.method,
-            str(r.n_points),
-            f"{r.noise_m:g}",
-            f"{r.iterations_median:g}",
-            f"{r.max_abs_rot_err_deg:.1e}",
-            f"{r.max_abs_trans_err_m:.1e}",
-            f"{r.ms_median:.2f}",
-        )
-    Console().print(table)
+    print_table(
+        f"Table I reproduction ({trials} clouds per row)",
+        ("method", "points", "noise m", "iters", "max |rot err| deg", "max |t err| m", "ms"),
+        [
+            (
+                r.method,
+                r.n_points,
+                f"{r.noise_m:g}",
+                f"{r.iterations_median:g}",
+                f"{r.max_abs_rot_err_deg:.1e}",
+                f"{r.max_abs_trans_err_m:.1e}",
+                f"{r.ms_median:.2f}",
+            )
+            for r in rows
+        ],
+    )
     Console().print(f"paper: 31 / 44 iterations, 0.97 / 0.36 deg rotation error; written to {out}")
 
 
@@ -123,8 +125,8 @@ def laserazos(
 ) -> None:
     """Laserazos displaced-copy pairs: point-to-point ICP and PLICP beside CSM's reference figures."""
     from rich.console import Console
-    from rich.table import Table
 
+    from icpslam.console import print_table
     from icpslam.errors import ConfigError
     from icpslam.experiments import laserazos as lz
     from icpslam.outputs import RunDir, write_text
@@ -153,22 +155,26 @@ def laserazos(
     for line in log:
         run.log(line)
     run.save_log()
-    table = Table(title="laserazos pairs: ours beside CSM (success = error < 1 cm and < 0.1 deg)")
-    for col in ("pairs", "method", "success", "CSM", "mean it.", "CSM it.", "median ms", "CSM ms"):
-        table.add_column(col)
+    table_rows = []
     for s in summaries:
         ref = lz.CSM_REFERENCE[(s.pair_set, s.method)]
-        table.add_row(
-            s.pair_set,
-            s.method,
-            f"{s.success_pct:.1f} %",
-            f"{ref[2]:.1f} %",
-            f"{s.mean_iterations:.1f}",
-            f"{ref[1]:.1f}",
-            f"{s.median_ms:.2f}",
-            f"{ref[0]:.2f}",
+        table_rows.append(
+            (
+                s.pair_set,
+                s.method,
+                f"{s.success_pct:.1f} %",
+                f"{ref[2]:.1f} %",
+                f"{s.mean_iterations:.1f}",
+                f"{ref[1]:.1f}",
+                f"{s.median_ms:.2f}",
+                f"{ref[0]:.2f}",
+            )
         )
-    Console().print(table)
+    print_table(
+        "laserazos pairs: ours beside CSM (success = error < 1 cm and < 0.1 deg)",
+        ("pairs", "method", "success", "CSM", "mean it.", "CSM it.", "median ms", "CSM ms"),
+        table_rows,
+    )
     Console().print(f"written to {out}")
 
 
@@ -235,8 +241,8 @@ def kitti_pairs(
 ) -> None:
     """KITTI consecutive frame pairs (sequences 01, 03, 05; 27 pairs) against LiDAR-frame ground truth."""
     from rich.console import Console
-    from rich.table import Table
 
+    from icpslam.console import print_table
     from icpslam.errors import ConfigError
     from icpslam.experiments import kitti_pairs as kp
     from icpslam.outputs import RunDir, write_text
@@ -256,20 +262,14 @@ def kitti_pairs(
     for line in log:
         run.log(line)
     run.save_log()
-    table = Table(title=f"KITTI pairs, voxel {voxel:g} m, from the identity")
-    for col in ("method", "levels", "valid", "med t cm", "max t cm", "med r deg", "max r deg", "iters", "ms"):
-        table.add_column(col)
+    # The console shows a narrower table than results.md: short names, valid/pairs in one column.
+    columns = {"method": "method", "levels": "levels", "valid": "valid", "median t err (cm)": "med t cm"}
+    columns |= {"max t err (cm)": "max t cm", "median r err (deg)": "med r deg", "max r err (deg)": "max r deg"}
+    columns |= {"mean iterations": "iters", "median ms": "ms"}
+    rows = []
     for s in summaries:
-        table.add_row(
-            s.method,
-            s.variant,
-            f"{s.valid}/{s.n_pairs}",
-            f"{100 * s.median_translation_error_m:.1f}",
-            f"{100 * s.max_translation_error_m:.1f}",
-            f"{s.median_rotation_error_deg:.3f}",
-            f"{s.max_rotation_error_deg:.3f}",
-            f"{s.mean_iterations:.1f}",
-            f"{s.median_ms:.1f}",
-        )
-    Console().print(table)
+        c = kp.summary_cells(s)
+        c["valid"] = f"{c['valid']}/{c['pairs']}"
+        rows.append([c[k] for k in columns])
+    print_table(f"KITTI pairs, voxel {voxel:g} m, from the identity", list(columns.values()), rows)
     Console().print(f"written to {out}")

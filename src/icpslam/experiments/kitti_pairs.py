@@ -25,6 +25,7 @@ from icpslam.config import Config, field
 from icpslam.data import data_path
 from icpslam.datasets.kitti import poses_in_lidar_frame, read_calib, read_kitti_poses, read_velodyne_bin
 from icpslam.geometry import se3
+from icpslam.outputs import markdown_table
 from icpslam.registration import RegistrationConfig, register
 from icpslam.spatial import voxel_downsample
 
@@ -198,22 +199,45 @@ def summarize(recs: Sequence[PairRecord]) -> KittiSummary:
     )
 
 
+# Columns of the results table, in order; summary_cells fills them (the console table shows a subset).
+SUMMARY_COLUMNS = (
+    "method",
+    "levels",
+    "pairs",
+    "valid",
+    "median t err (cm)",
+    "max t err (cm)",
+    "median r err (deg)",
+    "max r err (deg)",
+    "mean iterations",
+    "median ms",
+    "smallest relative eigenvalue",
+)
+
+
+def summary_cells(s: KittiSummary) -> dict[str, str]:
+    """One summary as formatted cells by column name: the markdown table and the console table both use it."""
+    values = (
+        s.method,
+        s.variant,
+        str(s.n_pairs),
+        str(s.valid),
+        f"{100 * s.median_translation_error_m:.1f}",
+        f"{100 * s.max_translation_error_m:.1f}",
+        f"{s.median_rotation_error_deg:.3f}",
+        f"{s.max_rotation_error_deg:.3f}",
+        f"{s.mean_iterations:.1f}",
+        f"{s.median_ms:.1f}",
+        f"{s.min_rel_eigenvalue:.3f}",
+    )
+    return dict(zip(SUMMARY_COLUMNS, values, strict=True))
+
+
 def results_markdown(summaries: Sequence[KittiSummary], voxel_size: float, levels: tuple[float, ...]) -> str:
-    lines = [
-        f"Voxel {voxel_size:g} m; pyramid rows run coarse levels {', '.join(f'{v:g}' for v in levels) or '-'} m first.",
-        "",
-        "| method | levels | pairs | valid | median t err (cm) | max t err (cm) | median r err (deg) | max r err (deg) "
-        "| mean iterations | median ms | smallest relative eigenvalue |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for s in summaries:
-        lines.append(
-            f"| {s.method} | {s.variant} | {s.n_pairs} | {s.valid} | {100 * s.median_translation_error_m:.1f} "
-            f"| {100 * s.max_translation_error_m:.1f} | {s.median_rotation_error_deg:.3f} "
-            f"| {s.max_rotation_error_deg:.3f} "
-            f"| {s.mean_iterations:.1f} | {s.median_ms:.1f} | {s.min_rel_eigenvalue:.3f} |"
-        )
-    return "\n".join(lines) + "\n"
+    rows = [list(summary_cells(s).values()) for s in summaries]
+    pyramid = ", ".join(f"{v:g}" for v in levels) or "-"
+    intro = f"Voxel {voxel_size:g} m; pyramid rows run coarse levels {pyramid} m first.\n\n"
+    return intro + markdown_table(SUMMARY_COLUMNS, rows)
 
 
 def metrics(summaries: Sequence[KittiSummary]) -> dict[str, float]:

@@ -27,6 +27,7 @@ from icpslam.config import Config, field
 from icpslam.data import data_path
 from icpslam.datasets.laserazos import PairSet, read_laserazos_pairs
 from icpslam.geometry import se2
+from icpslam.outputs import markdown_table
 from icpslam.registration import Registration, RegistrationConfig, Status, register
 
 PairSetName = Literal["xy0.1_th5", "xy0.3_th15"]
@@ -224,20 +225,35 @@ def run_laserazos(cfg: LaserazosConfig, log: list[str] | None = None) -> tuple[l
 
 
 def results_markdown(summaries: Sequence[Summary]) -> str:
-    lines = [
-        "| pairs | method | success (ours) | success (CSM) | mean iterations (ours) | mean iterations (CSM) "
-        "| median ms/match (ours) | median ms/match (CSM) | restarted |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+    header = (
+        "pairs",
+        "method",
+        "success (ours)",
+        "success (CSM)",
+        "mean iterations (ours)",
+        "mean iterations (CSM)",
+        "median ms/match (ours)",
+        "median ms/match (CSM)",
+        "restarted",
+    )
+    rows = []
     for s in summaries:
-        ref = CSM_REFERENCE.get((s.pair_set, s.method))
+        csm = CSM_REFERENCE.get((s.pair_set, s.method), (math.nan, math.nan, math.nan))
         name = "PLICP" if s.method == "point_to_line" else "point-to-point ICP"
-        csm = ref if ref is not None else (math.nan, math.nan, math.nan)
-        lines.append(
-            f"| {s.pair_set} ({s.n_pairs}) | {name} | {s.success_pct:.1f} % | {csm[2]:.1f} % | {s.mean_iterations:.1f} "
-            f"| {csm[1]:.1f} | {s.median_ms:.2f} | {csm[0]:.2f} | {s.restarted_pct:.1f} % |"
+        rows.append(
+            (
+                f"{s.pair_set} ({s.n_pairs})",
+                name,
+                f"{s.success_pct:.1f} %",
+                f"{csm[2]:.1f} %",
+                f"{s.mean_iterations:.1f}",
+                f"{csm[1]:.1f}",
+                f"{s.median_ms:.2f}",
+                f"{csm[0]:.2f}",
+                f"{s.restarted_pct:.1f} %",
+            )
         )
-    return "\n".join(lines) + "\n"
+    return markdown_table(header, rows)
 
 
 def metrics(summaries: Sequence[Summary]) -> dict[str, float]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from icpslam.config import Config, field
 from icpslam.geometry import se2
+from icpslam.outputs import markdown_table
 from icpslam.registration import RegistrationConfig, register
 
 PAPER_TABLE_I = {
@@ -105,23 +106,41 @@ def run_table1(cfg: Table1Config, registration: RegistrationConfig | None = None
 
 
 def table1_markdown(rows: list[Table1Row]) -> str:
-    lines = [
-        "| method | points | noise (m) | iterations (median) | converged | x err (m) | y err (m) | rot err (deg) "
-        "| max abs rot err (deg) | max abs transl err (m) | ms/match (median) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+    header = (
+        "method",
+        "points",
+        "noise (m)",
+        "iterations (median)",
+        "converged",
+        "x err (m)",
+        "y err (m)",
+        "rot err (deg)",
+        "max abs rot err (deg)",
+        "max abs transl err (m)",
+        "ms/match (median)",
+    )
+    paper: list[tuple[object, ...]] = [
+        ("paper (point-to-point)", n, 0, ref["iterations"], "-", ref["x_err_m"], ref["y_err_m"], ref["rot_err_deg"])
+        + ("-",) * 3
+        for n, ref in PAPER_TABLE_I.items()
     ]
-    for n, ref in PAPER_TABLE_I.items():
-        lines.append(
-            f"| paper (point-to-point) | {n} | 0 | {ref['iterations']} | - | {ref['x_err_m']} | {ref['y_err_m']} "
-            f"| {ref['rot_err_deg']} | - | - | - |"
+    ours: list[tuple[object, ...]] = [
+        (
+            r.method,
+            r.n_points,
+            f"{r.noise_m:g}",
+            f"{r.iterations_median:g}",
+            f"{r.converged_fraction:.0%}",
+            f"{r.x_err_m:.2e}",
+            f"{r.y_err_m:.2e}",
+            f"{r.rot_err_deg:.2e}",
+            f"{r.max_abs_rot_err_deg:.2e}",
+            f"{r.max_abs_trans_err_m:.2e}",
+            f"{r.ms_median:.2f}",
         )
-    for r in rows:
-        lines.append(
-            f"| {r.method} | {r.n_points} | {r.noise_m:g} | {r.iterations_median:g} | {r.converged_fraction:.0%} "
-            f"| {r.x_err_m:.2e} | {r.y_err_m:.2e} | {r.rot_err_deg:.2e} | {r.max_abs_rot_err_deg:.2e} "
-            f"| {r.max_abs_trans_err_m:.2e} | {r.ms_median:.2f} |"
-        )
-    return "\n".join(lines) + "\n"
+        for r in rows
+    ]
+    return markdown_table(header, paper + ours)
 
 
 def table1_metrics(rows: list[Table1Row]) -> dict[str, float]:

@@ -324,16 +324,13 @@ def mrclam_command(
 def options_command() -> None:
     """List every option of the simulator, the filter and the MR.CLAM noise model (name, default, unit)."""
     from rich.console import Console
-    from rich.table import Table
 
+    from icpslam.console import print_table
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
     from icpslam.sim.landmarks import PRESETS, SimConfig
 
+    columns = ("name", "default", "unit", "bounds", "description")
     for prefix, cls in (("sim", SimConfig), ("fastslam", FastSLAMConfig), ("mrclam", MrclamConfig)):
-        table = Table(title=f"{cls.__name__} (--set {prefix}.NAME=VALUE)")
-        for col in ("name", "default", "unit", "bounds", "description"):
-            table.add_column(col)
-        for row in cls.reference_table():
-            table.add_row(row["name"], row["default"], row["unit"], row["bounds"], row["description"])
-        Console().print(table)
+        rows = [[row[c] for c in columns] for row in cls.reference_table()]
+        print_table(f"{cls.__name__} (--set {prefix}.NAME=VALUE)", columns, rows)
     Console().print({k: {"sim": dict(v[0]), "fastslam": dict(v[1])} for k, v in PRESETS.items()})

@@ -11,7 +11,7 @@ from scipy.stats import chi2
 
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry.se2 import from_xytheta, rot2, transform_points
-from icpslam.outputs import write_with
+from icpslam.viz.figures import pyplot, save_figure
 
 FloatArray = NDArray[np.float64]
 
@@ -34,11 +34,7 @@ def plot_paths(
     dead_reckoning_world: FloatArray | None = None,
 ) -> Path:
     """Paths and landmarks in the world frame; ellipses are the 2-sigma bounds of the weighted map (eq 6)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 7))
     if true_landmarks is not None:
         ax.plot(true_landmarks[:, 0], true_landmarks[:, 1], "k*", ms=8, label="true landmarks")
@@ -68,14 +64,7 @@ def plot_paths(
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, lw=0.3)
-
-    def save(tmp: Path) -> None:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
-
-    try:
-        return write_with(path, save)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path, bbox_inches="tight")
 
 
 def plot_errors(
@@ -88,11 +77,7 @@ def plot_errors(
     nees: FloatArray | None = None,
 ) -> Path:
     """Position error over time (and dead reckoning's); NEES at every scan with the 95 % band of one run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows = 2 if nees is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(9, 3.2 * rows), squeeze=False)
     ax = axes[0, 0]
@@ -113,11 +98,4 @@ def plot_errors(
         ax2.legend(fontsize=8)
         ax2.grid(True, lw=0.3)
     axes[-1, 0].set_xlabel("time (s)")
-
-    def save(tmp: Path) -> None:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
-
-    try:
-        return write_with(path, save)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path, bbox_inches="tight")

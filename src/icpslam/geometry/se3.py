@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import InputError
+from icpslam.geometry.se2 import compose as compose  # a product of matrices: the same in any dimension
 
 FloatArray = NDArray[np.float64]
 # Below this angle (rad) the terms with a true cancellation, (t - sin t) / t^3 and the inverse Jacobian's
@@ -138,13 +139,6 @@ def inverse(T: ArrayLike) -> FloatArray:
     out[..., :3, :3] = Rt
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, M[..., :3, 3])
     out[..., 3, 3] = 1.0
-    return out
-
-
-def compose(*Ts: ArrayLike) -> FloatArray:
-    out = np.asarray(Ts[0], dtype=float)
-    for T in Ts[1:]:
-        out = out @ np.asarray(T, dtype=float)
     return out
 
 

@@ -1640,14 +1640,12 @@ def write_kitti_sequence(
 
 def plot_world(scenario: Scenario, path: str | Path, frame: SimFrame | None = None) -> Path:
     """Top view of the world (terrain height, primitives) and the trajectory; optionally one frame's points."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.collections import EllipseCollection, PatchCollection
     from matplotlib.patches import Polygon
 
-    from icpslam.outputs import write_with
+    from icpslam.viz.figures import pyplot, save_figure
+
+    plt = pyplot()
 
     w = scenario.world
     xy = scenario.trajectory.xy
@@ -1710,9 +1708,7 @@ def plot_world(scenario: Scenario, path: str | Path, frame: SimFrame | None = No
     )
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
-    target = write_with(path, lambda p: fig.savefig(p))
-    plt.close(fig)
-    return target
+    return save_figure(fig, path, dpi=fig.dpi)
 
 
 _LABEL_COLORS = {
@@ -1741,12 +1737,9 @@ _LABEL_NAMES = {
 
 def plot_scan(frame: SimFrame, path: str | Path, radius: float = 60.0) -> Path:
     """Bird's-eye and side views of one simulated sweep (raw points, sensor frame), coloured by class."""
-    import matplotlib
+    from icpslam.viz.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from icpslam.outputs import write_with
+    plt = pyplot()
 
     P = frame.scan.points
     assert frame.scan.labels is not None
@@ -1774,9 +1767,7 @@ def plot_scan(frame: SimFrame, path: str | Path, radius: float = 60.0) -> Path:
     a2.set_title("side view, |y| < 8 m (z stretched x2)", fontsize=9)
     a2.set_aspect(2.0)
     fig.tight_layout()
-    target = write_with(path, lambda p: fig.savefig(p))
-    plt.close(fig)
-    return target
+    return save_figure(fig, path, dpi=fig.dpi)
 
 
 def simulate_kitti(

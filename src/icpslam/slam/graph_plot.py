@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from icpslam.outputs import write_with
 from icpslam.slam.pose_graph import EdgeKind, PoseGraph
+from icpslam.viz.figures import save_figure
 
 
 def plot_graphs(
@@ -56,4 +56,4 @@ def plot_graphs(
         ax.legend(loc="best", fontsize="small")
     if title:
         fig.suptitle(title)
-    return write_with(path, lambda tmp: fig.savefig(tmp, dpi=120, format=Path(path).suffix.lstrip(".") or "png"))
+    return save_figure(fig, path)

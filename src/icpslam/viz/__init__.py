@@ -1,1 +1,1 @@
-"""viz (built by later issues)."""
+"""Figures: registrations (`registration`), the shared matplotlib helpers (`figures`)."""

@@ -3,24 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from icpslam.errors import IcpSlamError
-from icpslam.outputs import write_with
-
-
-def _pyplot() -> Any:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - depends on the environment
-        raise IcpSlamError("plotting needs matplotlib: pip install 'icpslam[plot]'") from None
-    return plt
+from icpslam.viz.figures import pyplot, save_figure
 
 
 def plot_alignment_2d(
@@ -32,7 +19,7 @@ def plot_alignment_2d(
     extra: list[tuple[str, NDArray[np.float64]]] | None = None,
 ) -> Path:
     """Target, source at the first guess and source after registration, in the target frame; saved atomically."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(target[:, 0], target[:, 1], ".", ms=3, color="tab:blue", label="target")
     ax.plot(source_before[:, 0], source_before[:, 1], ".", ms=3, color="tab:green", label="source, first guess")
@@ -45,9 +32,7 @@ def plot_alignment_2d(
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    out = write_with(path, lambda p: fig.savefig(p, dpi=120, format=Path(path).suffix.lstrip(".") or "png"))
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def covariance_ellipse(
