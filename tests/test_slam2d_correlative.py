@@ -101,3 +101,26 @@ def test_bad_input() -> None:
         likelihood_grid(np.zeros((0, 2)), 0.1, 0.1, 3)
     with pytest.raises(InputError):
         likelihood_from_occupancy(np.zeros((5, 5), dtype=bool), np.zeros(2), 0.1, 0.1, 3)
+
+
+def test_flatness_finds_the_corridor_direction(rng: np.random.Generator) -> None:
+    """A scan between two long parallel walls keeps its score when shifted along them, not across them; the same
+    scan seen with an end wall is not flat."""
+    from icpslam.slam.loop_closure2d import flat_directions
+
+    x = np.arange(-10.0, 10.0, 0.05)
+    walls = np.vstack([np.column_stack([x, np.full(x.size, 1.0)]), np.column_stack([x, np.full(x.size, -1.0)])])
+    grid = likelihood_grid(walls + rng.normal(0, 0.005, walls.shape), 0.1, 0.1, 3, margin=2.0)
+    scan = walls[np.abs(walls[:, 0]) < 5.0][::2]
+    pose = np.zeros(3)
+    flatness, weak = flat_directions(grid, scan, pose, 0.5, 0.9)
+    assert flatness > 0.95
+    assert weak.shape == (1, 3)
+    assert abs(weak[0, 0]) > 0.99 and weak[0, 2] == 0.0  # along x, the corridor
+    y = np.arange(-1.0, 1.0, 0.05)
+    short = walls[np.abs(walls[:, 0]) <= 2.0]
+    room = np.vstack([short, np.column_stack([np.full(y.size, 2.0), y]), np.column_stack([np.full(y.size, -2.0), y])])
+    grid2 = likelihood_grid(room, 0.1, 0.1, 3, margin=2.0)
+    scan2 = room[::2]
+    flatness2, weak2 = flat_directions(grid2, scan2, pose, 0.5, 0.9)
+    assert flatness2 < 0.9 and weak2.shape == (0, 3)

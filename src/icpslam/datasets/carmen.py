@@ -96,6 +96,16 @@ class CarmenReadOptions(Config):
     max_odometry_gap: float = cfield(
         1.0, "Largest ODOM/TRUEPOS spacing to interpolate across (RAWLASER odometry, ground truth)", "s", gt=0
     )
+    saturation_fraction: float = cfield(
+        0.001,
+        "A log that declares no maximum range (FLASER/RLASER without PARAM, range_max not given) and whose largest "
+        "reading repeats exactly on at least this fraction of the beams (and at least 20 times) stores its "
+        "no-returns as that value (the ACES log writes 50.0): those readings become no-returns (free space along "
+        "the beam, no endpoint). 0 disables",
+        "-",
+        ge=0,
+        le=1,
+    )
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -279,6 +289,19 @@ class _Context:
     options: CarmenReadOptions
     params: dict[str, str] = field(default_factory=dict)
     chosen: str | None = None
+    declared_range_max: bool = False
+    """Some scan took its maximum range from the options, its own line or a PARAM (not the fallback)."""
+
+    def takes(self, rec: CarmenLaser, report: ReadReport) -> bool:
+        """Whether ``rec`` is a line of the chosen laser (the first laser seen, unless the options name one);
+        other lasers' lines are counted as ignored."""
+        side = LASER_TYPES[rec.kind]
+        if self.chosen is None:
+            self.chosen = side if self.options.laser == "auto" else self.options.laser
+        if side != self.chosen:
+            report.ignored[rec.kind] += 1
+            return False
+        return True
 
     def param_float(self, *names: str) -> float | None:
         for name in names:
@@ -327,6 +350,7 @@ def _to_scan(rec: CarmenLaser, ctx: _Context, seq: int, report: ReadReport, path
             T_base_laser = ctx.mount("rear" if rec.kind == "ROBOTLASER2" else "front")
         odom = rec.odom_pose
     range_max = opts.range_max or rmax_line or CARMEN_DEFAULT_RANGE_MAX
+    ctx.declared_range_max |= bool(opts.range_max or rmax_line)
     range_min = opts.range_min if opts.range_min is not None else (ctx.param_float(RANGE_MIN_PARAM) or 0.0)
     if range_min >= range_max:
         raise DataFormatError(path, rec.lineno, f"range_min {range_min} >= range_max {range_max}")
@@ -369,7 +393,9 @@ def iter_carmen_scans(
 ) -> Iterator[tuple[LaserScan, FloatArray | None]]:
     """Stream (scan, logged laser pose) pairs of the chosen laser, in file order, in constant memory.
 
-    RAWLASER scans come without odometry (``odom_pose`` None): :func:`read_carmen` interpolates it.
+    RAWLASER scans come without odometry (``odom_pose`` None): :func:`read_carmen` interpolates it. Streaming
+    sees one line at a time, so the saturation test of ``saturation_fraction`` (a whole-log statistic) is
+    :func:`read_carmen`'s only.
     """
     p = Path(path)
     opts = _options(options, overrides)
@@ -382,11 +408,7 @@ def iter_carmen_scans(
             continue
         if not isinstance(rec, CarmenLaser):
             continue
-        side = LASER_TYPES[rec.kind]
-        if ctx.chosen is None:
-            ctx.chosen = side if opts.laser == "auto" else opts.laser
-        if side != ctx.chosen:
-            rep.ignored[rec.kind] += 1
+        if not ctx.takes(rec, rep):
             continue
         yield _to_scan(rec, ctx, seq, rep, p), rec.laser_pose
         seq += 1
@@ -425,11 +447,7 @@ def read_carmen(path: str | Path, options: CarmenReadOptions | None = None, **ov
         elif isinstance(rec, CarmenParam):
             ctx.params[rec.name] = rec.value
         else:
-            side = LASER_TYPES[rec.kind]
-            if ctx.chosen is None:
-                ctx.chosen = side if opts.laser == "auto" else opts.laser
-            if side != ctx.chosen:
-                report.ignored[rec.kind] += 1
+            if not ctx.takes(rec, report):
                 continue
             scans.append(_to_scan(rec, ctx, len(scans), report, p))
             logged.append(rec.laser_pose)
@@ -461,6 +479,8 @@ def read_carmen(path: str | Path, options: CarmenReadOptions | None = None, **ov
     if not keep.all():
         scans = [s for s, k in zip(scans, keep, strict=True) if k]
         logged = [lp for lp, k in zip(logged, keep, strict=True) if k]
+    if not ctx.declared_range_max and opts.saturation_fraction > 0:
+        scans = _saturated_as_no_return(scans, opts.saturation_fraction, report)
     report.counts["scans"] = len(scans)
     if scans and all(s.stamp == 0.0 for s in scans):
         report.notes.append("all scan timestamps are 0 (a log without timestamps)")
@@ -468,6 +488,46 @@ def read_carmen(path: str | Path, options: CarmenReadOptions | None = None, **ov
     if logged and all(lp is not None for lp in logged):
         logged_arr = np.array(logged, dtype=float).reshape(-1, 3)
     return Laser2DLog(scans, report, odometry, truth, dict(ctx.params), logged_arr)
+
+
+SATURATION_MIN_COUNT = 20  # fewer repeats of the largest reading can be chance at CARMEN's centimetre resolution
+
+
+def saturation_value(scans: list[LaserScan], fraction: float) -> float | None:
+    """The reading a log stores its no-returns as, or None: the largest valid reading when it repeats exactly on
+    at least ``fraction`` of the valid beams (and ``SATURATION_MIN_COUNT`` times). Real returns spread over
+    their values; a scanner or logger that writes a no-return as a fixed maximum piles them up on it."""
+    valid = [s.ranges[s.valid] for s in scans]
+    R = np.concatenate(valid) if valid else np.zeros(0)
+    if R.size == 0:
+        return None
+    top = float(R.max())
+    n = int(np.count_nonzero(R == top))
+    return top if n >= max(fraction * R.size, SATURATION_MIN_COUNT) else None
+
+
+def _saturated_as_no_return(scans: list[LaserScan], fraction: float, report: ReadReport) -> list[LaserScan]:
+    """Scans whose readings at the log's saturation value (see :func:`saturation_value`) are no-returns: their
+    ``range_max`` becomes that value, so ``r >= range_max`` classifies them (free space, no endpoint)."""
+    top = saturation_value(scans, fraction)
+    if top is None:
+        return scans
+    out = []
+    moved = 0
+    for s in scans:
+        if top <= s.range_min:
+            out.append(s)
+            continue
+        hit = s.valid & (s.ranges >= top)
+        moved += int(hit.sum())
+        out.append(_replace(s, valid=s.valid & ~hit, range_max=top))
+    report.beams["valid"] -= moved
+    report.beams["no_return"] += moved
+    report.notes.append(
+        f"readings of {top:g} m (the largest, on {moved} beams) are taken as no-returns: the log declares no "
+        "maximum range and stores its no-returns as that value"
+    )
+    return out
 
 
 def _replace(scan: LaserScan, **changes: Any) -> LaserScan:

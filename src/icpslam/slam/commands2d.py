@@ -72,15 +72,52 @@ def _strip_derived(doc: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _load_log(path: Path, reader: str | None, range_max: float | None) -> Any:
-    from icpslam.datasets.laserscan import load_laser2d
+def _load_log(path: Path, reader: str | None, range_max: float | None, max_scans: int | None = None) -> Any:
+    """The log at ``path`` (its first ``max_scans`` scans when given); no usable scan raises InputError."""
+    from icpslam.datasets.laserscan import Laser2DLog, load_laser2d
     from icpslam.errors import InputError
 
     options: dict[str, Any] = {} if range_max is None else {"range_max": range_max}
     log = load_laser2d(path, reader=reader, **options)
     if len(log.scans) == 0:
         raise InputError(f"{path}: no usable scans.\n{log.report.summary()}")
+    if max_scans is not None:
+        log = Laser2DLog(
+            log.scans[:max_scans],
+            log.report,
+            log.odometry,
+            log.ground_truth,
+            log.params,
+            None if log.logged_poses is None else log.logged_poses[:max_scans],
+        )
     return log
+
+
+def save_slam_run(out: Path, result: Any, log: Any, metrics: dict[str, Any], input_info: dict[str, Any]) -> Any:
+    """Write a finished run into ``out``: its products (:func:`~icpslam.slam.outputs2d.write_slam_outputs`),
+    config.yaml (with ``input_info``), metrics.json (``metrics`` plus the map's and the reader's figures, added in
+    place) and log.txt; returns the RunDir."""
+    from icpslam.outputs import RunDir
+    from icpslam.slam.outputs2d import write_slam_outputs
+
+    run = RunDir(out)
+    run.log(log.report.summary())
+    files, mres, notes = write_slam_outputs(result, log, out)
+    metrics.update(
+        {
+            f"map_{k}": v
+            for k, v in mres.metrics().items()
+            if k in ("cells_occupied", "cells_free", "map_width_m", "map_height_m")
+        }
+    )
+    metrics.update(log.report.to_metrics())
+    for line in [*notes, *result.log]:
+        run.log(line)
+    run.log("files: " + ", ".join(str(p) for p in files.values()))
+    run.save_config(result.config, extra={"input": input_info})
+    run.save_metrics(metrics)
+    run.save_log()
+    return run
 
 
 @app.callback(invoke_without_command=True, context_settings={"allow_interspersed_args": True})
@@ -104,9 +141,6 @@ def slam2d(
     from rich.console import Console
     from rich.table import Table
 
-    from icpslam.datasets.laserscan import Laser2DLog
-    from icpslam.outputs import RunDir
-    from icpslam.slam.outputs2d import write_slam_outputs
     from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d
 
     cfg = load_config(Slam2DConfig, config)
@@ -120,16 +154,7 @@ def slam2d(
         from icpslam.datasets.relations import read_relations
 
         rel = read_relations(relations)
-    log = _load_log(input, reader, range_max)
-    if max_scans is not None:
-        log = Laser2DLog(
-            log.scans[:max_scans],
-            log.report,
-            log.odometry,
-            log.ground_truth,
-            log.params,
-            None if log.logged_poses is None else log.logged_poses[:max_scans],
-        )
+    log = _load_log(input, reader, range_max, max_scans)
     with scan_progress("slam2d", len(log.scans), progress) as tick:
         result = run_slam2d(log, cfg, progress=tick)
     metrics: dict[str, Any] = result.metrics()
@@ -148,25 +173,13 @@ def slam2d(
         score = evaluate_relations(result.stamps, result.poses, rel)
         metrics.update(score.to_metrics())
     # Outputs only now: a run that failed above leaves no folder behind.
-    run = RunDir(out)
-    run.log(log.report.summary())
-    files, mres, notes = write_slam_outputs(result, log, out)
-    metrics.update(
-        {
-            f"map_{k}": v
-            for k, v in mres.metrics().items()
-            if k in ("cells_occupied", "cells_free", "map_width_m", "map_height_m")
-        }
+    save_slam_run(
+        out,
+        result,
+        log,
+        metrics,
+        {"path": str(input), "reader": reader, "range_max": range_max, "max_scans": max_scans},
     )
-    metrics.update(log.report.to_metrics())
-    for line in [*notes, *result.log]:
-        run.log(line)
-    run.log("files: " + ", ".join(str(p) for p in files.values()))
-    run.save_config(
-        cfg, extra={"input": {"path": str(input), "reader": reader, "range_max": range_max, "max_scans": max_scans}}
-    )
-    run.save_metrics(metrics)
-    run.save_log()
     table = Table(title=f"icpslam slam2d: {input.name} ({cfg.mode})")
     table.add_column("quantity")
     table.add_column("value", justify="right")

@@ -24,6 +24,7 @@ that would exceed it keeps its best-bounded nodes, which is then reported).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,10 +98,19 @@ def likelihood_from_occupancy(
     d = ndimage.distance_transform_edt(~occupied) * resolution
     L = np.exp(-0.5 * (np.minimum(d, 4 * sigma) / sigma) ** 2).astype(np.float32)
     L[d >= 4 * sigma] = 0.0
+    pyr = max_pyramid(L, levels)
+    o = np.asarray(origin, dtype=float) - (1 << (levels - 1)) * resolution
+    return LikelihoodGrid(o, float(resolution), tuple(pyr))
+
+
+def max_pyramid(base: NDArray[Any], levels: int) -> list[NDArray[Any]]:
+    """``levels`` grids G_0 .. G_{levels-1} of ``base`` (a float field, or a bool mask: max is then any), padded
+    with zeros, ``2^(levels-1)`` cells on the low sides and one cell on the high sides; G_h(i, j) is the
+    maximum of ``base`` over the 2^h x 2^h cells from (i, j) up."""
     pad = 1 << (levels - 1)
-    Lp = np.zeros((L.shape[0] + pad + 1, L.shape[1] + pad + 1), dtype=np.float32)
-    Lp[pad : pad + L.shape[0], pad : pad + L.shape[1]] = L
-    pyr = [Lp]
+    P = np.zeros((base.shape[0] + pad + 1, base.shape[1] + pad + 1), dtype=base.dtype)
+    P[pad : pad + base.shape[0], pad : pad + base.shape[1]] = base
+    pyr = [P]
     for h in range(1, levels):
         s = 1 << (h - 1)
         prev = pyr[-1]
@@ -110,8 +120,7 @@ def likelihood_from_occupancy(
         g2 = g.copy()
         g2[:, :-s] = np.maximum(g[:, :-s], g[:, s:])
         pyr.append(g2)
-    o = np.asarray(origin, dtype=float) - pad * resolution
-    return LikelihoodGrid(o, float(resolution), tuple(pyr))
+    return pyr
 
 
 @dataclass(frozen=True)
@@ -194,18 +203,8 @@ def correlative_match(
     if allowed is not None:
         mask, m_origin = allowed
         pad = 1 << H
-        Ap = np.zeros((mask.shape[0] + pad + 1, mask.shape[1] + pad + 1), dtype=bool)
-        Ap[pad : pad + mask.shape[0], pad : pad + mask.shape[1]] = mask
-        apyr = [Ap]
-        for h in range(1, levels):
-            st = 1 << (h - 1)
-            prev = apyr[-1]
-            g = prev.copy()
-            g[:-st, :] |= prev[st:, :]
-            g2 = g.copy()
-            g2[:, :-st] |= g[:, st:]
-            apyr.append(g2)
-        any_ny, any_nx = Ap.shape
+        apyr = max_pyramid(np.asarray(mask, dtype=bool), levels)
+        any_ny, any_nx = apyr[0].shape
         allow_flat = [g.ravel() for g in apyr]
         # cell (in the padded mask) of the window's low-corner position
         fx0 = int(np.floor((c[0] - W * res - float(m_origin[0])) / res)) + pad

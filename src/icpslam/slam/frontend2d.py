@@ -141,6 +141,27 @@ class FrontendStep:
     covariance: FloatArray | None = None
 
 
+def motion_increment(
+    model: MotionModel,
+    last_odom: FloatArray | None,
+    odom: FloatArray | None,
+    last_delta: FloatArray,
+    last_dt: float,
+    dt: float,
+) -> tuple[FloatArray, bool]:
+    """The motion since the last scan (x, y, theta in the last pose's frame) and whether odometry gave it.
+
+    Odometry: ``T_odom_base(k-1)^-1 T_odom_base(k)``. Constant velocity (no odometry, or ``model`` says so): the
+    last motion ``last_delta`` (taken over ``last_dt``) scaled on the SE(2) exponential to this step's ``dt``;
+    repeated unscaled when either time step is not positive (stamps out of order, as in the Intel log).
+    """
+    if model != "constant_velocity" and odom is not None and last_odom is not None:
+        return se2f.relative(last_odom, odom), True
+    if last_dt > 0 and dt > 0:
+        return se2.to_xytheta(se2.exp(se2.log(se2.from_xytheta(last_delta)) * (dt / last_dt))), False
+    return np.asarray(last_delta, dtype=float), False
+
+
 def blend_degenerate(T_icp: FloatArray, T_pred: FloatArray, source: FloatArray, directions: FloatArray) -> FloatArray:
     """The registration's pose with the prediction substituted along the weak directions.
 
@@ -187,16 +208,10 @@ class Frontend:
     def predict(self, odom: FloatArray | None, stamp: float) -> FloatArray:
         """The predicted T_map_base for a scan with odometry pose ``odom`` (or None) at ``stamp``."""
         assert self.pose is not None
-        use_odom = self.config.motion_model != "constant_velocity" and odom is not None and self._last_odom is not None
-        if use_odom:
-            assert odom is not None and self._last_odom is not None
-            delta = se2f.relative(self._last_odom, odom)
-        else:
-            dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
-            if self._last_dt > 0 and dt > 0:
-                delta = se2.to_xytheta(se2.exp(se2.log(se2.from_xytheta(self._last_delta)) * (dt / self._last_dt)))
-            else:
-                delta = self._last_delta  # stamps out of order (the Intel log): repeat the last motion
+        dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
+        delta, use_odom = motion_increment(
+            self.config.motion_model, self._last_odom, odom, self._last_delta, self._last_dt, dt
+        )
         self._pred_cov = self._prediction_covariance(delta, use_odom)
         return se2f.compose(self.pose, delta)
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +38,7 @@ from icpslam.slam.correlative import (
     correlative_match,
     likelihood_from_occupancy,
 )
+from icpslam.slam.frontend2d import MotionModel, motion_increment
 from icpslam.slam.scan2d import ScanFilterConfig, scan_points
 
 FloatArray = NDArray[np.float64]
@@ -68,7 +69,7 @@ class LocalizationConfig(Config):
     """Localization in a saved map."""
 
     scan: ScanFilterConfig = cfield(ScanFilterConfig(), "Which returns are used")
-    motion_model: Literal["auto", "odometry", "constant_velocity"] = cfield(
+    motion_model: MotionModel = cfield(
         "auto", "Prediction: odometry, constant_velocity, auto = odometry when the log has it"
     )
     registration: RegistrationConfig = cfield(default_localization_registration(), "Scan-to-map registration")
@@ -243,17 +244,16 @@ class Localizer:
     # ---------------------------------------------------------------- per scan
     def _predict(self, odom: FloatArray | None, stamp: float) -> FloatArray:
         assert self.pose is not None
-        use_odom = self.config.motion_model != "constant_velocity" and odom is not None and self._last_odom is not None
-        if use_odom:
-            assert odom is not None and self._last_odom is not None
-            delta = se2f.relative(self._last_odom, odom)
-        else:
-            delta = self._last_delta
+        dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
+        delta, _ = motion_increment(
+            self.config.motion_model, self._last_odom, odom, self._last_delta, self._last_dt, dt
+        )
         return se2f.compose(self.pose, delta)
 
     def _remember(self, pose: FloatArray, odom: FloatArray | None, stamp: float) -> None:
         if self.pose is not None:
             self._last_delta = se2f.relative(self.pose, pose)
+            self._last_dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
         self.pose = pose
         self._last_odom = None if odom is None else np.asarray(odom, dtype=float).copy()
         self._last_stamp = stamp

@@ -24,6 +24,32 @@ def parse_pose(text: str) -> tuple[float, float, float]:
     return vals[0], vals[1], vals[2]
 
 
+def save_localization_run(out: Path, res: Any, cfg: Any, metrics: dict[str, Any], input_info: dict[str, Any]) -> Any:
+    """Write a localization run into ``out``: trajectory.tum (the localized scans), status.txt (per scan: stamp,
+    status, fitness), config.yaml (with ``input_info``), metrics.json, log.txt; returns the RunDir."""
+    import numpy as np
+
+    from icpslam.eval.trajectory import write_tum_trajectory
+    from icpslam.outputs import RunDir, write_text
+    from icpslam.slam.outputs2d import se2_to_se3
+
+    run = RunDir(out)
+    ok = np.all(np.isfinite(res.poses), axis=1)
+    if ok.any():
+        write_tum_trajectory(run.file("trajectory.tum"), se2_to_se3(res.poses[ok]), res.stamps[ok])
+    status = "\n".join(
+        f"{i} {float(t)!r} {s} {f:.4f}"
+        for i, (t, s, f) in enumerate(zip(res.stamps, res.status, res.fitness, strict=True))
+    )
+    write_text(run.file("status.txt"), "# scan stamp status fitness\n" + status + "\n")
+    for line in res.log:
+        run.log(line)
+    run.save_config(cfg, extra={"input": input_info})
+    run.save_metrics(metrics)
+    run.save_log()
+    return run
+
+
 @app.callback(invoke_without_command=True, context_settings={"allow_interspersed_args": True})
 def localize2d(
     input: Annotated[Path, typer.Argument(help="CARMEN log or ROS bag to localize.")],
@@ -42,36 +68,18 @@ def localize2d(
     from rich.console import Console
     from rich.table import Table
 
-    from icpslam.datasets.laserscan import Laser2DLog
-    from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.outputs import RunDir, write_text
     from icpslam.slam.commands2d import _load_log, load_config, scan_progress
     from icpslam.slam.localization2d import LocalizationConfig, MapModel, run_localization
-    from icpslam.slam.outputs2d import se2_to_se3
 
     cfg = load_config(LocalizationConfig, config)
     init = None if initial is None else np.array(parse_pose(initial))
     model = MapModel.load(map_yaml)
-    log = _load_log(input, reader, None)
-    if max_scans is not None:
-        log = Laser2DLog(log.scans[:max_scans], log.report, log.odometry, log.ground_truth, log.params)
+    log = _load_log(input, reader, None, max_scans)
     with scan_progress("localize2d", len(log.scans), progress) as tick:
         res = run_localization(log, model, cfg, init, progress=tick)
     truth = log.true_poses()
     metrics: dict[str, Any] = res.metrics(truth if np.isfinite(truth).any() else None)
-    run = RunDir(out)
-    ok = np.all(np.isfinite(res.poses), axis=1)
-    if ok.any():
-        write_tum_trajectory(run.file("trajectory.tum"), se2_to_se3(res.poses[ok]), res.stamps[ok])
-    status = "\n".join(
-        f"{i} {t!r} {s} {f:.4f}" for i, (t, s, f) in enumerate(zip(res.stamps, res.status, res.fitness, strict=True))
-    )
-    write_text(run.file("status.txt"), "# scan stamp status fitness\n" + status + "\n")
-    for line in res.log:
-        run.log(line)
-    run.save_config(cfg, extra={"input": {"path": str(input), "map": str(map_yaml), "initial": initial}})
-    run.save_metrics(metrics)
-    run.save_log()
+    save_localization_run(out, res, cfg, metrics, {"path": str(input), "map": str(map_yaml), "initial": initial})
     table = Table(title=f"icpslam localize2d: {input.name} in {map_yaml.name}")
     table.add_column("quantity")
     table.add_column("value", justify="right")

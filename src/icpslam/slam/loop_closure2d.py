@@ -42,28 +42,31 @@ from icpslam.config import Config, field
 from icpslam.geometry import se2
 from icpslam.registration import RegistrationConfig, Status, register
 from icpslam.slam import se2fast as se2f
-from icpslam.slam.correlative import CorrelativeConfig, LikelihoodGrid, correlative_match, likelihood_grid
+from icpslam.slam.correlative import (
+    CorrelativeConfig,
+    LikelihoodGrid,
+    correlative_match,
+    likelihood_grid,
+    score_poses,
+)
+from icpslam.slam.frontend2d import default_frontend_registration
 from icpslam.slam.submap2d import build_submap
 
 FloatArray = NDArray[np.float64]
 
 
 def default_loop_registration() -> RegistrationConfig:
-    return RegistrationConfig(
-        method="point_to_line",
-        ordered_target=True,
-        max_correspondence_distance=0.2,
-        max_iterations=40,
-        max_segment_length=0.5,
-        kernel="cauchy",
-        kernel_scale=0.05,
-        translation_tolerance=1e-4,
-        rotation_tolerance=1e-4,
-        covariance="hessian",
-        # A loop's weak directions carry no information (see accept_degenerate); counting a direction as weak
-        # from 15 % of the strongest eigenvalue on (the registration's default is 5 %) keeps corridor loops from
-        # locking two passes together along the corridor, where their match is least certain.
-        degeneracy_threshold=0.15,
+    """The front end's PLICP (:func:`default_frontend_registration`) with a tighter gate (0.2 m: it starts from
+    the coarse search's pose) and more iterations.
+
+    A loop's weak directions carry no information (see ``accept_degenerate``). A direction counts as weak from
+    15 % of the strongest eigenvalue of the normalized Hessian on (the registration's default is 5 %), which
+    keeps corridor loops from locking two passes together along the corridor. Corridors with a few doors pass
+    even that (30 % would catch them, but then made Intel fail: too few loops kept their information); the
+    flatness test of the coarse score (``flat_ratio``) catches them instead.
+    """
+    return default_frontend_registration().replace(
+        max_correspondence_distance=0.2, max_iterations=40, degeneracy_threshold=0.15
     )
 
 
@@ -136,6 +139,24 @@ class LoopClosureConfig(Config):
         gt=0,
         le=1,
     )
+    flat_distance: float = field(
+        0.5,
+        "Flatness test: the coarse score of the refined pose is compared with the scores at this shift along "
+        "each direction",
+        "m",
+        gt=0,
+    )
+    flat_ratio: float = field(
+        0.9,
+        "A direction along which the shifted poses keep at least this fraction of the score is weak (a corridor "
+        "the Hessian sees as constrained by a few doors): the edge gets no information along it",
+        "-",
+        gt=0,
+        le=1,
+    )
+    flat_reject: bool = field(
+        False, "A loop with a flat direction is rejected (gate 'flat') instead of becoming an edge weak along it"
+    )
     covariance_scale: float = field(
         10.0,
         "Loop edge covariance = scale * registration covariance + floor^2 (the Hessian one is optimistic)",
@@ -164,6 +185,8 @@ class LoopCandidate:
     refine_shift: float = float("nan")
     runner_up_score: float = float("nan")
     """Best coarse score away from the accepted place (searched for wide windows only)."""
+    flatness: float = float("nan")
+    """Largest fraction of the coarse score kept by shifting the refined pose ``flat_distance`` along a direction."""
     status: str = "rejected"
     gate: str = ""
     """accepted, or the first gate that rejected the candidate."""
@@ -185,6 +208,7 @@ class LoopCandidate:
             f"fitness {self.fitness:.3f}, rmse {self.rmse:.4f} m, overlap {self.overlap:.3f}, "
             f"shift {self.refine_shift:.3f} m"
             + (f", runner-up {self.runner_up_score:.3f}" if np.isfinite(self.runner_up_score) else "")
+            + (f", flatness {self.flatness:.3f}" if np.isfinite(self.flatness) else "")
             + f": {self.status}"
             + (f" ({self.gate})" if self.gate else "")
             + (" [degenerate: weak direction not constrained]" if self.weak is not None and self.accepted else "")
@@ -221,6 +245,34 @@ def weak_error_directions(directions: FloatArray, theta: float) -> FloatArray:
         else:
             out.append([0.0, 0.0, 1.0])
     return np.array(out, dtype=float).reshape(-1, 3)
+
+
+FLAT_DIRECTIONS = 32  # directions over 180 deg tried by the flatness test (5.6 deg apart)
+
+
+def flat_directions(
+    grid: LikelihoodGrid, source: FloatArray, pose: FloatArray, distance: float, ratio: float
+) -> tuple[float, FloatArray]:
+    """(flatness, weak directions) of the coarse score around ``pose`` (T_j_c, x y theta).
+
+    For each of ``FLAT_DIRECTIONS`` unit directions u (in j's frame) the score of ``source`` at ``pose`` shifted
+    by +-distance u, averaged over both sides, is divided by the score at ``pose``. Flatness is the largest such
+    ratio; the directions whose ratio reaches ``ratio`` are returned as (k, 3) registration-style directions
+    (u, 0) in (t, L dtheta) coordinates: a translation the scan cannot pin down against this submap (a corridor
+    whose few doors make the ICP Hessian look well conditioned).
+    """
+    phi = np.arange(FLAT_DIRECTIONS) * (np.pi / FLAT_DIRECTIONS)
+    U = np.column_stack([np.cos(phi), np.sin(phi)])
+    shifted = np.concatenate([pose[None, :2] + distance * U, pose[None, :2] - distance * U])
+    poses = np.vstack([pose, np.column_stack([shifted, np.full(len(shifted), pose[2])])])
+    sc = score_poses(grid, source, poses)
+    if sc[0] <= 0:
+        return float("nan"), np.zeros((0, 3))
+    r = 0.5 * (sc[1 : 1 + FLAT_DIRECTIONS] + sc[1 + FLAT_DIRECTIONS :]) / sc[0]
+    weak = U[r >= ratio]
+    if weak.shape[0] > 1:
+        weak = U[[int(np.argmax(r))]] if weak.shape[0] < FLAT_DIRECTIONS else U[[0, FLAT_DIRECTIONS // 2]]
+    return float(r.max()), np.column_stack([weak, np.zeros(weak.shape[0])])
 
 
 def remove_directions(information: FloatArray, weak: FloatArray, floor: float = 1e-6) -> FloatArray:
@@ -479,9 +531,9 @@ class LoopCloser:
             "refine_shift": shift,
         }
         gate = ""
-        weak = None
+        weak_dirs: FloatArray | None = None  # registration-style (t, L dtheta) directions in j's frame
         if res.status is Status.DEGENERATE and res.degenerate_directions is not None and cfg.accept_degenerate:
-            weak = weak_error_directions(res.degenerate_directions, float(pose[2]))
+            weak_dirs = res.degenerate_directions
         elif res.status is Status.MAX_ITERATIONS and cfg.accept_unconverged:
             pass  # IRLS still moving by more than the tolerance: the gates below judge the pose it reached
         elif not res.valid:
@@ -497,6 +549,14 @@ class LoopCloser:
             gate = "refine shift"
         elif overlap < cfg.min_overlap:
             gate = "overlap"
+        if not gate:
+            flatness, flat = flat_directions(entry.grid, src, pose, cfg.flat_distance, cfg.flat_ratio)
+            scores["flatness"] = flatness
+            if flat.shape[0] and cfg.flat_reject:
+                gate = "flat"
+            elif weak_dirs is None and flat.shape[0]:
+                weak_dirs = flat
+        weak = None if weak_dirs is None else weak_error_directions(weak_dirs, float(pose[2]))
         if not gate and weak is None and radius > cfg.ambiguity_window:
             runner_up = self._runner_up(entry.grid, src, guess, radius, angular, pose, coarse.score)
             scores["runner_up_score"] = runner_up

@@ -68,6 +68,7 @@ def candidates_csv(result: Slam2DResult) -> str:
             "rmse_m",
             "overlap",
             "refine_shift_m",
+            "flatness",
             "status",
             "gate",
         ]
@@ -85,6 +86,7 @@ def candidates_csv(result: Slam2DResult) -> str:
                 f"{c.rmse:.5f}",
                 f"{c.overlap:.4f}",
                 f"{c.refine_shift:.4f}",
+                f"{c.flatness:.4f}",
                 c.status,
                 c.gate,
             ]

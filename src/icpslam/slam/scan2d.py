@@ -2,8 +2,10 @@
 
 The laser -> base_link change of frame is the paper's eqs 8-10 (``LaserScan.points_base``). Returns outside
 ``[min_range, max_range]`` are dropped: below, they are the robot itself; beyond, their beams are so far apart
-(0.5 m at 30 m for a 1 deg scanner) that they make no usable point-to-line segments, and some logs store
-no-returns as a large finite value (the ACES log writes 50.0) that would otherwise look like a wall.
+(0.5 m at 30 m for a 1 deg scanner) that they make no usable point-to-line segments. No-returns never become
+points: the readers mark them (``r >= range_max``; a CARMEN log that stores them as a repeated maximum, like
+ACES's 50.0, is recognized by :func:`icpslam.datasets.carmen.saturation_value`), and the grid traces them as
+free space only.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ class ScanFilterConfig(Config):
     min_range: float = field(0.05, "Returns closer than this are dropped (the robot itself)", "m", ge=0)
     max_range: float = field(
         30.0,
-        "Returns farther than this are dropped (sparse beams; logs that store no-returns as a finite value)",
+        "Returns farther than this are dropped (sparse beams make no point-to-line segments)",
         "m",
         gt=0,
     )
