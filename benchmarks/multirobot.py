@@ -2,7 +2,7 @@
 200-trial study's wall time in this process, on a Dask LocalCluster of 1 worker and of 2 workers.
 Writes benchmarks/results/multirobot.md.
 
-    .venv/bin/python benchmarks/multirobot.py            # 3 x 200 trials of the paper setting: ~20 min on 2 cores
+    .venv/bin/python benchmarks/multirobot.py            # 3 x 200 trials of the paper setting: ~10 min, 2 busy cores
     .venv/bin/python benchmarks/multirobot.py --trials 20
 
 Peers timed side by side: for one alignment of two landmark maps, our Table I loop (PLICP and point-to-point)
@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from icpslam.experiments import multirobot as mr
+from icpslam.fastslam.run import run_fastslam
 from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
 from icpslam.multirobot.rendezvous import rendezvous_transform, simulate_measurement
-from icpslam.multirobot.runner import run_with_queries
+from icpslam.multirobot.scenario import scenario
 from icpslam.registration import RegistrationConfig, register
-from icpslam.sim.landmarks import PAPER_T_1_2, paper_scenario, preset, simulate_fleet
+from icpslam.sim.landmarks import PAPER_T_1_2, simulate_fleet
 
 OUT = Path(__file__).parent / "results" / "multirobot.md"
 
@@ -76,18 +77,20 @@ def trial_parts(n: int) -> list[str]:
 
 def alignment_peers(repeats: int) -> list[str]:
     """One alignment of the two robots' final maps (paper setting, trial 0) from its rendezvous estimate."""
-    sim_cfg, fs_cfg = preset("paper")
-    world, vehicles = paper_scenario(np.random.default_rng(0))
-    rng = np.random.default_rng([2012, 0])
+    cfg = mr.study_config()
+    sim_cfg, fs_cfg = mr.setting_configs(cfg, "paper")
+    world, vehicles = scenario(cfg.scenario, np.random.default_rng(cfg.world_seed), n_landmarks=cfg.n_landmarks)
+    rng = np.random.default_rng([cfg.seed, 0])
     sim_rng, fa, fb, meas_rng, _ = rng.spawn(5)
     la, lb = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
     K = min(la.n_steps, lb.n_steps)
     assert la.true_poses is not None and lb.true_poses is not None
+    motion = sim_cfg.motion_model()
     runs = [
-        run_with_queries(lg, fs_cfg, sim_cfg.motion_model(), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, r, [K])
+        run_fastslam(lg, fs_cfg, motion, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, r, query_steps=[K])
         for lg, r in ((la, fa), (lb, fb))
     ]
-    ea, eb = runs[0].estimates[0], runs[1].estimates[0]
+    ea, eb = runs[0].queries[0], runs[1].queries[0]
     assert ea.map is not None and eb.map is not None
     m = simulate_measurement(la.true_poses[K], lb.true_poses[K], 0.1, np.radians(1.0), meas_rng)
     prior = rendezvous_transform(ea.pose, eb.pose, m, ea.pose_cov, eb.pose_cov)

@@ -94,3 +94,19 @@ def test_unconnected_robots_are_reported_and_bad_input_raises() -> None:
     bad = LocalMap(np.array([0]), np.array([[np.nan, 0.0]]), np.array([np.eye(2)]))
     with pytest.raises(InputError, match="NaN"):
         merge_maps(MergedMap(np.zeros((0, 2)), np.zeros((0, 2, 2)), ()), bad, est, robot_b=2)
+
+
+def test_association_by_id_merges_the_same_landmark_however_far_and_never_two_ids() -> None:
+    # B's copy of landmark 1 sits 3 m off (beyond every gate: a map error), and B's landmark 7 sits 0.1 m from A's
+    # landmark 2 (two physical landmarks close together): by position the first is a duplicate and the second a
+    # wrong merge; by id both are right
+    A = MergedMap(np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 6.0]]), np.tile(np.eye(2) * 0.01, (3, 1, 1)),
+                  (((1, 0),), ((1, 1),), ((1, 2),)))  # fmt: skip
+    B = LocalMap(np.array([1, 7]), np.array([[8.0, 0.0], [0.1, 6.0]]), np.tile(np.eye(2) * 0.01, (2, 1, 1)))
+    T = AlignmentEstimate(np.zeros(3))
+    by_pos = merge_maps(A, B, T, robot_b=2, config=MergeConfig(max_distance_m=5.0))
+    assert len(by_pos) == 4 and by_pos.sources[2] == ((1, 2), (2, 7))
+    by_id = merge_maps(A, B, T, robot_b=2, config=MergeConfig(associate="id"))
+    assert len(by_id) == 4 and by_id.sources[1] == ((1, 1), (2, 1)) and by_id.sources[3] == ((2, 7),)
+    np.testing.assert_allclose(by_id.means[1], [6.5, 0.0])  # equal covariances: the midpoint
+    np.testing.assert_allclose(by_id.means[2], A.means[2])

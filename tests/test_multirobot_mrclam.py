@@ -43,6 +43,9 @@ def test_all_pairs_and_the_merged_map_on_dataset6(dataset6: Path) -> None:
     for key, sc in res.merged_scores.items():
         assert sc["n_distinct_ids"] == 15, key
         assert np.isfinite(sc["landmark_rmse_m"])
+        if not key.endswith("_mahalanobis_association"):
+            # associated by barcode: one merged landmark per physical landmark, never two fused together
+            assert sc["n_landmarks"] == 15 and sc["n_duplicates"] == 0 and sc["n_wrong_merges"] == 0, key
     # with the true frames the merged map is as good as the robots' own maps (FastSLAM errors only)
     assert res.merged_scores["truth"]["landmark_median_error_m"] < 1.5
 

@@ -71,8 +71,8 @@ def test_interrupted_study_resumes_where_it_stopped(tmp_path: Path) -> None:
 
 
 def test_trials_without_alignment_are_reported_and_the_study_completes(tmp_path: Path) -> None:
-    # sensor mode: the robots start 106 m apart and, within 20 s, never come inside each other's 30 m range
-    cfg = mr.study_config(trials=2, settings=("paper",), rendezvous_mode="sensor", max_time_s=20.0, n_particles=10)
+    # sensor mode: the robots start 106 m apart at 3 m/s each, so within 8 s they stay more than 30 m apart
+    cfg = mr.study_config(trials=2, settings=("paper",), rendezvous_mode="sensor", max_time_s=8.0, n_particles=10)
     run = mr.run_study(cfg, tmp_path, workers=0)
     assert len(run.records) == 2 and not any(r["aligned"] for r in run.records)
     assert all("never observed each other" in r["message"] for r in run.records)
@@ -110,12 +110,12 @@ def test_cli_experiment_writes_metrics_tables_and_fig3(tmp_path: Path) -> None:
     fig = (out / "fig3.csv").read_text().splitlines()
     assert fig[0].startswith("step,rendezvous_std_t_x") and len(fig) == 73
     assert (out / "fig3.png").stat().st_size > 1000
+    assert (out / "routes.png").stat().st_size > 1000
     assert main(["experiment", "multirobot", "--out", str(out), "--settings", "bogus", "--workers", "0"]) == 1
 
 
 def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
     from icpslam.fastslam import run_fastslam
-    from icpslam.multirobot.runner import run_with_queries
     from icpslam.sim.landmarks import paper_scenario, preset, simulate_fleet
 
     sim_cfg, fs_cfg = preset("paper", None, {"n_particles": 20})
@@ -124,7 +124,7 @@ def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
     args = (log, fs_cfg, sim_cfg.motion_model(), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad)
     plain = run_fastslam(*args, np.random.default_rng(2))
     steps = [int(log.scan_step[3]), int(log.scan_step[3]) + 3, 150]  # on a scan step, between scans
-    q = run_with_queries(*args, np.random.default_rng(2), steps)
+    q = run_fastslam(*args, np.random.default_rng(2), query_steps=steps, record_path=False)
     # (the prediction blocks are cut at the query steps: the same filter up to round-off)
     np.testing.assert_allclose(q.final.map.means, plain.final.map.means, atol=1e-9)
     np.testing.assert_allclose(q.final.pose, plain.final.pose, atol=1e-9)
@@ -133,3 +133,28 @@ def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
     np.testing.assert_allclose(q.at(steps[0]).pose_cov, plain.scan_pose_cov[3], atol=1e-12)
     with pytest.raises(InputError, match="no estimate"):
         q.at(5)
+
+
+def test_progressive_routes_overlap_from_about_step_28_and_keep_growing() -> None:
+    import math
+
+    from icpslam.geometry.se2 import relative_pose
+    from icpslam.multirobot.scenario import scenario
+    from icpslam.sim.landmarks import PAPER_T_1_2, drive, preset, range_bearing, visible
+
+    sim_cfg, _ = preset("paper")
+    world, vehicles = scenario("progressive", np.random.default_rng(0))
+    np.testing.assert_allclose(relative_pose(vehicles[0].start_pose, vehicles[1].start_pose), PAPER_T_1_2, atol=1e-9)
+    runs = [drive(v.waypoints, sim_cfg, v.start_pose) for v in vehicles]
+    K = min(P.shape[0] for P, _, _ in runs) - 1
+    steps = [round(k / 1.6 / sim_cfg.dt_control_s) for k in range(1, math.floor(K * sim_cfg.dt_control_s * 1.6) + 1)]
+
+    def seen(P: np.ndarray, obs: np.ndarray, upto: int) -> set[int]:
+        o = obs[obs <= upto]
+        v = visible(range_bearing(P[o], world.landmarks), sim_cfg.max_range_m, math.radians(sim_cfg.fov_deg))
+        return set(np.flatnonzero(v.any(axis=0)).tolist())
+
+    common = [len(seen(runs[0][0], runs[0][2], s) & seen(runs[1][0], runs[1][2], s)) for s in steps]
+    first = next(i + 1 for i, c in enumerate(common) if c > 5)  # the paper: no update in the first 27 steps
+    assert 24 <= first <= 32 and 95 <= len(steps) <= 110  # Fig. 3's axis ends near step 100
+    assert common[9] == 0 and common[39] > 2 * common[first - 1]  # no overlap at first, then growing

@@ -1,15 +1,18 @@
 """The multi-robot PLICP paper's Monte Carlo study (Xu, Jiang, Chen, section IV), run on Dask distributed.
 
-One trial: two robots in a landmark world laid out like the paper's Fig. 2
-(:func:`icpslam.sim.landmarks.paper_scenario`, robot 2's start frame at [74.555 m, -76.090 m, 2.618 rad] in robot
-1's), the ``paper`` preset (section IV: 3 m/s, 4 m wheelbase, 30 deg steer, control at 8 Hz, landmark scans at 1 Hz
-within 30 m and 180 deg, noise (0.3 m/s, 3 deg) and (0.1 m, 1 deg), 100 particles), FastSLAM 2.0 per robot.
+One trial: two robots in a landmark world laid out like the paper's Fig. 2 (:mod:`icpslam.multirobot.scenario`:
+routes designed for progressive overlap, robot 2's start frame at [74.555 m, -76.090 m, 2.618 rad] in robot 1's),
+the ``paper`` preset (section IV: 3 m/s, 4 m wheelbase, 30 deg steer, control at 8 Hz, landmark scans at 1 Hz
+within 30 m and 180 deg, 100 particles) with the paper's base noise, control (0.3 m/s, pi/180 rad) and observation
+(0.1 m, pi/180 rad) (``sigma_steer_deg``: the preset's steer noise is Bailey's 3 deg), FastSLAM 2.0 per robot.
 Rendezvous every 1 / 1.6 s while both robots drive (``always``, the paper's assumption), or only when each robot is
 inside the other's range and field of view (``sensor``). At each rendezvous step k the mutual measurement and both
 weighted poses (eqs 7-8) give the rendezvous transform (eqs 9-12); every method then refines it from the two
 weighted maps at that moment (eqs 5-6): ``plicp`` is the paper's Table I, the others are the variants of
-:mod:`icpslam.multirobot.alignment`, and ``oracle`` (a diagnostic, not a method) aligns the maps on the simulator's
-true landmark identities.
+:mod:`icpslam.multirobot.alignment`, the ``fused_*`` ones with the joint covariance calibrated from the particles
+(:mod:`icpslam.multirobot.calibration`), and ``oracle`` (a diagnostic, not a method) aligns the maps on the
+simulator's true landmark identities; ``fused_mc_plicp`` (diagnostic, from the records) fuses rendezvous and PLICP
+with their joint error covariance measured over the other trials.
 
 Trials are seeded from (study seed, trial index) only, so a trial's result does not depend on where or in which
 order it runs, nor on the setting (the noise multipliers reuse the same random streams: common random numbers).
@@ -39,13 +42,27 @@ from numpy.typing import NDArray
 
 from icpslam.config import Config, field
 from icpslam.errors import ConfigError, IcpSlamError, InputError
+from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.fastslam.estimate import LocalMap
+from icpslam.fastslam.run import run_fastslam
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
-from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
-from icpslam.multirobot.rendezvous import mutually_visible, rendezvous_transform, simulate_measurement
-from icpslam.multirobot.runner import run_with_queries
-from icpslam.sim.landmarks import paper_scenario, preset, simulate_fleet
+from icpslam.multirobot.alignment import MapAlignment, MapAlignmentConfig, align_maps
+from icpslam.multirobot.calibration import (
+    ParticleSample,
+    calibrated_fusion,
+    cross_validated_fusion,
+    joint_covariance,
+    nees,
+)
+from icpslam.multirobot.rendezvous import (
+    AlignmentEstimate,
+    mutually_visible,
+    rendezvous_transform,
+    simulate_measurement,
+)
+from icpslam.multirobot.scenario import Scenario, scenario
+from icpslam.sim.landmarks import SimConfig, preset, simulate_fleet
 
 FloatArray = NDArray[np.float64]
 
@@ -100,6 +117,18 @@ class StudyConfig(Config):
     seed: int = field(2012, "study seed: trial i uses numpy Generator seeded with (seed, i)", ge=0)
     world_seed: int = field(0, "seed of the fixed landmark layout (one world for all trials, as the paper)", ge=0)
     n_landmarks: int = field(60, "landmarks in the world (uniform over the paper's Fig. 2 extent)", "landmarks", ge=0)
+    scenario: Scenario = field(
+        "progressive",
+        "routes: progressive (designed for the paper's progressive overlap, about 100 rendezvous steps) or "
+        "crossing (the earlier 270 m routes)",
+    )
+    sigma_steer_deg: float = field(
+        1.0,
+        "base control noise std on the steer angle (the paper: pi/180 rad; Bailey's simulator default is 3 deg); "
+        "the other base noises are the paper preset's (0.3 m/s, 0.1 m, 1 deg)",
+        "deg",
+        ge=0.0,
+    )
     settings: tuple[str, ...] = field(
         DEFAULT_SETTINGS, "noise settings: paper (base noise), obs_xN (Table II), ctrl_xN (Table III)"
     )
@@ -158,16 +187,23 @@ def run_trial(cfg: StudyConfig, setting: str, trial: int) -> dict[str, Any]:
             return {"setting": setting, "trial": trial, "aligned": False, "message": f"{type(exc).__name__}: {exc}"}
 
 
-def _trial(cfg: StudyConfig, setting: str, trial: int) -> dict[str, Any]:
-    t_start = time.perf_counter()
+def setting_configs(cfg: StudyConfig, setting: str) -> tuple[SimConfig, FastSLAMConfig]:
+    """The simulator and filter configs of a setting: the ``paper`` preset with the study's base noise (steer:
+    ``sigma_steer_deg``) multiplied as the setting says, and the study's number of particles."""
     obs_m, ctrl_m = setting_multipliers(setting)
-    sim_cfg, fs_cfg = preset(
+    base, _ = preset("paper")
+    return preset(
         "paper",
-        {"sigma_range_m": 0.1 * obs_m, "sigma_bearing_deg": 1.0 * obs_m,
-         "sigma_speed_mps": 0.3 * ctrl_m, "sigma_steer_deg": 3.0 * ctrl_m},
+        {"sigma_range_m": base.sigma_range_m * obs_m, "sigma_bearing_deg": base.sigma_bearing_deg * obs_m,
+         "sigma_speed_mps": base.sigma_speed_mps * ctrl_m, "sigma_steer_deg": cfg.sigma_steer_deg * ctrl_m},
         {"n_particles": cfg.n_particles},
     )  # fmt: skip
-    world, vehicles = paper_scenario(np.random.default_rng(cfg.world_seed), n_landmarks=cfg.n_landmarks)
+
+
+def _trial(cfg: StudyConfig, setting: str, trial: int) -> dict[str, Any]:
+    t_start = time.perf_counter()
+    sim_cfg, fs_cfg = setting_configs(cfg, setting)
+    world, vehicles = scenario(cfg.scenario, np.random.default_rng(cfg.world_seed), n_landmarks=cfg.n_landmarks)
     rng = np.random.default_rng([cfg.seed, trial])
     sim_rng, fs_rng_a, fs_rng_b, meas_rng, ransac_rng = rng.spawn(5)
     logs = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
@@ -206,55 +242,88 @@ def _trial(cfg: StudyConfig, setting: str, trial: int) -> dict[str, Any]:
         why = "the robots never observed each other" if cfg.rendezvous_mode == "sensor" else "no rendezvous step"
         return {**base, "aligned": False, "message": f"{why} ({cand.size} candidate steps)", "n_steps": 0}
     motion = sim_cfg.motion_model(fs_cfg.noise_inflation)
-    t0 = time.perf_counter()
-    runs = [
-        run_with_queries(lg, fs_cfg, motion, sigma_r, sigma_phi, r, steps) for lg, r in ((la, fs_rng_a), (lb, fs_rng_b))
-    ]
-    t_filter = time.perf_counter() - t0
     method_cfgs: dict[str, MapAlignmentConfig | None] = {}
     for m in cfg.methods:
         opts = METHODS[m]
         method_cfgs[m] = None if opts is None else cfg.alignment.replace(**opts)
+    # The fused methods need the particles at every rendezvous (the calibrated joint covariance).
+    calibrate = any(mc is not None and mc.fuse for mc in method_cfgs.values())
+    t0 = time.perf_counter()
+    runs = [
+        run_fastslam(
+            lg, fs_cfg, motion, sigma_r, sigma_phi, r, query_steps=steps, record_path=False,
+            query_extra=ParticleSample.of if calibrate else None,
+        )
+        for lg, r in ((la, fs_rng_a), (lb, fs_rng_b))
+    ]  # fmt: skip
+    t_filter = time.perf_counter() - t0
     xs: dict[str, list[FloatArray]] = {m: [] for m in cfg.methods}
+    covs: dict[str, list[FloatArray | None]] = {m: [] for m in cfg.methods}
     upd: dict[str, list[bool]] = {m: [] for m in cfg.methods}
+    map_cal_covs: dict[str, list[FloatArray | None]] = {m: [] for m, mc in method_cfgs.items() if mc and mc.fuse}
+    map_cal_xs: dict[str, list[FloatArray]] = {m: [] for m in map_cal_covs}
     n_corr: list[int] = []
     n_common: list[int] = []
     t0 = time.perf_counter()
     for i in range(len(steps)):
-        ea, eb = runs[0].estimates[i], runs[1].estimates[i]
+        ea, eb = runs[0].queries[i], runs[1].queries[i]
         assert ea.map is not None and eb.map is not None
         prior = rendezvous_transform(ea.pose, eb.pose, meas[i], ea.pose_cov, eb.pose_cov)
         n_common.append(int(np.intersect1d(ea.map.ids, eb.map.ids).size))
+        done: dict[MapAlignmentConfig, MapAlignment] = {}  # one alignment per update step, shared by its fusion
         for m, mc in method_cfgs.items():
             if mc is None:
-                xs[m].append(prior.x)
-                upd[m].append(False)
-                continue
-            if m == "oracle":
-                xs[m].append(_oracle(ea.map, eb.map, prior.x, cfg.alignment.min_correspondences))
-                upd[m].append(not np.array_equal(xs[m][-1], prior.x))
-                continue
-            res = align_maps(ea.map, eb.map, prior, mc, rng=ransac_rng)
-            xs[m].append(res.estimate.x)
-            upd[m].append(res.updated)
-            if m == "plicp":
-                n_corr.append(res.n_correspondences)
+                est, updated = prior, False
+            elif m == "oracle":
+                x = _oracle(ea.map, eb.map, prior.x, cfg.alignment.min_correspondences)
+                est, updated = AlignmentEstimate(x), not np.array_equal(x, prior.x)
+            else:
+                plain = mc.replace(fuse=False)
+                if plain not in done:
+                    done[plain] = align_maps(ea.map, eb.map, prior, plain, rng=ransac_rng)
+                res = done[plain]
+                est, updated = res.estimate, res.updated
+                if m == "plicp":
+                    n_corr.append(res.n_correspondences)
+                if mc.fuse:
+                    est = map_cal = prior
+                    if updated:
+                        C = joint_covariance(prior, meas[i], ea.pose, eb.pose, ea.map, eb.map, res, ea.extra, eb.extra)
+                        est, map_cal = calibrated_fusion(prior, res, C)
+                    map_cal_xs[m].append(map_cal.x)
+                    map_cal_covs[m].append(map_cal.cov if updated else None)
+            xs[m].append(est.x)
+            covs[m].append(est.cov)
+            upd[m].append(updated)
     t_align = time.perf_counter() - t0
+
+    def errors(X: list[FloatArray]) -> FloatArray:
+        err = np.array(X) - truth
+        err[:, 2] = se2.wrap_angle(err[:, 2])
+        return err
+
+    def nees_list(err: FloatArray, cs: list[FloatArray | None]) -> list[float | None]:
+        v = [nees(e, c) for e, c in zip(err, cs, strict=True)]
+        return [None if not math.isfinite(x) else round(x, 4) for x in v]
+
     methods_out: dict[str, Any] = {}
     for m in cfg.methods:
-        X = np.array(xs[m])
-        err = X - truth
-        err[:, 2] = se2.wrap_angle(err[:, 2])
+        err = errors(xs[m])
         first = next((k + 1 for k, u in enumerate(upd[m]) if u), None)
+        ns = nees_list(err, covs[m])
         entry: dict[str, Any] = {
             "final_error": _round(err[-1], cfg.decimals),
             "mean_abs_error": _round(np.abs(err).mean(axis=0), cfg.decimals),
             "first_update_step": first,
             "n_updated": int(sum(upd[m])),
+            "nees_final": ns[-1],
         }
+        if m in map_cal_covs:
+            entry["nees_final_map_calibrated"] = nees_list(errors(map_cal_xs[m]), map_cal_covs[m])[-1]
         if cfg.store_steps:
             entry["error"] = _round(err, cfg.decimals)
             entry["updated"] = [int(u) for u in upd[m]]
+            entry["nees"] = ns
         methods_out[m] = entry
     rec = {
         **base,
@@ -432,40 +501,12 @@ def _run_dask(
     workers: int,
     say: Callable[[str], None],
 ) -> int | str:
-    import logging
+    from icpslam.experiments.dask_executor import run_tasks
 
-    from distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    try:
-        if scheduler is not None:
-            try:
-                client = Client(scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
-                raise ConfigError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
-        else:
-            cluster = LocalCluster(
-                n_workers=max(1, workers),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                silence_logs=logging.ERROR,
-            )
-            client = Client(cluster)
-        with client:
-            n = len(client.scheduler_info().get("workers", {}))
-            say(f"dask: {n} workers at {client.scheduler_info().get('address', scheduler)}")
-            futures = [
-                client.submit(_safe_trial, cfg, s, i, key=f"icpslam-trial-{cfg.fingerprint()}-{s}-{i}", pure=False)
-                for s, i in pending
-            ]
-            for fut in as_completed(futures):
-                store(fut.result())
-                fut.release()
-            return n
-    finally:
-        if cluster is not None:
-            cluster.close()
+    fp = cfg.fingerprint()
+    tasks = [(f"icpslam-trial-{fp}-{s}-{i}", (cfg, s, i)) for s, i in pending]
+    return run_tasks(_safe_trial, tasks, lambda _key, rec: store(rec), scheduler=scheduler, workers=max(1, workers),
+                     log=say)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------- summaries
@@ -480,6 +521,52 @@ class MethodSummary:
     mae_all_steps: tuple[float, float, float]
     first_update_step_median: float | None
     updated_fraction: float  # of all rendezvous steps
+    nees_final_median: float | None = None  # e^T C^-1 e at the end; calibrated: median 2.37, mean 3
+    nees_final_mean: float | None = None
+    nees_map_calibrated_median: float | None = None  # fused methods: the map alignment's calibrated covariance
+
+
+MC_FUSION = "fused_mc_plicp"  # PLICP and rendezvous fused with a joint covariance from other trials (diagnostic)
+
+
+def _stat(values: Iterable[Any], fn: Callable[[FloatArray], Any]) -> float | None:
+    v = np.array([x for x in values if x is not None], dtype=float)
+    return float(fn(v)) if v.size else None
+
+
+def _mc_fusion(rs: list[dict[str, Any]], setting: str) -> MethodSummary | None:
+    """The rendezvous and PLICP estimates fused with their joint error covariance estimated over the other
+    trials (2-fold cross-validation, per rendezvous step): what a perfectly calibrated fixed fusion gives."""
+    rs = [r for r in rs if "rendezvous" in r["methods"] and "plicp" in r["methods"]]
+    if len(rs) < 16:
+        return None
+    fin = cross_validated_fusion(
+        np.array([r["methods"]["rendezvous"]["final_error"] for r in rs]),
+        np.array([r["methods"]["plicp"]["final_error"] for r in rs]),
+    )
+    ok = np.all(np.isfinite(fin), axis=1)
+    allst = np.full(3, np.nan)
+    if all("error" in r["methods"]["plicp"] for r in rs):
+        S = max(r["n_steps"] for r in rs)
+        tot, cnt = np.zeros(3), 0
+        for k in range(S):
+            have = [r for r in rs if r["n_steps"] > k]
+            if len(have) < 16:
+                continue
+            e = cross_validated_fusion(
+                np.array([r["methods"]["rendezvous"]["error"][k] for r in have]),
+                np.array([r["methods"]["plicp"]["error"][k] for r in have]),
+            )
+            e = e[np.all(np.isfinite(e), axis=1)]
+            tot += np.abs(e).sum(axis=0)
+            cnt += e.shape[0]
+        if cnt:
+            allst = tot / cnt
+    f = np.abs(fin[ok]).mean(axis=0)
+    return MethodSummary(
+        setting, MC_FUSION, int(ok.sum()), (float(f[0]), float(f[1]), float(f[2])),
+        (float(allst[0]), float(allst[1]), float(allst[2])), None, float("nan"),
+    )  # fmt: skip
 
 
 def summarize(records: Iterable[dict[str, Any]], cfg: StudyConfig) -> dict[tuple[str, str], MethodSummary]:
@@ -505,7 +592,13 @@ def summarize(records: Iterable[dict[str, Any]], cfg: StudyConfig) -> dict[tuple
                 (float(allst[0]), float(allst[1]), float(allst[2])),
                 float(np.median(firsts)) if firsts else None,
                 float(sum(e["n_updated"] for e in ms) / n_steps.sum()),
+                _stat((e.get("nees_final") for e in ms), np.median),
+                _stat((e.get("nees_final") for e in ms), np.mean),
+                _stat((e.get("nees_final_map_calibrated") for e in ms), np.median),
             )
+        mc = _mc_fusion(rs, s)
+        if mc is not None:
+            out[(s, MC_FUSION)] = mc
     return out
 
 
@@ -539,9 +632,15 @@ def metrics(records: Sequence[dict[str, Any]], cfg: StudyConfig) -> dict[str, An
     out: dict[str, Any] = {}
     for (s, m), v in summ.items():
         out[f"{s}_mae_{m}"] = [round(x, 6) for x in v.mae_final]
-        out[f"{s}_mae_all_steps_{m}"] = [round(x, 6) for x in v.mae_all_steps]
+        if all(math.isfinite(x) for x in v.mae_all_steps):
+            out[f"{s}_mae_all_steps_{m}"] = [round(x, 6) for x in v.mae_all_steps]
+        if m == MC_FUSION:
+            continue
         out[f"{s}_first_update_step_median_{m}"] = v.first_update_step_median
         out[f"{s}_updated_step_fraction_{m}"] = v.updated_fraction
+        out[f"{s}_nees_final_median_{m}"] = v.nees_final_median
+        if v.nees_map_calibrated_median is not None:
+            out[f"{s}_nees_final_median_{m}_map_calibrated"] = v.nees_map_calibrated_median
     for s in cfg.settings:
         rs = [r for r in records if r["setting"] == s]
         out[f"{s}_trials"] = len(rs)
@@ -572,20 +671,24 @@ def tables_markdown(records: Sequence[dict[str, Any]], cfg: StudyConfig) -> str:
         "rendezvous step)",
         "",
         "| method | t_x (m) | t_y (m) | theta (rad) | all steps: t_x | t_y | theta | first update step (median) "
-        "| paper |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| NEES final (median; 2.37 if calibrated) | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for m in cfg.methods:
+    listed = [*cfg.methods, MC_FUSION]
+    for m in listed:
         if (base, m) not in summ:
             continue
         v = summ[(base, m)]
+        nees_cell = "-" if v.nees_final_median is None else f"{v.nees_final_median:.3g}"
+        if v.nees_map_calibrated_median is not None:
+            nees_cell += f" (map alone {v.nees_map_calibrated_median:.3g})"
         paper = ", ".join(f"{x:g}" for x in PAPER_MAE[m]) if m in PAPER_MAE and base == "paper" else ""
         fu = "-" if v.first_update_step_median is None else f"{v.first_update_step_median:g}"
         if m == "plicp" and base == "paper":
             fu += f" (paper {PAPER_FIRST_UPDATE_STEP})"
         lines.append(
             f"| {m} | {v.mae_final[0]:.3f} | {v.mae_final[1]:.3f} | {v.mae_final[2]:.4f} | {v.mae_all_steps[0]:.3f} "
-            f"| {v.mae_all_steps[1]:.3f} | {v.mae_all_steps[2]:.4f} | {fu} | {paper} |"
+            f"| {v.mae_all_steps[1]:.3f} | {v.mae_all_steps[2]:.4f} | {fu} | {nees_cell} | {paper} |"
         )
     for title, kind, paper_tab, paper_imp in (
         ("Table II: observation noise multiplied (control noise fixed)", "obs", PAPER_TABLE2, PAPER_TABLE2_C),
@@ -597,7 +700,7 @@ def tables_markdown(records: Sequence[dict[str, Any]], cfg: StudyConfig) -> str:
         head = "| parameter | row | " + " | ".join(f"x{k}" for k in mults) + " |"
         rule = "|---|---|" + "---|" * len(mults)
         for variants in (False, True):
-            methods = [m for m in cfg.methods if (m not in ("rendezvous", "plicp")) == variants]
+            methods = [m for m in listed if (m not in ("rendezvous", "plicp")) == variants]
             if variants:
                 methods = ["rendezvous", *methods]
             if len(methods) < 2:
@@ -687,6 +790,36 @@ def plot_fig3(records: Sequence[dict[str, Any]], cfg: StudyConfig, path: Path, s
     plt.close(fig)
 
 
+def plot_routes(cfg: StudyConfig, path: Path) -> None:
+    """The world and both robots' true routes (Fig. 2), the robots' positions at the paper's first update step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from icpslam.outputs import write_with
+    from icpslam.sim.landmarks import drive
+
+    sim_cfg, _ = setting_configs(cfg, "paper")
+    world, vehicles = scenario(cfg.scenario, np.random.default_rng(cfg.world_seed), n_landmarks=cfg.n_landmarks)
+    fig, ax = plt.subplots(figsize=(6.5, 5.0))
+    ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k*", ms=6, label="landmarks")
+    k = round(PAPER_FIRST_UPDATE_STEP / cfg.rendezvous_rate_hz / sim_cfg.dt_control_s)
+    for v, color in zip(vehicles, ("tab:blue", "tab:red"), strict=False):
+        P, _, _ = drive(v.waypoints, sim_cfg, v.start_pose)
+        ax.plot(P[:, 0], P[:, 1], color=color, lw=1.4, label=v.name)
+        ax.plot(*v.start_pose[:2], "^", color=color, ms=9)
+        if k < P.shape[0]:
+            ax.plot(P[k, 0], P[k, 1], "o", color=color, mfc="none", ms=9)
+    ax.set_title(f"scenario {cfg.scenario}: starts (triangles), rendezvous step {PAPER_FIRST_UPDATE_STEP} (circles)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    write_with(path, lambda p: fig.savefig(p, dpi=110))
+    plt.close(fig)
+
+
 def check_records(records: Sequence[dict[str, Any]]) -> None:
     """Raise :class:`InputError` if the records are not a study's (used when summarising a results file)."""
     for r in records:
@@ -743,6 +876,8 @@ def write_products(run: StudyRun, cfg: StudyConfig, out: str | Path, plots: bool
     write_text(rd.file("fig3.csv"), fig3_csv(run.records, cfg, base))
     if plots and cfg.store_steps:
         plot_fig3(run.records, cfg, rd.file("fig3.png"), base)
+    if plots:
+        plot_routes(cfg, rd.file("routes.png"))
     rd.log(f"study {cfg.fingerprint()}: {len(run.records)} trial records, {run.computed} computed now, "
            f"{run.resumed} resumed, workers {run.workers}, wall {run.wall_time_s:.1f} s")  # fmt: skip
     for s, i, msg in unaligned(run.records):

@@ -88,7 +88,11 @@ class MapAlignmentConfig(Config):
         10.0, "RANSAC candidate pairs: landmarks of A within this of a landmark of B mapped by the prior", "m", gt=0.0
     )
     ransac_inlier_m: float = cfield(1.0, "RANSAC inlier distance", "m", gt=0.0)
-    fuse: bool = cfield(False, "combine the map alignment with the prior (rendezvous) estimate by their covariances")
+    fuse: bool = cfield(
+        False,
+        "combine the map alignment with the prior (rendezvous) estimate by their covariances (align_maps: as "
+        "independent estimates; the study: with their joint covariance calibrated from the particles)",
+    )
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,7 @@ class MapAlignment:
     n_correspondences: int
     converged: bool
     ransac_inliers: int = 0
+    matched: tuple[IntArray, IntArray] | None = None  # last correspondences: (rows of map B, rows of map A)
 
     @property
     def updated(self) -> bool:
@@ -359,4 +364,4 @@ def align_maps(
     est = map_est
     if cfg.fuse:
         est = fuse_estimates([prior, map_est]) if (prior.cov is not None and cov is not None) else map_est
-    return MapAlignment(est, prior, map_est, "updated", iterations, n_corr, converged, inliers)
+    return MapAlignment(est, prior, map_est, "updated", iterations, n_corr, converged, inliers, (ib, ja))

@@ -56,8 +56,8 @@ def mrclam(
     from rich.console import Console
 
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.multirobot.mrclam import MrclamAlignConfig, pairs_markdown, result_metrics, run_mrclam_alignment
-    from icpslam.outputs import RunDir, write_text
+    from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
+    from icpslam.outputs import RunDir
 
     ov = _overrides(set_)
     base = MrclamAlignConfig()
@@ -78,9 +78,22 @@ def mrclam(
 
     res = run_mrclam_alignment(dataset, cfg, noise, fs_cfg, progress=say)
     run.save_config(cfg, noise, fs_cfg)
+    md = write_alignment_products(run, res, result_metrics(res), plots)
+    run.save_log()
+    console.print(md, highlight=False)
+    console.print(f"errors are (translation m, rotation deg) against the ground-truth start poses; written to {out}")
+
+
+def write_alignment_products(run: Any, res: Any, metrics: dict[str, Any], plots: bool = True) -> str:
+    """pairs.md (per pair: errors of every method), metrics.json (``metrics``), merged_map.csv (every merged map's
+    landmarks with covariances and sources) and, with ``plots``, merged_map.png into ``run`` (a RunDir); returns
+    the pairs markdown."""
+    from icpslam.multirobot.mrclam import pairs_markdown
+    from icpslam.outputs import write_text
+
     md = pairs_markdown(res)
     write_text(run.file("pairs.md"), md)
-    run.save_metrics(result_metrics(res))
+    run.save_metrics(metrics)
     lines = ["frames,x_m,y_m,cov_xx_m2,cov_xy_m2,cov_yy_m2,sources"]
     for k, mm in res.merged.items():
         for mu, C, src in zip(mm.means, mm.covs, mm.sources, strict=True):
@@ -89,9 +102,7 @@ def mrclam(
     write_text(run.file("merged_map.csv"), "\n".join(lines) + "\n")
     if plots:
         _plot_merged(res, run.file("merged_map.png"))
-    run.save_log()
-    console.print(md, highlight=False)
-    console.print(f"errors are (translation m, rotation deg) against the ground-truth start poses; written to {out}")
+    return md
 
 
 def _plot_merged(res: Any, path: Path) -> None:
@@ -106,7 +117,7 @@ def _plot_merged(res: Any, path: Path) -> None:
     ref = res.robots[0]
     T = se2.from_xytheta(res.runs[ref].start_pose)
     truth = res.runs[ref].true_landmarks
-    keys = list(res.merged)
+    keys = [k for k in res.merged if not k.endswith("_mahalanobis_association")]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 5.5), sharex=True, sharey=True)
     for ax, k in zip(np.atleast_1d(axes), keys, strict=True):
         P = se2.transform_points(T, res.merged[k].means)

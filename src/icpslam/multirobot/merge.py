@@ -3,7 +3,8 @@
 Two maps (:func:`merge_maps`): map B is moved into A's frame with ``T_A_B`` (means ``R mu + t``, covariances
 ``R Sigma R^T`` plus, optionally, the transform's own uncertainty ``J_T C_T J_T^T`` with ``J_T = [I, perp(R mu)]``).
 Landmarks of B are associated one-to-one with landmarks of A (greedy by Mahalanobis distance, gated by
-``gate_chi2`` on ``d^2 = (mu_a - mu_b)^T (Sigma_a + Sigma_b)^-1 (mu_a - mu_b)`` and by ``max_distance_m``); an
+``gate_chi2`` on ``d^2 = (mu_a - mu_b)^T (Sigma_a + Sigma_b)^-1 (mu_a - mu_b)`` and by ``max_distance_m``; or, when
+the landmark ids are global, ``associate="id"``: the same id is the same landmark); an
 associated pair is fused by its covariances (information form: ``Sigma = (Sigma_a^-1 + Sigma_b^-1)^-1``,
 ``mu = Sigma (Sigma_a^-1 mu_a + Sigma_b^-1 mu_b)``); the others are added.
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +40,12 @@ Source = tuple[int, int]  # (robot, landmark id in that robot's map)
 class MergeConfig(Config):
     """Association and fusion of landmarks when maps are merged."""
 
+    associate: Literal["mahalanobis", "id"] = cfield(
+        "mahalanobis",
+        "mahalanobis: greedy one-to-one by Mahalanobis distance with the landmark covariances (gated below); id: "
+        "landmarks with the same id are one landmark and no other pair is (for maps whose ids are global, e.g. "
+        "landmarks identified by barcode: MR.CLAM, or the simulator with known association)",
+    )
     gate_chi2: float = cfield(
         13.82, "associate two landmarks only if their Mahalanobis distance^2 is below this (chi2 2 dof, 99.9 %)", gt=0.0
     )
@@ -112,7 +120,10 @@ def merge_maps(
     A, CA = map_a.means, map_a.covs + floor
     C_b = C_b + floor
     pairs: list[tuple[float, int, int]] = []
-    if len(map_a) and mb.shape[0]:
+    if cfg.associate == "id":
+        index = {lid: i for i, src in enumerate(map_a.sources) for _, lid in src}
+        pairs = [(0.0, index[lid], j) for j, lid in enumerate(ids_b) if lid in index]
+    elif len(map_a) and mb.shape[0]:
         d = A[:, None, :] - mu_b[None, :, :]  # (La, Lb, 2)
         S = CA[:, None] + C_b[None, :]
         d2 = np.einsum("abi,abij,abj->ab", d, np.linalg.inv(S), d)

@@ -35,6 +35,7 @@ from icpslam.errors import DegenerateGeometryError, InputError
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.fastslam.models import UnicycleModel
+from icpslam.fastslam.run import FastSLAMResult, run_fastslam
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
 from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
@@ -50,7 +51,6 @@ from icpslam.multirobot.rendezvous import (
     sighting_point,
     sighting_point_cov,
 )
-from icpslam.multirobot.runner import QueryRun, run_with_queries
 
 FloatArray = NDArray[np.float64]
 
@@ -78,7 +78,11 @@ class MrclamAlignConfig(Config):
         "Table I options; MR.CLAM's 15 landmarks stand in 6 clusters (0.18 m apart within one) in 3 m x 9 m, so "
         "the gate b is 1 m here instead of the paper's 2 m",
     )
-    merge: MergeConfig = cfield(MergeConfig(max_distance_m=0.5), "landmark association when merging maps")
+    merge: MergeConfig = cfield(
+        MergeConfig(associate="id", max_distance_m=0.5),
+        "landmark association when merging maps: by barcode (MR.CLAM's landmarks are identified); the merged maps "
+        "are also scored with the Mahalanobis association for comparison",
+    )
     pose_graph_methods: tuple[str, ...] = cfield(
         ("rendezvous", "plicp", "point_to_point"), "pairwise estimates fed to robot-frame pose graphs (one each)"
     )
@@ -93,7 +97,7 @@ class RobotRun:
     t0: float  # absolute time of the log's first grid step, s
     log_t: FloatArray  # (K+1,) absolute grid times
     start_pose: FloatArray
-    queries: QueryRun
+    queries: FastSLAMResult  # the filter's run, with the estimates at the rendezvous steps
     final_map: LocalMap
     sightings: dict[int, list[Sighting]]  # robot seen -> sightings
     n_observations: int
@@ -198,9 +202,10 @@ def run_robots(
         abs_t = log.t + spans[r][0]
         steps = sorted({_step(abs_t, t) for t in _needed_times(r, sightings, cfg.pair_tolerance_s)})
         say(f"robot {r}: FastSLAM over {log.n_steps} steps, {log.n_scans} scans, {len(steps)} rendezvous queries")
-        q = run_with_queries(
-            log, fs_cfg, motion, sig_r, sig_phi, np.random.default_rng([cfg.seed, r]), steps, with_map=False
-        )
+        q = run_fastslam(
+            log, fs_cfg, motion, sig_r, sig_phi, np.random.default_rng([cfg.seed, r]), query_steps=steps,
+            query_map=False, record_path=False,
+        )  # fmt: skip
         assert log.true_poses is not None
         true_local = se2.to_xytheta(se2.inverse(se2.from_xytheta(log.start_pose)) @ se2.from_xytheta(log.true_poses))
         runs[r] = RobotRun(
@@ -254,6 +259,10 @@ def run_mrclam_alignment(
     }
     frames["truth"] = FleetFrames(robots[0], true_frames, (), 0.0, 0)
     merged["truth"] = merge_fleet(maps, frames["truth"], cfg.merge)
+    if cfg.merge.associate != "mahalanobis":  # what the association by position alone gives, for comparison
+        by_position = cfg.merge.replace(associate="mahalanobis")
+        for k in list(merged):
+            merged[f"{k}_mahalanobis_association"] = merge_fleet(maps, frames[k], by_position)
     truth_lm = runs[robots[0]].true_landmarks
     for k, mm in merged.items():
         scores[k] = merged_map_scores(mm, runs[robots[0]].start_pose, truth_lm)
