@@ -13,13 +13,19 @@
    simulated once into ``--cache`` (KITTI layout) and read back for every method. KISS-ICP gets the per-point times
    and deskews to the end of each sweep; its poses are moved back to the sweep start (the frames' stamp, where the
    ground truth is) with its own last relative motion. It is also run without deskewing, which it does better
-   with on these frames; the frames/s ratio is against that run.
+   with on these frames; the frames/s ratio is against that run (against the deskewing run when it is missing).
 
 Timing: each method's ``process`` / ``register_frame`` call only (reading the frame from disk excluded), on this
 shared 2-core machine; KISS-ICP runs its C++ core on all cores. Ratios are ours over KISS-ICP's frames/s.
 
-    .venv/bin/python benchmarks/mimslam.py [--length 2000] [--presets urban,sparse] [--cache /tmp/icpslam-bench]
+    nice -n 5 .venv/bin/python benchmarks/mimslam.py [--length 2000] [--presets urban,sparse]
+        [--cache /tmp/icpslam-bench] [--order mim,kiss,kiss_nodeskew,l1,l2] [--prefix l1=1000,l2=1000]
         [--out benchmarks/results/mimslam.md]
+
+The simulated runs go in priority order (method-major over the presets, ``--order``); each finished run is stored
+at once in ``<cache>/runs_<length>m_seed<seed>.json`` and skipped by a restart, so an interrupted benchmark resumes
+and a finished one only rebuilds its report. ``--prefix`` runs the named methods on the first N frames only (the
+table says how many frames each row ran). Memory: the process's RSS is sampled every 100 frames.
 """
 
 from __future__ import annotations
@@ -167,6 +173,15 @@ def methods(loop: LoopClosureConfig) -> dict[str, Callable[[Callable[[], Iterabl
     }
 
 
+SHORT = {
+    "l1": "standard ICP (level 1)",
+    "l2": "MIM_SLAM levels 1+2 (no loop closure)",
+    "mim": "MIM_SLAM (3 levels)",
+    "kiss": "KISS-ICP",
+    "kiss_nodeskew": "KISS-ICP (no deskew)",
+}
+
+
 def scores(gt: FloatArray, out: dict[str, Any], Tr: FloatArray | None) -> dict[str, Any]:
     E = out["poses"]
     G = np.linalg.inv(gt[0]) @ gt
@@ -246,50 +261,123 @@ def simulate(preset: str, length: float, cache: Path, seed: int) -> Path:
     return seq_dir
 
 
-def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosureConfig,
-                log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
+def current_rss_mb() -> float:
+    """Resident set size now (Linux /proc), to see whether memory grows along the sequence."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+    return pages * resource.getpagesize() / 2**20
+
+
+def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: LoopClosureConfig) -> dict[str, Any]:
+    """One (sequence, method) run with RSS samples every 100 frames; the scores as a flat dict."""
+    ks = KittiSequence(seq_dir)
+    gt = ks.ground_truth
+    assert gt is not None
+    n = len(ks) if frames is None else min(frames, len(ks))
+    samples: list[tuple[int, float]] = []
+
+    def scans() -> Iterable[Any]:
+        for i in range(n):
+            if i % 100 == 0:
+                samples.append((i, current_rss_mb()))
+            yield ks[i]
+
+    before = current_rss_mb()
+    t0 = time.perf_counter()
+    out = methods(loop)[name](scans, False)
+    s = scores(gt[:n], out, ks.Tr)
+    s["path_km"] = float(np.linalg.norm(np.diff(gt[:n, :3, 3], axis=0), axis=1).sum()) / 1e3
+    s.update(
+        frames=n,
+        wall_s=time.perf_counter() - t0,
+        rss_before_mb=before,
+        rss_end_mb=current_rss_mb(),
+        peak_rss_mb=rss_mb(),
+        rss_samples_mb=samples,
+        load_end=load_average(),
+    )
+    return s
+
+
+def sim_rows(presets: list[str], runs: dict[str, Any], length: float) -> list[str]:
     lines = [
         f"## 3. Simulated sequences: {length / 1000:g} km, HDL-64E, two laps of a figure eight",
         "",
-        "| preset | method | ATE (m) | KITTI t_err (%) | KITTI r_err (deg/m) | trans. error/frame (m) | "
-        "rot. error/frame (deg) | loops (false) | ms/frame median (mean) | frames/s | vs KISS-ICP frames/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| preset | method | frames run | ATE (m) | KITTI t_err (%) | KITTI r_err (deg/m) | trans. error/frame (m) | "
+        "rot. error/frame (deg) | loops (false) | ms/frame median (mean) | frames/s | vs KISS-ICP frames/s | "
+        "RSS start -> end (MB) | load at the end |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    raw: dict[str, Any] = {}
     for preset in presets:
-        seq_dir = simulate(preset, length, cache, seed)
-        info = json.loads((seq_dir.parent.parent / "done.json").read_text())
-        log(
-            f"{preset}: {info['frames']} frames, {info['path_length_m']:.0f} m, {info['revisit_frames']} revisit frames"
-        )
-        ks = KittiSequence(seq_dir)
-        gt = ks.ground_truth
-        assert gt is not None
-        rows = {}
-        for name, fn in methods(loop).items():
-            before = rss_mb()
-            out = fn(lambda ks=ks: iter(ks), False)
-            s = scores(gt, out, ks.Tr)
-            s["peak_rss_mb"] = rss_mb()
-            s["rss_growth_mb"] = rss_mb() - before
-            rows[name] = s
-            raw[f"{preset}/{name}"] = s
-            log(f"  {name}: {json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in s.items()})}")
-        kiss_fps = rows["KISS-ICP (no deskew)"]["fps"]
-        for name, s in rows.items():
+        # frames/s reference: KISS-ICP without deskew (its better run on these frames), else with it.
+        kiss = runs.get(f"{preset}/KISS-ICP (no deskew)") or runs.get(f"{preset}/KISS-ICP")
+        for name in methods(LoopClosureConfig()):
+            s = runs.get(f"{preset}/{name}")
+            if s is None:
+                lines.append(f"| {preset} | {name} | not run | | | | | | | | | | | |")
+                continue
             loops = f"{s['loops']} ({s['loop_closures_false']})" if "loops" in s else "-"
+            ratio = f"{s['fps'] / kiss['fps']:.2f}" if kiss is not None else "-"
             lines.append(
-                f"| {preset} | {name} | {s['ate_m']:.3f} | {s['kitti_t_pct']:.3f} | {s['kitti_r_deg_per_m']:.5f} | "
-                f"{s['rpe_t_mean_m']:.4f} +- {s['rpe_t_std_m']:.4f} | {s['rpe_r_mean_deg']:.3f} +- "
-                f"{s['rpe_r_std_deg']:.3f} | {loops} | {s['ms_median']:.0f} ({s['ms_mean']:.0f}) | {s['fps']:.1f} | "
-                f"{s['fps'] / kiss_fps:.2f} |"
+                f"| {preset} | {name} | {s['frames']} | {s['ate_m']:.3f} | {s['kitti_t_pct']:.3f} | "
+                f"{s['kitti_r_deg_per_m']:.5f} | {s['rpe_t_mean_m']:.4f} +- {s['rpe_t_std_m']:.4f} | "
+                f"{s['rpe_r_mean_deg']:.3f} +- {s['rpe_r_std_deg']:.3f} | {loops} | {s['ms_median']:.0f} "
+                f"({s['ms_mean']:.0f}) | {s['fps']:.1f} | {ratio} | {s['rss_before_mb']:.0f} -> "
+                f"{s['rss_end_mb']:.0f} | {s['load_end']:.1f} |"
             )
+    lines += ["", "Memory along the full pipeline's run (RSS of the benchmark process every 100 frames, MB):", ""]
+    for preset in presets:
+        s = runs.get(f"{preset}/MIM_SLAM (3 levels)")
+        if s is None:
+            continue
+        samples = s["rss_samples_mb"]
+        picks = [samples[round(q * (len(samples) - 1))] for q in (0.0, 0.25, 0.5, 0.75, 1.0)]
+        km = s["path_km"]
         lines.append(
-            f"| {preset} | ({info['frames']} frames, {info['path_length_m']:.0f} m, "
-            f"{info['revisit_frames']} frames revisit a place) | | | | | | | | | |"
-        )
+            f"- {preset}: " + ", ".join(f"frame {f}: {mb:.0f}" for f, mb in picks)
+            + f"; at the end {s['rss_end_mb']:.0f}, peak of the process {s['peak_rss_mb']:.0f}; keyframe clouds "
+            f"{s['keyframe_mb']:.1f} MB ({s['keyframe_mb'] / km:.1f} MB per km)"
+        )  # fmt: skip
     lines.append("")
-    return lines, raw
+    return lines
+
+
+def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosureConfig,
+                log: Callable[[str], None], order: list[str], frames: dict[str, int | None],
+                runs_file: Path) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
+    """Every (preset, method) in priority order: method-major, so the most important rows of both presets come
+    first; each finished run is stored in ``runs_file`` at once (a restart skips it)."""
+    runs: dict[str, Any] = json.loads(runs_file.read_text()) if runs_file.is_file() else {}
+    seqs = {}
+    for preset in presets:
+        seqs[preset] = simulate(preset, length, cache, seed)
+        info = json.loads((seqs[preset].parent.parent / "done.json").read_text())
+        log(f"{preset}: {info['frames']} frames, {info['path_length_m']:.0f} m, {info['revisit_frames']} revisit")
+    for name in order:
+        for preset in presets:
+            key = f"{preset}/{name}"
+            if key in runs:
+                continue
+            log(f"{time.strftime('%H:%M:%S')} start {key} frames={frames.get(name)}")
+            s = run_one(preset, name, seqs[preset], frames.get(name), loop)
+            runs[key] = s
+            tmp = runs_file.with_suffix(".tmp")
+            tmp.write_text(json.dumps(runs, indent=1, default=float))
+            tmp.replace(runs_file)
+            log(f"  {key}: {json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in s.items()})}")
+    for key, s in runs.items():
+        if "path_km" not in s and key.split("/")[0] in seqs:  # runs stored by an earlier version of this script
+            g = KittiSequence(seqs[key.split("/")[0]]).ground_truth
+            assert g is not None
+            s["path_km"] = float(np.linalg.norm(np.diff(g[: s["frames"], :3, 3], axis=0), axis=1).sum()) / 1e3
+    lines = sim_rows(presets, runs, length)
+    for preset in presets:
+        info = json.loads((seqs[preset].parent.parent / "done.json").read_text())
+        lines.insert(-1, f"{preset}: {info['frames']} frames, {info['path_length_m']:.0f} m of path, "
+                     f"{info['revisit_frames']} frames revisit a place.")  # fmt: skip
+    return lines, runs
 
 
 def main() -> int:
@@ -300,7 +388,19 @@ def main() -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"))
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mimslam.md"))
     ap.add_argument("--skip-sim", action="store_true")
+    ap.add_argument(
+        "--order",
+        default="mim,kiss,kiss_nodeskew,l1,l2",
+        help="simulated runs in this priority order (method-major over the presets): " + ", ".join(SHORT),
+    )
+    ap.add_argument("--prefix", default="", help="run some methods on a prefix only, e.g. l1=1000,l2=1000 (frames)")
+    ap.add_argument("--runs", type=Path, default=None, help="store of finished simulated runs (default: cache)")
     args = ap.parse_args()
+    order = [SHORT[k] for k in args.order.split(",") if k]
+    frames: dict[str, int | None] = {
+        SHORT[k]: int(v) for k, v in (kv.split("=") for kv in args.prefix.split(",") if kv)
+    }
+    runs_file = args.runs or args.cache / f"runs_{int(args.length)}m_seed{args.seed}.json"
     root = data_root()
     loop = LoopClosureConfig()
     t_start = time.perf_counter()
@@ -314,8 +414,9 @@ def main() -> int:
     md = [
         "# MIM_SLAM benchmark",
         "",
-        f"Command: `.venv/bin/python benchmarks/mimslam.py --length {args.length:g} --presets {args.presets} "
-        f"--seed {args.seed}`",
+        f"Command: `nice -n 5 .venv/bin/python benchmarks/mimslam.py --length {args.length:g} --presets "
+        f"{args.presets} --seed {args.seed} --order {args.order}"
+        + (f" --prefix {args.prefix}`" if args.prefix else "`"),
         "",
         f"Machine: {cpu_model()}, {platform.machine()}, Python {platform.python_version()}, NumPy {np.__version__}; "
         f"load average at start {load0:.2f} (other engineers' jobs share the 2 cores).",
@@ -326,7 +427,9 @@ def main() -> int:
     md += lines
     raw: dict[str, Any] = {"kitti_mini": raw_mini}
     if not args.skip_sim:
-        lines, raw_sim = sim_section(args.presets.split(","), args.length, args.cache, args.seed, loop, log)
+        lines, raw_sim = sim_section(
+            args.presets.split(","), args.length, args.cache, args.seed, loop, log, order, frames, runs_file
+        )
         md += lines
         raw["sim"] = raw_sim
     md += [

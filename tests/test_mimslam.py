@@ -67,6 +67,8 @@ def test_simulated_loop_closes(sim_loop: tuple[list[LidarScan], np.ndarray]) -> 
     # Level 1 alone (standard ICP) drifts more than the multi-level front end on the same frames.
     base = run_mim_slam(scans, MimSlamConfig(levels=1))
     assert absolute_trajectory_error(gt, base.poses).rmse_m > ate
+    # Without level 3 the keyframe graph is the odometry chain, written out as is.
+    assert len(base.graph.edges) == len(base.keyframes) - 1 == len(base.graph) - 1
 
 
 def test_deterministic(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
@@ -153,31 +155,90 @@ def test_cli_on_kitti_frames(shared_data: Path, tmp_path: Path, capsys: pytest.C
     assert mim == MimSlamConfig() and opt == default_optimizer_config()
 
 
+def _sequence_of(frames: list[LidarScan], length: int | None = None) -> object:
+    """A ScanSequence of ``frames``; with ``length`` > len(frames), reading past them is a KeyboardInterrupt (an
+    interrupted run)."""
+    from icpslam.datasets import lidar
+
+    class Frames(lidar.ScanSequence):
+        def __len__(self) -> int:
+            return len(frames) if length is None else length
+
+        def _load(self, i: int) -> LidarScan:
+            if i >= len(frames):
+                raise KeyboardInterrupt
+            return frames[i]
+
+        @property
+        def stamps(self) -> np.ndarray:
+            return np.array([s.stamp for s in frames])
+
+    return Frames()
+
+
 def test_interrupted_run_leaves_no_outputs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
 ) -> None:
     from icpslam.datasets import lidar
 
-    scans = sim_loop[0][:3]
-
-    class Interrupted(lidar.ScanSequence):
-        def __len__(self) -> int:
-            return 5
-
-        def _load(self, i: int) -> LidarScan:
-            if i >= 2:
-                raise KeyboardInterrupt
-            return scans[i]
-
-        @property
-        def stamps(self) -> np.ndarray:
-            return np.array([s.stamp for s in scans])
-
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: Interrupted())
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:2], length=5))
     out = tmp_path / "run"
     # (The exit code is the shared CLI's business: with click 8.2 an abort is returned, not raised.)
     main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress"])
     assert not out.exists() or not any(out.iterdir())
+    # Interrupted while writing the products (in the third file, after its data went out): the files already
+    # written are complete, the one being written is absent, no temporary file is left.
+    import icpslam.outputs
+
+    real_fsync, calls = icpslam.outputs.os.fsync, []
+
+    def fsync(fd: int) -> None:
+        calls.append(fd)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real_fsync(fd)
+
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:3]))
+    monkeypatch.setattr(icpslam.outputs.os, "fsync", fsync)
+    out = tmp_path / "run2"
+    main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress", "--no-plots"])
+    monkeypatch.setattr(icpslam.outputs.os, "fsync", real_fsync)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["trajectory_kitti.txt", "trajectory_tum.txt"]
+    assert np.loadtxt(out / "trajectory_tum.txt").shape == (3, 8)
+    assert np.loadtxt(out / "trajectory_kitti.txt").shape == (3, 12)
+
+
+def test_cli_counts_bad_frames_in_metrics(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
+) -> None:
+    from icpslam.datasets import lidar
+
+    scans = sim_loop[0][:3]
+    empty = _scan(np.zeros((0, 3)), scans[1].stamp + 0.01, 101)
+    nan = _scan(np.full((300, 3), np.nan), scans[1].stamp + 0.02, 102)
+    old = replace(scans[0], index=103)
+    frames = [scans[0], scans[1], empty, nan, old, scans[2]]
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(frames))
+    out = tmp_path / "run"
+    assert main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress", "--no-plots", "--levels", "2"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["count_input_frames"] == 6 and m["frames_processed"] == 3
+    assert m["count_skipped_empty"] == 2 and m["count_skipped_out_of_order"] == 1
+    assert m["count_nonfinite_points"] == 300
+    log = (out / "log.txt").read_text()
+    assert "frame 101: 0 usable points" in log and "frame 103: stamp" in log
+    # Shorter than one keyframe: one frame gives its trajectory and says there is no graph to optimize.
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(scans[:1]))
+    out1 = tmp_path / "one"
+    assert main(["slam3d", str(tmp_path), "--out", str(out1), "--no-progress", "--no-plots"]) == 0
+    assert "only one keyframe" in (out1 / "log.txt").read_text()
+    assert np.loadtxt(out1 / "trajectory_kitti.txt").shape == (12,)
+    # Nothing usable at all: an InputError (exit code 1), and no outputs.
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of([empty, nan]))
+    out2 = tmp_path / "none"
+    assert main(["slam3d", str(tmp_path), "--out", str(out2), "--no-progress"]) == 1
+    assert not out2.exists() or not any(out2.iterdir())
 
 
 def test_cli_rejects_bad_config(tmp_path: Path) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -120,12 +120,25 @@ def loop_truth(result: Any, gt: FloatArray | None, tolerance_m: float = 1.0) -> 
     return out
 
 
-def _csv(rows: list[dict[str, Any]]) -> str:
+FRAME_COLUMNS = (
+    "index",
+    "stamp",
+    "skipped",
+    "level1",
+    "level2",
+    "fitness_score_m2",
+    "threshold_m",
+    "keyframe",
+    "loops",
+    "total_ms",
+)
+
+
+def _csv(rows: list[dict[str, Any]], columns: Sequence[str]) -> str:
     buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    w = csv.DictWriter(buf, fieldnames=list(columns))
+    w.writeheader()
+    w.writerows(rows)
     return buf.getvalue()
 
 
@@ -144,6 +157,7 @@ def write_outputs(
     from icpslam.eval.trajectory import write_kitti_trajectory, write_tum_trajectory
     from icpslam.outputs import write_text
     from icpslam.slam.graph_io import write_graph
+    from icpslam.slam.loop_closure3d import CANDIDATE_COLUMNS
 
     paths: dict[str, Path] = {}
     paths["trajectory_tum"] = write_tum_trajectory(run.file("trajectory_tum.txt"), result.poses, result.stamps)
@@ -154,23 +168,30 @@ def write_outputs(
         paths["map"] = write_map(run.file("map.ply"), P)
     if len(result.graph):
         paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
-    paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv([c.row() for c in result.candidates]))
+    rows_c = [c.row() for c in result.candidates]
+    paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv(rows_c, CANDIDATE_COLUMNS))
     rows = [
-        {
-            "index": f.index,
-            "stamp": f"{f.stamp:.6f}",
-            "skipped": f.skipped or "",
-            "level1": f.level1,
-            "level2": f.level2,
-            "fitness_score_m2": f"{f.fitness_score:.5f}",
-            "threshold_m": f"{f.threshold_m:.4f}",
-            "keyframe": "" if f.keyframe is None else f.keyframe,
-            "loops": f.loops,
-            "total_ms": f"{f.time_ms.get('total', float('nan')):.2f}",
-        }
+        dict(
+            zip(
+                FRAME_COLUMNS,
+                (
+                    f.index,
+                    f"{f.stamp:.6f}",
+                    f.skipped or "",
+                    f.level1,
+                    f.level2,
+                    f"{f.fitness_score:.5f}",
+                    f"{f.threshold_m:.4f}",
+                    "" if f.keyframe is None else f.keyframe,
+                    f.loops,
+                    f"{f.time_ms.get('total', float('nan')):.2f}",
+                ),
+                strict=True,
+            )
+        )
         for f in frames
     ]
-    paths["frames"] = write_text(run.file("frames.csv"), _csv(rows))
+    paths["frames"] = write_text(run.file("frames.csv"), _csv(rows, FRAME_COLUMNS))
     if plots:
         try:
             paths.update(write_figures(run, result, gt))
@@ -257,48 +278,58 @@ def _frames_with_progress(sequence: Any, show: bool) -> Iterator[Any]:
             bar.update(task, advance=1, fps=k / max(time.perf_counter() - t0, 1e-9))
 
 
-@app.callback()
-def slam3d(
-    data: Annotated[Path, typer.Argument(help="KITTI sequence folder, folder of scans, or ROS bag.")],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/slam3d"),
-    config: Annotated[Path | None, typer.Option(help="config.yaml of a previous run (or a hand-written one).")] = None,
-    levels: Annotated[int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure.")] = None,
-    reader: Annotated[str | None, typer.Option(help="Force a reader: kitti, scan_folder, rosbag.")] = None,
-    sequence: Annotated[str | None, typer.Option(help="KITTI sequence number when DATA is the dataset root.")] = None,
-    start: Annotated[int, typer.Option(help="First frame.", min=0)] = 0,
-    count: Annotated[int | None, typer.Option(help="Number of frames (default: all).", min=1)] = None,
-    stride: Annotated[int, typer.Option(help="Use every n-th frame.", min=1)] = 1,
-    topic: Annotated[str | None, typer.Option(help="PointCloud2 topic of a bag.")] = None,
-    planar: Annotated[bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion.")] = None,
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (matplotlib).")] = True,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
-) -> None:
-    """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
-    from rich.console import Console
-    from rich.table import Table
+def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = None) -> Any:
+    """An :class:`~icpslam.slam.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
+    KITTI pose file (one pose per input frame; in KITTI's cam0 convention, converted with ``Tr`` = T_cam0_lidar
+    when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written)."""
+    from icpslam.eval.trajectory import read_trajectory
+    from icpslam.slam.mim_slam import OdometryPrior
 
+    traj = read_trajectory(path, format)  # type: ignore[arg-type]
+    if len(traj) == 0:
+        raise InputError(f"{path}: the odometry prior has no pose")
+    poses = traj.poses
+    if traj.stamps is None and Tr is not None:
+        poses = np.linalg.inv(Tr) @ poses @ Tr
+    try:
+        return OdometryPrior(poses, traj.stamps)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def run_sequence(
+    data: Path,
+    out: Path,
+    configs: tuple[Any, Any, Any],
+    options: dict[str, Any],
+    *,
+    reader: str | None = None,
+    prior: Path | None = None,
+    prior_format: str = "auto",
+    plots: bool = True,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """One ``slam3d`` run of the sequence ``data`` into ``out`` (every product, atomically, at the end); returns
+    the metrics written to metrics.json. ``configs`` = (MimSlamConfig, LoopClosureConfig, OptimizerConfig)."""
     from icpslam.datasets.lidar import open_lidar
     from icpslam.outputs import RunDir
-    from icpslam.slam.mim_slam import MimSlam
+    from icpslam.slam.mim_slam import run_mim_slam
 
-    mim, loop, opt = load_configs(config, levels=levels, planar=planar)
-    options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
-    if sequence is not None:
-        options["sequence"] = sequence
-    if topic is not None:
-        options["topic"] = topic
+    mim, loop, opt = configs
     seq = open_lidar(data, reader=reader, **options)
     if len(seq) == 0:
-        raise InputError(f"{data}: no frames selected (start {start}, count {count}, stride {stride})")
-    lines: list[str] = [f"icpslam slam3d {data} --out {out}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
-    slam = MimSlam(mim, loop, opt, log=lines.append)
-    frames = []
-    t0 = time.perf_counter()
-    for scan in _frames_with_progress(seq, progress):
-        frames.append(slam.process(scan))
-    wall = time.perf_counter() - t0
-    result = slam.result()
+        raise InputError(f"{data}: no frames selected ({options})")
     Tr = getattr(seq, "Tr", None)
+    odo = None if prior is None else load_prior(prior, prior_format, Tr)
+    lines: list[str] = [f"icpslam slam3d {data} --out {out}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
+    if odo is not None:
+        lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
+    frames: list[Any] = []
+    t0 = time.perf_counter()
+    result = run_mim_slam(
+        _frames_with_progress(seq, progress), mim, loop, opt, log=lines.append, progress=frames.append, prior=odo
+    )
+    wall = time.perf_counter() - t0
     gt = ground_truth_for(result, seq)
     metrics: dict[str, Any] = {"input": str(data), "wall_s": wall, "wall_frames_per_s": len(frames) / max(wall, 1e-9)}
     metrics.update(result.metrics())
@@ -311,10 +342,18 @@ def slam3d(
     for line in lines:
         run.log(line)
     write_outputs(run, result, frames, Tr=Tr, gt=gt, plots=plots)
-    run.save_config(mim, loop, opt, extra={"run": {"data": str(data), **options}})
+    extra = {**options, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
+    run.save_config(mim, loop, opt, extra={"run": {"data": str(data), **extra}})
     run.save_metrics(metrics)
     run.save_log()
-    table = Table(title=f"slam3d: {data.name} ({len(frames)} frames)")
+    return metrics
+
+
+def metrics_table(title: str, metrics: dict[str, Any]) -> Any:
+    """The short rich table ``slam3d`` prints."""
+    from rich.table import Table
+
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
     shown = [
@@ -337,5 +376,47 @@ def slam3d(
             if isinstance(v, float) and not np.isfinite(v):
                 continue
             table.add_row(name, fmt.format(v))
-    Console().print(table)
+    return table
+
+
+@app.callback()
+def slam3d(
+    data: Annotated[Path, typer.Argument(help="KITTI sequence folder, folder of scans, or ROS bag.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/slam3d"),
+    config: Annotated[Path | None, typer.Option(help="config.yaml of a previous run (or a hand-written one).")] = None,
+    levels: Annotated[int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure.")] = None,
+    reader: Annotated[str | None, typer.Option(help="Force a reader: kitti, scan_folder, rosbag.")] = None,
+    sequence: Annotated[str | None, typer.Option(help="KITTI sequence number when DATA is the dataset root.")] = None,
+    start: Annotated[int, typer.Option(help="First frame.", min=0)] = 0,
+    count: Annotated[int | None, typer.Option(help="Number of frames (default: all).", min=1)] = None,
+    stride: Annotated[int, typer.Option(help="Use every n-th frame.", min=1)] = 1,
+    topic: Annotated[str | None, typer.Option(help="PointCloud2 topic of a bag.")] = None,
+    planar: Annotated[bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion.")] = None,
+    prior: Annotated[
+        Path | None,
+        typer.Option(
+            help="Odometry / IMU trajectory of the LiDAR (TUM: interpolated at the scan stamps; KITTI: one "
+            "pose per frame): its relative motion is level 1's initial guess."
+        ),
+    ] = None,
+    prior_format: Annotated[str, typer.Option(help="Format of --prior: auto, kitti, tum.")] = "auto",
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (matplotlib).")] = True,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+) -> None:
+    """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
+    from rich.console import Console
+
+    configs = load_configs(config, levels=levels, planar=planar)
+    options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
+    if sequence is not None:
+        options["sequence"] = sequence
+    if topic is not None:
+        options["topic"] = topic
+    if prior_format not in ("auto", "kitti", "tum"):
+        raise ConfigError(f"--prior-format must be auto, kitti or tum, got {prior_format!r}")
+    metrics = run_sequence(
+        data, out, configs, options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
+        progress=progress,
+    )  # fmt: skip
+    Console().print(metrics_table(f"slam3d: {data.name} ({metrics['frames_processed']} frames)", metrics))
     Console().print(f"outputs in {out}/")

@@ -182,21 +182,40 @@ class LoopCandidate:
     time_ms: float
 
     def row(self) -> dict[str, Any]:
-        return {
-            "query": self.query,
-            "candidate": self.candidate,
-            "distance_m": round(self.distance_m, 3),
-            "radius_m": round(self.radius_m, 3),
-            "status": self.status,
-            "fitness_score_m2": round(self.fitness_score, 5) if math.isfinite(self.fitness_score) else None,
-            "overlap": round(self.overlap, 4),
-            "iterations": self.iterations,
-            "correction_m": round(self.correction_m, 4),
-            "correction_deg": round(self.correction_deg, 4),
-            "verdict": "accepted" if self.accepted else "rejected",
-            "reason": self.reason,
-            "time_ms": round(self.time_ms, 2),
-        }
+        """One line of loop_candidates.csv (columns: :data:`CANDIDATE_COLUMNS`)."""
+        values = (
+            self.query,
+            self.candidate,
+            round(self.distance_m, 3),
+            round(self.radius_m, 3),
+            self.status,
+            round(self.fitness_score, 5) if math.isfinite(self.fitness_score) else None,
+            round(self.overlap, 4),
+            self.iterations,
+            round(self.correction_m, 4),
+            round(self.correction_deg, 4),
+            "accepted" if self.accepted else "rejected",
+            self.reason,
+            round(self.time_ms, 2),
+        )
+        return dict(zip(CANDIDATE_COLUMNS, values, strict=True))
+
+
+CANDIDATE_COLUMNS = (
+    "query",
+    "candidate",
+    "distance_m",
+    "radius_m",
+    "status",
+    "fitness_score_m2",
+    "overlap",
+    "iterations",
+    "correction_m",
+    "correction_deg",
+    "verdict",
+    "reason",
+    "time_ms",
+)
 
 
 def verify_candidate(

@@ -57,7 +57,7 @@ from icpslam.slam.loop_closure3d import (
     verify_candidate,
 )
 from icpslam.slam.optimizer import IncrementalOptimizer, OptimizerConfig
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph, from_matrix, to_matrix
+from icpslam.slam.pose_graph import Edge, EdgeKind, Node, PoseGraph, Prior, from_matrix, to_matrix
 from icpslam.spatial import voxel_downsample, voxel_indices
 from icpslam.spatial.deskew import azimuth_times, deskew, twist_from_poses
 from icpslam.spatial.preprocess import crop_range, finite_mask
@@ -331,6 +331,7 @@ class MimSlam:
         self._drift_var = 0.0
         self._cooldown = 0
         self._odo_cov_since_kf = np.zeros((6, 6))
+        self._chain: list[Node | Edge | Prior] = []
 
     # ------------------------------------------------------------------------------------------- helpers
     def log(self, line: str) -> None:
@@ -412,6 +413,9 @@ class MimSlam:
             self.counts["deskewed"] += 1
         sidx, _ = voxel_indices(cloud, cfg.source_voxel)
         source = cloud[sidx]
+        if twist is not None and times is not None:
+            # A prior's twist deskews the second scan: the first (the target) must then be deskewed too.
+            self._deskew_first_keyframe(twist)
         t1 = time.perf_counter()
         timing = {"preprocess": (t1 - t0) * 1e3}
 
@@ -560,21 +564,25 @@ class MimSlam:
             covariance=cov_body,
             fitness_score=score,
         )
-        if kid == 0 or cfg.levels >= 3:
-            if kid == 0:
-                self.optimizer.add_node(0, from_matrix(T), stamp=scan.stamp, payload=0)
-                self.optimizer.add_prior(0, from_matrix(T), np.eye(6) * 1e6)
-            else:
-                prev = self.keyframes.last
-                Z = se3.inverse(prev.T_world_kf) @ T
-                d = float(np.linalg.norm(Z[:3, 3]))
-                s_t = max(cfg.odometry_sigma_translation * d, cfg.odometry_sigma_min_translation)
-                s_r = max(cfg.odometry_sigma_rotation * d, cfg.odometry_sigma_min_rotation)
-                info = floored_information(self._odo_cov_since_kf, cfg.covariance_scale, s_t, s_r)
-                self._drift_var += float(np.trace(np.linalg.inv(info)[:3, :3]))
-                self.optimizer.add_node(kid, from_matrix(T), stamp=scan.stamp, payload=kid)
-                self.optimizer.add_edge(prev.id, kid, from_matrix(Z), info, kind=EdgeKind.ODOMETRY)
+        # The keyframe graph: solved incrementally with level 3; without it kept as the odometry chain (written out
+        # as the run's pose graph, nothing to optimize).
+        node = Node(kid, from_matrix(T), stamp=scan.stamp, payload=kid)
+        if kid == 0:
+            items: list[Node | Edge | Prior] = [node, Prior(0, from_matrix(T), np.eye(6) * 1e6)]
+        else:
+            prev = self.keyframes.last
+            Z = se3.inverse(prev.T_world_kf) @ T
+            d = float(np.linalg.norm(Z[:3, 3]))
+            s_t = max(cfg.odometry_sigma_translation * d, cfg.odometry_sigma_min_translation)
+            s_r = max(cfg.odometry_sigma_rotation * d, cfg.odometry_sigma_min_rotation)
+            info = floored_information(self._odo_cov_since_kf, cfg.covariance_scale, s_t, s_r)
+            self._drift_var += float(np.trace(np.linalg.inv(info)[:3, :3]))
+            items = [node, Edge(prev.id, kid, from_matrix(Z), info, EdgeKind.ODOMETRY)]
+        if cfg.levels >= 3:
+            self.optimizer.add(items)
             self.optimizer.update()
+        else:
+            self._chain.extend(items)
         self._odo_cov_since_kf = np.zeros((6, 6))
         self.keyframes.add(kf)
         self._timing["keyframe"].append((time.perf_counter() - t0) * 1e3)
@@ -586,7 +594,9 @@ class MimSlam:
             return
         P0, t0 = self._first_raw
         if t0 is not None:
-            self.keyframes[0].cloud = self._deskewed(P0, t0, twist).astype(np.float32)
+            # While the first scan is still the previous one it is also level 1's target.
+            self._prev_cloud = self._deskewed(P0, t0, twist)
+            self.keyframes[0].cloud = self._prev_cloud.astype(np.float32)
             self.keyframes.touch()
 
     # ---------------------------------------------------------------------------------------- level 3
@@ -675,7 +685,17 @@ class MimSlam:
         ref = np.asarray(self._ref_kf)
         rel = np.asarray(self._T_kf_frame)
         poses = kf_poses[ref] @ rel
-        graph = self.optimizer.current_graph() if len(self.optimizer.graph) else PoseGraph(3)
+        if self.config.levels >= 3:
+            graph = self.optimizer.current_graph()
+        else:
+            graph = PoseGraph(3)
+            for item in self._chain:
+                if isinstance(item, Node):
+                    graph.insert_node(item)
+                elif isinstance(item, Edge):
+                    graph.insert_edge(item)
+                else:
+                    graph.add_prior(item.node, item.pose, item.information)
         if len(self.keyframes) < 2:
             self.log("only one keyframe: no pose graph to optimize")
         return MimSlamResult(
@@ -693,6 +713,39 @@ class MimSlam:
         )
 
 
+@dataclass(frozen=True)
+class OdometryPrior:
+    """An odometry / IMU trajectory of the LiDAR, T_odom_lidar in any fixed frame ``odom``, used as the initial guess
+    of level 1 (its relative motion between consecutive processed scans replaces the constant-velocity model).
+
+    With ``stamps`` (a TUM file) the pose of a scan is interpolated at its stamp on the SE(3) geodesic, and a scan
+    outside the prior's time span gets none (the constant-velocity model then applies); without stamps (a KITTI
+    file) pose k belongs to the scan of input index k."""
+
+    poses: FloatArray
+    stamps: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.poses.ndim != 3 or self.poses.shape[1:] != (4, 4) or self.poses.shape[0] == 0:
+            raise InputError(f"odometry prior: poses must be (N >= 1, 4, 4), got shape {self.poses.shape}")
+        if self.stamps is not None and (
+            self.stamps.shape != (self.poses.shape[0],) or np.any(np.diff(self.stamps) <= 0)
+        ):
+            raise InputError("odometry prior: stamps must be one per pose and strictly increasing")
+
+    def pose_at(self, stamp: float, index: int) -> FloatArray | None:
+        """T_odom_lidar of the scan (stamp in s, input index), or None when the prior does not cover it."""
+        if self.stamps is None:
+            return self.poses[index] if 0 <= index < self.poses.shape[0] else None
+        t = self.stamps
+        if not t[0] <= stamp <= t[-1]:
+            return None
+        k = int(np.searchsorted(t, stamp, side="right")) - 1
+        if k >= t.size - 1:
+            return self.poses[-1]
+        return se3.interpolate(self.poses[k], self.poses[k + 1], float((stamp - t[k]) / (t[k + 1] - t[k])))
+
+
 def run_mim_slam(
     scans: Iterable[LidarScan],
     config: MimSlamConfig | None = None,
@@ -701,11 +754,18 @@ def run_mim_slam(
     *,
     log: LogFn | None = None,
     progress: Callable[[FrameResult], None] | None = None,
+    prior: OdometryPrior | None = None,
 ) -> MimSlamResult:
-    """Run the pipeline over ``scans`` (in time order) and return the result."""
+    """Run the pipeline over ``scans`` (in time order) and return the result; ``prior`` gives each scan's initial
+    guess from an odometry / IMU trajectory (relative to the last processed scan)."""
     slam = MimSlam(config, loop_config, optimizer_config, log=log)
+    T_odom_last: FloatArray | None = None
     for scan in scans:
-        fr = slam.process(scan)
+        T_odom = None if prior is None else prior.pose_at(scan.stamp, scan.index)
+        rel = None if T_odom is None or T_odom_last is None else se3.inverse(T_odom_last) @ T_odom
+        fr = slam.process(scan, rel)
+        if fr.skipped is None:
+            T_odom_last = T_odom
         if progress is not None:
             progress(fr)
     return slam.result()
