@@ -3,12 +3,12 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
-LINT   := $(wildcard src tests benchmarks scripts)
+LINT   := $(wildcard src tests benchmarks scripts examples)
 
-.PHONY: demo test lint typecheck bench clean help
+.PHONY: demo test lint typecheck browser bench clean help
 
 help:
-	@echo "make demo   - registration showcase on built-in data: table + figures in $(OUT)/"
+	@echo "make demo   - the three systems on built-in simulated data: summary table, run folders and report.html in $(OUT)/"
 	@echo "make test   - lint (ruff), type check (mypy) and the test suite (pytest)"
 	@echo "make lint   - ruff only"
 	@echo "make bench  - benchmarks side by side with peers (small_gicp, open3d), tables in benchmarks/results/"
@@ -40,8 +40,17 @@ lint: $(VENV)/.stamp-test
 typecheck: $(VENV)/.stamp-test
 	$(BIN)/mypy
 
-test: lint typecheck
+test: lint typecheck browser
 	$(BIN)/python -m pytest -q
+
+# The HTML report's browser test drives Debian's chromium through chromedriver: installed here only when missing.
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+	  echo "installing Debian's chromium and chromium-driver (browser test of the HTML report)"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  { $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver; } \
+	    || echo "warning: chromium not installed: the browser test skips (fails with ICPSLAM_REQUIRE_DATA=1)"; \
+	fi
 
 # Every benchmark script, one after the other; each writes its table to benchmarks/results/.
 # (open3d, one of the peers, needs the Debian package libusb-1.0-0.)

@@ -1,27 +1,381 @@
-"""``icpslam demo``: the showcase on built-in simulated data (no dataset needed).
+"""``icpslam demo``: the three systems end to end on built-in simulated data (no dataset needed).
 
-For now it shows the registration core: the lab-robot paper's Table I, PLICP against point-to-point on scans of a
-simulated room (with Censi's covariance), and the degeneracy report in a featureless corridor. It prints one
-summary table and writes figures, tables and metrics into ``out``.
+1. **2D laser SLAM** (:mod:`icpslam.slam.pipeline2d`): a robot with poor wheel odometry drives the simulated
+   laboratory (corridor, two labs, back along the corridor: a loop) with a SICK LMS200; then a second run through
+   the lab is **localized in the saved map** (:mod:`icpslam.slam.localization2d`) from a rough initial pose.
+2. **Two-robot map alignment** (:mod:`icpslam.multirobot`): two FastSLAM 2.0 robots in the landmark world of the
+   multi-robot paper's Fig. 2 meet and measure each other (rendezvous, eqs 9-12), PLICP refines the alignment
+   from their landmark maps, and the maps are merged.
+3. **3D multi-level LiDAR SLAM** (:mod:`icpslam.slam.mim_slam`): one lap of a simulated urban figure eight (it
+   crosses itself and returns to the start) with a 32-beam spinning LiDAR.
+4. The registration showcase (:func:`registration_showcase`): PLICP against point-to-point on a simulated room,
+   the degeneracy report in a featureless corridor, the lab-robot paper's Table I.
+
+Each system writes its standard run folder under ``out`` (``slam2d/``, ``localize2d/``, ``multirobot/``,
+``slam3d/``, ``registration/``) with the writers its own CLI command uses, plus the ground truth
+(``ground_truth*.tum`` / ``ground_truth_tum.txt``) that the HTML report plots the estimates against. The demo
+writes ``summary.md``, ``metrics.json`` (flat: ``<system>_<metric>``), ``config.yaml``, ``log.txt`` and
+``report.html`` (:mod:`icpslam.report`) into ``out``.
 """
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from icpslam.config import Config
+from icpslam.config import field as cfield
 from icpslam.experiments.table1 import Table1Config, run_table1, table1_markdown, table1_metrics
 from icpslam.geometry import se2
 from icpslam.outputs import RunDir, write_text
 from icpslam.registration import RegistrationConfig, register
-from icpslam.sim.laser2d import LaserModel, corridor_world, room_world, simulate_scan
+from icpslam.sim.laser2d import LaserModel, OdometryErrorConfig, corridor_world, room_world, simulate_scan
+from icpslam.sim.lidar3d import WorldPreset
+from icpslam.slam.mim_slam import MimSlamConfig
 
 
-def run_demo(out: str | Path, seed: int = 0, plots: bool = True) -> dict[str, Any]:
-    """Run the showcase; returns the summary rows and metrics (also written to ``out``)."""
+def _poor_odometry() -> OdometryErrorConfig:
+    return OdometryErrorConfig(left_scale_error=0.01, right_scale_error=-0.01, wheelbase_error=0.03, wheel_noise=0.005)
+
+
+class DemoConfig(Config):
+    """What the demo simulates and runs (defaults sized for about a minute on two cores)."""
+
+    seed: int = cfield(0, "Seed of every simulated data set (each system draws its own numpy Generator from it)", ge=0)
+    lab_rooms: tuple[str, ...] = cfield(
+        ("S1", "N1"), "2D mapping run: laboratory rooms visited before driving back along the corridor (the loop)"
+    )
+    scan_rate: float = cfield(5.0, "2D: laser scans per second of both runs", "Hz", gt=0)
+    odometry_error: OdometryErrorConfig = cfield(
+        _poor_odometry(), "2D mapping run: wheel-odometry errors, poor on purpose (odometry alone drifts by metres)"
+    )
+    localization_rooms: tuple[str, ...] = cfield(("S1",), "2D second run, localized in the saved map: its rooms")
+    localization_offset: tuple[float, float, float] = cfield(
+        (0.3, -0.2, math.radians(5.0)), "Error of the initial pose given to localization (x m, y m, theta rad)"
+    )
+    lidar_world: WorldPreset = cfield("urban", "3D: simulated world preset (urban, sparse, campus)")
+    lidar_length: float = cfield(200.0, "3D: route length, one lap of the figure eight", "m", gt=10)
+    lidar_rings: int = cfield(32, "3D: LiDAR beams", "beams", ge=1)
+    lidar_columns: int = cfield(360, "3D: azimuth columns per sweep", "columns", ge=8)
+    lidar_stride: int = cfield(3, "3D: use every n-th sweep (10 Hz sensor)", "sweeps", ge=1)
+    mim: MimSlamConfig = cfield(
+        MimSlamConfig(local_map_keyframes=10, keyframe_distance=3.0), "3D: MIM_SLAM options (a smaller local map)"
+    )
+    registration: bool = cfield(True, "Also run the registration showcase")
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One row of the summary table: a figure of one system, its unit and its key in that run's metrics.json."""
+
+    quantity: str
+    value: float
+    unit: str
+    key: str
+
+
+@dataclass
+class SystemResult:
+    """What one system of the demo produced: its run folder, its summary figures, its wall time."""
+
+    name: str
+    folder: Path
+    figures: list[Figure]
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class DemoResult:
+    systems: list[SystemResult]
+    metrics: dict[str, float]
+    report: Path | None
+    seconds: float
+
+    def rows(self) -> list[tuple[str, str, str, str, str]]:
+        """(system, quantity, value, unit, wall time) per figure; the time on each system's first row."""
+        out = []
+        for s in self.systems:
+            for i, f in enumerate(s.figures):
+                out.append(
+                    (s.name if i == 0 else "", f.quantity, _fmt(f.value), f.unit, f"{s.seconds:.1f}" if i == 0 else "")
+                )
+        return out
+
+    def markdown(self) -> str:
+        lines = ["| system | figure | value | unit | wall time (s) |", "|---|---|---|---|---|"]
+        lines += ["| " + " | ".join(r) + " |" for r in self.rows()]
+        return "\n".join(lines) + "\n"
+
+
+def _fmt(v: float) -> str:
+    if not math.isfinite(v):
+        return "-"
+    if float(v).is_integer():
+        return f"{int(v)}"
+    return f"{v:.4f}" if abs(v) < 10 else f"{v:.2f}"
+
+
+def _figures(metrics: dict[str, Any], spec: list[tuple[str, str, str]]) -> list[Figure]:
+    """Summary figures (quantity, unit, key) read from a run's metrics (missing keys are NaN, shown as -)."""
+    nan = float("nan")
+    return [Figure(q, nan if metrics.get(k) is None else float(metrics[k]), u, k) for q, u, k in spec]
+
+
+# ------------------------------------------------------------------------------------------------ 2D laser
+
+
+def _lab_log(rooms: tuple[str, ...], cfg: DemoConfig, rng: np.random.Generator, odometry: OdometryErrorConfig) -> Any:
+    from icpslam.sim.laser2d import DiffDriveConfig, laboratory_route, laboratory_world, laser_preset, simulate_run
+
+    return simulate_run(
+        laboratory_world(),
+        laboratory_route(list(rooms)),
+        laser_preset("sick_lms200"),
+        rng,
+        odometry_error=odometry,
+        robot=DiffDriveConfig(scan_rate=cfg.scan_rate),
+    )
+
+
+def _write_truth(path: Path, poses_xytheta: Any, stamps: Any) -> Path:
+    from icpslam.eval.trajectory import write_tum_trajectory
+    from icpslam.slam.outputs2d import se2_to_se3
+
+    P = np.asarray(poses_xytheta, dtype=float)
+    ok = np.all(np.isfinite(P), axis=1)
+    return write_tum_trajectory(path, se2_to_se3(P[ok]), np.asarray(stamps)[ok])
+
+
+def demo_slam2d(cfg: DemoConfig, out: Path) -> SystemResult:
+    """Map the laboratory loop; the run folder of ``icpslam slam2d`` plus ground_truth.tum and odometry.tum."""
+    from icpslam.eval.ate import absolute_trajectory_error
+    from icpslam.slam.commands2d import save_slam_run
+    from icpslam.slam.outputs2d import se2_to_se3
+    from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d
+
+    t0 = time.perf_counter()
+    log = _lab_log(cfg.lab_rooms, cfg, np.random.default_rng([cfg.seed, 1]), cfg.odometry_error)
+    result = run_slam2d(log, Slam2DConfig())
+    truth = log.true_poses()
+    metrics: dict[str, Any] = result.metrics()
+    metrics.update(absolute_trajectory_error(se2_to_se3(truth), se2_to_se3(result.poses)).metrics())
+    metrics.update(absolute_trajectory_error(se2_to_se3(truth), se2_to_se3(log.odom_poses())).metrics("ate_odometry_"))
+    save_slam_run(
+        out, result, log, metrics, {"simulated": "laboratory", "rooms": list(cfg.lab_rooms), "seed": cfg.seed}
+    )
+    _write_truth(out / "ground_truth.tum", truth, log.stamps)
+    _write_truth(out / "odometry.tum", log.odom_poses(), log.stamps)
+    spec = [
+        ("ATE after loop closure", "m", "ate_rmse_m"),
+        ("ATE of the odometry alone", "m", "ate_odometry_rmse_m"),
+        ("loop closures accepted", "-", "loop_closures_accepted"),
+        ("scans", "-", "scans"),
+    ]
+    return SystemResult("2D laser SLAM", out, _figures(metrics, spec), time.perf_counter() - t0)
+
+
+def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path) -> SystemResult:
+    """A second run through the lab localized in the map the SLAM run saved (from a rough initial pose)."""
+    from icpslam.slam.localization2d import LocalizationConfig, MapModel, run_localization
+    from icpslam.slam.localize_commands2d import save_localization_run
+
+    t0 = time.perf_counter()
+    log = _lab_log(cfg.localization_rooms, cfg, np.random.default_rng([cfg.seed, 2]), OdometryErrorConfig())
+    truth = log.true_poses()
+    initial = se2.compose_poses(truth[0], np.asarray(cfg.localization_offset, dtype=float))
+    loc_cfg = LocalizationConfig()
+    res = run_localization(log, MapModel.load(map_yaml), loc_cfg, initial)
+    metrics: dict[str, Any] = res.metrics(truth)
+    metrics["tracked_fraction"] = (metrics.get("scans_tracking", 0) + metrics.get("scans_initialized", 0)) / len(
+        log.scans
+    )
+    info = {"simulated": "laboratory", "rooms": list(cfg.localization_rooms), "map": str(map_yaml), "seed": cfg.seed}
+    save_localization_run(out, res, loc_cfg, metrics, {**info, "initial": [float(v) for v in initial]})
+    _write_truth(out / "ground_truth.tum", truth, log.stamps)
+    spec = [
+        ("position error, mean", "m", "position_error_mean_m"),
+        ("position error, max", "m", "position_error_max_m"),
+        ("heading error, max", "deg", "heading_error_max_deg"),
+        ("fraction of the scans tracked", "-", "tracked_fraction"),
+    ]
+    return SystemResult("2D localization in the saved map", out, _figures(metrics, spec), time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------------ two robots
+
+
+def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
+    """Two FastSLAM 2.0 robots in the multi-robot study's world (:class:`~icpslam.experiments.multirobot.StudyConfig`
+    defaults: scenario, noise, particles, rendezvous rate) that measure each other once, at the last rendezvous
+    step while both drive (the paper's final estimate: one mutual measurement, eqs 9-12, then PLICP), as the
+    MR.CLAM pipeline's per-robot runs (:class:`~icpslam.multirobot.mrclam.RobotRun`). Fusing every rendezvous
+    step's measurement instead would average the measurement noise down to where the maps' own errors, not the
+    initial guess, limit PLICP. Returns (runs, simulator config, FastSLAM config)."""
+    from icpslam.experiments.multirobot import StudyConfig
+    from icpslam.fastslam.run import run_fastslam
+    from icpslam.multirobot.mrclam import RobotRun
+    from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
+    from icpslam.multirobot.scenario import scenario
+    from icpslam.sim.landmarks import preset, simulate_fleet
+
+    study = StudyConfig()
+    sim_cfg, fs_cfg = preset("paper", {"sigma_steer_deg": study.sigma_steer_deg}, {"n_particles": study.n_particles})
+    world, vehicles = scenario(study.scenario, np.random.default_rng([cfg.seed, 3]), n_landmarks=study.n_landmarks)
+    sim_rng, meas_rng, *filter_rngs = np.random.default_rng([cfg.seed, 4]).spawn(4)
+    logs = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
+    dt = sim_cfg.dt_control_s
+    K = min(lg.n_steps for lg in logs)  # the robots meet only while both drive
+    rate = study.rendezvous_rate_hz
+    steps = [min(K, round(math.floor(K * dt * rate + 1e-9) / rate / dt))]  # the last step of the rendezvous grid
+    sightings: dict[int, dict[int, list[Sighting]]] = {1: {2: []}, 2: {1: []}}
+    for s in steps:
+        pa, pb = (lg.true_poses[s] for lg in logs if lg.true_poses is not None)
+        m = simulate_measurement(pa, pb, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, meas_rng, s * dt)
+        sightings[1][2].append(Sighting(m.t, m.r_ab, m.phi_ab))
+        sightings[2][1].append(Sighting(m.t, m.r_ba, m.phi_ba))
+    motion = sim_cfg.motion_model(fs_cfg.noise_inflation)
+    runs: dict[int, Any] = {}
+    for r, (lg, rng) in enumerate(zip(logs, filter_rngs, strict=True), start=1):
+        q = run_fastslam(
+            lg,
+            fs_cfg,
+            motion,
+            sim_cfg.sigma_range_m,
+            sim_cfg.sigma_bearing_rad,
+            rng,
+            query_steps=steps,
+            query_map=False,
+        )
+        assert lg.true_poses is not None
+        true_local = se2.to_xytheta(se2.inverse(se2.from_xytheta(lg.start_pose)) @ se2.from_xytheta(lg.true_poses))
+        runs[r] = RobotRun(
+            r, 0.0, lg.t, lg.start_pose, q, q.final.map, sightings[r], int(lg.z.shape[0]), world.landmarks, true_local
+        )
+    return runs, sim_cfg, fs_cfg
+
+
+def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
+    """Rendezvous + PLICP alignment and merge of two simulated robots' maps; the run folder of ``icpslam
+    multirobot mrclam`` plus each robot's estimated path at the rendezvous steps and its ground truth."""
+    from icpslam.fastslam.config import MrclamConfig
+    from icpslam.multirobot.alignment import MapAlignmentConfig
+    from icpslam.multirobot.commands import write_alignment_products
+    from icpslam.multirobot.merge import MergeConfig
+    from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
+
+    t0 = time.perf_counter()
+    runs, sim_cfg, fs_cfg = simulated_fleet_runs(cfg)
+    # The paper's Table I options and a 2 m merge gate: this world's landmarks stand at least 5 m apart.
+    align_cfg = MrclamAlignConfig(
+        robots=(1, 2),
+        n_particles=fs_cfg.n_particles,
+        seed=cfg.seed,
+        alignment=MapAlignmentConfig(),
+        merge=MergeConfig(),
+        pose_graph_methods=("rendezvous", "plicp"),
+    )
+    noise = MrclamConfig(sigma_range_m=sim_cfg.sigma_range_m, sigma_bearing_deg=sim_cfg.sigma_bearing_deg)
+    run = RunDir(out)
+    res = run_mrclam_alignment("simulation", align_cfg, noise, fs_cfg, progress=run.log, runs=runs)
+    metrics = result_metrics(res)
+    for method in ("rendezvous", "plicp"):
+        e = res.pairs[0].error(method)
+        if e is not None:
+            metrics[f"{method}_error_m"] = float(np.hypot(e[0], e[1]))
+            metrics[f"{method}_error_deg"] = float(np.degrees(abs(e[2])))
+    metrics["rendezvous_events"] = res.pairs[0].n_events
+    run.save_config(align_cfg, sim_cfg, fs_cfg, extra={"simulated": "paper_scenario", "seed": cfg.seed})
+    write_alignment_products(run, res, metrics, plots)
+    from icpslam.eval.trajectory import write_tum_trajectory
+    from icpslam.slam.outputs2d import se2_to_se3
+
+    for r, rr in res.runs.items():  # each robot's weighted mean path (eq 7) in its own map frame
+        write_tum_trajectory(run.file(f"trajectory_robot{r}.tum"), se2_to_se3(rr.queries.path), rr.log_t)
+        _write_truth(run.file(f"ground_truth_robot{r}.tum"), rr.true_local, rr.log_t)
+    run.save_log()
+    spec = [
+        ("alignment error, one rendezvous", "m", "rendezvous_error_m"),
+        ("alignment error, rendezvous + PLICP", "m", "plicp_error_m"),
+        ("heading error, one rendezvous", "deg", "rendezvous_error_deg"),
+        ("heading error, rendezvous + PLICP", "deg", "plicp_error_deg"),
+        ("merged map: landmark RMSE", "m", "merged_plicp_landmark_rmse_m"),
+        ("merged map: landmarks", "-", "merged_plicp_n_landmarks"),
+    ]
+    return SystemResult("two-robot map alignment + merge", out, _figures(metrics, spec), time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------------ 3D LiDAR
+
+
+def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
+    """MIM_SLAM on one lap of a simulated figure eight; the run folder of ``icpslam slam3d`` plus
+    ground_truth_tum.txt."""
+    from icpslam.eval.trajectory import write_tum_trajectory
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+    from icpslam.slam.commands3d import loop_truth, score, write_outputs
+    from icpslam.slam.loop_closure3d import LoopClosureConfig
+    from icpslam.slam.mim_slam import MimSlam, default_optimizer_config
+
+    t0 = time.perf_counter()
+    sensor = sensor_preset("hdl64e", columns=cfg.lidar_columns, rings=cfg.lidar_rings, elevation_split_deg=None)
+    world_cfg = WorldConfig.create(preset=cfg.lidar_world, length=cfg.lidar_length, laps=1, extent=100.0)
+    scenario = make_scenario(world_cfg, sensor, seed=cfg.seed)
+    sim = scenario.simulator()
+    n_sweeps = sim.n_frames
+    lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
+    loop_cfg, opt_cfg = LoopClosureConfig(), default_optimizer_config()
+    slam = MimSlam(cfg.mim, loop_cfg, opt_cfg, log=lines.append)
+    frames, truth, stamps = [], [], []
+    t_sim = 0.0
+    for k in range(0, n_sweeps, cfg.lidar_stride):
+        ts = time.perf_counter()
+        scan = sim.frame(k).scan
+        t_sim += time.perf_counter() - ts
+        truth.append(scan.T_world_lidar)
+        stamps.append(scan.stamp)
+        frames.append(slam.process(scan))
+    result = slam.result()
+    G = np.asarray(truth)
+    gt = np.linalg.inv(G[0]) @ G  # the estimate's world frame is the first frame's
+    metrics: dict[str, Any] = {"input": f"simulated {cfg.lidar_world}", "simulation_s": t_sim}
+    metrics.update(result.metrics())
+    metrics.update(score(result, gt))
+    metrics.update(loop_truth(result, gt))
+    run = RunDir(out)
+    for line in lines:
+        run.log(line)
+    write_outputs(run, result, frames, gt=gt, plots=plots)
+    write_tum_trajectory(run.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
+    run.save_config(
+        cfg.mim, loop_cfg, opt_cfg, extra={"run": {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}}
+    )
+    metrics["wall_s"] = time.perf_counter() - t0
+    run.save_metrics(metrics)
+    run.save_log()
+    spec = [
+        ("ATE after loop closure", "m", "ate_rmse_m"),
+        ("ATE of the front end alone", "m", "ate_odometry_rmse_m"),
+        ("loop closures accepted", "-", "loop_closures"),
+        ("false loop closures (> 1 m)", "-", "loop_closures_false"),
+        ("frames", "-", "frames_processed"),
+    ]
+    return SystemResult("3D multi-level LiDAR SLAM", out, _figures(metrics, spec), time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------------ registration
+
+
+def registration_showcase(out: str | Path, seed: int = 0, plots: bool = True) -> dict[str, Any]:
+    """The registration core: Table I of the lab-robot paper, PLICP against point-to-point on scans of a simulated
+    room (with Censi's covariance), the degeneracy report in a featureless corridor. Returns the summary rows and
+    metrics (also written to ``out``)."""
     run = RunDir(out)
     rng = np.random.default_rng(seed)
     summary: list[dict[str, Any]] = []
@@ -136,3 +490,68 @@ def run_demo(out: str | Path, seed: int = 0, plots: bool = True) -> dict[str, An
             f"corridor: {cres.status.value} along {','.join(cres.degenerate_axes)}",
         )
     return {"summary": summary, "metrics": metrics}
+
+
+def demo_registration(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
+    t0 = time.perf_counter()
+    m = registration_showcase(out, cfg.seed, plots)["metrics"]
+    spec = [
+        ("PLICP error, guess 0.2 m/5 deg off", "m", "room_point_to_line_trans_err_m"),
+        ("point-to-point error, same", "m", "room_point_to_point_trans_err_m"),
+        ("corridor found degenerate (1 = yes)", "-", "corridor_degenerate"),
+    ]
+    return SystemResult("registration core", out, _figures(m, spec), time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------------ the demo
+
+
+def run_demo(
+    out: str | Path,
+    config: DemoConfig | None = None,
+    plots: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> DemoResult:
+    """Run every system of the demo into ``out``; with ``plots`` also the figures and ``out/report.html``."""
+    cfg = config or DemoConfig()
+    say = progress or (lambda _m: None)
+    root = RunDir(out)
+    t0 = time.perf_counter()
+    systems: list[SystemResult] = []
+
+    def step(label: str, fn: Callable[[], SystemResult]) -> None:
+        say(f"{label} ...")
+        s = fn()
+        systems.append(s)
+        root.log(f"{s.name}: {s.seconds:.1f} s, outputs in {s.folder}")
+        say(f"{label}: {s.seconds:.1f} s")
+
+    p = root.path
+    step("2D laser SLAM of the simulated laboratory", lambda: demo_slam2d(cfg, p / "slam2d"))
+    step("2D localization in the saved map", lambda: demo_localize2d(cfg, p / "localize2d", p / "slam2d" / "map.yaml"))
+    step("two-robot map alignment and merge", lambda: demo_multirobot(cfg, p / "multirobot", plots))
+    step("3D multi-level LiDAR SLAM", lambda: demo_slam3d(cfg, p / "slam3d", plots))
+    if cfg.registration:
+        step("registration showcase", lambda: demo_registration(cfg, p / "registration", plots))
+    metrics: dict[str, float] = {}
+    for s in systems:
+        prefix = s.folder.name
+        metrics.update({f"{prefix}_{f.key}": f.value for f in s.figures})
+        metrics[f"{prefix}_wall_s"] = s.seconds
+    result = DemoResult(systems, metrics, None, 0.0)
+    write_text(root.file("summary.md"), result.markdown())
+    root.save_config(cfg)
+    metrics["systems_wall_s"] = time.perf_counter() - t0
+    root.save_metrics(metrics)  # before the report, which shows it
+    if plots:
+        say("HTML report ...")
+        from icpslam.report.html import write_report
+
+        tr = time.perf_counter()
+        result.report = write_report(p, root.file("report.html"))
+        metrics["report_wall_s"] = time.perf_counter() - tr
+    result.seconds = metrics["total_wall_s"] = time.perf_counter() - t0
+    root.save_metrics(metrics)
+    root.log(f"total: {result.seconds:.1f} s")
+    root.save_log()
+    return result
