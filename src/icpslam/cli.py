@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from icpslam import __version__
 from icpslam.errors import IcpSlamError
@@ -31,7 +32,10 @@ _SUBCOMMANDS: list[tuple[str, str, str]] = [
         "icpslam.slam.commands3d",
         "MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.",
     ),
+    ("benchmark", "icpslam.eval.lidar_benchmark", "Benchmarks over many sequences at once on Dask distributed."),
     ("multirobot", "icpslam.multirobot.commands", "Multi-robot map alignment and merging: MR.CLAM pairs, grids."),
+    ("config", "icpslam.config_commands", "The configuration reference (docs/configuration.md), from the models."),
+    ("report", "icpslam.report.commands", "A run folder (or the demo's out/) as one self-contained HTML page."),
     (
         "experiment",
         "icpslam.experiments.commands",
@@ -70,32 +74,40 @@ for _name, _module, _help in _SUBCOMMANDS:
 
 @app.command("demo")
 def demo(
-    out: Annotated[str, typer.Option("--out", help="Output folder for tables, figures and metrics.")] = "out",
+    out: Annotated[str, typer.Option("--out", help="Output folder: one run folder per system, report.html.")] = "out",
     seed: Annotated[int, typer.Option(help="Seed of the simulated data.")] = 0,
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (needs matplotlib).")] = True,
+    plots: Annotated[
+        bool, typer.Option("--plots/--no-plots", help="Write figures and report.html (needs matplotlib).")
+    ] = True,
+    registration: Annotated[
+        bool, typer.Option("--registration/--no-registration", help="Also the registration showcase.")
+    ] = True,
 ) -> None:
-    """The showcase on built-in simulated data: prints a summary table, writes figures to --out."""
+    """All three systems on built-in simulated data: 2D SLAM + localization, two-robot alignment, 3D LiDAR SLAM."""
     from rich.table import Table
 
-    from icpslam.demo import run_demo
+    from icpslam.demo import DemoConfig, run_demo
 
-    result = run_demo(out, seed=seed, plots=plots)
-    table = Table(title="icpslam demo: registration core")
-    for col in ("case", "method", "iterations", "error", "status"):
-        table.add_column(col, no_wrap=col == "method")
-    for row in result["summary"]:
-        table.add_row(*(str(row[c]) for c in ("case", "method", "iterations", "error", "status")))
+    err = Console(stderr=True, log_path=False)
+    result = run_demo(out, DemoConfig(seed=seed, registration=registration), plots, progress=err.log)
+    table = Table(title="icpslam demo on simulated data: errors against ground truth")
+    for col in ("system", "figure", "value", "time (s)"):
+        table.add_column(col, justify="left" if col in ("system", "figure") else "right")
+    for system, quantity, value, unit, seconds in result.rows():
+        table.add_row(system, quantity, value if unit in ("-", "") else f"{value} {unit}", seconds)
     Console().print(table)
-    Console().print(f"figures, tables and metrics written to {out}/")
+    where = f"; open {result.report}" if result.report is not None else ""
+    Console().print(f"total {result.seconds:.0f} s; run folders in {out}/{where}", highlight=False)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point: run the app, mapping IcpSlamError to a one-line message and exit code 1."""
     err = Console(stderr=True)
     try:
-        app(args=argv, standalone_mode=False)
+        # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
+        code = app(args=argv, standalone_mode=False)
     except IcpSlamError as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return 1
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
@@ -112,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             show()
             return int(exc.exit_code)  # type: ignore[attr-defined]
         raise
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover
