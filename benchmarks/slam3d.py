@@ -18,9 +18,9 @@
 Timing: each method's ``process`` / ``register_frame`` call only (reading the frame from disk excluded), on this
 shared 2-core machine; KISS-ICP runs its C++ core on all cores. Ratios are ours over KISS-ICP's frames/s.
 
-    nice -n 5 .venv/bin/python benchmarks/mimslam.py [--length 2000] [--presets urban,sparse]
+    nice -n 5 .venv/bin/python benchmarks/slam3d.py [--length 2000] [--presets urban,sparse]
         [--cache /tmp/icpslam-bench] [--order mim,kiss,kiss_nodeskew,l1,l2] [--prefix l1=1000,l2=1000]
-        [--out benchmarks/results/mimslam.md]
+        [--out benchmarks/results/slam3d.md]
 
 The simulated runs go in priority order (method-major over the presets, ``--order``); each finished run is stored
 at once in ``<cache>/runs_<length>m_seed<seed>.json`` and skipped by a restart, so an interrupted benchmark resumes
@@ -48,6 +48,7 @@ from icpslam.datasets.kitti import KittiSequence
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.eval.kitti_metric import kitti_metric
 from icpslam.eval.trajectory import read_kitti_trajectory
+from icpslam.outputs import write_text
 from icpslam.slam.commands3d import loop_truth
 from icpslam.slam.loop_closure3d import LoopClosureConfig
 from icpslam.slam.mim_slam import MimSlam, MimSlamConfig
@@ -386,7 +387,7 @@ def main() -> int:
     ap.add_argument("--presets", default="urban,sparse")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"))
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mimslam.md"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/slam3d.md"))
     ap.add_argument("--skip-sim", action="store_true")
     ap.add_argument(
         "--order",
@@ -414,7 +415,7 @@ def main() -> int:
     md = [
         "# MIM_SLAM benchmark",
         "",
-        f"Command: `nice -n 5 .venv/bin/python benchmarks/mimslam.py --length {args.length:g} --presets "
+        f"Command: `nice -n 5 .venv/bin/python benchmarks/slam3d.py --length {args.length:g} --presets "
         f"{args.presets} --seed {args.seed} --order {args.order}"
         + (f" --prefix {args.prefix}`" if args.prefix else "`"),
         "",
@@ -438,8 +439,8 @@ def main() -> int:
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(md))
-    args.out.with_suffix(".json").write_text(json.dumps(raw, indent=1, default=float))
+    write_text(args.out, "\n".join(md))
+    write_text(args.out.with_suffix(".json"), json.dumps(raw, indent=1, default=float))
     print("\n".join(md))
     return 0
 
