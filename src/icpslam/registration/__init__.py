@@ -2,7 +2,7 @@
 
 from icpslam.registration.adaptive import AdaptiveThreshold
 from icpslam.registration.config import RegistrationConfig
-from icpslam.registration.icp import METHODS, register
+from icpslam.registration.icp import METHODS, TargetCache, register
 from icpslam.registration.result import Registration, Status
 
-__all__ = ["METHODS", "AdaptiveThreshold", "Registration", "RegistrationConfig", "Status", "register"]
+__all__ = ["METHODS", "AdaptiveThreshold", "Registration", "RegistrationConfig", "Status", "TargetCache", "register"]

@@ -24,6 +24,9 @@ class TargetModel:
     workers: int = 1
     tree: KDTree = field(init=False)
     _nn: _NearestCache | None = field(default=None, init=False, repr=False)
+    # normals_at's rows computed so far (a partial copy of ``normals``).
+    _some_normals: FloatArray | None = field(default=None, init=False, repr=False)
+    _known: NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.tree = KDTree(self.points)
@@ -44,6 +47,10 @@ class TargetModel:
             c = self._nn = _NearestCache.search(self, Q, max_dist)
             return c.answer(Q)
         return c.update(self, Q)
+
+    def forget_queries(self) -> None:
+        """Drop the nearest-neighbour answers of the last query rows (before the model serves another source)."""
+        self._nn = None
 
     @property
     def dim(self) -> int:
@@ -77,6 +84,27 @@ class TargetModel:
     def normals(self) -> FloatArray:
         # The smallest-eigenvalue eigenvector, as normals_from_covariances returns it.
         return self.eigen[1][..., :, 0]
+
+    def normals_at(self, idx: IntArray) -> FloatArray:
+        """``normals[idx]``, computing only the rows asked for so far: ICP pairs a coarse source with a small part of
+        a dense target, so most of its normals are never used. Each row is the same neighbourhood PCA and eigh as
+        in ``normals`` (per point, independent of the batch), so the values are equal. Raises InputError, as
+        ``normals`` does, when the target cannot have normals (even for an empty ``idx``)."""
+        if "eigen" in self.__dict__:
+            return self.normals[idx]
+        if self._some_normals is None or self._known is None:
+            estimate_covariances(self.points, k=self.normal_neighbors, tree=self.tree, rows=idx[:0])
+            self._some_normals = np.zeros_like(self.points)
+            self._known = np.zeros(self.points.shape[0], dtype=bool)
+        new = idx[~self._known[idx]]
+        if new.size:
+            new = np.unique(new)
+            cov, _ = estimate_covariances(
+                self.points, k=self.normal_neighbors, tree=self.tree, workers=self.workers, rows=new
+            )
+            self._some_normals[new] = np.linalg.eigh(cov)[1][..., :, 0]
+            self._known[new] = True
+        return self._some_normals[idx]
 
 
 @dataclass

@@ -13,7 +13,7 @@ more at the final T to report fitness, covariance and degeneracy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -148,13 +148,15 @@ def register(
     method: Method | None = None,
     init: ArrayLike | None = None,
     config: RegistrationConfig | None = None,
+    target_cache: TargetCache | None = None,
 ) -> Registration:
     """Register ``source`` onto ``target``: the transform T_target_source with p_target = T p_source.
 
     ``source`` and ``target`` are (N, 2) or (M, 2) clouds in 2D, (N, 3) / (M, 3) in 3D, finite. ``method``
     overrides ``config.method``; ``init`` is the first guess (identity if omitted). Bad input raises an
     :class:`~icpslam.errors.InputError`; a registration that runs but fails is returned with its ``status``
-    (too_few_correspondences, max_iterations, diverged, degenerate) and ``valid`` False.
+    (too_few_correspondences, max_iterations, diverged, degenerate) and ``valid`` False. ``target_cache`` keeps
+    the target's KD-trees and normals for the next call with the same target (see :class:`TargetCache`).
     """
     cfg = config or RegistrationConfig()
     if method is not None and method != cfg.method:
@@ -178,26 +180,68 @@ def register(
             cfg.method,
         )
     with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
-        return _register(impl, src, tgt, T)
+        return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False))
 
 
-def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
+@dataclass
+class TargetCache:
+    """The target models (KD-tree, covariances, normals) of the last registration, per pyramid level, reused by
+    the next registration onto an equal target cloud: a map that has not changed since the last frame then costs
+    no new tree or normals. Reuse is decided on the target's coordinates (an exact comparison with a private copy),
+    the normal neighbourhood and the pyramid, so the result is the one a fresh model gives. The per-query
+    nearest-neighbour cache of each model is dropped on reuse (it belongs to one registration)."""
+
+    copy_target: bool = True  # False only for a cache that dies with its one registration
+    _points: FloatArray | None = field(default=None, repr=False)
+    _key: tuple[int, int, tuple[float, ...]] | None = None
+    _levels: dict[float | None, tuple[FloatArray, TargetModel | None]] = field(default_factory=dict, repr=False)
+
+    def bind(self, tgt: FloatArray, cfg: RegistrationConfig) -> FloatArray:
+        """Start a registration onto ``tgt``; returns the cloud to use as the target (the cached copy)."""
+        key = (cfg.normal_neighbors, cfg.workers, tuple(cfg.pyramid_voxel_sizes))
+        if self._points is None or self._key != key or not np.array_equal(self._points, tgt):
+            # A copy: the caller may change its array in place after the call.
+            self._points = np.array(tgt, dtype=float, copy=True) if self.copy_target else tgt
+            self._key = key
+            self._levels = {}
+        for _, model in self._levels.values():
+            if model is not None:
+                model.forget_queries()
+        return self._points
+
+    def cloud(self, tgt: FloatArray, voxel: float | None) -> FloatArray:
+        """The target at pyramid level ``voxel`` (None: full resolution)."""
+        if voxel not in self._levels:
+            self._levels[voxel] = (tgt if voxel is None else voxel_downsample(tgt, voxel, "closest"), None)
+        return self._levels[voxel][0]
+
+    def model(self, tgt: FloatArray, voxel: float | None, cfg: RegistrationConfig) -> TargetModel:
+        cloud = self.cloud(tgt, voxel)
+        model = self._levels[voxel][1]
+        if model is None:
+            model = TargetModel(cloud, cfg.normal_neighbors, cfg.workers)
+            self._levels[voxel] = (cloud, model)
+        return model
+
+
+def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache) -> Registration:
     cfg = impl.config
+    tgt = cache.bind(tgt, cfg)
     level_iters: list[int] = []
     for voxel in cfg.pyramid_voxel_sizes:
         s_l = voxel_downsample(src, voxel, "closest")
-        t_l = voxel_downsample(tgt, voxel, "closest")
+        t_l = cache.cloud(tgt, voxel)
         if min(s_l.shape[0], t_l.shape[0]) < cfg.min_correspondences:
             level_iters.append(0)
             continue
-        model_l = TargetModel(t_l, cfg.normal_neighbors, cfg.workers)
+        model_l = cache.model(tgt, voxel, cfg)
         impl.prepare(model_l, s_l)
         dist = max(cfg.max_correspondence_distance, cfg.pyramid_distance_factor * voxel)
         res_l = _iterate(impl, s_l, model_l, T, dist)
         level_iters.append(res_l.iterations)
         if res_l.status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             T = res_l.T
-    model = TargetModel(tgt, cfg.normal_neighbors, cfg.workers)
+    model = cache.model(tgt, None, cfg)
     try:
         impl.prepare(model, src)
     except InputError as exc:
@@ -234,7 +278,7 @@ def _finish(
     fitness_score = float(np.mean(m.dist**2))
     dof = 3 if D == 2 else 6
     # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
-    dg = degen.analyse(src_w[m.src], model.normals[m.tgt], cfg.degeneracy_threshold)
+    dg = degen.analyse(src_w[m.src], model.normals_at(m.tgt), cfg.degeneracy_threshold)
     covariance = None
     if cfg.covariance != "none":
         if cfg.covariance == "censi":

@@ -17,11 +17,12 @@ class PointToPlane(IcpMethod):
     name = "point_to_plane"
 
     def prepare(self, model: TargetModel, source: FloatArray) -> None:
-        _ = model.normals
+        # Only checks that the target can have normals: they are computed where pairs need them.
+        model.normals_at(np.empty(0, dtype=np.intp))
 
     def associate(self, model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
         m = nearest(model, src_w, max_dist)
-        m.n = model.normals[m.tgt]
+        m.n = model.normals_at(m.tgt)
         return m
 
     def residuals(self, m: Matches, src_w: FloatArray) -> FloatArray:

@@ -43,7 +43,7 @@ from icpslam.config import field as cfield
 from icpslam.datasets.lidar import LidarScan
 from icpslam.errors import InputError
 from icpslam.geometry import se3
-from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, register
+from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
 from icpslam.registration.config import Kernel
 from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
 from icpslam.slam.loop_closure3d import (
@@ -332,6 +332,7 @@ class MimSlam:
         self._cooldown = 0
         self._odo_cov_since_kf = np.zeros((6, 6))
         self._chain: list[Node | Edge | Prior] = []
+        self._map_targets = TargetCache()
 
     # ------------------------------------------------------------------------------------------- helpers
     def log(self, line: str) -> None:
@@ -339,8 +340,15 @@ class MimSlam:
         if self._log_fn is not None:
             self._log_fn(line)
 
-    def _register(self, source: FloatArray, target: FloatArray, init: FloatArray, max_dist: float) -> Registration:
-        return register(source, target, init=init, config=self.config.registration(max_dist))
+    def _register(
+        self,
+        source: FloatArray,
+        target: FloatArray,
+        init: FloatArray,
+        max_dist: float,
+        cache: TargetCache | None = None,
+    ) -> Registration:
+        return register(source, target, init=init, config=self.config.registration(max_dist), target_cache=cache)
 
     def _threshold(self, adaptive: AdaptiveThreshold) -> float:
         if not self.config.adaptive_threshold:
@@ -459,7 +467,8 @@ class MimSlam:
                 self._deskew_first_keyframe(twist1)
             local = self.keyframes.local_map()
             thr2 = self._threshold(self.adaptive2)
-            r2 = self._register(source, local, T_l1, thr2)
+            # The local map only changes with a new keyframe or a pose update: its tree and normals are reused.
+            r2 = self._register(source, local, T_l1, thr2, self._map_targets)
             timing["level2"] = (time.perf_counter() - t2) * 1e3
             level2 = r2.status.value
             if r2.status in (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE):

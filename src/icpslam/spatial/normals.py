@@ -22,11 +22,14 @@ def estimate_covariances(
     radius: float | None = None,
     tree: KDTree | None = None,
     workers: int = 1,
+    rows: ArrayLike | None = None,
 ) -> tuple[FloatArray, NDArray[np.intp]]:
     """Covariance (N, D, D) of each point's neighbourhood and the neighbour count used per point.
 
     With ``radius`` set, only the k nearest neighbours within that radius count (points with fewer than D
-    neighbours get a zero-count row, whose covariance is zero).
+    neighbours get a zero-count row, whose covariance is zero). ``rows`` (indices into ``points``) limits the
+    output to those points, (len(rows), D, D), each equal to its row of the full result (neighbours are still
+    searched among all points).
     """
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] not in (2, 3):
@@ -37,9 +40,15 @@ def estimate_covariances(
     kk = min(k, n)
     if kk < D:
         raise InputError(f"normal estimation needs k >= {D}, got {k}")
+    Q = P
+    if rows is not None:
+        Q = P[np.asarray(rows, dtype=np.intp)]
+        n = Q.shape[0]
+        if n == 0:
+            return np.zeros((0, D, D)), np.zeros(0, dtype=np.intp)
     tree = tree or KDTree(P)
     bound = np.inf if radius is None else radius
-    _, idx = tree.query(P, k=kk, distance_upper_bound=bound, workers=workers)
+    _, idx = tree.query(Q, k=kk, distance_upper_bound=bound, workers=workers)
     idx = idx.reshape(n, kk)
     if radius is None:
         # k <= n neighbours always exist: no masking (what the general path below computes with all weights 1).
