@@ -6,8 +6,8 @@
 2. **Two-robot map alignment** (:mod:`icpslam.multirobot`): two FastSLAM 2.0 robots in the landmark world of the
    multi-robot paper's Fig. 2 meet and measure each other (rendezvous, eqs 9-12), PLICP refines the alignment
    from their landmark maps, and the maps are merged.
-3. **3D multi-level LiDAR SLAM** (:mod:`icpslam.slam.mim_slam`): one lap of a simulated urban figure eight (it
-   crosses itself and returns to the start) with a 32-beam spinning LiDAR.
+3. **3D multi-level LiDAR SLAM** (:mod:`icpslam.slam.mim_slam`): one lap of a figure eight in the simulated
+   sparse world (it crosses itself and returns to the start) with a 64-beam spinning LiDAR.
 4. The registration showcase (:func:`registration_showcase`): PLICP against point-to-point on a simulated room,
    the degeneracy report in a featureless corridor, the lab-robot paper's Table I.
 
@@ -59,11 +59,11 @@ class DemoConfig(Config):
     localization_offset: tuple[float, float, float] = cfield(
         (0.3, -0.2, math.radians(5.0)), "Error of the initial pose given to localization (x m, y m, theta rad)"
     )
-    lidar_world: WorldPreset = cfield("urban", "3D: simulated world preset (urban, sparse, campus)")
+    lidar_world: WorldPreset = cfield("sparse", "3D: simulated world preset (urban, sparse, campus)")
     lidar_length: float = cfield(200.0, "3D: route length, one lap of the figure eight", "m", gt=10)
-    lidar_rings: int = cfield(32, "3D: LiDAR beams", "beams", ge=1)
-    lidar_columns: int = cfield(360, "3D: azimuth columns per sweep", "columns", ge=8)
-    lidar_stride: int = cfield(3, "3D: use every n-th sweep (10 Hz sensor)", "sweeps", ge=1)
+    lidar_rings: int = cfield(64, "3D: LiDAR beams", "beams", ge=1)
+    lidar_columns: int = cfield(720, "3D: azimuth columns per sweep", "columns", ge=8)
+    lidar_stride: int = cfield(2, "3D: use every n-th sweep (10 Hz sensor)", "sweeps", ge=1)
     mim: MimSlamConfig = cfield(
         MimSlamConfig(local_map_keyframes=10, keyframe_distance=3.0), "3D: MIM_SLAM options (a smaller local map)"
     )
