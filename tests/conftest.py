@@ -12,15 +12,29 @@ import pytest
 from icpslam.data import data_root
 
 
+def skip_unless_required(why: str, what: str) -> None:
+    """Skip with ``why``, or fail when ICPSLAM_REQUIRE_DATA=1 (CI), which requires ``what``."""
+    if os.environ.get("ICPSLAM_REQUIRE_DATA") == "1":
+        pytest.fail(f"{why}; ICPSLAM_REQUIRE_DATA=1 requires {what}")
+    pytest.skip(why)
+
+
 @pytest.fixture
 def shared_data() -> Path:
     root = data_root()
     if not root.is_dir():
-        msg = f"real datasets not found at {root} (set ICPSLAM_DATA)"
-        if os.environ.get("ICPSLAM_REQUIRE_DATA") == "1":
-            pytest.fail(msg + "; ICPSLAM_REQUIRE_DATA=1 requires them")
-        pytest.skip(msg)
+        skip_unless_required(f"real datasets not found at {root} (set ICPSLAM_DATA)", "them")
     return root
+
+
+@pytest.fixture
+def chromium() -> None:
+    """Headless Chromium and chromedriver for the report's browser tests (``make test`` installs them)."""
+    from icpslam.report.browser import chromium_available
+
+    why = chromium_available()
+    if why is not None:
+        skip_unless_required(why, "the browser test to run")
 
 
 @pytest.fixture

@@ -130,14 +130,9 @@ def test_one_summary_table_is_printed(demo: tuple[Path, str, dict[str, float]]) 
     assert md.count("\n") == 2 + sum(1 for k in m if k.split("_")[0] in SYSTEMS and not k.endswith("_wall_s"))
 
 
-def test_demo_report_in_chromium(demo: tuple[Path, str, dict[str, float]], tmp_path: Path) -> None:
-    from icpslam.report.browser import check_in_browser, chromium_available
+def test_demo_report_in_chromium(chromium: None, demo: tuple[Path, str, dict[str, float]], tmp_path: Path) -> None:
+    from icpslam.report.browser import check_in_browser
 
-    why = chromium_available()
-    if why is not None:
-        if os.environ.get("ICPSLAM_REQUIRE_DATA") == "1":
-            pytest.fail(f"{why}; ICPSLAM_REQUIRE_DATA=1 requires the browser test to run")
-        pytest.skip(why)
     out, _, _ = demo
     check = check_in_browser(out / "report.html", tmp_path / "demo_report.png")
     assert check.broken == [] and check.images >= 15 and np.min(check.image_widths) > 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
 import sys
 from html.parser import HTMLParser
@@ -256,19 +255,7 @@ def test_rerun_missing_extra(runs: Path, tmp_path: Path, monkeypatch: pytest.Mon
 # ------------------------------------------------------------------------------------------------- a browser
 
 
-@pytest.fixture
-def browser() -> None:
-    """Chromium, chromedriver and selenium: skip with the reason, or fail under ICPSLAM_REQUIRE_DATA=1 (CI)."""
-    from icpslam.report.browser import chromium_available
-
-    why = chromium_available()
-    if why is not None:
-        if os.environ.get("ICPSLAM_REQUIRE_DATA") == "1":
-            pytest.fail(f"{why}; ICPSLAM_REQUIRE_DATA=1 requires the browser test to run")
-        pytest.skip(why)
-
-
-def test_report_renders_in_chromium(browser: None, runs: Path, tmp_path: Path) -> None:
+def test_report_renders_in_chromium(chromium: None, runs: Path, tmp_path: Path) -> None:
     from icpslam.report.browser import check_in_browser
 
     report = write_report(runs, tmp_path / "report.html")

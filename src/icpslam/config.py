@@ -23,6 +23,22 @@ def _deep_merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]
     return out
 
 
+def read_yaml_mapping(path: str | Path, expected: str = "a mapping of config fields") -> dict[str, Any]:
+    """The mapping in a YAML config file, without the ``derived`` blocks ``to_yaml`` writes (they are outputs, not
+    settings); an unreadable file or a document that is not a mapping is a :class:`ConfigError`."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read config: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected {expected}")
+    return _without_derived(doc)
+
+
+def _without_derived(doc: dict[str, Any]) -> dict[str, Any]:
+    return {k: _without_derived(v) if isinstance(v, dict) else v for k, v in doc.items() if k != "derived"}
+
+
 def field(
     default: Any,
     description: str,
@@ -95,14 +111,7 @@ class Config(BaseModel):
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> Self:
-        try:
-            data = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError(f"{path}: cannot read config: {exc}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: expected a mapping of config fields")
-        data.pop("derived", None)
-        return cls.create(**data)
+        return cls.create(**read_yaml_mapping(path))
 
     @classmethod
     def reference_table(cls) -> list[dict[str, str]]:

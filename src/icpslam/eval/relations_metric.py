@@ -24,20 +24,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.datasets.relations import Relations
 from icpslam.errors import InputError
+from icpslam.eval.ate import Summary
 from icpslam.geometry import se2
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class MeanStd:
-    """Mean and (population) standard deviation of one error column."""
-
-    mean: float
-    std: float
-
-    def __str__(self) -> str:
-        return f"{self.mean:.4g} +- {self.std:.4g}"
 
 
 @dataclass(frozen=True)
@@ -55,20 +45,20 @@ class RelationsResult:
         return int(self.translation_errors.shape[0])
 
     @property
-    def abs_translation(self) -> MeanStd:
-        return _mean_std(self.translation_errors)
+    def abs_translation(self) -> Summary:
+        return Summary.of(self.translation_errors)
 
     @property
-    def sq_translation(self) -> MeanStd:
-        return _mean_std(self.translation_errors**2)
+    def sq_translation(self) -> Summary:
+        return Summary.of(self.translation_errors**2)
 
     @property
-    def abs_rotation_deg(self) -> MeanStd:
-        return _mean_std(np.degrees(self.rotation_errors))
+    def abs_rotation_deg(self) -> Summary:
+        return Summary.of(np.degrees(self.rotation_errors))
 
     @property
-    def sq_rotation_deg2(self) -> MeanStd:
-        return _mean_std(np.degrees(self.rotation_errors) ** 2)
+    def sq_rotation_deg2(self) -> Summary:
+        return Summary.of(np.degrees(self.rotation_errors) ** 2)
 
     def to_metrics(self, prefix: str = "relations") -> dict[str, Any]:
         """Flat metrics with units in the names (metrics.json)."""
@@ -93,12 +83,6 @@ class RelationsResult:
             ("abs. rotational error", "deg", str(self.abs_rotation_deg)),
             ("squared rotational error", "deg^2", str(self.sq_rotation_deg2)),
         ]
-
-
-def _mean_std(values: FloatArray) -> MeanStd:
-    if values.size == 0:
-        return MeanStd(float("nan"), float("nan"))
-    return MeanStd(float(np.mean(values)), float(np.std(values)))
 
 
 def relation_errors(poses: ArrayLike, i1: ArrayLike, i2: ArrayLike, delta: ArrayLike) -> tuple[FloatArray, FloatArray]:

@@ -45,31 +45,14 @@ def scan_progress(label: str, total: int, enabled: bool) -> Iterator[Callable[[i
 
 def load_config(cls: Any, path: Path | None) -> Any:
     """A config from a YAML of its fields, or from a run's config.yaml (which nests it under the class name)."""
-    import yaml
-
-    from icpslam.errors import ConfigError
+    from icpslam.config import read_yaml_mapping
 
     if path is None:
         return cls()
-    try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read config: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping of config fields")
-    if cls.__name__ in doc and isinstance(doc[cls.__name__], dict):
+    doc = read_yaml_mapping(path)
+    if isinstance(doc.get(cls.__name__), dict):
         doc = doc[cls.__name__]
-    doc.pop("derived", None)
-    return cls.create(**_strip_derived(doc))
-
-
-def _strip_derived(doc: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in doc.items():
-        if k == "derived":
-            continue
-        out[k] = _strip_derived(v) if isinstance(v, dict) else v
-    return out
+    return cls.create(**doc)
 
 
 def _load_log(path: Path, reader: str | None, range_max: float | None, max_scans: int | None = None) -> Any:

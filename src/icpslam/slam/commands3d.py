@@ -32,28 +32,20 @@ FloatArray = NDArray[np.float64]
 def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
     """(MimSlamConfig, LoopClosureConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
     named after the classes), with ``overrides`` applied to the MimSlamConfig."""
-    import yaml
-
+    from icpslam.config import read_yaml_mapping
     from icpslam.slam.loop_closure3d import LoopClosureConfig
     from icpslam.slam.mim_slam import MimSlamConfig, default_optimizer_config
     from icpslam.slam.optimizer import OptimizerConfig
 
     doc: dict[str, Any] = {}
     if path is not None:
-        try:
-            doc = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError(f"{path}: cannot read config: {exc}") from None
-        if not isinstance(doc, dict):
-            raise ConfigError(f"{path}: expected a mapping with MimSlamConfig / LoopClosureConfig / OptimizerConfig")
+        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosureConfig / OptimizerConfig")
         unknown = set(doc) - {"MimSlamConfig", "LoopClosureConfig", "OptimizerConfig", "run"}
         if unknown:
             raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
 
     def section(name: str) -> dict[str, Any]:
-        sec = dict(doc.get(name) or {})
-        sec.pop("derived", None)
-        return sec
+        return dict(doc.get(name) or {})
 
     mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
     loop = LoopClosureConfig.create(**section("LoopClosureConfig"))
