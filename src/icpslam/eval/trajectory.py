@@ -22,6 +22,9 @@ from icpslam.outputs import atomic_open
 
 FloatArray = NDArray[np.float64]
 TrajectoryFormat = Literal["auto", "kitti", "tum"]
+# Largest |R^T R - I| of a KITTI pose's 3x3 block still taken as a rotation: rounding of a file written with four
+# decimals or more stays far below it; a scaled, sheared or garbled matrix does not.
+ROTATION_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -63,8 +66,14 @@ def _check_poses(poses: ArrayLike) -> FloatArray:
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
     if not path.is_file():
         raise DataNotFoundError(f"{path}: no such trajectory file")
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        bad_line = data[: exc.start].count(b"\n") + 1
+        raise DataFormatError(path, bad_line, "not a text file (expected numbers, one pose per line)") from None
     out = []
-    for i, line in enumerate(path.read_text().splitlines(), 1):
+    for i, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -72,32 +81,48 @@ def _rows(path: Path) -> list[tuple[int, list[str]]]:
     return out
 
 
-def _floats(path: Path, lineno: int, vals: list[str], n: int) -> list[float]:
+def _floats(path: Path, lineno: int, vals: list[str], n: int, what: str = "") -> list[float]:
     if len(vals) != n:
-        raise DataFormatError(path, lineno, f"expected {n} numbers, found {len(vals)}")
-    try:
-        out = [float(v) for v in vals]
-    except ValueError:
-        raise DataFormatError(path, lineno, "expected numbers") from None
+        raise DataFormatError(path, lineno, f"expected {n} numbers{what}, found {len(vals)}")
+    out = []
+    for col, v in enumerate(vals, 1):
+        try:
+            out.append(float(v))
+        except ValueError:
+            raise DataFormatError(path, lineno, f"expected a number in column {col}, found {v!r}") from None
     if not all(np.isfinite(out)):
-        raise DataFormatError(path, lineno, "NaN or inf in a pose")
+        col = next(c for c, x in enumerate(out, 1) if not np.isfinite(x))
+        raise DataFormatError(path, lineno, f"NaN or inf in a pose (column {col}: {vals[col - 1]!r})")
     return out
 
 
 def read_kitti_trajectory(path: str | Path) -> Trajectory:
-    """Poses from a KITTI pose file (12 numbers per line, 3x4 row-major)."""
+    """Poses from a KITTI pose file (12 numbers per line, 3x4 row-major); a 3x3 block that is not a rotation
+    (within :data:`ROTATION_TOLERANCE`) is a DataFormatError naming its line."""
     p = Path(path)
-    rows = [_floats(p, i, v, 12) for i, v in _rows(p)]
+    lines = _rows(p)
+    rows = [_floats(p, i, v, 12, " (a KITTI pose: 3x4 row-major)") for i, v in lines]
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     if rows:
         T[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
+        R = T[:, :3, :3]
+        ortho = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+        bad = np.flatnonzero((ortho > ROTATION_TOLERANCE) | (det <= 0))
+        if bad.size:
+            k = int(bad[0])
+            raise DataFormatError(
+                p, lines[k][0], f"the 3x3 block is not a rotation (|R^T R - I| = {ortho[k]:.2g}, det R = {det[k]:.3g})"
+            )
     return Trajectory(T)
 
 
-def read_tum_trajectory(path: str | Path) -> Trajectory:
-    """Stamped poses from a TUM file (``t tx ty tz qx qy qz qw``)."""
+def read_tum_trajectory(path: str | Path, *, increasing: bool = False) -> Trajectory:
+    """Stamped poses from a TUM file (``t tx ty tz qx qy qz qw``); with ``increasing``, a stamp that is not after
+    the previous one is a DataFormatError naming its line."""
     p = Path(path)
-    rows = [_floats(p, i, v, 8) for i, v in _rows(p)]
+    lines = _rows(p)
+    rows = [_floats(p, i, v, 8, " (TUM: t tx ty tz qx qy qz qw)") for i, v in lines]
     if not rows:
         return Trajectory(np.zeros((0, 4, 4)), np.zeros(0))
     A = np.asarray(rows)
@@ -105,18 +130,29 @@ def read_tum_trajectory(path: str | Path) -> Trajectory:
     norms = np.linalg.norm(q_wxyz, axis=1)
     bad = np.flatnonzero(norms < 1e-9)
     if bad.size:
-        raise DataFormatError(p, None, f"zero quaternion in pose {int(bad[0])}")
+        raise DataFormatError(p, lines[int(bad[0])][0], f"zero quaternion in pose {int(bad[0])}")
+    if increasing:
+        back = np.flatnonzero(np.diff(A[:, 0]) <= 0)
+        if back.size:
+            k = int(back[0]) + 1
+            raise DataFormatError(
+                p,
+                lines[k][0],
+                f"stamp {A[k, 0]:.9f} is not after {A[k - 1, 0]:.9f} (line {lines[k - 1][0]}): "
+                "stamps must be strictly increasing",
+            )
     T = se3.from_rt(se3.quat_to_matrix(q_wxyz), A[:, 1:4])
     return Trajectory(T, A[:, 0].copy())
 
 
-def read_trajectory(path: str | Path, format: TrajectoryFormat = "auto") -> Trajectory:
-    """A KITTI or TUM trajectory; ``auto`` decides from the number of columns (12 or 8)."""
+def read_trajectory(path: str | Path, format: TrajectoryFormat = "auto", *, increasing: bool = False) -> Trajectory:
+    """A KITTI or TUM trajectory; ``auto`` decides from the number of columns (12 or 8). ``increasing``: a TUM
+    file's stamps must be strictly increasing."""
     p = Path(path)
     if format == "kitti":
         return read_kitti_trajectory(p)
     if format == "tum":
-        return read_tum_trajectory(p)
+        return read_tum_trajectory(p, increasing=increasing)
     rows = _rows(p)
     if not rows:
         raise DataFormatError(p, None, "empty trajectory file")
@@ -124,7 +160,7 @@ def read_trajectory(path: str | Path, format: TrajectoryFormat = "auto") -> Traj
     if n == 12:
         return read_kitti_trajectory(p)
     if n == 8:
-        return read_tum_trajectory(p)
+        return read_tum_trajectory(p, increasing=increasing)
     raise DataFormatError(p, rows[0][0], f"{n} columns: neither KITTI (12) nor TUM (8)")
 
 

@@ -8,6 +8,7 @@ order, so the caller can write each one at once and an interrupted run keeps wha
 from __future__ import annotations
 
 import logging
+import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -63,7 +64,10 @@ def run_tasks(
             info = client.scheduler_info()
             n = len(info.get("workers", {}))
             say(f"dask: {n} workers at {info.get('address', scheduler)}")
-            futures = {client.submit(fn, *args, key=key, pure=False): key for key, args in tasks}
+            # Keys unique to this call: a shared scheduler hands the result of an existing task with the same
+            # key (another run's "00") to a new submission instead of computing it.
+            run_id = uuid.uuid4().hex[:8]
+            futures = {client.submit(fn, *args, key=f"{key}-{run_id}", pure=False): key for key, args in tasks}
             for fut in as_completed(list(futures)):
                 store(futures[fut], fut.result())
                 fut.release()

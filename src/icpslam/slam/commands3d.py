@@ -273,13 +273,16 @@ def _frames_with_progress(sequence: Any, show: bool) -> Iterator[Any]:
 def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = None) -> Any:
     """An :class:`~icpslam.slam.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
     KITTI pose file (one pose per input frame; in KITTI's cam0 convention, converted with ``Tr`` = T_cam0_lidar
-    when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written)."""
+    when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written). A malformed file is a
+    DataFormatError naming its line (TUM stamps must be strictly increasing, KITTI rotations must be rotations)."""
     from icpslam.eval.trajectory import read_trajectory
     from icpslam.slam.mim_slam import OdometryPrior
 
-    traj = read_trajectory(path, format)  # type: ignore[arg-type]
+    if format not in ("auto", "kitti", "tum"):
+        raise ConfigError(f"prior format must be auto, kitti or tum, got {format!r}")
+    traj = read_trajectory(path, format, increasing=True)  # type: ignore[arg-type]
     if len(traj) == 0:
-        raise InputError(f"{path}: the odometry prior has no pose")
+        raise InputError(f"{path}: the odometry prior has no pose (empty file, or only comments)")
     poses = traj.poses
     if traj.stamps is None and Tr is not None:
         poses = np.linalg.inv(Tr) @ poses @ Tr
@@ -287,6 +290,34 @@ def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = N
         return OdometryPrior(poses, traj.stamps)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
+
+
+def prior_misses(prior: Any, sequence: Any) -> str | None:
+    """Why ``prior`` gives a pose to no frame of ``sequence`` (a KITTI prior shorter than the first selected frame
+    number; TUM stamps on another clock or of another recording), or None when it covers some. A prior that
+    covers only part of the frames is fine: the others use the constant-velocity guess."""
+    from icpslam.datasets.lidar import FileSequence
+
+    if prior.stamps is None:
+        ids = np.asarray(sequence.frame_ids)
+        if np.any((ids >= 0) & (ids < prior.poses.shape[0])):
+            return None
+        return f"{prior.poses.shape[0]} poses (frames 0..{prior.poses.shape[0] - 1}), frames {ids.min()}..{ids.max()}"
+    if isinstance(sequence, FileSequence):
+        t = np.asarray(sequence.stamps, dtype=float)
+        if np.any((t >= prior.stamps[0]) & (t <= prior.stamps[-1])):
+            return None
+        first, last = float(t.min()), float(t.max())
+    else:  # a bag: its stamps are read from every message; the first and last scans bound them
+        first, last = float(sequence[0].stamp), float(sequence[-1].stamp)
+        if first <= prior.stamps[-1] and prior.stamps[0] <= last:
+            return None
+    return f"prior stamps {prior.stamps[0]:.3f}..{prior.stamps[-1]:.3f} s, scan stamps {first:.3f}..{last:.3f} s"
+
+
+def _prior_used(prior: Any, frames: list[Any]) -> str:
+    n = sum(1 for f in frames if prior.pose_at(f.stamp, f.index) is not None)
+    return f"odometry prior: poses for {n} of {len(frames)} frames (the others: constant velocity)"
 
 
 def run_sequence(
@@ -315,6 +346,9 @@ def run_sequence(
     odo = None if prior is None else load_prior(prior, prior_format, Tr)
     lines: list[str] = [f"icpslam slam3d {data} --out {out}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
     if odo is not None:
+        miss = prior_misses(odo, seq)
+        if miss is not None:
+            raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
     frames: list[Any] = []
     t0 = time.perf_counter()
@@ -322,6 +356,8 @@ def run_sequence(
         _frames_with_progress(seq, progress), mim, loop, opt, log=lines.append, progress=frames.append, prior=odo
     )
     wall = time.perf_counter() - t0
+    if odo is not None:
+        lines.append(_prior_used(odo, frames))
     gt = ground_truth_for(result, seq)
     metrics: dict[str, Any] = {"input": str(data), "wall_s": wall, "wall_frames_per_s": len(frames) / max(wall, 1e-9)}
     metrics.update(result.metrics())
