@@ -94,6 +94,43 @@ def test_planar_option_and_motion_prior(sim_loop: tuple[list[LidarScan], np.ndar
     assert relative_pose_error(gt[:8], prior.poses).translation_m.mean < 0.05
 
 
+def _path_length(poses: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+
+def test_motion_prior_is_a_graph_factor(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    """With level 3 the prior's keyframe-to-keyframe motion is a second odometry edge: a prior that claims 5 % more
+    travel, trusted at 0.1 % per metre, stretches the optimized trajectory; without the factor (initial guess only)
+    ICP corrects the guess and the bias leaves no trace."""
+    scans, gt = sim_loop
+    scans, gt = scans[:24], gt[:24]
+    stretched = gt.copy()
+    stretched[:, :3, 3] *= 1.05
+    tight = {"prior_sigma_translation": 1e-3, "prior_sigma_min_translation": 1e-3}
+
+    def run(prior: np.ndarray | None, **cfg: object) -> object:
+        slam = MimSlam(MimSlamConfig(**{**FAST, **cfg}))
+        for k, s in enumerate(scans):
+            rel = None if prior is None or k == 0 else np.linalg.inv(prior[k - 1]) @ prior[k]
+            slam.process(s, rel, T_odom_lidar=None if prior is None else prior[k])
+        return slam.result()
+
+    plain = run(None)
+    guess_only = run(stretched, prior_factor=False, **tight)
+    fused = run(stretched, **tight)
+    truthful = run(gt, **tight)
+    n_kf = len(fused.keyframes)  # type: ignore[attr-defined]
+    assert n_kf >= 5
+    assert fused.graph.count_kinds()["odometry"] == 2 * (n_kf - 1)  # type: ignore[attr-defined]
+    assert guess_only.graph.count_kinds()["odometry"] == n_kf - 1  # type: ignore[attr-defined]
+    L = _path_length(gt)
+    assert abs(_path_length(guess_only.poses) - _path_length(plain.poses)) < 0.005 * L  # type: ignore[attr-defined]
+    assert _path_length(fused.poses) > _path_length(plain.poses) + 0.02 * L  # type: ignore[attr-defined]
+    # A truthful prior fused in does not make the run worse.
+    ate_plain = absolute_trajectory_error(gt, plain.poses).rmse_m  # type: ignore[attr-defined]
+    assert absolute_trajectory_error(gt, truthful.poses).rmse_m <= max(ate_plain, 0.02)  # type: ignore[attr-defined]
+
+
 # ------------------------------------------------------------------------------------------------- bad input
 
 

@@ -424,7 +424,8 @@ def slam3d(
         Path | None,
         typer.Option(
             help="Odometry / IMU trajectory of the LiDAR (TUM: interpolated at the scan stamps; KITTI: one "
-            "pose per frame): its relative motion is level 1's initial guess."
+            "pose per frame): its relative motion is level 1's initial guess and, with level 3, a pose-graph edge "
+            "between keyframes (MimSlamConfig.prior_factor and prior_sigma_*)."
         ),
     ] = None,
     prior_format: Annotated[str, typer.Option(help="Format of --prior: auto, kitti, tum.")] = "auto",

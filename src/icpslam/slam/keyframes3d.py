@@ -50,6 +50,8 @@ class Keyframe:
     covariance: FloatArray | None = None
     """6x6 covariance (t, rotation) of the registration that placed it, in its own frame (right perturbation)."""
     fitness_score: float = float("nan")
+    T_odom_kf: FloatArray | None = None
+    """The odometry / IMU prior's pose of the keyframe's scan (T_odom_lidar), when a prior covers it."""
 
     @property
     def position(self) -> FloatArray:

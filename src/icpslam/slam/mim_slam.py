@@ -7,7 +7,8 @@ Per scan (:meth:`MimSlam.process`):
    voxel-downsampled twice: a ``map_voxel`` cloud kept for the next scan and the keyframes, and a coarser
    ``source_voxel`` cloud that is registered (KISS-ICP's double downsampling).
 1. **Level 1, scan-to-scan** (Algorithm 1, point-to-plane ICP): the scan against the previous one, from the
-   constant-velocity prediction T_prev_cur = T_{k-2}^-1 T_{k-1} (or an odometry / IMU prior's relative motion).
+   constant-velocity prediction T_prev_cur = T_{k-2}^-1 T_{k-1} (or an odometry / IMU prior's relative motion,
+   which with level 3 is also a pose-graph edge between keyframes: ``prior_factor``).
 2. **Level 2, scan-to-keyframe**: the result refined against the local map of the most recent keyframes
    (:mod:`icpslam.slam.keyframes3d`). A new keyframe is made after ``keyframe_distance`` m or
    ``keyframe_angle_deg`` of motion and keeps its cloud, its pose and its registration covariance.
@@ -118,6 +119,17 @@ class MimSlamConfig(Config):
     covariance_scale: float = cfield(
         100.0, "Multiplier of the registration (Hessian) covariance in odometry edges", "-", gt=0
     )
+    prior_factor: bool = cfield(
+        True,
+        "With an odometry / IMU prior and level 3: also add the prior's motion between consecutive keyframes as a "
+        "pose-graph edge (besides level 1's initial guess), so that the graph fuses it with the LiDAR odometry",
+    )
+    prior_sigma_translation: float = cfield(
+        0.02, "Prior edge translation std per metre travelled between keyframes (wheel odometry: 1-5 %)", "m/m", gt=0
+    )
+    prior_sigma_rotation: float = cfield(1e-3, "Prior edge rotation std per metre travelled", "rad/m", gt=0)
+    prior_sigma_min_translation: float = cfield(0.01, "Smallest prior edge translation std", "m", gt=0)
+    prior_sigma_min_rotation: float = cfield(1e-3, "Smallest prior edge rotation std", "rad", gt=0)
     loop_update_iterations: int = cfield(3, "ISAM2 updates after a loop edge is added", "updates", ge=1)
     planar: bool = cfield(
         False, "Ground robot: keep z, roll and pitch of every pose at those of the first (planar motion)"
@@ -381,9 +393,16 @@ class MimSlam:
         return deskew(P, times, twist, reference="stamp")
 
     # ----------------------------------------------------------------------------------------- per frame
-    def process(self, scan: LidarScan, T_prior_prev_cur: FloatArray | None = None) -> FrameResult:
+    def process(
+        self,
+        scan: LidarScan,
+        T_prior_prev_cur: FloatArray | None = None,
+        *,
+        T_odom_lidar: FloatArray | None = None,
+    ) -> FrameResult:
         """Process one scan. ``T_prior_prev_cur``: relative motion from an odometry / IMU prior since the previous
-        processed scan (replaces the constant-velocity prediction)."""
+        processed scan (replaces the constant-velocity prediction). ``T_odom_lidar``: the prior's pose of this scan,
+        kept with a keyframe made from it for the prior edges of the graph (``prior_factor``)."""
         cfg = self.config
         t0 = time.perf_counter()
         self.counts["input_frames"] += 1
@@ -431,7 +450,7 @@ class MimSlam:
             T = np.eye(4)
             self._T_first = T
             self._first_raw = (P, times)
-            self._accept_frame(scan, T, cloud, None, float("nan"), force_keyframe=True)
+            self._accept_frame(scan, T, cloud, None, float("nan"), force_keyframe=True, T_odom=T_odom_lidar)
             self._prev_cloud = cloud
             self._prev_stamp = scan.stamp
             timing["total"] = (time.perf_counter() - t0) * 1e3
@@ -495,7 +514,7 @@ class MimSlam:
         self._first_raw = None
         if math.isfinite(score):
             self._scores.append(score)
-        kf = self._accept_frame(scan, T, cloud, cov, score)
+        kf = self._accept_frame(scan, T, cloud, cov, score, T_odom=T_odom_lidar)
         self._prev_cloud = cloud
         self._prev_stamp = scan.stamp
         loops = 0
@@ -533,6 +552,7 @@ class MimSlam:
         cov_body: FloatArray | None,
         score: float,
         force_keyframe: bool = False,
+        T_odom: FloatArray | None = None,
     ) -> Keyframe | None:
         """Advance the front-end state with the frame's pose; make a keyframe when it is due."""
         cfg = self.config
@@ -548,7 +568,7 @@ class MimSlam:
         if force_keyframe or keyframe_needed(
             self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
         ):
-            kf = self._add_keyframe(scan, T, cloud, cov_body, score)
+            kf = self._add_keyframe(scan, T, cloud, cov_body, score, T_odom)
         ref = self.keyframes.last
         self._ref_kf.append(ref.id)
         self._T_kf_frame.append(se3.inverse(ref.T_world_kf) @ T)
@@ -558,7 +578,13 @@ class MimSlam:
         return kf
 
     def _add_keyframe(
-        self, scan: LidarScan, T: FloatArray, cloud: FloatArray, cov_body: FloatArray | None, score: float
+        self,
+        scan: LidarScan,
+        T: FloatArray,
+        cloud: FloatArray,
+        cov_body: FloatArray | None,
+        score: float,
+        T_odom: FloatArray | None = None,
     ) -> Keyframe:
         cfg = self.config
         t0 = time.perf_counter()
@@ -572,6 +598,7 @@ class MimSlam:
             path_m=self._path_m,
             covariance=cov_body,
             fitness_score=score,
+            T_odom_kf=None if T_odom is None else np.asarray(T_odom, dtype=float).copy(),
         )
         # The keyframe graph: solved incrementally with level 3; without it kept as the odometry chain (written out
         # as the run's pose graph, nothing to optimize).
@@ -585,8 +612,14 @@ class MimSlam:
             s_t = max(cfg.odometry_sigma_translation * d, cfg.odometry_sigma_min_translation)
             s_r = max(cfg.odometry_sigma_rotation * d, cfg.odometry_sigma_min_rotation)
             info = floored_information(self._odo_cov_since_kf, cfg.covariance_scale, s_t, s_r)
-            self._drift_var += float(np.trace(np.linalg.inv(info)[:3, :3]))
             items = [node, Edge(prev.id, kid, from_matrix(Z), info, EdgeKind.ODOMETRY)]
+            fused = info
+            prior_edge = self._prior_edge(prev, kf)
+            if prior_edge is not None:
+                items.append(prior_edge)
+                fused = info + prior_edge.information
+            # The drift the loop search allows for: the variance of the fused keyframe-to-keyframe motion.
+            self._drift_var += float(np.trace(np.linalg.inv(fused)[:3, :3]))
         if cfg.levels >= 3:
             self.optimizer.add(items)
             self.optimizer.update()
@@ -596,6 +629,20 @@ class MimSlam:
         self.keyframes.add(kf)
         self._timing["keyframe"].append((time.perf_counter() - t0) * 1e3)
         return kf
+
+    def _prior_edge(self, prev: Keyframe, kf: Keyframe) -> Edge | None:
+        """The odometry / IMU prior's motion between keyframes ``prev`` and ``kf`` as a second odometry edge, with a
+        diagonal information from the prior's per-metre stds; None without a prior pose for both or at levels < 3
+        (nothing to fuse it in)."""
+        cfg = self.config
+        if not cfg.prior_factor or cfg.levels < 3 or prev.T_odom_kf is None or kf.T_odom_kf is None:
+            return None
+        Zp = _orthonormalize(se3.inverse(prev.T_odom_kf) @ kf.T_odom_kf)
+        d = float(np.linalg.norm(Zp[:3, 3]))
+        s_t = max(cfg.prior_sigma_translation * d, cfg.prior_sigma_min_translation)
+        s_r = max(cfg.prior_sigma_rotation * d, cfg.prior_sigma_min_rotation)
+        info = np.diag([s_t**-2] * 3 + [s_r**-2] * 3)
+        return Edge(prev.id, kf.id, from_matrix(Zp), info, EdgeKind.ODOMETRY)
 
     def _deskew_first_keyframe(self, twist: FloatArray) -> None:
         """The first scan had no motion estimate to deskew with: use the second scan's (constant velocity)."""
@@ -725,7 +772,8 @@ class MimSlam:
 @dataclass(frozen=True)
 class OdometryPrior:
     """An odometry / IMU trajectory of the LiDAR, T_odom_lidar in any fixed frame ``odom``, used as the initial guess
-    of level 1 (its relative motion between consecutive processed scans replaces the constant-velocity model).
+    of level 1 (its relative motion between consecutive processed scans replaces the constant-velocity model) and,
+    with level 3 and ``MimSlamConfig.prior_factor``, as a pose-graph edge between consecutive keyframes.
 
     With ``stamps`` (a TUM file) the pose of a scan is interpolated at its stamp on the SE(3) geodesic, and a scan
     outside the prior's time span gets none (the constant-velocity model then applies); without stamps (a KITTI
@@ -766,13 +814,14 @@ def run_mim_slam(
     prior: OdometryPrior | None = None,
 ) -> MimSlamResult:
     """Run the pipeline over ``scans`` (in time order) and return the result; ``prior`` gives each scan's initial
-    guess from an odometry / IMU trajectory (relative to the last processed scan)."""
+    guess from an odometry / IMU trajectory (relative to the last processed scan) and, with ``prior_factor``, the
+    prior edges between keyframes."""
     slam = MimSlam(config, loop_config, optimizer_config, log=log)
     T_odom_last: FloatArray | None = None
     for scan in scans:
         T_odom = None if prior is None else prior.pose_at(scan.stamp, scan.index)
         rel = None if T_odom is None or T_odom_last is None else se3.inverse(T_odom_last) @ T_odom
-        fr = slam.process(scan, rel)
+        fr = slam.process(scan, rel, T_odom_lidar=T_odom)
         if fr.skipped is None:
             T_odom_last = T_odom
         if progress is not None:
