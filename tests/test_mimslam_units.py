@@ -13,7 +13,6 @@ from icpslam.geometry import se3
 from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
 from icpslam.slam.loop_closure3d import (
     LoopClosureConfig,
-    aligned_score,
     find_candidates,
     fitness_gate,
     floored_information,
@@ -124,26 +123,13 @@ def test_search_radius_grows_with_drift_and_is_bounded() -> None:
     assert search_radius(cfg, 1e6) == 30.0
 
 
-def test_aligned_score_is_the_density_floor_of_the_gate(rng: np.random.Generator) -> None:
-    """A plane sampled on a grid of pitch a, queried at random points on it, scores a^2 / 6 (the mean squared
-    distance to the nearest corner of a square cell) although nothing is misaligned; the gate rises with it."""
-    a = 0.75
-    g = np.arange(-20, 20) * a
-    X, Y = np.meshgrid(g, g)
-    grid = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-    q = np.column_stack([rng.uniform(-10, 10, (4000, 2)), np.zeros(4000)])
-    floor = aligned_score(q, grid, max_distance=1.0)
-    assert floor == pytest.approx(a**2 / 6, rel=0.05)
-    # Off the plane by 0.3 m: the score grows by 0.3^2 (the pairs are then 0.3 m away even at the grid points).
-    shifted = aligned_score(q + [0.0, 0.0, 0.3], grid, max_distance=1.0)
-    assert shifted == pytest.approx(a**2 / 6 + 0.09, rel=0.05)
-    assert aligned_score(q[:5], grid, max_distance=1.0) is None
-    assert aligned_score(q + [0.0, 0.0, 5.0], grid, max_distance=1.0) is None  # no pair within the gate
+def test_fitness_gate_rises_with_the_baseline_up_to_its_cap() -> None:
     cfg = LoopClosureConfig(fitness_threshold=0.15, fitness_ratio=1.5, fitness_threshold_max=0.5)
     assert fitness_gate(cfg, None) == 0.15
-    assert fitness_gate(cfg, 0.05) == 0.15  # a dense place: the absolute threshold
-    assert fitness_gate(cfg, 0.2) == pytest.approx(0.3)  # a sparse place: 1.5 times its floor
+    assert fitness_gate(cfg, 0.05) == 0.15  # a dense scene: the absolute threshold
+    assert fitness_gate(cfg, 0.2) == pytest.approx(0.3)  # a sparse one: 1.5 times its baseline
     assert fitness_gate(cfg, 1.0) == 0.5  # never above the cap
+    assert fitness_gate(cfg, float("nan")) == 0.15
     assert fitness_gate(cfg.replace(fitness_ratio=0.0), 0.2) == 0.15
 
 

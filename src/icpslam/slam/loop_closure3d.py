@@ -9,9 +9,7 @@
    the paper's Algorithm 1) from the estimated relative pose T_i_j = T_world_i^-1 T_world_j, coarse to fine over
    a voxel pyramid: a submap of the current keyframe and its predecessors against a submap around the candidate.
 3. A match is accepted only if the registration is valid (converged, not degenerate), its fitness score (the mean
-   squared distance of the pairs, m^2) is under ``fitness_threshold`` or under ``fitness_ratio`` times the score
-   the candidate's own keyframe has against its neighbours (:func:`aligned_score`: the floor of an aligned pair
-   at that place's point density), never above ``fitness_threshold_max``, its overlap (fraction of source points
+   squared distance of the pairs, m^2) is under ``fitness_threshold``, its overlap (fraction of source points
    paired) is at least ``min_overlap``, and its correction of the estimate is one the accumulated drift can explain
    (``max_correction`` + k sigma_acc, :func:`correction_limit`; ``max_correction_deg``). The first accepted
    candidate ends the search (Algorithm 2 returns it).
@@ -37,7 +35,6 @@ from icpslam.config import field as cfield
 from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.registration import RegistrationConfig, Status, register
-from icpslam.spatial.kdtree import KDTree
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -88,10 +85,8 @@ class LoopClosureConfig(Config):
     )
     fitness_ratio: float = cfield(
         1.5,
-        "Also accept a fitness score below this multiple of the candidate submap's aligned score (its own keyframe "
-        "against its neighbours, at the poses the front end gave them: the score an aligned pair has at this "
-        "place's point density; sparse beams and archived clouds give larger pair distances even when aligned); "
-        "0 disables",
+        "Also accept a fitness score below this multiple of the front end's median level-2 score (the sensor's and "
+        "scene's own baseline: sparse beams give larger pair distances even when aligned); 0 disables",
         "-",
         ge=0,
     )
@@ -131,30 +126,12 @@ def search_radius(config: LoopClosureConfig, drift_variance: float) -> float:
 
 
 def fitness_gate(config: LoopClosureConfig, reference_fitness: float | None = None) -> float:
-    """The fitness-score threshold (m^2): ``fitness_threshold``, raised to ``fitness_ratio`` times the aligned
-    score of the place (``reference_fitness``, :func:`aligned_score`) when that is larger, never above
-    ``fitness_threshold_max``."""
+    """The fitness-score threshold (m^2): ``fitness_threshold``, raised to ``fitness_ratio`` times the front end's
+    typical score when that is larger, never above ``fitness_threshold_max``."""
     gate = config.fitness_threshold
     if reference_fitness is not None and math.isfinite(reference_fitness) and config.fitness_ratio > 0:
         gate = max(gate, config.fitness_ratio * reference_fitness)
     return min(gate, config.fitness_threshold_max)
-
-
-def aligned_score(source: FloatArray, target: FloatArray, max_distance: float, min_pairs: int = 10) -> float | None:
-    """The fitness score (m^2: mean squared nearest-neighbour distance of the pairs closer than ``max_distance``)
-    of two clouds taken as aligned, as :func:`icpslam.registration.register` scores its result; None with fewer
-    than ``min_pairs`` pairs.
-
-    The fitness gate's baseline (:func:`fitness_gate`): for a keyframe against its neighbours, which the front end
-    aligned, it is the floor an aligned pair has at that place, set by the point spacing (a target voxelized at
-    ``a`` gives a mean squared in-plane offset near a^2 / 6 on a plane) and the sensor's sparsity, not by error."""
-    if source.shape[0] < min_pairs or target.shape[0] < min_pairs:
-        return None
-    d, _ = KDTree(target).query(source, distance_upper_bound=max_distance)
-    d = d[np.isfinite(d)]
-    if d.size < min_pairs:
-        return None
-    return float(np.mean(d**2))
 
 
 def correction_limit(config: LoopClosureConfig, drift_variance: float) -> float:
@@ -264,8 +241,8 @@ def verify_candidate(
     max_correction_m: float | None = None,
 ) -> LoopCandidate:
     """Register the query submap ``source`` (its own frame) onto the candidate submap ``target`` (its frame) from
-    ``T_init`` = estimated T_i_j, and apply the acceptance gates of Algorithm 2. ``reference_fitness`` is the
-    aligned score of the candidate's place (see :func:`fitness_gate` and :func:`aligned_score`)."""
+    ``T_init`` = estimated T_i_j, and apply the acceptance gates of Algorithm 2. ``reference_fitness`` is the front
+    end's typical fitness score (see :func:`fitness_gate`)."""
     t0 = time.perf_counter()
     cfg = registration or config.registration()
     if source.shape[0] < cfg.min_correspondences or target.shape[0] < cfg.min_correspondences:

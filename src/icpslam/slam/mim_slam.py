@@ -31,6 +31,7 @@ import math
 import resource
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -49,7 +50,6 @@ from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
 from icpslam.slam.loop_closure3d import (
     LoopCandidate,
     LoopClosureConfig,
-    aligned_score,
     correction_limit,
     find_candidates,
     floored_information,
@@ -311,6 +311,8 @@ class MimSlam:
         self.adaptive = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
         self.adaptive2 = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
         self.candidates: list[LoopCandidate] = []
+        # Recent front-end fitness scores: the baseline of the loop gate (loop_closure3d.fitness_gate).
+        self._scores: deque[float] = deque(maxlen=50)
         self.counts: dict[str, int] = {
             "input_frames": 0,
             "skipped_empty": 0,
@@ -510,6 +512,8 @@ class MimSlam:
                 cloud = self._deskewed(P, times, post)
                 self._deskew_first_keyframe(post)
         self._first_raw = None
+        if math.isfinite(score):
+            self._scores.append(score)
         kf = self._accept_frame(scan, T, cloud, cov, score, T_odom=T_odom_lidar)
         self._prev_cloud = cloud
         self._prev_stamp = scan.stamp
@@ -682,15 +686,11 @@ class MimSlam:
             around = range(max(0, cand - lc.submap_keyframes), min(n, cand + lc.submap_keyframes + 1))
             c_ids = [k for k in around if store[k].path_m <= kf.path_m - lc.min_path_separation]
             target = store.merged(c_ids, frame=ck.T_world_kf)
-            # The fitness gate's baseline: the candidate's own keyframe, sampled as the query is, against its
-            # neighbours in the submap (aligned by the front end), at this place's density.
-            own = voxel_downsample(store.merged([cand], frame=ck.T_world_kf), self.config.source_voxel)
-            rest = store.merged([k for k in c_ids if k != cand], frame=ck.T_world_kf) if len(c_ids) > 1 else own[:0]
-            reference = aligned_score(own, rest, lc.max_correspondence_distance)
             T_init = se3.inverse(ck.T_world_kf) @ kf.T_world_kf
             res = verify_candidate(
                 source, target, T_init, lc, query=kf.id, candidate=cand, distance_m=dist, radius_m=radius,
-                registration=reg, reference_fitness=reference, max_correction_m=correction_limit(lc, self._drift_var),
+                registration=reg, reference_fitness=float(np.median(self._scores)) if self._scores else None,
+                max_correction_m=correction_limit(lc, self._drift_var),
             )  # fmt: skip
             self.candidates.append(res)
             self.log(
