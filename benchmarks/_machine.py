@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 from pathlib import Path
 
 
@@ -21,3 +22,17 @@ def cpu_model() -> str:
 def load_average() -> float:
     """The 1-minute load average (NaN where the OS has none): shared machines make timings noisy."""
     return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
+def current_rss_mb() -> float:
+    """Resident set size now (Linux /proc/self/statm; NaN elsewhere), to see whether memory grows along a run."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+    return pages * resource.getpagesize() / 2**20
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far (getrusage's ru_maxrss, KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import sys
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from _machine import cpu_model, load_average
+from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
 from icpslam.datasets.lidar import open_lidar
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
@@ -36,20 +35,6 @@ from icpslam.slam.commands3d import ground_truth_for, loop_truth
 from icpslam.slam.mim_slam import MimSlam
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def rss_mb() -> float:
-    """Resident set size now (Linux /proc/self/statm)."""
-    try:
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-    except (OSError, IndexError, ValueError):
-        return float("nan")
-    return pages * resource.getpagesize() / 2**20
-
-
-def peak_rss_mb() -> float:
-    """Peak resident set size of this process (getrusage: KiB on Linux)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def simulate(preset: str, length: float, stride: int, cache: Path, seed: int) -> Path:
@@ -70,7 +55,7 @@ def run(seq_dir: Path, every: int) -> dict[str, Any]:
     seq = open_lidar(seq_dir)
     slam = MimSlam()
     samples: list[dict[str, float]] = []
-    rss0 = rss_mb()
+    rss0 = current_rss_mb()
     t0 = time.perf_counter()
     n = 0
     for scan in seq:
@@ -83,7 +68,7 @@ def run(seq_dir: Path, every: int) -> dict[str, Any]:
                     "path_km": slam.keyframes.last.path_m / 1e3,
                     "keyframes": len(slam.keyframes),
                     "keyframe_store_mb": slam.keyframes.nbytes / 2**20,
-                    "rss_mb": rss_mb(),
+                    "rss_mb": current_rss_mb(),
                     "wall_s": time.perf_counter() - t0,
                 }
             )
@@ -96,7 +81,7 @@ def run(seq_dir: Path, every: int) -> dict[str, Any]:
         "path_km": res.keyframes.last.path_m / 1e3,
         "keyframe_store_mb": res.keyframes.nbytes / 2**20,
         "rss_start_mb": rss0,
-        "rss_end_mb": rss_mb(),
+        "rss_end_mb": current_rss_mb(),
         "peak_rss_mb": peak_rss_mb(),
         "wall_s": wall,
         "frames_per_s": n / wall,

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -42,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from _machine import cpu_model, load_average
+from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
 from icpslam.data import data_root
 from icpslam.datasets.kitti import KittiSequence
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
@@ -58,10 +57,6 @@ PAPER = (
     "standard ICP 0.213 +- 0.148 m / 2.5 +- 1.9 deg; LOAM 0.064 +- 0.057 / 1.8 +- 1.2; "
     "MIM_SLAM 0.052 +- 0.043 / 1.6 +- 1.4"
 )
-
-
-def rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 # ------------------------------------------------------------------------------------------------ KITTI metric
@@ -262,15 +257,6 @@ def simulate(preset: str, length: float, cache: Path, seed: int) -> Path:
     return seq_dir
 
 
-def current_rss_mb() -> float:
-    """Resident set size now (Linux /proc), to see whether memory grows along the sequence."""
-    try:
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-    except (OSError, IndexError, ValueError):
-        return float("nan")
-    return pages * resource.getpagesize() / 2**20
-
-
 def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: LoopClosureConfig) -> dict[str, Any]:
     """One (sequence, method) run with RSS samples every 100 frames; the scores as a flat dict."""
     ks = KittiSequence(seq_dir)
@@ -295,7 +281,7 @@ def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: Loo
         wall_s=time.perf_counter() - t0,
         rss_before_mb=before,
         rss_end_mb=current_rss_mb(),
-        peak_rss_mb=rss_mb(),
+        peak_rss_mb=peak_rss_mb(),
         rss_samples_mb=samples,
         load_end=load_average(),
     )
