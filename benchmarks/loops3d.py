@@ -32,9 +32,9 @@ from scipy.spatial import cKDTree
 
 from _machine import cpu_model, load_average
 from icpslam.datasets.lidar import open_lidar
-from icpslam.eval.ate import absolute_trajectory_error
+from icpslam.eval.ate import absolute_trajectory_error, align_trajectories
 from icpslam.outputs import markdown_table, write_text
-from icpslam.slam.commands3d import ground_truth_for
+from icpslam.slam.commands3d import candidate_errors, ground_truth_for
 from icpslam.slam.loop_closure3d import LoopClosureConfig
 from icpslam.slam.mim_slam import default_optimizer_config, run_mim_slam
 from icpslam.slam.optimizer import GtsamOptimizer
@@ -45,12 +45,8 @@ FALSE_M = 0.5
 
 
 def _aligned_positions(G: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """E's positions after the rigid (Umeyama, no scale) alignment onto G's."""
-    P, Q = E[:, :3, 3], G[:, :3, 3]
-    mp, mq = P.mean(0), Q.mean(0)
-    U, _, Vt = np.linalg.svd((Q - mq).T @ (P - mp))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return (P - mp) @ (U @ D @ Vt).T + mq
+    """E's positions after the rigid (SE(3), no scale) alignment onto G's that the ATE uses."""
+    return (align_trajectories(G, E) @ E)[:, :3, 3]
 
 
 def _pct(v: list[float]) -> str:
@@ -68,12 +64,7 @@ def analyse(seq_dir: Path, loop: LoopClosureConfig) -> dict[str, Any]:
         raise SystemExit(f"{seq_dir}: no ground truth")
     E = res.poses
     kf_frames = np.array([k.frame for k in res.keyframes.keyframes])
-    cands = []
-    for c in res.candidates:
-        fi, fj = kf_frames[c.candidate], kf_frames[c.query]
-        T = np.linalg.inv(gt[fi]) @ gt[fj]
-        err = float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3]))
-        cands.append((c, err))
+    cands = candidate_errors(res, gt)
     true_c = [c for c, e in cands if e < FALSE_M]
     false_c = [c for c, e in cands if e >= FALSE_M]
     reasons: collections.Counter[str] = collections.Counter()

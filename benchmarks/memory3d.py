@@ -33,22 +33,9 @@ from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
 from icpslam.slam.commands3d import ground_truth_for, loop_truth
 from icpslam.slam.mim_slam import MimSlam
+from slam3d import simulate
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def simulate(preset: str, length: float, stride: int, cache: Path, seed: int) -> Path:
-    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset, write_kitti_sequence
-
-    out = cache / f"{preset}_{int(length)}m_seed{seed}_stride{stride}"
-    done = out / "done.json"
-    if not done.is_file():
-        sc = make_scenario(WorldConfig(preset=preset, length=length, laps=2), sensor_preset("hdl64e"), seed=seed)
-        sim = sc.simulator()
-        t0 = time.perf_counter()
-        write_kitti_sequence(out, sim, frames=range(0, sim.n_frames, stride))
-        done.write_text(json.dumps({"sim_wall_s": time.perf_counter() - t0, "n_sweeps": sim.n_frames}))
-    return out / "sequences" / "00"
 
 
 def run(seq_dir: Path, every: int) -> dict[str, Any]:
@@ -116,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=200, help="memory sample every n frames")
     args = ap.parse_args(argv)
     load0 = load_average()
-    seq_dir = args.data or simulate(args.preset, args.length, args.stride, args.cache, args.seed)
+    seq_dir = args.data or simulate(args.preset, args.length, args.cache, args.seed, args.stride)
     r = run(seq_dir, args.every)
     load1 = load_average()
     kf_late, kf_early = growth(r["samples"], "keyframe_store_mb")

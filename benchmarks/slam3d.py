@@ -241,18 +241,21 @@ def kitti_mini_section(root: Path, loop: LoopClosureConfig) -> tuple[list[str], 
 # ------------------------------------------------------------------------------------------------ simulated
 
 
-def simulate(preset: str, length: float, cache: Path, seed: int) -> Path:
+def simulate(preset: str, length: float, cache: Path, seed: int, stride: int = 1) -> Path:
+    """The sequence of ``preset`` (two laps, HDL-64E), simulated once into ``cache`` (every ``stride``-th sweep)."""
     from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset, write_kitti_sequence
 
-    out = cache / f"{preset}_{int(length)}m_seed{seed}"
+    out = cache / (f"{preset}_{int(length)}m_seed{seed}" + (f"_stride{stride}" if stride > 1 else ""))
     seq_dir = out / "sequences" / "00"
     done = out / "done.json"
     if done.is_file():
         return seq_dir
     sc = make_scenario(WorldConfig(preset=preset, length=length, laps=2), sensor_preset("hdl64e"), seed=seed)
+    sim = sc.simulator()
     t0 = time.perf_counter()
-    info = write_kitti_sequence(out, sc.simulator())
+    info = write_kitti_sequence(out, sim, frames=range(0, sim.n_frames, stride))
     info["sim_wall_s"] = time.perf_counter() - t0
+    info["n_sweeps"] = sim.n_frames
     done.write_text(json.dumps({k: v for k, v in info.items() if k != "T_world_lidar0"}))
     return seq_dir
 

@@ -92,20 +92,26 @@ def score(result: Any, gt: FloatArray | None, Tr: FloatArray | None = None) -> d
     return out
 
 
+def candidate_errors(result: Any, gt: FloatArray, accepted_only: bool = False) -> list[tuple[Any, float]]:
+    """Each loop candidate of ``result`` (or only the accepted ones) with the translation error (m) of its
+    registered relative pose T_i_j against the ground truth ``gt`` (one pose per processed frame)."""
+    out = []
+    for c in result.candidates:
+        if accepted_only and not c.accepted:
+            continue
+        fi, fj = result.keyframes[c.candidate].frame, result.keyframes[c.query].frame
+        T = np.linalg.inv(gt[fi]) @ gt[fj]
+        out.append((c, float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3]))))
+    return out
+
+
 def loop_truth(result: Any, gt: FloatArray | None, tolerance_m: float = 1.0) -> dict[str, Any]:
     """Accepted loop edges checked against ground truth: a closure whose relative pose is off by more than
     ``tolerance_m`` is counted false."""
     out: dict[str, Any] = {}
     if gt is None:
         return out
-    errs = []
-    for c in result.candidates:
-        if not c.accepted:
-            continue
-        fi, fj = result.keyframes[c.candidate].frame, result.keyframes[c.query].frame
-        T = np.linalg.inv(gt[fi]) @ gt[fj]
-        errs.append(float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3])))
-    e = np.asarray(errs)
+    e = np.asarray([err for _, err in candidate_errors(result, gt, accepted_only=True)])
     out["loop_closures_false"] = int(np.count_nonzero(e > tolerance_m))
     out["loop_edge_error_median_m"] = float(np.median(e)) if e.size else float("nan")
     out["loop_edge_error_max_m"] = float(e.max()) if e.size else float("nan")

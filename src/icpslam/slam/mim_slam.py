@@ -244,6 +244,13 @@ def _peak_rss_mb() -> float:
     return ru / 2**20 if sys.platform == "darwin" else ru / 1024.0
 
 
+def _per_metre_sigmas(Z: FloatArray, sigma_t: float, sigma_r: float, min_t: float, min_r: float) -> tuple[float, float]:
+    """Translation and rotation stds (m, rad) of a keyframe-to-keyframe motion ``Z``: per metre travelled,
+    floored (the drift model of the odometry and of the prior edges)."""
+    d = float(np.linalg.norm(Z[:3, 3]))
+    return max(sigma_t * d, min_t), max(sigma_r * d, min_r)
+
+
 def _body_covariance(cov: FloatArray | None, T_world_body: FloatArray) -> FloatArray | None:
     """A registration covariance over (dt, dtheta) in the world (target) frame as the body-frame right
     perturbation of the pose: xi = blockdiag(R^T, R^T) (dt, dtheta)."""
@@ -608,9 +615,10 @@ class MimSlam:
         else:
             prev = self.keyframes.last
             Z = se3.inverse(prev.T_world_kf) @ T
-            d = float(np.linalg.norm(Z[:3, 3]))
-            s_t = max(cfg.odometry_sigma_translation * d, cfg.odometry_sigma_min_translation)
-            s_r = max(cfg.odometry_sigma_rotation * d, cfg.odometry_sigma_min_rotation)
+            s_t, s_r = _per_metre_sigmas(
+                Z, cfg.odometry_sigma_translation, cfg.odometry_sigma_rotation,
+                cfg.odometry_sigma_min_translation, cfg.odometry_sigma_min_rotation,
+            )  # fmt: skip
             info = floored_information(self._odo_cov_since_kf, cfg.covariance_scale, s_t, s_r)
             items = [node, Edge(prev.id, kid, from_matrix(Z), info, EdgeKind.ODOMETRY)]
             fused = info
@@ -638,9 +646,10 @@ class MimSlam:
         if not cfg.prior_factor or cfg.levels < 3 or prev.T_odom_kf is None or kf.T_odom_kf is None:
             return None
         Zp = _orthonormalize(se3.inverse(prev.T_odom_kf) @ kf.T_odom_kf)
-        d = float(np.linalg.norm(Zp[:3, 3]))
-        s_t = max(cfg.prior_sigma_translation * d, cfg.prior_sigma_min_translation)
-        s_r = max(cfg.prior_sigma_rotation * d, cfg.prior_sigma_min_rotation)
+        s_t, s_r = _per_metre_sigmas(
+            Zp, cfg.prior_sigma_translation, cfg.prior_sigma_rotation,
+            cfg.prior_sigma_min_translation, cfg.prior_sigma_min_rotation,
+        )  # fmt: skip
         info = np.diag([s_t**-2] * 3 + [s_r**-2] * 3)
         return Edge(prev.id, kf.id, from_matrix(Zp), info, EdgeKind.ODOMETRY)
 
