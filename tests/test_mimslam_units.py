@@ -21,10 +21,11 @@ from icpslam.slam.loop_closure3d import (
     target_to_tangent_covariance,
     verify_candidate,
 )
-from icpslam.slam.mim_slam import default_optimizer_config
+from icpslam.slam.mim_slam import default_optimizer_config, deskew_twist, window_twist
 from icpslam.slam.optimizer import IncrementalOptimizer, OptimizerConfig
 from icpslam.slam.pose_graph import EdgeKind, from_matrix, to_matrix
 from icpslam.spatial import voxel_downsample
+from icpslam.spatial.deskew import twist_from_poses
 
 
 def _pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
@@ -278,3 +279,42 @@ def test_loop_edge_removes_heading_drift() -> None:
     opt2.add(opt.graph.nodes.values(), opt.graph.edges)
     opt2.update(5)
     assert ate([to_matrix(opt2.estimate[k]) for k in range(n)]) > 0.8 * ate(odo)
+
+
+def test_deskew_twist_averages_the_tilt_rates_only(rng: np.random.Generator) -> None:
+    """A vehicle at 6 m/s turning and pitching at constant rates, each pose estimate off by ~1 cm and 1 mrad: over
+    50 noise draws the mean twist over 10 frames is several times closer to the true one than the last frame's
+    motion; the deskew twist takes roll and pitch rates from it and speed and yaw rate from the last frame."""
+    xi_true = np.array([6.0, 0.0, 0.3, 0.0, 0.02, 0.1])  # v (m/s), omega (rad/s), body frame
+    dt = 0.1
+    truth = [se3.exp(k * dt * xi_true) for k in range(31)]
+    err_one, err_ten, err_tilt_one, err_tilt_mixed = [], [], [], []
+    for _ in range(50):
+        noisy = [T @ se3.exp(np.r_[rng.normal(0, 0.01, 3), rng.normal(0, 1e-3, 3)]) for T in truth]
+        history = [(k * dt, noisy[k]) for k in range(30)]
+        T_end, t_end = noisy[30], 30 * dt
+        one = window_twist(history, T_end, t_end, 1)
+        ten = window_twist(history, T_end, t_end, 10)
+        mixed = deskew_twist(history, T_end, t_end, 10)
+        assert one is not None and ten is not None and mixed is not None
+        np.testing.assert_array_equal(one, twist_from_poses(noisy[29], T_end, t_end - history[-1][0]))
+        np.testing.assert_array_equal(ten, twist_from_poses(noisy[20], T_end, t_end - history[-10][0]))
+        np.testing.assert_array_equal(mixed[3:5], ten[3:5])
+        np.testing.assert_array_equal(mixed[[0, 1, 2, 5]], one[[0, 1, 2, 5]])
+        np.testing.assert_array_equal(deskew_twist(history, T_end, t_end, 1), one)
+        err_one.append(one - xi_true)
+        err_ten.append(ten - xi_true)
+        err_tilt_one.append(one[3:5] - xi_true[3:5])
+        err_tilt_mixed.append(mixed[3:5] - xi_true[3:5])
+
+    def rms(e: list[np.ndarray]) -> float:
+        return float(np.sqrt(np.mean(np.square(e))))
+
+    assert rms(err_ten) < rms(err_one) / 4
+    assert rms(err_tilt_mixed) < rms(err_tilt_one) / 4
+    # Fewer frames than the window: the oldest one; nothing earlier: no twist.
+    np.testing.assert_array_equal(
+        window_twist(history[-3:], T_end, t_end, 10), twist_from_poses(noisy[27], T_end, t_end - history[-3][0])
+    )
+    assert window_twist([], T_end, t_end, 10) is None
+    assert deskew_twist([(t_end, noisy[29])], T_end, t_end, 10) is None

@@ -32,7 +32,7 @@ import resource
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -81,6 +81,16 @@ class MimSlamConfig(Config):
         "auto", "auto: deskew scans that carry per-point times; azimuth: estimate times from the azimuth; off"
     )
     sweep_period: float = cfield(0.1, "Sweep duration used with deskew='azimuth'", "s", gt=0)
+    deskew_tilt_window: int = cfield(
+        10,
+        "Frames over which the deskew twist's roll and pitch rates (about the sensor's x and y axes) are averaged; "
+        "speed and yaw rate always come from the last frame's motion. A ground vehicle's tilt rates follow the "
+        "terrain: small and slow, so a one-frame estimate is mostly registration noise, and on hilly ground that "
+        "noise builds up into vertical drift. 1 uses the last frame's motion for all six rates (KISS-ICP's deskew): "
+        "set it for handheld or aerial sensors, whose tilt changes quickly",
+        "frames",
+        ge=1,
+    )
     map_voxel: float = cfield(0.5, "Voxel of the clouds kept (previous scan, keyframes, local map)", "m", gt=0)
     source_voxel: float = cfield(1.5, "Voxel of the scan that is registered", "m", gt=0)
     initial_threshold: float = cfield(2.0, "Correspondence distance before the adaptive threshold has data", "m", gt=0)
@@ -287,6 +297,43 @@ def _planar(T: FloatArray, T_ref: FloatArray) -> FloatArray:
     return T_ref @ P
 
 
+def window_twist(
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, window: int
+) -> FloatArray | None:
+    """The constant body twist (v, omega per second) that moves the pose ``window`` frames before (``stamp_end``,
+    ``T_end``) to it: xi = log(T_0^-1 T_end) / (t_end - t_0), with (t_0, T_0) the ``window``-th newest entry of
+    ``history`` (time order, newest last; the oldest when there are fewer). None when ``history`` is empty or
+    not earlier than ``stamp_end``."""
+    if not history:
+        return None
+    stamp0, T0 = history[max(0, len(history) - window)]
+    if not stamp_end > stamp0:
+        return None
+    return twist_from_poses(T0, T_end, stamp_end - stamp0)
+
+
+def deskew_twist(
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, tilt_window: int
+) -> FloatArray | None:
+    """The twist that deskews the sweep ending the window: speed and yaw rate from the last frame's motion, roll
+    and pitch rates (omega_x, omega_y) averaged over ``tilt_window`` frames (:func:`window_twist`).
+
+    Each registered relative motion carries its own error (about a centimetre and 0.1 mrad per frame on the
+    simulated sequences), which a one-frame twist divides by 0.1 s. Over ``tilt_window`` frames the errors add up
+    to less than ``tilt_window`` times that (independent ones grow as its square root) while the time grows
+    ``tilt_window`` times. The average lags a rate that changes, which is why only the tilt rates, which follow
+    the terrain slowly, are averaged: at a street corner the yaw rate changes within a few frames. The mixed
+    twist is exact to first order (the rates are small over one sweep)."""
+    last = window_twist(history, T_end, stamp_end, 1)
+    if last is None or tilt_window <= 1:
+        return last
+    mean = window_twist(history, T_end, stamp_end, tilt_window)
+    assert mean is not None  # the window's oldest frame is no later than the last one
+    out = last.copy()
+    out[3:5] = mean[3:5]
+    return out
+
+
 class MimSlam:
     """The incremental pipeline: feed scans in time order with :meth:`process`, then call :meth:`result`."""
 
@@ -346,6 +393,8 @@ class MimSlam:
         self._prev_stamp: float | None = None
         self._T_first: FloatArray | None = None
         self._first_raw: tuple[FloatArray, FloatArray | None] | None = None
+        # (stamp, pose) of the last deskew_tilt_window + 1 accepted frames, newest last: the deskew twist's baseline.
+        self._recent: deque[tuple[float, FloatArray]] = deque(maxlen=cfg.deskew_tilt_window + 1)
         self._path_m = 0.0
         self._drift_var = 0.0
         self._cooldown = 0
@@ -430,8 +479,11 @@ class MimSlam:
         V = _orthonormalize(V)
         if self._T_prev is not None and self._prev_stamp is not None:
             dt = scan.stamp - self._prev_stamp
-            if dt > 0 and (self._T_prev2 is not None or T_prior_prev_cur is not None):
+            if dt > 0 and T_prior_prev_cur is not None:
                 twist = twist_from_poses(np.eye(4), V, dt)
+            elif len(self._recent) >= 2:
+                # The last frame's motion, its tilt rates averaged (deskew_twist), ending at the previous frame.
+                twist = self._window_twist(self._T_prev, self._prev_stamp, ago=1)
         P, times = self._prepare(scan)
         if P.shape[0] < 10:
             self.counts["skipped_empty"] += 1
@@ -485,10 +537,10 @@ class MimSlam:
         level2 = ""
         # ---- level 2: scan-to-keyframe map
         if cfg.levels >= 2:
-            if times is not None and self._prev_stamp is not None and scan.stamp > self._prev_stamp:
+            twist1 = None if times is None else self._window_twist(T_l1, scan.stamp)
+            if times is not None and twist1 is not None:
                 # Level 1 measured this scan's motion: deskew the source again with it before level 2 (the
                 # prediction's twist is wrong wherever the motion changes, e.g. entering a turn).
-                twist1 = twist_from_poses(self._T_prev, T_l1, scan.stamp - self._prev_stamp)
                 source = self._deskewed(P[sidx], times[sidx], twist1)
                 self._deskew_first_keyframe(twist1)
             local = self.keyframes.local_map()
@@ -513,9 +565,8 @@ class MimSlam:
             # Deskew the kept cloud again with the motion just estimated (it ends at this scan): the previous scan
             # and the keyframes then carry the registration's estimate rather than the prediction's, which keeps
             # the deskew of the next scans from feeding back on itself.
-            dt = scan.stamp - (self._prev_stamp if self._prev_stamp is not None else scan.stamp)
-            if dt > 0:
-                post = twist_from_poses(self._T_prev, T, dt)
+            post = self._window_twist(T, scan.stamp)
+            if post is not None:
                 cloud = self._deskewed(P, times, post)
                 self._deskew_first_keyframe(post)
         self._first_raw = None
@@ -544,6 +595,12 @@ class MimSlam:
             time_ms=timing,
         )
 
+    def _window_twist(self, T_end: FloatArray, stamp_end: float, ago: int = 0) -> FloatArray | None:
+        """:func:`deskew_twist` over the front end's recent frames; ``ago`` = 1 when the frame ending the window is
+        the newest of them already (the prediction, before this scan is registered)."""
+        hist = list(self._recent)
+        return deskew_twist(hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window)
+
     def _record_timing(self, timing: dict[str, float]) -> None:
         for k, v in timing.items():
             self._timing.setdefault(k, []).append(v)
@@ -571,6 +628,7 @@ class MimSlam:
             self._odo_cov_since_kf += cov_body
         self._T_prev2 = self._T_prev
         self._T_prev = T
+        self._recent.append((scan.stamp, T))
         kf: Keyframe | None = None
         if force_keyframe or keyframe_needed(
             self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
@@ -726,6 +784,7 @@ class MimSlam:
         self._T_prev = C @ self._T_prev
         if self._T_prev2 is not None:
             self._T_prev2 = C @ self._T_prev2
+        self._recent = deque(((t, C @ T) for t, T in self._recent), maxlen=self._recent.maxlen)
         self._drift_var = 0.0
         self._cooldown = self.loop_config.cooldown_keyframes
         self.log(
