@@ -11,7 +11,7 @@ For one run of the full pipeline (default configuration) on a KITTI-layout seque
 - the same graph re-optimized in batch (Levenberg-Marquardt from the incremental solution): whether ISAM2's
   incremental solution left anything on the table.
 
-    python benchmarks/loops3d.py SEQUENCE_DIR [SEQUENCE_DIR ...] [--out benchmarks/results/loops3d.md]
+    python benchmarks/loops3d.py [SEQUENCE_DIR ...] [--cache /tmp/icpslam-bench] [--out benchmarks/results/loops3d.md]
 
 The benchmark's sequences are simulated by ``benchmarks/slam3d.py`` into /tmp/icpslam-bench/<preset>_2000m_seed1.
 """
@@ -39,6 +39,7 @@ from icpslam.slam.loop_closure3d import LoopClosureConfig
 from icpslam.slam.mim_slam import default_optimizer_config, run_mim_slam
 from icpslam.slam.optimizer import GtsamOptimizer
 from icpslam.slam.pose_graph import to_matrix
+from slam3d import simulate
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FALSE_M = 0.5
@@ -119,12 +120,17 @@ def analyse(seq_dir: Path, loop: LoopClosureConfig) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sequences", type=Path, nargs="+")
+    ap.add_argument(
+        "sequences", type=Path, nargs="*", help="default: the 2 km sparse and urban sequences of benchmarks/slam3d.py"
+    )
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"), help="where those are simulated")
     ap.add_argument("--out", type=Path, default=RESULTS / "loops3d.md")
     ap.add_argument(
         "--fitness-ratio", default=None, help="LoopClosureConfig.fitness_ratio values to run with, comma-separated"
     )
     args = ap.parse_args(argv)
+    if not args.sequences:
+        args.sequences = [simulate(p, 2000.0, args.cache, 1) for p in ("sparse", "urban")]
     load0 = load_average()
     loops = [LoopClosureConfig()]
     if args.fitness_ratio:

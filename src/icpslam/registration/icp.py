@@ -32,6 +32,7 @@ from icpslam.registration.point_to_line import PointToLine
 from icpslam.registration.point_to_plane import PointToPlane
 from icpslam.registration.point_to_point import PointToPoint
 from icpslam.registration.result import Registration, Status
+from icpslam.spatial.preprocess import finite_mask
 from icpslam.spatial.voxel import voxel_downsample
 
 FloatArray = NDArray[np.float64]
@@ -50,7 +51,9 @@ def _as_cloud(points: ArrayLike, name: str) -> FloatArray:
         raise InputError(f"{name} cloud must be an (N, 2) or (N, 3) array, got shape {P.shape}")
     if P.shape[0] == 0:
         raise InputError(f"{name} cloud is empty")
-    bad = ~np.all(np.isfinite(P), axis=1)
+    if np.isfinite(P).all():
+        return np.ascontiguousarray(P)
+    bad = ~finite_mask(P)
     if np.any(bad):
         first = int(np.flatnonzero(bad)[0])
         raise InputError(

@@ -39,7 +39,14 @@ GroundMethod = Literal["none", "plane", "patches", "rings"]
 
 def finite_mask(points: ArrayLike) -> BoolArray:
     """True for points whose coordinates are all finite."""
-    return np.all(np.isfinite(np.asarray(points, dtype=float)), axis=1)
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2:
+        return np.all(np.isfinite(P), axis=1)
+    # Column by column: NumPy's reduction along the short axis of an (N, 3) array is ten times slower.
+    ok = np.isfinite(P[:, 0])
+    for d in range(1, P.shape[1]):
+        ok &= np.isfinite(P[:, d])
+    return ok
 
 
 def crop_range(points: ArrayLike, min_range: float = 0.0, max_range: float = np.inf) -> BoolArray:
