@@ -40,7 +40,7 @@ GroundMethod = Literal["none", "plane", "patches", "rings"]
 def finite_mask(points: ArrayLike) -> BoolArray:
     """True for points whose coordinates are all finite."""
     P = np.asarray(points, dtype=float)
-    if P.ndim != 2:
+    if P.ndim != 2 or P.shape[1] == 0:
         return np.all(np.isfinite(P), axis=1)
     # Column by column: NumPy's reduction along the short axis of an (N, 3) array is ten times slower.
     ok = np.isfinite(P[:, 0])
