@@ -38,7 +38,7 @@ from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
 from icpslam.slam.mim_slam import FrameResult, MimSlam, MimSlamConfig, window_twist
 from icpslam.spatial.deskew import twist_from_poses
-from slam3d import simulate
+from slam3d import add_sequence_arguments, sequences_of
 
 RESULTS = Path(__file__).resolve().parent / "results"
 VARIANTS = ("one-frame", "tilt 10", "all 10", "translation 10", "oracle", "oracle one frame late")
@@ -86,7 +86,7 @@ def drift(G: np.ndarray, P: np.ndarray, K: int = WINDOW) -> np.ndarray:
 def run(seq_dir: Path, variant: str, frames: int) -> dict[str, Any]:
     seq = open_lidar(seq_dir)
     G = np.asarray(seq.ground_truth, dtype=float)
-    stamps = np.asarray([s for s in seq.stamps], dtype=float)
+    stamps = np.asarray(seq.stamps, dtype=float)
     slam = _Variant(variant, G, stamps)
     t0 = time.perf_counter()
     for scan in itertools.islice(iter(seq), frames):
@@ -109,16 +109,12 @@ def run(seq_dir: Path, variant: str, frames: int) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "sequences", type=Path, nargs="*", help="default: the 2 km sparse and urban sequences of benchmarks/slam3d.py"
-    )
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"), help="where those are simulated")
+    add_sequence_arguments(ap)
     ap.add_argument("--frames", type=int, default=800)
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, from: " + ", ".join(VARIANTS))
     ap.add_argument("--out", type=Path, default=RESULTS / "deskew3d.md")
     args = ap.parse_args(argv)
-    if not args.sequences:
-        args.sequences = [simulate(p, 2000.0, args.cache, 1) for p in ("sparse", "urban")]
+    args.sequences = sequences_of(args)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:

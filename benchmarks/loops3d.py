@@ -39,7 +39,7 @@ from icpslam.slam.loop_closure3d import LoopClosureConfig
 from icpslam.slam.mim_slam import default_optimizer_config, run_mim_slam
 from icpslam.slam.optimizer import GtsamOptimizer
 from icpslam.slam.pose_graph import to_matrix
-from slam3d import simulate
+from slam3d import add_sequence_arguments, sequences_of
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FALSE_M = 0.5
@@ -120,17 +120,13 @@ def analyse(seq_dir: Path, loop: LoopClosureConfig) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "sequences", type=Path, nargs="*", help="default: the 2 km sparse and urban sequences of benchmarks/slam3d.py"
-    )
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"), help="where those are simulated")
+    add_sequence_arguments(ap)
     ap.add_argument("--out", type=Path, default=RESULTS / "loops3d.md")
     ap.add_argument(
         "--fitness-ratio", default=None, help="LoopClosureConfig.fitness_ratio values to run with, comma-separated"
     )
     args = ap.parse_args(argv)
-    if not args.sequences:
-        args.sequences = [simulate(p, 2000.0, args.cache, 1) for p in ("sparse", "urban")]
+    args.sequences = sequences_of(args)
     load0 = load_average()
     loops = [LoopClosureConfig()]
     if args.fitness_ratio:

@@ -260,6 +260,19 @@ def simulate(preset: str, length: float, cache: Path, seed: int, stride: int = 1
     return seq_dir
 
 
+def add_sequence_arguments(ap: argparse.ArgumentParser) -> None:
+    """SEQUENCE_DIR ... and --cache, for scripts that default to this benchmark's 2 km sequences."""
+    ap.add_argument(
+        "sequences", type=Path, nargs="*", help="default: the 2 km sparse and urban sequences of benchmarks/slam3d.py"
+    )
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/icpslam-bench"), help="where those are simulated")
+
+
+def sequences_of(args: argparse.Namespace) -> list[Path]:
+    """The sequences given, or this benchmark's 2 km sparse and urban ones (seed 1), simulated when missing."""
+    return list(args.sequences) or [simulate(p, 2000.0, args.cache, 1) for p in ("sparse", "urban")]
+
+
 def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: LoopClosureConfig) -> dict[str, Any]:
     """One (sequence, method) run with RSS samples every 100 frames; the scores as a flat dict."""
     ks = KittiSequence(seq_dir)

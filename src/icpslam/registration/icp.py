@@ -51,10 +51,8 @@ def _as_cloud(points: ArrayLike, name: str) -> FloatArray:
         raise InputError(f"{name} cloud must be an (N, 2) or (N, 3) array, got shape {P.shape}")
     if P.shape[0] == 0:
         raise InputError(f"{name} cloud is empty")
-    if np.isfinite(P).all():
-        return np.ascontiguousarray(P)
-    bad = ~finite_mask(P)
-    if np.any(bad):
+    if not np.isfinite(P).all():
+        bad = ~finite_mask(P)
         first = int(np.flatnonzero(bad)[0])
         raise InputError(
             f"{name} cloud has {int(bad.sum())} points with NaN or inf coordinates (first at row {first}); "

@@ -388,12 +388,12 @@ class MimSlam:
         self._odometry: list[FloatArray] = []
         # Front-end state.
         self._T_prev: FloatArray | None = None
-        self._T_prev2: FloatArray | None = None
         self._prev_cloud: FloatArray | None = None
         self._prev_stamp: float | None = None
         self._T_first: FloatArray | None = None
         self._first_raw: tuple[FloatArray, FloatArray | None] | None = None
-        # (stamp, pose) of the last deskew_tilt_window + 1 accepted frames, newest last: the deskew twist's baseline.
+        # (stamp, pose) of the last deskew_tilt_window + 1 accepted frames, newest last (the newest is _T_prev): the
+        # constant-velocity prediction and the deskew twist's baseline.
         self._recent: deque[tuple[float, FloatArray]] = deque(maxlen=cfg.deskew_tilt_window + 1)
         self._path_m = 0.0
         self._drift_var = 0.0
@@ -473,8 +473,8 @@ class MimSlam:
         # Constant velocity: the last relative motion, per second for the deskew twist.
         V = np.eye(4)
         twist = None
-        if self._T_prev is not None and self._T_prev2 is not None:
-            V = se3.inverse(self._T_prev2) @ self._T_prev
+        if self._T_prev is not None and len(self._recent) >= 2:
+            V = se3.inverse(self._recent[-2][1]) @ self._T_prev
         if T_prior_prev_cur is not None:
             V = np.asarray(T_prior_prev_cur, dtype=float)
         V = _orthonormalize(V)
@@ -627,7 +627,6 @@ class MimSlam:
             self._path_m += step
         if cov_body is not None:
             self._odo_cov_since_kf += cov_body
-        self._T_prev2 = self._T_prev
         self._T_prev = T
         self._recent.append((scan.stamp, T))
         kf: Keyframe | None = None
@@ -783,8 +782,6 @@ class MimSlam:
         C = kf.T_world_kf @ se3.inverse(T_before)
         assert self._T_prev is not None
         self._T_prev = C @ self._T_prev
-        if self._T_prev2 is not None:
-            self._T_prev2 = C @ self._T_prev2
         self._recent = deque(((t, C @ T) for t, T in self._recent), maxlen=self._recent.maxlen)
         self._drift_var = 0.0
         self._cooldown = self.loop_config.cooldown_keyframes
