@@ -36,7 +36,7 @@ from _machine import cpu_model, load_average
 from icpslam.datasets.lidar import LidarScan, open_lidar
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
-from icpslam.slam.mim_slam import FrameResult, MimSlam, MimSlamConfig, window_twist
+from icpslam.slam3d.mim_slam import FrameResult, MimSlam, MimSlamConfig, window_twist
 from icpslam.spatial.deskew import twist_from_poses
 from slam3d import add_sequence_arguments, sequences_of
 

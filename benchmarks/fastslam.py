@@ -23,7 +23,7 @@ import numpy as np
 from _machine import cpu_model
 from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, pose_errors, run_metrics, to_world
+from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
 from icpslam.sim.landmarks import bailey_world, preset, simulate
 
 OUT = Path(__file__).parent / "results" / "fastslam.md"
@@ -157,7 +157,7 @@ def mrclam() -> list[str]:
         m = run_metrics(log, res)
         dr = dead_reckoning(log)
         assert log.true_poses is not None and log.true_landmarks is not None
-        pe, _ = pose_errors(to_world(log.start_pose, dr), log.true_poses)
+        pe, _ = path_errors(to_world(log.start_pose, dr), log.true_poses)
         dm = map_errors(dead_reckoning_map(log, dr), log.start_pose, log.true_landmarks)
         rows.append(
             f"| {r} | FastSLAM 2.0, 100 particles | {m['pose_rmse_m']:.2f} | {m['final_pose_error_m']:.2f} | "

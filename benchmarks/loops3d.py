@@ -31,14 +31,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from _machine import cpu_model, load_average
+from icpslam.cli.slam3d import candidate_errors, ground_truth_for
 from icpslam.datasets.lidar import open_lidar
 from icpslam.eval.ate import absolute_trajectory_error, align_trajectories
 from icpslam.outputs import markdown_table, write_text
-from icpslam.slam.commands3d import candidate_errors, ground_truth_for
-from icpslam.slam.loop_closure3d import LoopClosureConfig
-from icpslam.slam.mim_slam import default_optimizer_config, run_mim_slam
-from icpslam.slam.optimizer import GtsamOptimizer
-from icpslam.slam.pose_graph import to_matrix
+from icpslam.posegraph.graph import to_matrix
+from icpslam.posegraph.optimizer import GtsamOptimizer
+from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+from icpslam.slam3d.mim_slam import default_optimizer_config, run_mim_slam
 from slam3d import add_sequence_arguments, sequences_of
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -55,7 +55,7 @@ def _pct(v: list[float]) -> str:
     return "-" if a.size == 0 else " / ".join(f"{x:.3f}" for x in np.percentile(a, [0, 50, 100]))
 
 
-def analyse(seq_dir: Path, loop: LoopClosureConfig) -> dict[str, Any]:
+def analyse(seq_dir: Path, loop: LoopClosure3DConfig) -> dict[str, Any]:
     seq = open_lidar(seq_dir)
     t0 = time.perf_counter()
     res = run_mim_slam(seq, loop_config=loop)
@@ -123,14 +123,14 @@ def main(argv: list[str] | None = None) -> int:
     add_sequence_arguments(ap)
     ap.add_argument("--out", type=Path, default=RESULTS / "loops3d.md")
     ap.add_argument(
-        "--fitness-ratio", default=None, help="LoopClosureConfig.fitness_ratio values to run with, comma-separated"
+        "--fitness-ratio", default=None, help="LoopClosure3DConfig.fitness_ratio values to run with, comma-separated"
     )
     args = ap.parse_args(argv)
     args.sequences = sequences_of(args)
     load0 = load_average()
-    loops = [LoopClosureConfig()]
+    loops = [LoopClosure3DConfig()]
     if args.fitness_ratio:
-        loops = [LoopClosureConfig(fitness_ratio=float(v)) for v in args.fitness_ratio.split(",")]
+        loops = [LoopClosure3DConfig(fitness_ratio=float(v)) for v in args.fitness_ratio.split(",")]
     runs = [analyse(p, loop) for p in args.sequences for loop in loops]
     cmd = "python benchmarks/loops3d.py " + " ".join(argv if argv is not None else sys.argv[1:])
     header = ["sequence", "fitness_ratio", "ATE (m)", "ATE batch re-opt. (m)", "loops (false)",

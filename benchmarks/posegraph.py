@@ -31,11 +31,11 @@ import numpy as np
 from _machine import cpu_model, load_average
 from icpslam.data import data_root
 from icpslam.outputs import write_text
-from icpslam.slam.graph_io import read_graph, read_poses, write_graph
-from icpslam.slam.graph_metrics import pose_errors
-from icpslam.slam.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizationResult, OptimizerConfig
-from icpslam.slam.pose_graph import PoseGraph, chi2, from_matrix
-from icpslam.slam.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
+from icpslam.posegraph.graph import PoseGraph, chi2, from_matrix
+from icpslam.posegraph.io import read_graph, read_poses, write_graph
+from icpslam.posegraph.metrics import pose_errors
+from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizationResult, OptimizerConfig
+from icpslam.posegraph.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
 
 COMMAND = "benchmarks/posegraph.py"
 

@@ -36,7 +36,7 @@ from icpslam.data import data_path  # noqa: E402
 from icpslam.datasets.laserscan import Laser2DLog, load_laser2d  # noqa: E402
 from icpslam.datasets.relations import read_relations  # noqa: E402
 from icpslam.eval.relations_metric import evaluate_relations  # noqa: E402
-from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d  # noqa: E402
+from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d  # noqa: E402
 
 PUBLISHED = {
     # dataset: (Cartographer abs transl mean, std, abs rot mean, std, GM transl mean, std, Cartographer wall s)
@@ -102,6 +102,7 @@ def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
 def run_sim() -> dict[str, Any]:
     from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
     from icpslam.mapping.grid import occupancy_iou
+    from icpslam.runs.slam2d import map_from_result, se2_to_se3
     from icpslam.sim.laser2d import (
         DiffDriveConfig,
         OdometryErrorConfig,
@@ -111,8 +112,7 @@ def run_sim() -> dict[str, Any]:
         long_corridor_world,
         simulate_run,
     )
-    from icpslam.slam.localization2d import MapModel, run_localization
-    from icpslam.slam.outputs2d import map_from_result, se2_to_se3
+    from icpslam.slam2d.localization import MapModel, run_localization
 
     bad = OdometryErrorConfig(left_scale_error=0.01, right_scale_error=-0.01, wheelbase_error=0.03, wheel_noise=0.005)
     out: dict[str, Any] = {"lab": [], "corridor": []}

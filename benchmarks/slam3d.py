@@ -42,15 +42,15 @@ from typing import Any
 import numpy as np
 
 from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
+from icpslam.cli.slam3d import loop_truth
 from icpslam.data import data_root
 from icpslam.datasets.kitti import KittiSequence
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.eval.kitti_metric import kitti_metric
 from icpslam.eval.trajectory import read_kitti_trajectory
 from icpslam.outputs import write_text
-from icpslam.slam.commands3d import loop_truth
-from icpslam.slam.loop_closure3d import LoopClosureConfig
-from icpslam.slam.mim_slam import MimSlam, MimSlamConfig
+from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
 
 FloatArray = np.ndarray
 PAPER = (
@@ -121,7 +121,7 @@ def metric_section(root: Path) -> list[str]:
 # ------------------------------------------------------------------------------------------------- methods
 
 
-def run_mim(scans: Callable[[], Iterable[Any]], config: MimSlamConfig, loop: LoopClosureConfig) -> dict[str, Any]:
+def run_mim(scans: Callable[[], Iterable[Any]], config: MimSlamConfig, loop: LoopClosure3DConfig) -> dict[str, Any]:
     slam = MimSlam(config, loop)
     ms: list[float] = []
     for scan in scans():
@@ -159,7 +159,7 @@ def run_kiss(scans: Callable[[], Iterable[Any]], kitti: bool, deskew: bool = Tru
     return {"poses": np.array(poses), "ms": np.array(ms), "result": None}
 
 
-def methods(loop: LoopClosureConfig) -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
+def methods(loop: LoopClosure3DConfig) -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
     return {
         "standard ICP (level 1)": lambda s, k: run_mim(s, MimSlamConfig(levels=1), loop),
         "MIM_SLAM levels 1+2 (no loop closure)": lambda s, k: run_mim(s, MimSlamConfig(levels=2), loop),
@@ -211,7 +211,7 @@ def scores(gt: FloatArray, out: dict[str, Any], Tr: FloatArray | None) -> dict[s
 # ---------------------------------------------------------------------------------------------- kitti_mini
 
 
-def kitti_mini_section(root: Path, loop: LoopClosureConfig) -> tuple[list[str], dict[str, Any]]:
+def kitti_mini_section(root: Path, loop: LoopClosure3DConfig) -> tuple[list[str], dict[str, Any]]:
     lines = [
         "## 2. kitti_mini: 10 real frames per sequence, relative error per frame",
         "",
@@ -273,7 +273,7 @@ def sequences_of(args: argparse.Namespace) -> list[Path]:
     return list(args.sequences) or [simulate(p, 2000.0, args.cache, 1) for p in ("sparse", "urban")]
 
 
-def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: LoopClosureConfig) -> dict[str, Any]:
+def run_one(preset: str, name: str, seq_dir: Path, frames: int | None, loop: LoopClosure3DConfig) -> dict[str, Any]:
     """One (sequence, method) run with RSS samples every 100 frames; the scores as a flat dict."""
     ks = KittiSequence(seq_dir)
     gt = ks.ground_truth
@@ -316,7 +316,7 @@ def sim_rows(presets: list[str], runs: dict[str, Any], length: float) -> list[st
     for preset in presets:
         # frames/s reference: KISS-ICP without deskew (its better run on these frames), else with it.
         kiss = runs.get(f"{preset}/KISS-ICP (no deskew)") or runs.get(f"{preset}/KISS-ICP")
-        for name in methods(LoopClosureConfig()):
+        for name in methods(LoopClosure3DConfig()):
             s = runs.get(f"{preset}/{name}")
             if s is None:
                 lines.append(f"| {preset} | {name} | not run | | | | | | | | | | | |")
@@ -347,7 +347,7 @@ def sim_rows(presets: list[str], runs: dict[str, Any], length: float) -> list[st
     return lines
 
 
-def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosureConfig,
+def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosure3DConfig,
                 log: Callable[[str], None], order: list[str], frames: dict[str, int | None],
                 runs_file: Path) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
     """Every (preset, method) in priority order: method-major, so the most important rows of both presets come
@@ -405,7 +405,7 @@ def main() -> int:
     }
     runs_file = args.runs or args.cache / f"runs_{int(args.length)}m_seed{args.seed}.json"
     root = data_root()
-    loop = LoopClosureConfig()
+    loop = LoopClosure3DConfig()
     t_start = time.perf_counter()
     load0 = load_average()
     log_lines: list[str] = []

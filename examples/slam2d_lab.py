@@ -14,9 +14,9 @@ import argparse
 
 import numpy as np
 
+from icpslam.runs.slam2d import write_slam_outputs
 from icpslam.sim import laser2d as sim
-from icpslam.slam.outputs2d import write_slam_outputs
-from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d
+from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d
 
 
 def main() -> None:

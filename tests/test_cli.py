@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from icpslam import __version__
-from icpslam.cli import main
+from icpslam.cli.main import main
 
 
 def test_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
@@ -27,7 +27,7 @@ def test_console_script_maps_errors_to_one_line_and_exit_1(tmp_path: Path) -> No
     bad = tmp_path / "bad.yaml"
     bad.write_text("- not a mapping\n")
     code = (
-        "import sys; from icpslam.cli import app, main;"
+        "import sys; from icpslam.cli.main import app, main;"
         "from icpslam.registration import RegistrationConfig;"
         f"RegistrationConfig.from_yaml({str(bad)!r})"
     )
@@ -142,7 +142,7 @@ def test_register_pair_on_files(tmp_path: Path, capsys: pytest.CaptureFixture[st
 def test_main_returns_the_code_of_typer_exit(monkeypatch: pytest.MonkeyPatch) -> None:
     import typer
 
-    from icpslam import cli
+    from icpslam.cli import main as cli
 
     probe = typer.Typer()
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.eval.trajectory import read_trajectory
 from icpslam.report.runs import match_stamps

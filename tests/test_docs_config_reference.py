@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.config import Config
 from icpslam.config_reference import REGENERATE, anchor, class_section, generate, iter_config_classes
 
@@ -45,7 +45,7 @@ def test_every_config_model_and_field_has_a_row(page_text: str) -> None:
 
 def test_scalar_defaults_and_nested_overrides_are_the_models_values() -> None:
     from icpslam.registration import RegistrationConfig
-    from icpslam.slam.frontend2d import FrontendConfig
+    from icpslam.slam2d.frontend import FrontendConfig
 
     reg = class_section(RegistrationConfig)
     gate = RegistrationConfig().max_correspondence_distance

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 import typer
 
-from icpslam.cli import app
+from icpslam.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"

@@ -26,7 +26,7 @@ from icpslam.fastslam.evaluate import (
     map_errors_unknown,
     nees,
     nees_band,
-    pose_errors,
+    path_errors,
     to_local,
     to_world,
 )
@@ -38,12 +38,12 @@ from icpslam.fastslam.models import (
     propagate_covariance,
 )
 from icpslam.geometry.se2 import wrap_angle
-from icpslam.sim.landmarks import SimConfig, World, preset, simulate
+from icpslam.sim.landmarks import LandmarkWorld, SimConfig, preset, simulate
 
 
 @pytest.fixture
-def webmap(shared_data: Path) -> World:
-    return World.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat")
+def webmap(shared_data: Path) -> LandmarkWorld:
+    return LandmarkWorld.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat")
 
 
 def _run(log, fs_cfg, sim_cfg, seed):  # type: ignore[no-untyped-def]
@@ -223,7 +223,7 @@ def test_systematic_resampling_is_low_variance(rng: np.random.Generator) -> None
 
 # ----------------------------------------------------------------------------------------------- whole runs
 @pytest.mark.parametrize("variant", ["fastslam1", "fastslam2"])
-def test_noise_free_map_equals_truth(webmap: World, variant: str) -> None:
+def test_noise_free_map_equals_truth(webmap: LandmarkWorld, variant: str) -> None:
     sim_cfg, fs_cfg = preset(
         "bailey",
         {"control_noise": False, "sensor_noise": False},
@@ -238,7 +238,7 @@ def test_noise_free_map_equals_truth(webmap: World, variant: str) -> None:
     np.testing.assert_allclose(res.final.map.means, log.true_landmarks[seen], atol=1e-9)
 
 
-def test_bounded_errors_with_noise_at_fixed_seed(webmap: World) -> None:
+def test_bounded_errors_with_noise_at_fixed_seed(webmap: LandmarkWorld) -> None:
     """Full two-loop bailey run, FastSLAM 2.0, 100 particles, fixed seeds.
 
     Bounds from the noise levels: a landmark seen from 15 m has ~0.1 m range and 15 m x 1 deg = 0.26 m
@@ -253,10 +253,10 @@ def test_bounded_errors_with_noise_at_fixed_seed(webmap: World) -> None:
     log = simulate(webmap, sim_cfg, np.random.default_rng(1))
     res = _run(log, fs_cfg, sim_cfg, 2)
     assert log.true_poses is not None and log.true_landmarks is not None
-    pe, _ = pose_errors(to_world(log.start_pose, res.path), log.true_poses)
+    pe, _ = path_errors(to_world(log.start_pose, res.path), log.true_poses)
     me = map_errors(res.final.map, log.start_pose, log.true_landmarks)
     dr = propagate(sim_cfg.motion_model(), np.zeros((1, 3)), log.controls, log.dt)[0]
-    dre, _ = pose_errors(dr, log.true_poses[1:])
+    dre, _ = path_errors(dr, log.true_poses[1:])
     assert me.n == 30
     assert np.sqrt(np.mean(pe**2)) < 10.0
     assert me.rmse_m < 10.0
@@ -264,7 +264,7 @@ def test_bounded_errors_with_noise_at_fixed_seed(webmap: World) -> None:
     assert np.sqrt(np.mean(pe**2)) < 0.75 * np.sqrt(np.mean(dre**2))
 
 
-def test_nees_of_weighted_pose_is_consistent_over_monte_carlo_runs(webmap: World) -> None:
+def test_nees_of_weighted_pose_is_consistent_over_monte_carlo_runs(webmap: LandmarkWorld) -> None:
     """Average NEES over 8 runs within the 95 % band at >= 90 % of the scans of the first 20 s (300 particles).
 
     FastSLAM is known to become over-confident over long runs (Bailey, Nieto & Nebot, ICRA 2006): particle
@@ -288,7 +288,7 @@ def test_nees_of_weighted_pose_is_consistent_over_monte_carlo_runs(webmap: World
 def test_known_and_unknown_association_agree_on_separated_landmarks() -> None:
     rng = np.random.default_rng(7)
     route = [[45, 0], [45, 45], [0, 45], [0, 0]]
-    world = World.random(25, (-15, 60, -15, 60), rng, min_separation=12.0, waypoints=route)
+    world = LandmarkWorld.random(25, (-15, 60, -15, 60), rng, min_separation=12.0, waypoints=route)
     sim_cfg = SimConfig(n_loops=1)
     log = simulate(world, sim_cfg, np.random.default_rng(8))
     known = _run(log, FastSLAMConfig(n_particles=50), sim_cfg, 9)

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
 from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import pose_errors, to_world
-from icpslam.sim.landmarks import SimConfig, World, drive
+from icpslam.fastslam.evaluate import path_errors, to_world
+from icpslam.sim.landmarks import LandmarkWorld, SimConfig, drive
 
 
 @pytest.fixture
@@ -58,8 +58,8 @@ def test_fastslam_beats_dead_reckoning_on_robot1(dataset6: Path) -> None:
         np.random.default_rng(1),
     )
     assert log.true_poses is not None
-    pe, _ = pose_errors(to_world(log.start_pose, res.path), log.true_poses)
-    de, _ = pose_errors(to_world(log.start_pose, dead_reckoning(log)), log.true_poses)
+    pe, _ = path_errors(to_world(log.start_pose, res.path), log.true_poses)
+    de, _ = path_errors(to_world(log.start_pose, dead_reckoning(log)), log.true_poses)
     assert np.sqrt(np.mean(pe**2)) < 0.5 * np.sqrt(np.mean(de**2))
     assert np.sqrt(np.mean(pe**2)) < 1.0  # the arena is 7 m x 10 m; landmarks are seen from < 5 m
 
@@ -115,7 +115,7 @@ def test_cli_sim_writes_the_run_folder(tmp_path: Path, shared_data: Path) -> Non
         assert (out / name).is_file(), name
     m = json.loads((out / "metrics.json").read_text())
     one_loop = drive(
-        World.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat").waypoints,
+        LandmarkWorld.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat").waypoints,
         SimConfig(n_loops=1),
     )[1]
     assert m["n_control_steps"] == one_loop.shape[0] and m["n_landmarks_seen"] == 30

@@ -10,9 +10,9 @@ import pytest
 
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.fastslam.plots import plot_errors, plot_paths
+from icpslam.posegraph.graph import EdgeKind, PoseGraph
+from icpslam.posegraph.plot import plot_graphs
 from icpslam.sim.lidar3d import WorldConfig, make_scenario, plot_scan, plot_world, sensor_preset
-from icpslam.slam.graph_plot import plot_graphs
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph
 from icpslam.viz.figures import pyplot, save_figure
 from icpslam.viz.registration import plot_alignment_2d
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan
 from icpslam.datasets.poses2d import write_poses2d
 from icpslam.errors import ConfigError, DataFormatError, InputError
@@ -226,7 +226,7 @@ def test_npz_keeps_the_raw_log_odds(tmp_path: Path) -> None:
 
 
 @functools.cache
-def lab_run(dx: float, dy: float) -> tuple[sim.World, Laser2DLog]:
+def lab_run(dx: float, dy: float) -> tuple[sim.LabWorld, Laser2DLog]:
     world = sim.laboratory_world().translated(dx, dy)
     robot = sim.DiffDriveConfig(scan_rate=1.0)  # a scan every 0.5 m of the whole route (about 320 m)
     return world, sim.simulate_run(world, None, sim.laser_preset("hokuyo_ust10lx"), np.random.default_rng(11),

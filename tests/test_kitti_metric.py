@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error, align_trajectories, relative_pose_error
 from icpslam.eval.kitti_metric import (

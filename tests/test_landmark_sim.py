@@ -16,9 +16,9 @@ from icpslam.fastslam.log import LandmarkLog
 from icpslam.geometry.se2 import relative_pose, wrap_angle
 from icpslam.sim.landmarks import (
     PAPER_T_1_2,
+    LandmarkWorld,
     SimConfig,
     VehicleSpec,
-    World,
     drive,
     paper_scenario,
     preset,
@@ -29,11 +29,11 @@ from icpslam.sim.landmarks import (
 
 
 @pytest.fixture
-def webmap(shared_data: Path) -> World:
-    return World.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat")
+def webmap(shared_data: Path) -> LandmarkWorld:
+    return LandmarkWorld.from_file(shared_data / "multirobot" / "bailey_webmap" / "example_webmap.mat")
 
 
-def test_bailey_preset_reproduces_reference_run_counts(webmap: World) -> None:
+def test_bailey_preset_reproduces_reference_run_counts(webmap: LandmarkWorld) -> None:
     # data/README.md: the reference MATLAB run has 17,382 control steps, 1,931 observation steps, 30 of 35 seen.
     sim_cfg, fs_cfg = preset("bailey")
     assert (sim_cfg.speed_mps, sim_cfg.max_steer_deg, sim_cfg.steer_rate_dps, sim_cfg.wheelbase_m) == (3, 30, 20, 4)
@@ -91,7 +91,7 @@ def test_bicycle_kinematics_and_steering_limits() -> None:
 
 def test_observations_inside_range_and_fov_with_the_configured_noise() -> None:
     rng = np.random.default_rng(3)
-    world = World.random(80, (-60, 60, -60, 60), rng, waypoints=[[40, 0], [40, 40], [-40, 40], [-40, -40]])
+    world = LandmarkWorld.random(80, (-60, 60, -60, 60), rng, waypoints=[[40, 0], [40, 40], [-40, 40], [-40, -40]])
     cfg = SimConfig(n_loops=1, fov_deg=120.0, max_range_m=25.0)
     log = simulate(world, cfg, np.random.default_rng(4))
     clean = simulate(world, cfg.replace(sensor_noise=False, control_noise=False), np.random.default_rng(4))
@@ -155,7 +155,7 @@ def test_bad_routes_and_logs() -> None:
         drive(np.zeros((0, 2)), SimConfig())
     with pytest.raises(InputError, match="not finished"):
         drive([[1000.0, 0.0]], SimConfig(max_steps=10))
-    world = World(np.array([[5.0, 0.0]]), np.array([[10.0, 0.0]]))
+    world = LandmarkWorld(np.array([[5.0, 0.0]]), np.array([[10.0, 0.0]]))
     log = simulate(world, SimConfig(n_loops=1), np.random.default_rng(0), VehicleSpec(world.waypoints))
     with pytest.raises(InputError, match="ids"):
         LandmarkLog(log.t, log.controls, log.scan_step, log.scan_offsets, log.z, log.ids + 5, n_landmarks=1)

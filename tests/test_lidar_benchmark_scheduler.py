@@ -15,8 +15,8 @@ import distributed
 import pytest
 from distributed.diagnostics.plugin import SchedulerPlugin
 
-from icpslam.cli import main
-from icpslam.eval.lidar_benchmark import sequence_names
+from icpslam.cli.benchmark import sequence_names
+from icpslam.cli.main import main
 from icpslam.experiments.dask_executor import run_tasks
 
 FRAMES = 4

@@ -1,4 +1,4 @@
-"""Localization in a saved map (slam/localization2d.py): convergence, global relocalization, lost, bad input."""
+"""Localization in a saved map (slam2d/localization.py): convergence, global relocalization, lost, bad input."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.localize2d import parse_pose
+from icpslam.cli.main import main
 from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import DataNotFoundError
 from icpslam.geometry import se2
@@ -21,8 +22,7 @@ from icpslam.sim.laser2d import (
     room_world,
     simulate_run,
 )
-from icpslam.slam.localization2d import MapModel, run_localization
-from icpslam.slam.localize_commands2d import parse_pose
+from icpslam.slam2d.localization import MapModel, run_localization
 
 
 @pytest.fixture(scope="module")

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
+from icpslam.cli.slam3d import load_configs, loop_truth
 from icpslam.datasets.lidar import LidarScan
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.geometry import se3
-from icpslam.slam.commands3d import load_configs, loop_truth
-from icpslam.slam.mim_slam import MimSlam, MimSlamConfig, default_optimizer_config, run_mim_slam
-from icpslam.slam.pose_graph import EdgeKind
+from icpslam.posegraph.graph import EdgeKind
+from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig, default_optimizer_config, run_mim_slam
 
 # A quick simulated loop: the urban figure eight (one 200 m lap, it crosses itself at the centre), a 32-beam
 # spinning sensor with 360 columns, every third sweep (2.4 m between frames). 70 frames reach the crossing.

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.benchmark import run_benchmark, sequence_names
+from icpslam.cli.main import main
+from icpslam.cli.slam3d import load_configs, load_prior
 from icpslam.errors import ConfigError, InputError
-from icpslam.eval.lidar_benchmark import run_benchmark, sequence_names
 from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.experiments.dask_executor import run_tasks
 from icpslam.geometry import se3
-from icpslam.slam.commands3d import load_configs, load_prior
-from icpslam.slam.mim_slam import OdometryPrior
+from icpslam.slam3d.mim_slam import OdometryPrior
 
 FRAMES = 8
 

@@ -10,9 +10,11 @@ import pytest
 
 from icpslam.errors import InputError
 from icpslam.geometry import se3
-from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
-from icpslam.slam.loop_closure3d import (
-    LoopClosureConfig,
+from icpslam.posegraph.graph import EdgeKind, from_matrix, to_matrix
+from icpslam.posegraph.optimizer import IncrementalOptimizer, OptimizerConfig
+from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
+from icpslam.slam3d.loop_closure import (
+    LoopClosure3DConfig,
     find_candidates,
     fitness_gate,
     floored_information,
@@ -21,9 +23,7 @@ from icpslam.slam.loop_closure3d import (
     target_to_tangent_covariance,
     verify_candidate,
 )
-from icpslam.slam.mim_slam import default_optimizer_config, deskew_twist, window_twist
-from icpslam.slam.optimizer import IncrementalOptimizer, OptimizerConfig
-from icpslam.slam.pose_graph import EdgeKind, from_matrix, to_matrix
+from icpslam.slam3d.mim_slam import default_optimizer_config, deskew_twist, window_twist
 from icpslam.spatial import voxel_downsample
 from icpslam.spatial.deskew import twist_from_poses
 
@@ -85,7 +85,7 @@ def test_keyframe_store_local_map_follows_poses(rng: np.random.Generator) -> Non
     store = KeyframeStore(map_voxel=0.5, local_keyframes=2)
     cloud = rng.uniform(-5, 5, (500, 3)).astype(np.float32)
     for k in range(3):
-        store.add(Keyframe(k, k, float(k), cloud, _pose(10.0 * k), path_m=10.0 * k))
+        store.add(Keyframe3D(k, k, float(k), cloud, _pose(10.0 * k), path_m=10.0 * k))
     local = store.local_map()
     # Only the two most recent keyframes (at x = 10 and 20), each cloud moved by its pose.
     assert local[:, 0].min() >= 5 - 1e-9 and local[:, 0].max() <= 25 + 1e-9
@@ -93,7 +93,7 @@ def test_keyframe_store_local_map_follows_poses(rng: np.random.Generator) -> Non
     store.set_poses({2: _pose(100.0)})
     assert store.local_map()[:, 0].max() > 90
     with pytest.raises(InputError, match="consecutive"):
-        store.add(Keyframe(7, 7, 7.0, cloud, _pose(), path_m=0.0))
+        store.add(Keyframe3D(7, 7, 7.0, cloud, _pose(), path_m=0.0))
 
 
 # -------------------------------------------------------------------------------------------- Algorithm 2
@@ -118,14 +118,14 @@ def test_candidates_exclude_recent_keyframes_and_come_nearest_first() -> None:
 
 
 def test_search_radius_grows_with_drift_and_is_bounded() -> None:
-    cfg = LoopClosureConfig(base_radius=10.0, radius_sigma_factor=3.0, max_radius=30.0)
+    cfg = LoopClosure3DConfig(base_radius=10.0, radius_sigma_factor=3.0, max_radius=30.0)
     assert search_radius(cfg, 0.0) == 10.0
     assert search_radius(cfg, 4.0) == pytest.approx(16.0)
     assert search_radius(cfg, 1e6) == 30.0
 
 
 def test_fitness_gate_rises_with_the_baseline_up_to_its_cap() -> None:
-    cfg = LoopClosureConfig(fitness_threshold=0.15, fitness_ratio=1.5, fitness_threshold_max=0.5)
+    cfg = LoopClosure3DConfig(fitness_threshold=0.15, fitness_ratio=1.5, fitness_threshold_max=0.5)
     assert fitness_gate(cfg, None) == 0.15
     assert fitness_gate(cfg, 0.05) == 0.15  # a dense scene: the absolute threshold
     assert fitness_gate(cfg, 0.2) == pytest.approx(0.3)  # a sparse one: 1.5 times its baseline
@@ -141,7 +141,7 @@ def test_true_match_accepted_and_wrong_place_rejected(rng: np.random.Generator) 
     tgt = _view(world, T_wi, rng)
     T_true = se3.inverse(T_wi) @ T_wj
     T_init = T_true @ _pose(0.8, -0.6, 0.05)  # the drifted estimate
-    cfg = LoopClosureConfig()
+    cfg = LoopClosure3DConfig()
     c = verify_candidate(src, tgt, T_init, cfg, query=5, candidate=1, radius_m=10.0)
     assert c.accepted, c.reason
     assert np.linalg.norm((se3.inverse(T_true) @ c.T_i_j)[:3, 3]) < 0.05
@@ -161,7 +161,7 @@ def test_repetitive_scene_false_loop_defeated_by_the_robust_kernel(rng: np.rando
     bending the trajectory, which it does without the kernel."""
     period = 10.0
     world = _periodic_scene(rng, period)
-    cfg = LoopClosureConfig()
+    cfg = LoopClosure3DConfig()
     # The robot drove out along x and came back on the same line; its estimate at the end is off by 4 m.
     T_wi, T_wj_true = _pose(0.0), _pose(period, 0.0)
     src = _view(world, T_wj_true, rng)
@@ -235,7 +235,7 @@ def test_archived_keyframes_keep_a_coarser_cloud(rng: np.random.Generator) -> No
     store = KeyframeStore(map_voxel=0.5, local_keyframes=2, archive_voxel=1.0, archive_after=3)
     cloud = voxel_downsample(rng.uniform(-10, 10, (20000, 3)), 0.5).astype(np.float32)
     for k in range(6):
-        store.add(Keyframe(k, k, float(k), cloud.copy(), _pose(2.0 * k), path_m=2.0 * k))
+        store.add(Keyframe3D(k, k, float(k), cloud.copy(), _pose(2.0 * k), path_m=2.0 * k))
     sizes = [kf.cloud.shape[0] for kf in store.keyframes]
     # The 3 newest keep their cloud; the older ones are archived at 1 m.
     assert sizes[0] == sizes[1] == sizes[2] < 0.5 * cloud.shape[0]
@@ -251,7 +251,7 @@ def test_loop_edge_removes_heading_drift() -> None:
         step = _pose(5.0, yaw=math.pi / 2) if k % side == 0 else _pose(5.0)
         truth.append(truth[-1] @ step)
         odo.append(odo[-1] @ step @ _pose(yaw=math.radians(0.3)))
-    cfg = LoopClosureConfig()
+    cfg = LoopClosure3DConfig()
     s_t, s_r = 0.01 * 5.0, 2e-4 * 5.0  # MimSlamConfig's odometry_sigma_* per metre times the edge length
     info_odo = floored_information(None, 1.0, s_t, s_r)
     opt = IncrementalOptimizer(3, default_optimizer_config())

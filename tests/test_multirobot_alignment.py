@@ -10,7 +10,7 @@ from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
 from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps, mahalanobis_solve
 from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates
-from icpslam.sim.landmarks import World
+from icpslam.sim.landmarks import LandmarkWorld
 
 T_AB = np.array([3.0, -2.0, 0.8])
 
@@ -20,7 +20,7 @@ def _maps(
 ) -> tuple[LocalMap, LocalMap]:
     """The same landmarks seen in frame A and in frame B = A (+) T_AB, with independent noise."""
     rng = np.random.default_rng(seed)
-    W = World.random(n, (-extent, extent, -extent, extent), rng, min_separation=4.0)
+    W = LandmarkWorld.random(n, (-extent, extent, -extent, extent), rng, min_separation=4.0)
     Pa = W.landmarks + rng.normal(0, noise, W.landmarks.shape)
     Pb = se2.transform_points(se2.inverse(se2.from_xytheta(T_AB)), W.landmarks) + rng.normal(0, noise, (n, 2))
     C = np.tile(np.eye(2) * cov, (n, 1, 1))

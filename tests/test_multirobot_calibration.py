@@ -17,7 +17,7 @@ from icpslam.multirobot.calibration import (
     procrustes,
 )
 from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates, rendezvous_transform, simulate_measurement
-from icpslam.sim.landmarks import World
+from icpslam.sim.landmarks import LandmarkWorld
 
 T_AB = np.array([12.0, -5.0, 2.2])
 DRIFT_STD = np.array([0.3, 0.3, 0.02])  # each robot's common drift of pose and map (m, m, rad)
@@ -45,7 +45,7 @@ def _sample(poses: np.ndarray, lm: np.ndarray) -> ParticleSample:
 
 def test_joint_covariance_from_particles_matches_monte_carlo() -> None:
     rng = np.random.default_rng(3)
-    world = World.random(25, (-15.0, 15.0, -15.0, 15.0), rng, min_separation=3.0).landmarks
+    world = LandmarkWorld.random(25, (-15.0, 15.0, -15.0, 15.0), rng, min_separation=3.0).landmarks
     lm_b = se2.transform_points(se2.inverse(se2.from_xytheta(T_AB)), world)
     pa_true = np.array([4.0, 2.0, 0.3])  # a in A (= world), b in B; 6 m apart
     pb_world = np.array([9.0, 5.0, -2.0])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig, build_grid, logit

@@ -10,7 +10,7 @@ from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
 from icpslam.multirobot.merge import MergeConfig, MergedMap, PairwiseEstimate, fleet_frames, merge_fleet, merge_maps
 from icpslam.multirobot.rendezvous import AlignmentEstimate
-from icpslam.sim.landmarks import World
+from icpslam.sim.landmarks import LandmarkWorld
 
 
 def test_two_maps_matched_landmarks_fused_by_covariance_unmatched_added() -> None:
@@ -42,7 +42,7 @@ def test_transform_covariance_widens_the_moved_landmarks() -> None:
 
 def test_three_robot_merge_is_consistent() -> None:
     rng = np.random.default_rng(7)
-    world = World.random(40, (-30, 30, -30, 30), rng, min_separation=4.0).landmarks
+    world = LandmarkWorld.random(40, (-30, 30, -30, 30), rng, min_separation=4.0).landmarks
     starts = {1: np.array([-5.0, 2.0, 0.1]), 2: np.array([10.0, -4.0, 2.0]), 3: np.array([0.0, 12.0, -1.2])}
     maps = {}
     for r, s in starts.items():

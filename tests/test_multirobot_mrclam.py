@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.fastslam.config import MrclamConfig
 from icpslam.multirobot.mrclam import MrclamAlignConfig, run_mrclam_alignment
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
-from icpslam.slam.graph_io import read_graph, write_graph
-from icpslam.slam.pose_graph import EdgeKind, chi2
+from icpslam.cli.main import main
+from icpslam.posegraph.graph import EdgeKind, chi2
+from icpslam.posegraph.io import read_graph, write_graph
 from test_posegraph_helpers import graph_from_truth, square_truth
 
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from icpslam.errors import OptimizationError
-from icpslam.slam.graph_io import read_graph, read_poses
-from icpslam.slam.graph_metrics import pose_errors
-from icpslam.slam.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
-from icpslam.slam.pose_graph import relative_error, to_matrix
-from icpslam.slam.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
+from icpslam.posegraph.graph import relative_error, to_matrix
+from icpslam.posegraph.io import read_graph, read_poses
+from icpslam.posegraph.metrics import pose_errors
+from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
+from icpslam.posegraph.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
 
 pytestmark = pytest.mark.data
 

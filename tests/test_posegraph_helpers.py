@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from icpslam.geometry import se2, se3
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph, from_matrix
+from icpslam.posegraph.graph import EdgeKind, PoseGraph, from_matrix
 
 
 def square_truth(n_side: int = 10, laps: int = 2, step: float = 1.0) -> list[np.ndarray]:

@@ -10,9 +10,9 @@ import pytest
 
 from icpslam.errors import DataFormatError, InputError, OptimizationError
 from icpslam.geometry import se2, se3
-from icpslam.slam.graph_io import detect_format, format_lines, read_graph, read_poses, write_graph
-from icpslam.slam.optimizer import GtsamOptimizer
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph, chi2, from_matrix, to_matrix
+from icpslam.posegraph.graph import EdgeKind, PoseGraph, chi2, from_matrix, to_matrix
+from icpslam.posegraph.io import detect_format, format_lines, read_graph, read_poses, write_graph
+from icpslam.posegraph.optimizer import GtsamOptimizer
 from test_posegraph_helpers import graph_from_truth, helix_truth, square_truth
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from icpslam.errors import InputError
 from icpslam.geometry import se2, se3
-from icpslam.slam.pose_graph import (
+from icpslam.posegraph.graph import (
     EdgeKind,
     PoseGraph,
     chain_initial_guess,

@@ -7,14 +7,14 @@ import pytest
 
 from icpslam.errors import OptimizationError
 from icpslam.geometry import se2, se3
-from icpslam.slam.optimizer import (
+from icpslam.posegraph.graph import EdgeKind, Node, PoseGraph, chi2, from_matrix, to_matrix
+from icpslam.posegraph.optimizer import (
     GtsamOptimizer,
     IncrementalOptimizer,
     Optimizer,
     OptimizerConfig,
     initial_guess,
 )
-from icpslam.slam.pose_graph import EdgeKind, Node, PoseGraph, chi2, from_matrix, to_matrix
 from test_posegraph_helpers import graph_from_truth, helix_truth, max_position_error, square_truth
 
 

@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.datasets.relations import Relations, read_relations
 from icpslam.errors import InputError
 from icpslam.eval.relations_metric import evaluate_relations, load_trajectory_xytheta, relation_errors
 from icpslam.eval.trajectory import write_tum_trajectory
 from icpslam.geometry import se2
-from icpslam.slam.outputs2d import se2_to_se3
+from icpslam.runs.slam2d import se2_to_se3
 
 
 def _trajectory(rng: np.random.Generator, n: int = 60) -> np.ndarray:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.report import MissingExtraError
 from icpslam.report.html import build_report, markdown_html, write_report

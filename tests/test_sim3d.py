@@ -198,7 +198,7 @@ def test_kitti_layout_round_trip(tmp_path: Path) -> None:
 
 
 def test_cli_sim_lidar3d(tmp_path: Path) -> None:
-    from icpslam.cli import main
+    from icpslam.cli.main import main
 
     out = tmp_path / "run"
     rc = main(["sim", "lidar3d", "--preset", "urban", "--length", "150", "--extent", "300", "--sensor", "vlp16",

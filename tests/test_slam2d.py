@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.geometry import se2
 from icpslam.mapping.grid import occupancy_iou
+from icpslam.runs.slam2d import se2_to_se3, write_slam_outputs
 from icpslam.sim.laser2d import (
     DiffDriveConfig,
     OdometryErrorConfig,
@@ -23,8 +24,7 @@ from icpslam.sim.laser2d import (
     long_corridor_world,
     simulate_run,
 )
-from icpslam.slam.outputs2d import se2_to_se3, write_slam_outputs
-from icpslam.slam.pipeline2d import Slam2DConfig, Slam2DResult, run_slam2d
+from icpslam.slam2d.pipeline import Slam2DConfig, Slam2DResult, run_slam2d
 
 # Wheel odometry much worse than the simulator's default, so that odometry alone drifts by metres.
 BAD_ODOMETRY = OdometryErrorConfig(
@@ -109,7 +109,7 @@ def test_outputs_are_written_and_reload(tmp_path: Path, loop_log: Laser2DLog, lo
     from icpslam.datasets.carmen import read_carmen
     from icpslam.eval.relations_metric import load_trajectory_xytheta
     from icpslam.mapping.mapfiles import load_ros_map
-    from icpslam.slam.graph_io import read_graph
+    from icpslam.posegraph.io import read_graph
 
     _, mres, _ = write_slam_outputs(loop_run, loop_log, tmp_path)
     for name in (

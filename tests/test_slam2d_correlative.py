@@ -1,4 +1,4 @@
-"""Branch-and-bound correlative matching (slam/correlative.py): exact against brute force, windows, masks."""
+"""Branch-and-bound correlative matching (slam2d/correlative.py): exact against brute force, windows, masks."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.sim.laser2d import laboratory_world, laser_preset, simulate_scan
-from icpslam.slam.correlative import (
+from icpslam.slam2d.correlative import (
     CorrelativeConfig,
     correlative_match,
     likelihood_from_occupancy,
@@ -106,7 +106,7 @@ def test_bad_input() -> None:
 def test_flatness_finds_the_corridor_direction(rng: np.random.Generator) -> None:
     """A scan between two long parallel walls keeps its score when shifted along them, not across them; the same
     scan seen with an end wall is not flat."""
-    from icpslam.slam.loop_closure2d import flat_directions
+    from icpslam.slam2d.loop_closure import flat_directions
 
     x = np.arange(-10.0, 10.0, 0.05)
     walls = np.vstack([np.column_stack([x, np.full(x.size, 1.0)]), np.column_stack([x, np.full(x.size, -1.0)])])

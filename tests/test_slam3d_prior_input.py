@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli import main
+from icpslam.cli.main import main
+from icpslam.cli.slam3d import load_configs, load_prior, run_sequence
 from icpslam.errors import DataFormatError, DataNotFoundError, IcpSlamError, InputError
 from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.geometry import se3
-from icpslam.slam.commands3d import load_configs, load_prior, run_sequence
 
 FRAMES = 4
 IDENTITY_KITTI = "1 0 0 0 0 1 0 0 0 0 1 0"
@@ -196,7 +196,7 @@ def test_cli_subprocess_no_traceback(sequence: Path, tum_lines: list[str], tmp_p
     rows[2] = " ".join(fields)
     bad = _write(tmp_path, "bad prior.txt", "\n".join(rows) + "\n")
     exe = Path(sys.executable).parent / "icpslam"
-    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-c", "import sys; from icpslam.cli import main; "
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-c", "import sys; from icpslam.cli.main import main; "
                                                                   "sys.exit(main())"]  # fmt: skip
     out = tmp_path / "out"
     proc = subprocess.run([*cmd, *_slam3d(sequence, out, bad)], capture_output=True, text=True, timeout=120)

@@ -49,7 +49,8 @@ def iter_config_classes(package: types.ModuleType = icpslam) -> list[type[Config
     All modules are imported first (an import error propagates: a module that cannot be imported cannot be
     documented, and CI must say so)."""
     for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
-        importlib.import_module(info.name)
+        if info.name.rsplit(".", 1)[-1] != "__main__":  # `python -m` entry points run when imported
+            importlib.import_module(info.name)
 
     def walk(cls: type[Config]) -> Iterator[type[Config]]:
         for sub in cls.__subclasses__():

@@ -1,12 +1,12 @@
 """``icpslam demo``: the three systems end to end on built-in simulated data (no dataset needed).
 
-1. **2D laser SLAM** (:mod:`icpslam.slam.pipeline2d`): a robot with poor wheel odometry drives the simulated
+1. **2D laser SLAM** (:mod:`icpslam.slam2d.pipeline`): a robot with poor wheel odometry drives the simulated
    laboratory (corridor, two labs, back along the corridor: a loop) with a SICK LMS200; then a second run through
-   the lab is **localized in the saved map** (:mod:`icpslam.slam.localization2d`) from a rough initial pose.
+   the lab is **localized in the saved map** (:mod:`icpslam.slam2d.localization`) from a rough initial pose.
 2. **Two-robot map alignment** (:mod:`icpslam.multirobot`): two FastSLAM 2.0 robots in the landmark world of the
    multi-robot paper's Fig. 2 meet and measure each other (rendezvous, eqs 9-12), PLICP refines the alignment
    from their landmark maps, and the maps are merged.
-3. **3D multi-level LiDAR SLAM** (:mod:`icpslam.slam.mim_slam`): one lap of a figure eight in the simulated
+3. **3D multi-level LiDAR SLAM** (:mod:`icpslam.slam3d.mim_slam`): one lap of a figure eight in the simulated
    sparse world (it crosses itself and returns to the start) with a 64-beam spinning LiDAR.
 4. The registration showcase (:func:`registration_showcase`): PLICP against point-to-point on a simulated room,
    the degeneracy report in a featureless corridor, the lab-robot paper's Table I.
@@ -37,7 +37,7 @@ from icpslam.outputs import RunDir, write_text
 from icpslam.registration import RegistrationConfig, register
 from icpslam.sim.laser2d import LaserModel, OdometryErrorConfig, corridor_world, room_world, simulate_scan
 from icpslam.sim.lidar3d import WorldPreset
-from icpslam.slam.mim_slam import MimSlamConfig
+from icpslam.slam3d.mim_slam import MimSlamConfig
 
 
 def _poor_odometry() -> OdometryErrorConfig:
@@ -146,7 +146,7 @@ def _lab_log(rooms: tuple[str, ...], cfg: DemoConfig, rng: np.random.Generator, 
 
 def _write_truth(path: Path, poses_xytheta: Any, stamps: Any) -> Path:
     from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.slam.outputs2d import se2_to_se3
+    from icpslam.runs.slam2d import se2_to_se3
 
     P = np.asarray(poses_xytheta, dtype=float)
     ok = np.all(np.isfinite(P), axis=1)
@@ -155,10 +155,10 @@ def _write_truth(path: Path, poses_xytheta: Any, stamps: Any) -> Path:
 
 def demo_slam2d(cfg: DemoConfig, out: Path) -> SystemResult:
     """Map the laboratory loop; the run folder of ``icpslam slam2d`` plus ground_truth.tum and odometry.tum."""
+    from icpslam.cli.slam2d import save_slam_run
     from icpslam.eval.ate import absolute_trajectory_error
-    from icpslam.slam.commands2d import save_slam_run
-    from icpslam.slam.outputs2d import se2_to_se3
-    from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d
+    from icpslam.runs.slam2d import se2_to_se3
+    from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d
 
     t0 = time.perf_counter()
     log = _lab_log(cfg.lab_rooms, cfg, np.random.default_rng([cfg.seed, 1]), cfg.odometry_error)
@@ -183,8 +183,8 @@ def demo_slam2d(cfg: DemoConfig, out: Path) -> SystemResult:
 
 def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path) -> SystemResult:
     """A second run through the lab localized in the map the SLAM run saved (from a rough initial pose)."""
-    from icpslam.slam.localization2d import LocalizationConfig, MapModel, run_localization
-    from icpslam.slam.localize_commands2d import save_localization_run
+    from icpslam.cli.localize2d import save_localization_run
+    from icpslam.slam2d.localization import LocalizationConfig, MapModel, run_localization
 
     t0 = time.perf_counter()
     log = _lab_log(cfg.localization_rooms, cfg, np.random.default_rng([cfg.seed, 2]), OdometryErrorConfig())
@@ -264,9 +264,9 @@ def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
 def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """Rendezvous + PLICP alignment and merge of two simulated robots' maps; the run folder of ``icpslam
     multirobot mrclam`` plus each robot's estimated path at the rendezvous steps and its ground truth."""
+    from icpslam.cli.multirobot import write_alignment_products
     from icpslam.fastslam.config import MrclamConfig
     from icpslam.multirobot.alignment import MapAlignmentConfig
-    from icpslam.multirobot.commands import write_alignment_products
     from icpslam.multirobot.merge import MergeConfig
     from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
 
@@ -294,7 +294,7 @@ def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     run.save_config(align_cfg, sim_cfg, fs_cfg, extra={"simulated": "paper_scenario", "seed": cfg.seed})
     write_alignment_products(run, res, metrics, plots)
     from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.slam.outputs2d import se2_to_se3
+    from icpslam.runs.slam2d import se2_to_se3
 
     for r, rr in res.runs.items():  # each robot's weighted mean path (eq 7) in its own map frame
         write_tum_trajectory(run.file(f"trajectory_robot{r}.tum"), se2_to_se3(rr.queries.path), rr.log_t)
@@ -317,11 +317,11 @@ def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
 def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """MIM_SLAM on one lap of a simulated figure eight; the run folder of ``icpslam slam3d`` plus
     ground_truth_tum.txt."""
+    from icpslam.cli.slam3d import loop_truth, score, write_outputs
     from icpslam.eval.trajectory import write_tum_trajectory
     from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
-    from icpslam.slam.commands3d import loop_truth, score, write_outputs
-    from icpslam.slam.loop_closure3d import LoopClosureConfig
-    from icpslam.slam.mim_slam import MimSlam, default_optimizer_config
+    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+    from icpslam.slam3d.mim_slam import MimSlam, default_optimizer_config
 
     t0 = time.perf_counter()
     sensor = sensor_preset("hdl64e", columns=cfg.lidar_columns, rings=cfg.lidar_rings, elevation_split_deg=None)
@@ -330,7 +330,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     sim = scenario.simulator()
     n_sweeps = sim.n_frames
     lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
-    loop_cfg, opt_cfg = LoopClosureConfig(), default_optimizer_config()
+    loop_cfg, opt_cfg = LoopClosure3DConfig(), default_optimizer_config()
     slam = MimSlam(cfg.mim, loop_cfg, opt_cfg, log=lines.append)
     frames, truth, stamps = [], [], []
     t_sim = 0.0

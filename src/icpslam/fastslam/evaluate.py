@@ -39,7 +39,7 @@ def to_local(start_pose: FloatArray, world: FloatArray) -> FloatArray:
     return to_xytheta(T[None] @ from_xytheta(world))
 
 
-def pose_errors(est_world: FloatArray, true_world: FloatArray) -> tuple[FloatArray, FloatArray]:
+def path_errors(est_world: FloatArray, true_world: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Position error norms (n,) m and wrapped heading errors (n,) rad."""
     d = est_world[:, :2] - true_world[:, :2]
     return np.hypot(d[:, 0], d[:, 1]), wrap_angle(est_world[:, 2] - true_world[:, 2])
@@ -120,7 +120,7 @@ def run_metrics(log: LandmarkLog, result: FastSLAMResult) -> dict[str, float | i
     }
     if log.true_poses is not None:
         est = to_world(log.start_pose, result.path)
-        pe, he = pose_errors(est, log.true_poses)
+        pe, he = path_errors(est, log.true_poses)
         out.update(
             pose_rmse_m=float(np.sqrt(np.mean(pe**2))),
             heading_rmse_deg=float(np.degrees(np.sqrt(np.mean(he**2)))),

@@ -7,6 +7,8 @@ Convention: ``T_a_b`` maps points from frame b into frame a, ``p_a = T_a_b @ p_b
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -150,3 +152,32 @@ def adjoint(T: ArrayLike) -> FloatArray:
     Ad[1, 2] = -M[0, 2]
     Ad[2, 2] = 1.0
     return Ad
+
+
+# --- scalar helpers: one pose at a time, without 3x3 matrices (the 2D pipeline composes a handful of single
+# poses per scan, where building matrices costs more than the arithmetic). Same results as compose_poses /
+# relative_pose / wrap_angle to rounding.
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_float(theta: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (theta + math.pi) % _TWO_PI - math.pi
+
+
+def relative_one(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """a^-1 (+) b for two (x, y, theta) poses: the pose of b in the frame of a."""
+    ax, ay, at = (float(v) for v in np.asarray(a, dtype=float).reshape(3))
+    bx, by, bt = (float(v) for v in np.asarray(b, dtype=float).reshape(3))
+    c, s = math.cos(at), math.sin(at)
+    dx, dy = bx - ax, by - ay
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_float(bt - at)])
+
+
+def compose_one(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """a (+) b for two (x, y, theta) poses."""
+    ax, ay, at = (float(v) for v in np.asarray(a, dtype=float).reshape(3))
+    bx, by, bt = (float(v) for v in np.asarray(b, dtype=float).reshape(3))
+    c, s = math.cos(at), math.sin(at)
+    return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_float(at + bt)])

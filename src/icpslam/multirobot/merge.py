@@ -9,7 +9,8 @@ associated pair is fused by its covariances (information form: ``Sigma = (Sigma_
 ``mu = Sigma (Sigma_a^-1 mu_a + Sigma_b^-1 mu_b)``); the others are added.
 
 N robots (:func:`fleet_frames`): every pairwise estimate ``T_i_j`` is an edge between robot-frame nodes of an
-SE(2) pose graph (:mod:`icpslam.slam.pose_graph`, solved by GTSAM behind :class:`~icpslam.slam.optimizer.Optimizer`),
+SE(2) pose graph (:mod:`icpslam.posegraph.graph`, solved by GTSAM behind
+:class:`~icpslam.posegraph.optimizer.Optimizer`),
 with the reference robot's frame fixed at the identity. The optimised node poses are one consistent set of
 frames ``T_ref_k`` (composition around any loop of robots closes exactly), and :func:`merge_fleet` merges every
 map into the reference robot's frame. The graph's errors are right perturbations ``Log(Z^-1 T_i^-1 T_j)``, so
@@ -204,8 +205,8 @@ def fleet_frames(
 
     ``robust`` (none, huber, cauchy, dcs) puts that kernel on the inter-robot edges (a wrong pairwise alignment
     with an optimistic covariance would otherwise bend every frame)."""
-    from icpslam.slam.optimizer import GtsamOptimizer, OptimizerConfig
-    from icpslam.slam.pose_graph import EdgeKind, PoseGraph
+    from icpslam.posegraph.graph import EdgeKind, PoseGraph
+    from icpslam.posegraph.optimizer import GtsamOptimizer, OptimizerConfig
 
     ids = [int(r) for r in robots]
     if not ids:

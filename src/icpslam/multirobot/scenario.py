@@ -26,7 +26,7 @@ import numpy as np
 
 from icpslam.errors import ConfigError
 from icpslam.geometry.se2 import compose_poses
-from icpslam.sim.landmarks import PAPER_BOUNDS, PAPER_T_1_2, VehicleSpec, World, paper_scenario
+from icpslam.sim.landmarks import PAPER_BOUNDS, PAPER_T_1_2, LandmarkWorld, VehicleSpec, paper_scenario
 
 Scenario = Literal["progressive", "crossing"]
 
@@ -37,18 +37,18 @@ ROUTE_2 = ((15, -32), (-3, -16), (-18, 0), (-36, 18), (-46, 0), (-42, -26), (-18
 
 def scenario(
     name: Scenario, rng: np.random.Generator, n_landmarks: int = 60, min_separation: float = 5.0
-) -> tuple[World, list[VehicleSpec]]:
+) -> tuple[LandmarkWorld, list[VehicleSpec]]:
     """The world (landmarks uniform over the Fig. 2 extent, from ``rng``) and the two robots of a layout."""
     if name == "crossing":
         return paper_scenario(rng, n_landmarks, min_separation)
     if name != "progressive":
         raise ConfigError(f"unknown multi-robot scenario {name!r}: use progressive or crossing")
-    world = World.random(n_landmarks, PAPER_BOUNDS, rng, min_separation=min_separation, name="paper")
+    world = LandmarkWorld.random(n_landmarks, PAPER_BOUNDS, rng, min_separation=min_separation, name="paper")
     start1 = np.array(START_1)
     start2 = compose_poses(start1, np.array(PAPER_T_1_2))
     route1 = np.array(ROUTE_1, dtype=float)
     route2 = np.array(ROUTE_2, dtype=float)
-    return World(world.landmarks, route1, "paper_progressive"), [
+    return LandmarkWorld(world.landmarks, route1, "paper_progressive"), [
         VehicleSpec(route1, start1, "robot1"),
         VehicleSpec(route2, start2, "robot2"),
     ]

@@ -109,7 +109,7 @@ def preset(
 
 
 @dataclass(frozen=True)
-class World:
+class LandmarkWorld:
     """Point landmarks (L, 2) and a default waypoint route (W, 2), in metres."""
 
     landmarks: FloatArray
@@ -122,7 +122,7 @@ class World:
                 raise InputError(f"{self.name}: {what} must be a finite (n, 2) array, got shape {a.shape}")
 
     @classmethod
-    def from_file(cls, path: str | Path) -> World:
+    def from_file(cls, path: str | Path) -> LandmarkWorld:
         """Bailey's ``example_webmap.mat`` (variables lm 2xL, wp 2xW), or its ``_lm.csv`` / ``_wp.csv``."""
         from icpslam.datasets.bailey import read_landmark_world
 
@@ -139,7 +139,7 @@ class World:
         min_separation: float = 0.0,
         waypoints: ArrayLike | None = None,
         name: str = "random",
-    ) -> World:
+    ) -> LandmarkWorld:
         """``n_landmarks`` uniform in bounds (xmin, xmax, ymin, ymax), at least ``min_separation`` m apart."""
         xmin, xmax, ymin, ymax = bounds
         if n_landmarks < 0 or not (xmax > xmin and ymax > ymin):
@@ -259,7 +259,7 @@ def visible(z_true: FloatArray, max_range: float, fov_rad: float) -> NDArray[np.
 
 
 def simulate(
-    world: World,
+    world: LandmarkWorld,
     config: SimConfig,
     rng: np.random.Generator,
     vehicle: VehicleSpec | None = None,
@@ -298,18 +298,18 @@ def simulate(
 
 
 def simulate_fleet(
-    world: World, vehicles: Sequence[VehicleSpec], config: SimConfig, rng: np.random.Generator
+    world: LandmarkWorld, vehicles: Sequence[VehicleSpec], config: SimConfig, rng: np.random.Generator
 ) -> list[LandmarkLog]:
     """Several vehicles in one world, each with its own route, start pose and independent random stream."""
     streams = rng.spawn(len(vehicles))
     return [simulate(world, config, s, v) for v, s in zip(vehicles, streams, strict=True)]
 
 
-def bailey_world() -> World:
+def bailey_world() -> LandmarkWorld:
     """Bailey's ``example_webmap`` (35 landmarks, 17 waypoints) from the shared data folder."""
     from icpslam.data import data_path
 
-    return World.from_file(data_path("multirobot", "bailey_webmap", "example_webmap.mat"))
+    return LandmarkWorld.from_file(data_path("multirobot", "bailey_webmap", "example_webmap.mat"))
 
 
 # The paper's ground-truth alignment (section IV): the pose of robot 2's start frame in robot 1's start frame.
@@ -319,7 +319,7 @@ PAPER_BOUNDS = (-50.0, 50.0, -40.0, 40.0)  # the extent of the paper's Fig. 2
 
 def paper_scenario(
     rng: np.random.Generator, n_landmarks: int = 60, min_separation: float = 5.0
-) -> tuple[World, list[VehicleSpec]]:
+) -> tuple[LandmarkWorld, list[VehicleSpec]]:
     """Two robots in a random landmark world laid out like the paper's Fig. 2.
 
     Landmarks are uniform over the figure's extent (x in [-50, 50] m, y in [-40, 40] m). The two routes (ours:
@@ -327,7 +327,7 @@ def paper_scenario(
     maps overlap, and the start poses are placed so that robot 2's start frame seen from robot 1's is exactly the
     paper's true alignment [74.555 m, -76.090 m, 2.618 rad] (:data:`PAPER_T_1_2`).
     """
-    world = World.random(n_landmarks, PAPER_BOUNDS, rng, min_separation=min_separation, name="paper")
+    world = LandmarkWorld.random(n_landmarks, PAPER_BOUNDS, rng, min_separation=min_separation, name="paper")
     start1 = np.array([-40.0, 37.0, 0.0])
     start2 = compose_poses(start1, np.array(PAPER_T_1_2))
     route1 = np.array(
@@ -338,7 +338,7 @@ def paper_scenario(
         [[10, -26], [-20, -32], [-40, -20], [-42, 5], [-25, 24], [5, 22], [30, 10], [40, -15], [15, -5], [-12, 0]],
         dtype=float,
     )
-    return World(world.landmarks, route1, "paper"), [
+    return LandmarkWorld(world.landmarks, route1, "paper"), [
         VehicleSpec(route1, start1, "robot1"),
         VehicleSpec(route2, start2, "robot2"),
     ]

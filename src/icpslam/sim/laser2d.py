@@ -6,8 +6,8 @@ solves o + r d = a + s (b - a) by Cramer's rule.
 
 On top of that:
 
-- :class:`World`: segments plus the solid polygons (or occupancy image) they outline, used to rasterize the true
-  occupancy (:meth:`World.occupancy`) a mapped grid is compared with. Built-in worlds: :func:`room_world`,
+- :class:`LabWorld`: segments plus the solid polygons (or occupancy image) they outline, used to rasterize the true
+  occupancy (:meth:`LabWorld.occupancy`) a mapped grid is compared with. Built-in worlds: :func:`room_world`,
   :func:`corridor_world` (segment arrays), :func:`laboratory_world` (about 40 m x 25 m of corridor and rooms
   with benches, after the paper's experiment building, with a route through it), :func:`world_from_image`
   (a PGM / PNG occupancy image or a ROS map_server YAML).
@@ -271,7 +271,7 @@ def corridor_world(length: float = 200.0, width: float = 2.0) -> FloatArray:
 
 
 @dataclass(frozen=True, eq=False)
-class World:
+class LabWorld:
     """A simulation world: the segments the laser sees and the solid geometry they outline.
 
     ``solids`` are closed polygons of solid material (walls with thickness, benches); ``image`` is an occupancy
@@ -294,14 +294,14 @@ class World:
         xs, ys = S[:, [0, 2]], S[:, [1, 3]]
         return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
 
-    def translated(self, dx: float, dy: float) -> World:
+    def translated(self, dx: float, dy: float) -> LabWorld:
         """The same world moved by (dx, dy) (e.g. off the map lattice: real walls do not sit on cell edges)."""
         off = np.array([dx, dy], dtype=float)
         image = None
         if self.image is not None:
             mask, res, (mx, my) = self.image
             image = (mask, res, (mx + dx, my + dy))
-        return World(
+        return LabWorld(
             segments=self.segments + np.tile(off, 2),
             solids=tuple(p + off for p in self.solids),
             name=self.name,
@@ -358,14 +358,14 @@ class World:
         return out
 
 
-def as_world(world: World | ArrayLike) -> World:
-    """A :class:`World` from a World or a bare (M, 4) segment array."""
-    if isinstance(world, World):
+def as_world(world: LabWorld | ArrayLike) -> LabWorld:
+    """A :class:`LabWorld` from a LabWorld or a bare (M, 4) segment array."""
+    if isinstance(world, LabWorld):
         return world
     S = np.asarray(world, dtype=float)
     if S.ndim != 2 or S.shape[1] != 4:
-        raise InputError(f"a world is a World or an (M, 4) segment array, got shape {S.shape}")
-    return World(segments=S)
+        raise InputError(f"a world is a LabWorld or an (M, 4) segment array, got shape {S.shape}")
+    return LabWorld(segments=S)
 
 
 def points_in_polygon(points: ArrayLike, polygon: ArrayLike) -> BoolArray:
@@ -387,13 +387,13 @@ def _box(x0: float, y0: float, x1: float, y1: float) -> FloatArray:
 
 def world_from_solids(
     solids: Sequence[ArrayLike], name: str = "", route: ArrayLike | None = None, places: Mapping[str, Any] | None = None
-) -> World:
+) -> LabWorld:
     """A world whose segments are the outlines of solid polygons."""
     polys = tuple(np.asarray(s, dtype=float) for s in solids)
     segs = np.vstack([segments_from_polygon(p) for p in polys]) if polys else np.zeros((0, 4))
     rt = None if route is None else np.asarray(route, dtype=float)
     pl = {k: np.asarray(v, dtype=float) for k, v in (places or {}).items()}
-    return World(segments=segs, solids=polys, name=name, route=rt, places=MappingProxyType(pl))
+    return LabWorld(segments=segs, solids=polys, name=name, route=rt, places=MappingProxyType(pl))
 
 
 # The laboratory: 40 m x 25 m, 0.2 m walls. A corridor along x (clear y 11.0..13.5) with three labs to the south
@@ -483,7 +483,7 @@ def laboratory_route(rooms: Sequence[str] = LAB_ROOMS, return_to_start: bool = T
     return np.array(pts, dtype=float)
 
 
-def laboratory_world() -> World:
+def laboratory_world() -> LabWorld:
     """The built-in laboratory (40 m x 25 m): a corridor, seven labs with benches, tables, shelves, cabinets.
 
     In the spirit of the paper's experiment building (corridor and lab interiors, Figs 8-9). ``route`` visits
@@ -494,8 +494,8 @@ def laboratory_world() -> World:
     return world_from_solids(_lab_solids(), "laboratory", laboratory_route(), places)
 
 
-def long_corridor_world(length: float = 60.0, width: float = 2.0) -> World:
-    """A long featureless corridor (degenerate for scan matching along x) closed at both ends, as a World."""
+def long_corridor_world(length: float = 60.0, width: float = 2.0) -> LabWorld:
+    """A long featureless corridor (degenerate for scan matching along x) closed at both ends, as a LabWorld."""
     t = _WALL
     solids = [_box(-t, -t, length + t, 0), _box(-t, width, length + t, width + t)]
     solids += [_box(-t, 0, 0, width), _box(length, 0, length + t, width)]
@@ -538,7 +538,7 @@ def world_from_image(
     origin: tuple[float, float] | None = None,
     occupied_thresh: float | None = None,
     negate: bool | None = None,
-) -> World:
+) -> LabWorld:
     """A world from an occupancy image (PGM / PNG) or a ROS map_server YAML (which supplies the rest).
 
     A pixel is solid when its occupancy p = (255 - v) / 255 (v / 255 with ``negate``) exceeds
@@ -572,7 +572,7 @@ def world_from_image(
     segs = image_segments(mask, res, org)
     if segs.shape[0] == 0:
         raise InputError(f"{p}: no occupied pixels (threshold {thr})")
-    return World(segments=segs, name=p.stem, image=(mask, float(res), (float(org[0]), float(org[1]))))
+    return LabWorld(segments=segs, name=p.stem, image=(mask, float(res), (float(org[0]), float(org[1]))))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -751,7 +751,7 @@ def wheel_odometry(
 
 
 def simulate_run(
-    world: World | ArrayLike,
+    world: LabWorld | ArrayLike,
     waypoints: ArrayLike | None,
     laser: LaserModel,
     rng: np.random.Generator,

@@ -372,7 +372,7 @@ class _PrimitiveLists:
 
 
 @dataclass(frozen=True)
-class World:
+class LidarWorld:
     """A simulated outdoor world. Primitive ids: boxes first, then cylinders, then ellipsoids; ground is -1."""
 
     name: str
@@ -667,7 +667,7 @@ def make_trajectory(
 class WorldConfig(Config):
     """What to simulate: world preset, its size, the route and the vehicle's speed."""
 
-    preset: WorldPreset = cfield("sparse", "World: urban (street grid), sparse (open field), campus (mixed)")
+    preset: WorldPreset = cfield("sparse", "LidarWorld: urban (street grid), sparse (open field), campus (mixed)")
     length: float = cfield(2000.0, "Length of the trajectory", "m", gt=10)
     laps: int = cfield(2, "Times the figure eight is driven (each lap revisits the previous one)", "laps", ge=1)
     lap_offset: float = cfield(1.5, "Sideways shift of every second lap (a different lane)", "m", ge=0, le=5)
@@ -687,7 +687,7 @@ _SIDEWALK = 3.0
 class Scenario:
     """A world, a trajectory through it and the sensor that rides it."""
 
-    world: World
+    world: LidarWorld
     trajectory: VehicleTrajectory
     sensor: SensorModel
     config: WorldConfig
@@ -739,15 +739,15 @@ def make_scenario(config: WorldConfig, sensor: SensorModel, seed: int = 0) -> Sc
     route_tree = cKDTree(lap_path)
     if preset == "urban":
         _build_urban(prims, rng, bounds, pitch, terrain)
-        world = World("urban", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds, pitch,
+        world = LidarWorld("urban", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds, pitch,
                       _ROAD_HALF, _SIDEWALK)  # fmt: skip
     elif preset == "campus":
         _build_campus(prims, rng, bounds, pitch, terrain)
-        world = World("campus", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds, pitch,
+        world = LidarWorld("campus", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds, pitch,
                       _ROAD_HALF, _SIDEWALK)  # fmt: skip
     else:
         _build_sparse(prims, rng, bounds, terrain, lap_path, route_tree, config.lap_offset)
-        world = World("sparse", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds)
+        world = LidarWorld("sparse", terrain, prims.boxes(), prims.cylinders(), prims.ellipsoids(), bounds)
     return Scenario(world, traj, sensor, config, seed)
 
 
@@ -1144,7 +1144,7 @@ class LidarSimulator:
     """Casts a sensor's sweeps through a world along a trajectory. ``frame(k)`` is reproducible on its own."""
 
     def __init__(
-        self, world: World, trajectory: VehicleTrajectory, sensor: SensorModel, rng: np.random.Generator
+        self, world: LidarWorld, trajectory: VehicleTrajectory, sensor: SensorModel, rng: np.random.Generator
     ) -> None:
         self.world = world
         self.trajectory = trajectory

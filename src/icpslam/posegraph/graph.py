@@ -1,8 +1,8 @@
 """Pose graphs in SE(2) and SE(3): nodes, relative-pose edges with information matrices, priors.
 
 This module is pure NumPy (no solver): it holds the data, checks it, evaluates chi^2 and builds initial guesses.
-Solvers live in :mod:`icpslam.slam.optimizer` (GTSAM behind a small protocol), files in
-:mod:`icpslam.slam.graph_io`.
+Solvers live in :mod:`icpslam.posegraph.optimizer` (GTSAM behind a small protocol), files in
+:mod:`icpslam.posegraph.io`.
 
 Conventions (the same as :mod:`icpslam.geometry`):
 
@@ -16,7 +16,7 @@ Conventions (the same as :mod:`icpslam.geometry`):
   ``error="g2o"`` gives g2o's definition instead (translation of the delta, and theta in 2D or twice the
   quaternion vector part in 3D), equal to first order, used to compare with g2o.
 - Information matrices are the inverse covariances of that error (rotation in rad). g2o's 3D files weight the
-  quaternion vector part (half the rotation vector): :mod:`~icpslam.slam.graph_io` converts them on reading.
+  quaternion vector part (half the rotation vector): :mod:`~icpslam.posegraph.io` converts them on reading.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph
+from icpslam.posegraph.graph import EdgeKind, PoseGraph
 from icpslam.viz.figures import save_figure
 
 

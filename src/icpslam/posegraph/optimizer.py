@@ -3,7 +3,7 @@
 - :class:`GtsamOptimizer`: batch Levenberg-Marquardt or Gauss-Newton over a :class:`PoseGraph`.
 - :class:`IncrementalOptimizer`: ISAM2 (Kaess et al., IJRR 2012) with ``add(...)`` / ``update()``.
 - Both take an :class:`OptimizerConfig` and return / expose poses as icpslam pose vectors, chi^2 as defined in
-  :mod:`icpslam.slam.pose_graph`, and marginal covariances in icpslam's tangent order (translation first).
+  :mod:`icpslam.posegraph.graph`, and marginal covariances in icpslam's tangent order (translation first).
 
 Robust kernels (Huber, Cauchy, Dynamic Covariance Scaling) act on the whitened residual norm
 r = sqrt(e^T I e) of the edges whose kind is listed in ``robust_kinds`` (loop and inter-robot closures by
@@ -38,7 +38,7 @@ from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.errors import InputError, OptimizationError
 from icpslam.geometry import se3
-from icpslam.slam.pose_graph import (
+from icpslam.posegraph.graph import (
     TANGENT_DIM,
     Edge,
     EdgeKind,
@@ -296,7 +296,7 @@ def check_graph(graph: PoseGraph, config: OptimizerConfig) -> tuple[int, ...]:
         listing = "; ".join(b.describe() for b in bad[:5])
         raise OptimizationError(
             f"{len(bad)} information matrices are not positive definite ({listing}); repair them first "
-            "(icpslam.slam.pose_graph.repair_information) or fix their source"
+            "(icpslam.posegraph.graph.repair_information) or fix their source"
         )
     anchored = {p.node for p in graph.priors} | {k for k, n in graph.nodes.items() if n.fixed}
     auto: tuple[int, ...] = ()

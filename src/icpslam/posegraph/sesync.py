@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from icpslam.errors import InputError
-from icpslam.slam.pose_graph import Edge, FloatArray, PoseGraph, to_matrix
+from icpslam.posegraph.graph import Edge, FloatArray, PoseGraph, to_matrix
 
 # Rotation-vector information -> g2o quaternion-vector information (qvec = omega / 2).
 _G2O_ROTATION_FACTOR = 4.0

@@ -28,8 +28,7 @@ from numpy.typing import NDArray
 from icpslam.config import Config, field
 from icpslam.geometry import se2
 from icpslam.registration import Registration, RegistrationConfig, Status, register
-from icpslam.slam import se2fast as se2f
-from icpslam.slam.submap2d import LocalSubmap
+from icpslam.slam2d.submap import LocalSubmap
 
 FloatArray = NDArray[np.float64]
 
@@ -37,7 +36,7 @@ MotionModel = Literal["auto", "odometry", "constant_velocity"]
 
 
 def default_frontend_registration() -> RegistrationConfig:
-    """PLICP against ordered submap rows (see :mod:`icpslam.slam.submap2d`), 0.3 m gate, a Cauchy kernel of
+    """PLICP against ordered submap rows (see :mod:`icpslam.slam2d.submap`), 0.3 m gate, a Cauchy kernel of
     5 cm (people, clutter and the submap's own spread are down-weighted), steps of 0.1 mm / 1e-4 rad count as
     converged, Hessian covariance."""
     return RegistrationConfig(
@@ -156,7 +155,7 @@ def motion_increment(
     repeated unscaled when either time step is not positive (stamps out of order, as in the Intel log).
     """
     if model != "constant_velocity" and odom is not None and last_odom is not None:
-        return se2f.relative(last_odom, odom), True
+        return se2.relative_one(last_odom, odom), True
     if last_dt > 0 and dt > 0:
         return se2.to_xytheta(se2.exp(se2.log(se2.from_xytheta(last_delta)) * (dt / last_dt))), False
     return np.asarray(last_delta, dtype=float), False
@@ -213,7 +212,7 @@ class Frontend:
             self.config.motion_model, self._last_odom, odom, self._last_delta, self._last_dt, dt
         )
         self._pred_cov = self._prediction_covariance(delta, use_odom)
-        return se2f.compose(self.pose, delta)
+        return se2.compose_one(self.pose, delta)
 
     def _prediction_covariance(self, delta: FloatArray, odometry: bool) -> FloatArray:
         """Covariance (map frame, x y theta) of the prediction's error, from the step's noise model."""
@@ -254,7 +253,7 @@ class Frontend:
             self._remember(step.pose, odom, stamp, np.zeros(3))
             return step
         step = self._match(points, pred, keyframe_poses, min_points)
-        self._remember(step.pose, odom, stamp, se2f.relative(self.pose, step.pose))
+        self._remember(step.pose, odom, stamp, se2.relative_one(self.pose, step.pose))
         if self.config.target == "previous_scan" and points.shape[0] >= min_points:
             self._prev_scan = (points, step.pose.copy())
         return step
@@ -266,7 +265,7 @@ class Frontend:
         if odom is None or self._last_odom is None or cfg.standstill_distance <= 0:
             self._still_steps = 0
             return False
-        d = se2f.relative(self._last_odom, odom)
+        d = se2.relative_one(self._last_odom, odom)
         if np.hypot(d[0], d[1]) < cfg.standstill_distance and abs(d[2]) < cfg.standstill_rotation:
             self._still_steps += 1
         else:
@@ -321,7 +320,7 @@ class Frontend:
         pose = se2.to_xytheta(T)
         if cfg.fuse_prediction and res.covariance is not None and np.all(np.isfinite(res.covariance)):
             pose = self._fuse(pose, pred, res.covariance)
-        corr = se2f.relative(pred, pose)
+        corr = se2.relative_one(pred, pose)
         if np.hypot(corr[0], corr[1]) > cfg.max_correction_translation or abs(corr[2]) > cfg.max_correction_rotation:
             return FrontendStep(
                 pred,

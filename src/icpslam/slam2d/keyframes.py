@@ -1,4 +1,4 @@
-"""Keyframe selection: a scan becomes a keyframe (a pose-graph node, a piece of the local submap, a loop-closure
+"""Keyframe2D selection: a scan becomes a keyframe (a pose-graph node, a piece of the local submap, a loop-closure
 candidate) after the robot has travelled far enough, turned far enough, or enough time has passed."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from numpy.typing import NDArray
 
 from icpslam.config import Config, field
 from icpslam.geometry import se2
-from icpslam.slam import se2fast as se2f
 
 FloatArray = NDArray[np.float64]
 
@@ -24,7 +23,7 @@ class KeyframeConfig(Config):
 
 
 @dataclass(frozen=True, eq=False)
-class Keyframe:
+class Keyframe2D:
     """A keyframe: its node id, the scan it was taken from, and the scan's points in base_link (beam order)."""
 
     id: int
@@ -45,7 +44,7 @@ class KeyframeSelector:
         """True when ``pose`` (x, y, theta in map) at ``stamp`` should become a keyframe."""
         if self.last_pose is None:
             return True
-        rel = se2f.relative(self.last_pose, pose)
+        rel = se2.relative_one(self.last_pose, pose)
         return bool(
             np.hypot(rel[0], rel[1]) >= self.config.distance
             or abs(rel[2]) >= self.config.rotation

@@ -1,7 +1,7 @@
 """``icpslam benchmark lidar DATA... --out DIR [--scheduler tcp://HOST:PORT]``: MIM_SLAM on many LiDAR sequences
 at once, on Dask distributed.
 
-Each sequence is one task (:func:`icpslam.slam.commands3d.run_sequence`, the same run as ``icpslam slam3d``) whose
+Each sequence is one task (:func:`icpslam.cli.slam3d.run_sequence`, the same run as ``icpslam slam3d``) whose
 products go to ``DIR/<name>/``; ``DIR`` also gets summary.md and summary.csv (one row per sequence: frames,
 keyframes, loop closures and false ones, ATE of the optimized and of the odometry trajectory, the KITTI metric,
 RPE per frame, frames/s, peak memory), metrics.json (the rows, flattened as ``<name>/<metric>``), config.yaml and
@@ -53,7 +53,7 @@ def sequence_names(paths: Sequence[Path]) -> list[str]:
 
 def benchmark_one(data: str, out: str, configs: tuple[Any, Any, Any], options: dict[str, Any], plots: bool) -> dict:
     """One sequence (a Dask task): its metrics, or ``{"error": message}`` when its input is unusable."""
-    from icpslam.slam.commands3d import run_sequence
+    from icpslam.cli.slam3d import run_sequence
 
     t0 = time.perf_counter()
     try:
@@ -158,7 +158,7 @@ def lidar(
     """MIM_SLAM on many sequences at once (Dask distributed): one output folder each and a summary table."""
     from rich.console import Console
 
-    from icpslam.slam.commands3d import load_configs
+    from icpslam.cli.slam3d import load_configs
 
     configs = load_configs(config, levels=levels)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}

@@ -77,11 +77,11 @@ def _load_log(path: Path, reader: str | None, range_max: float | None, max_scans
 
 
 def save_slam_run(out: Path, result: Any, log: Any, metrics: dict[str, Any], input_info: dict[str, Any]) -> Any:
-    """Write a finished run into ``out``: its products (:func:`~icpslam.slam.outputs2d.write_slam_outputs`),
+    """Write a finished run into ``out``: its products (:func:`~icpslam.runs.slam2d.write_slam_outputs`),
     config.yaml (with ``input_info``), metrics.json (``metrics`` plus the map's and the reader's figures, added in
     place) and log.txt; returns the RunDir."""
     from icpslam.outputs import RunDir
-    from icpslam.slam.outputs2d import write_slam_outputs
+    from icpslam.runs.slam2d import write_slam_outputs
 
     run = RunDir(out)
     run.log(log.report.summary())
@@ -124,7 +124,7 @@ def slam2d(
     from rich.console import Console
     from rich.table import Table
 
-    from icpslam.slam.pipeline2d import Slam2DConfig, run_slam2d
+    from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d
 
     cfg = load_config(Slam2DConfig, config)
     if mode is not None:
@@ -217,7 +217,7 @@ def relations(
 def _register_eval_relations() -> None:
     """Add ``relations`` to the ``eval`` group (owned by the trajectory-metrics module) unless it has one."""
     try:
-        from icpslam.eval.commands import app as eval_app
+        from icpslam.cli.eval import app as eval_app
     except ImportError:  # pragma: no cover - the eval group is absent
         return
     names = {c.name for c in eval_app.registered_commands}

@@ -2,13 +2,13 @@
 
 Per scan (the paper's Fig. 3 loop, extended with a back end):
 
-1. the scan's usable returns in ``base_link`` (:mod:`icpslam.slam.scan2d`);
+1. the scan's usable returns in ``base_link`` (:mod:`icpslam.slam2d.scan`);
 2. the front end predicts ``T_map_base`` from odometry (or constant velocity) and matches the scan against the
-   local submap (:mod:`icpslam.slam.frontend2d`), falling back to the prediction where the match is weak;
-3. if the keyframe rule fires (distance, rotation, time: :mod:`icpslam.slam.keyframes`) the scan becomes a node
+   local submap (:mod:`icpslam.slam2d.frontend`), falling back to the prediction where the match is weak;
+3. if the keyframe rule fires (distance, rotation, time: :mod:`icpslam.slam2d.keyframes`) the scan becomes a node
    of the pose graph, joined to the previous keyframe by the front end's relative pose; loop closure looks for
-   older keyframes near it (:mod:`icpslam.slam.loop_closure2d`); when it finds some, the graph is updated
-   incrementally (ISAM2, through :class:`icpslam.slam.optimizer.IncrementalOptimizer`) and the front end moves
+   older keyframes near it (:mod:`icpslam.slam2d.loop_closure`); when it finds some, the graph is updated
+   incrementally (ISAM2, through :class:`icpslam.posegraph.optimizer.IncrementalOptimizer`) and the front end moves
    to the corrected map (the ``map -> odom`` correction changes);
 4. at the end one batch optimization polishes the graph, every scan's pose is re-expressed from the optimized
    keyframes around it, and the occupancy grid (eqs 12-15) is rebuilt from the optimized poses.
@@ -34,20 +34,19 @@ from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGridConfig
-from icpslam.slam import se2fast as se2f
-from icpslam.slam.frontend2d import Frontend, FrontendConfig, FrontendStep
-from icpslam.slam.keyframes import KeyframeConfig, KeyframeSelector
-from icpslam.slam.loop_closure2d import (
-    LoopCandidate,
+from icpslam.posegraph.graph import EdgeKind, PoseGraph
+from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
+from icpslam.slam2d.frontend import Frontend, FrontendConfig, FrontendStep
+from icpslam.slam2d.keyframes import KeyframeConfig, KeyframeSelector
+from icpslam.slam2d.loop_closure import (
+    LoopCandidate2D,
     LoopCloser,
-    LoopClosureConfig,
+    LoopClosure2DConfig,
     RelativeUncertainty,
     cycle_matrix,
     edge_information,
 )
-from icpslam.slam.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
-from icpslam.slam.pose_graph import EdgeKind, PoseGraph
-from icpslam.slam.scan2d import ScanFilterConfig, scan_points
+from icpslam.slam2d.scan import ScanFilterConfig, scan_points
 
 FloatArray = NDArray[np.float64]
 
@@ -94,7 +93,7 @@ class Slam2DConfig(Config):
     scan: ScanFilterConfig = cfield(ScanFilterConfig(), "Which returns are used")
     frontend: FrontendConfig = cfield(FrontendConfig(), "Prediction and scan-to-submap matching")
     keyframes: KeyframeConfig = cfield(KeyframeConfig(), "Keyframe thresholds")
-    loop: LoopClosureConfig = cfield(LoopClosureConfig(), "Loop closure")
+    loop: LoopClosure2DConfig = cfield(LoopClosure2DConfig(), "Loop closure")
     backend: BackendConfig = cfield(BackendConfig(), "Pose graph")
     grid: OccupancyGridConfig = cfield(OccupancyGridConfig(), "Occupancy grid rebuilt from the optimized poses")
     map_scans: Literal["keyframes", "all"] = cfield(
@@ -117,7 +116,7 @@ class Slam2DResult:
     keyframe_scans: list[int]
     """Scan index of every keyframe (node id = position in this list)."""
     graph: PoseGraph
-    candidates: list[LoopCandidate]
+    candidates: list[LoopCandidate2D]
     log: list[str]
     timings: dict[str, float]
     config: Slam2DConfig
@@ -197,7 +196,7 @@ class Slam2D:
         self.odom: list[FloatArray | None] = []
         self.stamps: list[float] = []
         self.outcomes: list[str] = []
-        self.candidates: list[LoopCandidate] = []
+        self.candidates: list[LoopCandidate2D] = []
         self.log: list[str] = []
         self.uncertainty = RelativeUncertainty()
         self._last_loop_kf = -(10**9)  # newest keyframe with an accepted loop edge
@@ -240,7 +239,7 @@ class Slam2D:
             rec = self.records[index]
             rec.kf_prev = k
             assert self.frontend.pose is not None
-            rec.rel_prev = se2f.relative(self.kf_poses[k], self.frontend.pose)
+            rec.rel_prev = se2.relative_one(self.kf_poses[k], self.frontend.pose)
             if self.kf_scans[k] != index:
                 self._since_kf.append(index)
         return step
@@ -254,7 +253,7 @@ class Slam2D:
         for s in self._since_kf:
             rec = self.records[s]
             rec.kf_next = k
-            rec.rel_next = se2f.relative(pose, self.fe_poses_current(s))
+            rec.rel_next = se2.relative_one(pose, self.fe_poses_current(s))
         self._since_kf = []
         self.kf_scans.append(index)
         self.kf_stamps.append(self.stamps[index])
@@ -266,7 +265,7 @@ class Slam2D:
             self._pending_update += 1
         else:
             prev = self.kf_poses[k - 1]
-            z = se2f.relative(prev, pose)
+            z = se2.relative_one(prev, pose)
             dist = float(np.hypot(z[0], z[1]))
             self.kf_travel.append(self.kf_travel[-1] + dist)
             bc = cfg.backend
@@ -297,7 +296,7 @@ class Slam2D:
     def fe_poses_current(self, s: int) -> FloatArray:
         """Front-end pose of scan s in the current map frame (relative to its keyframe)."""
         rec = self.records[s]
-        return se2f.compose(self.kf_poses[rec.kf_prev], rec.rel_prev)
+        return se2.compose_one(self.kf_poses[rec.kf_prev], rec.rel_prev)
 
     def _close_loops(self, k: int) -> None:
         cfg = self.config.loop
@@ -343,18 +342,18 @@ class Slam2D:
                     )
                     self._add_loop(self.candidates[idx])
 
-    def _agree(self, a: LoopCandidate, b: LoopCandidate) -> bool:
+    def _agree(self, a: LoopCandidate2D, b: LoopCandidate2D) -> bool:
         cfg = self.config.loop
         if a.measurement is None or b.measurement is None or (a.current, a.candidate) == (b.current, b.candidate):
             return False
-        T_ja_jb = se2f.relative(self.kf_poses[a.candidate], self.kf_poses[b.candidate])
-        T_ca_cb = se2f.relative(self.kf_poses[a.current], self.kf_poses[b.current])
+        T_ja_jb = se2.relative_one(self.kf_poses[a.candidate], self.kf_poses[b.candidate])
+        T_ca_cb = se2.relative_one(self.kf_poses[a.current], self.kf_poses[b.current])
         E = cycle_matrix(a.measurement, b.measurement, T_ja_jb, T_ca_cb)
         e = np.array([E[0, 2], E[1, 2], np.arctan2(E[1, 0], E[0, 0])])
         # Directions a degenerate loop cannot see are not checked: a's weak directions are in a's measurement
         # frame (c_a), b's in c_b; the cycle error is in j_a's frame.
         weak = []
-        for cand, T_ja_c in ((a, a.measurement), (b, se2f.compose(T_ja_jb, b.measurement))):
+        for cand, T_ja_c in ((a, a.measurement), (b, se2.compose_one(T_ja_jb, b.measurement))):
             if cand.weak is not None:
                 c, s = np.cos(T_ja_c[2]), np.sin(T_ja_c[2])
                 for w in cand.weak:
@@ -364,7 +363,7 @@ class Slam2D:
             e = e - Q @ (Q.T @ e)
         return bool(np.hypot(e[0], e[1]) <= cfg.confirm_translation and abs(e[2]) <= cfg.confirm_rotation)
 
-    def _confirming(self, cand: LoopCandidate) -> LoopCandidate | None:
+    def _confirming(self, cand: LoopCandidate2D) -> LoopCandidate2D | None:
         """A pending or accepted recent loop that agrees with ``cand`` (None if there is none)."""
         cfg = self.config.loop
         for other in reversed(self.candidates):
@@ -374,7 +373,7 @@ class Slam2D:
                 return other
         return None
 
-    def _add_loop(self, cand: LoopCandidate) -> None:
+    def _add_loop(self, cand: LoopCandidate2D) -> None:
         assert cand.measurement is not None and cand.information is not None
         self.solver.add_edge(cand.candidate, cand.current, cand.measurement, cand.information, kind=EdgeKind.LOOP)
         self.uncertainty.add_loop(

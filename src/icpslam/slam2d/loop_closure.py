@@ -8,7 +8,7 @@ For a new keyframe c:
    sigma_j propagated along the keyframe chain and through the last accepted loop edges
    (:class:`RelativeUncertainty`); the angular window likewise. At most ``max_candidates`` are tried, nearest
    (relative to their window) first, at least ``candidate_spacing`` keyframes apart.
-2. **Coarse search** (:mod:`icpslam.slam.correlative`): c's scan is matched by branch and bound over the
+2. **Coarse search** (:mod:`icpslam.slam2d.correlative`): c's scan is matched by branch and bound over the
    whole window (+-r, +-angle) on the likelihood field of j's submap (keyframes j-h .. j+h and the older
    keyframes within ``submap_radius`` of j, in j's frame: other passes see the place from other directions),
    so drift far beyond ICP's basin is recovered. Gate: ``min_correlative_score``.
@@ -24,7 +24,7 @@ For a new keyframe c:
    information. The pipeline adds it once a second loop confirms it (``confirm``), and the optimizer puts a
    robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map.
 
-Every candidate is returned as a :class:`LoopCandidate` with its scores and the first gate that rejected it (or
+Every candidate is returned as a :class:`LoopCandidate2D` with its scores and the first gate that rejected it (or
 ``accepted``): the pipeline writes them all to the log.
 """
 
@@ -41,16 +41,15 @@ from scipy.spatial import cKDTree
 from icpslam.config import Config, field
 from icpslam.geometry import se2
 from icpslam.registration import RegistrationConfig, Status, register
-from icpslam.slam import se2fast as se2f
-from icpslam.slam.correlative import (
+from icpslam.slam2d.correlative import (
     CorrelativeConfig,
     LikelihoodGrid,
     correlative_match,
     likelihood_grid,
     score_poses,
 )
-from icpslam.slam.frontend2d import default_frontend_registration
-from icpslam.slam.submap2d import build_submap
+from icpslam.slam2d.frontend import default_frontend_registration
+from icpslam.slam2d.submap import build_submap
 
 FloatArray = NDArray[np.float64]
 
@@ -70,7 +69,7 @@ def default_loop_registration() -> RegistrationConfig:
     )
 
 
-class LoopClosureConfig(Config):
+class LoopClosure2DConfig(Config):
     """Loop-closure candidates, verification gates and edge uncertainty."""
 
     enabled: bool = field(True, "Search for loop closures")
@@ -169,7 +168,7 @@ class LoopClosureConfig(Config):
 
 
 @dataclass(frozen=True)
-class LoopCandidate:
+class LoopCandidate2D:
     """One verified (or rejected) loop-closure candidate, for the log."""
 
     current: int
@@ -363,7 +362,7 @@ class _SubmapEntry:
 class LoopCloser:
     """Finds and verifies loop closures for new keyframes (one per run)."""
 
-    def __init__(self, config: LoopClosureConfig) -> None:
+    def __init__(self, config: LoopClosure2DConfig) -> None:
         self.config = config
         self._cache: OrderedDict[int, _SubmapEntry] = OrderedDict()
 
@@ -437,7 +436,7 @@ class LoopCloser:
             members.update(int(k) for k in near)
         order = sorted(members)
         T_j_map = se2.inverse(se2.from_xytheta(poses[j]))
-        rel = np.array([se2f.relative(poses[j], poses[k]) for k in order])
+        rel = np.array([se2.relative_one(poses[j], poses[k]) for k in order])
         key = tuple(order)
         hit = self._cache.get(j)
         if hit is not None and hit.members == key and np.abs(hit.rel - rel).max() < 0.01:
@@ -493,7 +492,7 @@ class LoopCloser:
         clouds: Mapping[int, FloatArray],
         poses: Mapping[int, FloatArray],
         positions: FloatArray | None = None,
-    ) -> LoopCandidate:
+    ) -> LoopCandidate2D:
         """Coarse search, ICP and gates for the pair (candidate j, current c); ``positions`` (N, 2) of all
         keyframes lets the candidate's submap take in other passes near it."""
         cfg = self.config
@@ -507,12 +506,12 @@ class LoopCloser:
         }
         entry = self._submap(candidate, clouds, poses, newest, positions)
         src = clouds[current]
-        guess = se2f.relative(poses[candidate], poses[current])  # T_j_c from the estimates
+        guess = se2.relative_one(poses[candidate], poses[current])  # T_j_c from the estimates
         coarse = correlative_match(
             entry.grid, src, guess, radius, angular, cfg.correlative, min_score=0.5 * cfg.min_correlative_score
         )
         if coarse.score < cfg.min_correlative_score:
-            return LoopCandidate(**base, correlative_score=coarse.score, gate="correlative score")  # type: ignore[arg-type]
+            return LoopCandidate2D(**base, correlative_score=coarse.score, gate="correlative score")  # type: ignore[arg-type]
         res = register(src, entry.points, init=se2.from_xytheta(coarse.pose), config=cfg.registration)
         pose = se2.to_xytheta(res.T_target_source)
         shift = float(np.hypot(*(pose[:2] - coarse.pose[:2])))
@@ -563,8 +562,8 @@ class LoopCloser:
             if runner_up >= cfg.ambiguity_ratio * coarse.score:
                 gate = "ambiguous"
         if gate:
-            return LoopCandidate(**base, **scores, gate=gate)  # type: ignore[arg-type]
+            return LoopCandidate2D(**base, **scores, gate=gate)  # type: ignore[arg-type]
         info = edge_information(res.covariance, cfg.covariance_scale, cfg.sigma_floor_xy, cfg.sigma_floor_theta)
         if weak is not None:
             info = remove_directions(info, weak)
-        return LoopCandidate(**base, **scores, status="accepted", measurement=pose, information=info, weak=weak)  # type: ignore[arg-type]
+        return LoopCandidate2D(**base, **scores, status="accepted", measurement=pose, information=info, weak=weak)  # type: ignore[arg-type]

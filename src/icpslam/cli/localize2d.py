@@ -31,7 +31,7 @@ def save_localization_run(out: Path, res: Any, cfg: Any, metrics: dict[str, Any]
 
     from icpslam.eval.trajectory import write_tum_trajectory
     from icpslam.outputs import RunDir, write_text
-    from icpslam.slam.outputs2d import se2_to_se3
+    from icpslam.runs.slam2d import se2_to_se3
 
     run = RunDir(out)
     ok = np.all(np.isfinite(res.poses), axis=1)
@@ -68,8 +68,8 @@ def localize2d(
     from rich.console import Console
     from rich.table import Table
 
-    from icpslam.slam.commands2d import _load_log, load_config, scan_progress
-    from icpslam.slam.localization2d import LocalizationConfig, MapModel, run_localization
+    from icpslam.cli.slam2d import _load_log, load_config, scan_progress
+    from icpslam.slam2d.localization import LocalizationConfig, MapModel, run_localization
 
     cfg = load_config(LocalizationConfig, config)
     init = None if initial is None else np.array(parse_pose(initial))

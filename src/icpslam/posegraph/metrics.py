@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike
 
 from icpslam.errors import InputError
 from icpslam.geometry import rigid_align, se3
-from icpslam.slam.pose_graph import to_matrix
+from icpslam.posegraph.graph import to_matrix
 
 
 @dataclass(frozen=True)

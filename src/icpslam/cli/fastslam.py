@@ -106,7 +106,7 @@ def _landmarks_csv(local_map: Any, start_pose: np.ndarray, true_landmarks: np.nd
 
 
 def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarray | None, figures: bool) -> None:
-    from icpslam.fastslam.evaluate import nees, pose_errors, to_local, to_world
+    from icpslam.fastslam.evaluate import nees, path_errors, to_local, to_world
     from icpslam.fastslam.plots import plot_errors, plot_paths
     from icpslam.outputs import write_text
 
@@ -136,8 +136,8 @@ def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarr
         dr_world,
     )
     if log.true_poses is not None:
-        pe, _ = pose_errors(est_world, log.true_poses)
-        dre = pose_errors(dr_world, log.true_poses)[0] if dr_world is not None else None
+        pe, _ = path_errors(est_world, log.true_poses)
+        dre = path_errors(dr_world, log.true_poses)[0] if dr_world is not None else None
         ne = None
         if log.n_scans and dr_path is None:
             tru = to_local(log.start_pose, log.true_poses[res.scan_step])
@@ -194,7 +194,7 @@ def sim_command(
     from icpslam.fastslam.evaluate import run_metrics
     from icpslam.fastslam.run import run_fastslam
     from icpslam.outputs import RunDir
-    from icpslam.sim.landmarks import SimConfig, World, bailey_world, paper_scenario, preset, simulate_fleet
+    from icpslam.sim.landmarks import LandmarkWorld, SimConfig, bailey_world, paper_scenario, preset, simulate_fleet
 
     ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
     for key, val in (("variant", variant), ("n_particles", particles), ("association", association)):
@@ -207,7 +207,7 @@ def sim_command(
     if which == "paper":
         w, vehicles = paper_scenario(world_rng)
     else:
-        w = bailey_world() if which == "webmap" else World.from_file(which)
+        w = bailey_world() if which == "webmap" else LandmarkWorld.from_file(which)
         from icpslam.sim.landmarks import VehicleSpec
 
         vehicles = [VehicleSpec(w.waypoints, name=w.name)]
@@ -256,7 +256,7 @@ def mrclam_command(
     """FastSLAM per robot on MR.CLAM (landmarks by barcode), with dead reckoning as the baseline."""
     from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, pose_errors, run_metrics, to_world
+    from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
     from icpslam.fastslam.models import UnicycleModel
     from icpslam.fastslam.run import run_fastslam
     from icpslam.outputs import RunDir
@@ -290,7 +290,7 @@ def mrclam_command(
         m.update(n_robot_observations=st.n_robot_observations, n_unknown_barcodes=st.n_unknown_barcodes)
         dr = dead_reckoning(log)
         assert log.true_poses is not None and log.true_landmarks is not None
-        pe, he = pose_errors(to_world(log.start_pose, dr), log.true_poses)
+        pe, he = path_errors(to_world(log.start_pose, dr), log.true_poses)
         dme = map_errors(dead_reckoning_map(log, dr), log.start_pose, log.true_landmarks)
         dm = {
             "pose_rmse_m": float(np.sqrt(np.mean(pe**2))),

@@ -105,11 +105,11 @@ def optimize(
     from rich.table import Table
 
     from icpslam.outputs import RunDir
-    from icpslam.slam.graph_io import default_suffix, read_graph, read_poses, write_graph
-    from icpslam.slam.graph_metrics import pose_errors
-    from icpslam.slam.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
-    from icpslam.slam.pose_graph import chi2
-    from icpslam.slam.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
+    from icpslam.posegraph.graph import chi2
+    from icpslam.posegraph.io import default_suffix, read_graph, read_poses, write_graph
+    from icpslam.posegraph.metrics import pose_errors
+    from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
+    from icpslam.posegraph.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
 
     graph, report = read_graph(graph_file, fmt.value if fmt else None, repair=repair.value)
     config = OptimizerConfig.create(
@@ -175,7 +175,7 @@ def optimize(
         run.save_log()
     plots = [p for p in (plot, run.file("graph.png") if run else None) if p is not None]
     if plots:
-        from icpslam.slam.graph_plot import plot_graphs
+        from icpslam.posegraph.plot import plot_graphs
 
         panels = [("input", graph), ("optimized", optimized)]
         for p in plots:
@@ -223,8 +223,8 @@ def info(graph_file: InputPath, fmt: FormatOpt = None) -> None:
     """Counts, skipped tags, non positive-definite information and connected components of a graph file."""
     from rich.console import Console
 
-    from icpslam.slam.graph_io import read_graph
-    from icpslam.slam.pose_graph import chi2
+    from icpslam.posegraph.graph import chi2
+    from icpslam.posegraph.io import read_graph
 
     graph, report = read_graph(graph_file, fmt.value if fmt else None, repair="keep")
     console = Console()
@@ -244,7 +244,7 @@ def convert(
     output_format: Annotated[_Format | None, typer.Option("--output-format", help="Output format.")] = None,
 ) -> None:
     """Convert between g2o, TORO and iSAM (information matrices converted exactly as documented)."""
-    from icpslam.slam.graph_io import read_graph, write_graph
+    from icpslam.posegraph.io import read_graph, write_graph
 
     graph, _ = read_graph(graph_file, fmt.value if fmt else None, repair="keep")
     write_graph(graph, output, output_format.value if output_format else None)

@@ -34,7 +34,7 @@ def keyframe_needed(T_world_last: FloatArray, T_world_current: FloatArray, dista
 
 
 @dataclass
-class Keyframe:
+class Keyframe3D:
     """One keyframe: its cloud in its own frame, where it was made, and how certain its placement was."""
 
     id: int
@@ -79,7 +79,7 @@ class KeyframeStore:
     memory grows by a fixed, small amount per keyframe."""
     archive_after: int = 0
     """The ``max(archive_after, local_keyframes)`` newest keyframes keep their cloud; older ones are archived."""
-    keyframes: list[Keyframe] = field(default_factory=list)
+    keyframes: list[Keyframe3D] = field(default_factory=list)
     _version: int = 0
     _cache_key: tuple[int, int] | None = None
     _cache: FloatArray | None = None
@@ -93,16 +93,16 @@ class KeyframeStore:
     def __len__(self) -> int:
         return len(self.keyframes)
 
-    def __getitem__(self, i: int) -> Keyframe:
+    def __getitem__(self, i: int) -> Keyframe3D:
         return self.keyframes[i]
 
     @property
-    def last(self) -> Keyframe:
+    def last(self) -> Keyframe3D:
         if not self.keyframes:
             raise InputError("no keyframe yet")
         return self.keyframes[-1]
 
-    def add(self, kf: Keyframe) -> Keyframe:
+    def add(self, kf: Keyframe3D) -> Keyframe3D:
         if kf.id != len(self.keyframes):
             raise InputError(f"keyframe ids are consecutive: expected {len(self.keyframes)}, got {kf.id}")
         self.keyframes.append(kf)

@@ -17,7 +17,7 @@
    moved to the edge's tangent frame, scaled by ``covariance_scale`` and floored by ``sigma_floor_*``
    (:func:`loop_information`); a robust kernel on loop edges in the optimizer bounds what a false one can do.
 
-Every candidate is returned as a :class:`LoopCandidate` with its score and verdict, so a run can log all of them.
+Every candidate is returned as a :class:`LoopCandidate3D` with its score and verdict, so a run can log all of them.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 
-class LoopClosureConfig(Config):
+class LoopClosure3DConfig(Config):
     """Area-neighbour loop closure (level 3): candidate search, verification and the edge's uncertainty."""
 
     enabled: bool = cfield(True, "Search loop closures at each new keyframe (level 3)")
@@ -127,13 +127,13 @@ class LoopClosureConfig(Config):
         return {"registration": self.registration().model_dump(mode="json")}
 
 
-def search_radius(config: LoopClosureConfig, drift_variance: float) -> float:
+def search_radius(config: LoopClosure3DConfig, drift_variance: float) -> float:
     """Algorithm 2's search radius (m) for a translational drift variance (m^2) accumulated since the last closure."""
     r = config.base_radius + config.radius_sigma_factor * math.sqrt(max(drift_variance, 0.0))
     return min(r, config.max_radius)
 
 
-def fitness_gate(config: LoopClosureConfig, reference_fitness: float | None = None) -> float:
+def fitness_gate(config: LoopClosure3DConfig, reference_fitness: float | None = None) -> float:
     """The fitness-score threshold (m^2): ``fitness_threshold``, raised to ``fitness_ratio`` times the front end's
     typical score when that is larger, never above ``fitness_threshold_max``."""
     gate = config.fitness_threshold
@@ -142,7 +142,7 @@ def fitness_gate(config: LoopClosureConfig, reference_fitness: float | None = No
     return min(gate, config.fitness_threshold_max)
 
 
-def correction_limit(config: LoopClosureConfig, drift_variance: float) -> float:
+def correction_limit(config: LoopClosure3DConfig, drift_variance: float) -> float:
     """Largest translation correction (m) a match may apply: ``max_correction`` plus ``radius_sigma_factor``
     standard deviations of the accumulated drift, never more than the search radius."""
     limit = config.max_correction + config.radius_sigma_factor * math.sqrt(max(drift_variance, 0.0))
@@ -170,7 +170,7 @@ def find_candidates(
 
 
 @dataclass(frozen=True)
-class LoopCandidate:
+class LoopCandidate3D:
     """One verified candidate: the registration's scores and the verdict (logged for every candidate)."""
 
     query: int
@@ -238,7 +238,7 @@ def verify_candidate(
     source: FloatArray,
     target: FloatArray,
     T_init: FloatArray,
-    config: LoopClosureConfig,
+    config: LoopClosure3DConfig,
     *,
     query: int = -1,
     candidate: int = -1,
@@ -247,14 +247,14 @@ def verify_candidate(
     registration: RegistrationConfig | None = None,
     reference_fitness: float | None = None,
     max_correction_m: float | None = None,
-) -> LoopCandidate:
+) -> LoopCandidate3D:
     """Register the query submap ``source`` (its own frame) onto the candidate submap ``target`` (its frame) from
     ``T_init`` = estimated T_i_j, and apply the acceptance gates of Algorithm 2. ``reference_fitness`` is the front
     end's typical fitness score (see :func:`fitness_gate`)."""
     t0 = time.perf_counter()
     cfg = registration or config.registration()
     if source.shape[0] < cfg.min_correspondences or target.shape[0] < cfg.min_correspondences:
-        return LoopCandidate(
+        return LoopCandidate3D(
             query, candidate, distance_m, radius_m, Status.TOO_FEW_CORRESPONDENCES.value, float("nan"), 0.0, 0,
             0.0, 0.0, False, "too few points", T_init, None, (time.perf_counter() - t0) * 1e3,
         )  # fmt: skip
@@ -277,7 +277,7 @@ def verify_candidate(
     if corr_deg > config.max_correction_deg:
         reasons.append(f"rotation correction {corr_deg:.2f} deg > {config.max_correction_deg:g} deg")
     accepted = not reasons
-    return LoopCandidate(
+    return LoopCandidate3D(
         query=query,
         candidate=candidate,
         distance_m=distance_m,
@@ -326,7 +326,7 @@ def floored_information(covariance: FloatArray | None, scale: float, sigma_t: fl
     return 0.5 * (info + info.T)
 
 
-def loop_information(candidate: LoopCandidate, config: LoopClosureConfig) -> FloatArray:
+def loop_information(candidate: LoopCandidate3D, config: LoopClosure3DConfig) -> FloatArray:
     """The 6x6 information of an accepted loop edge i -> j (see the module docstring, step 4)."""
     cov = None
     if candidate.covariance is not None:

@@ -2,7 +2,7 @@
 unknown start by a global search over the map's free space, and say when the match is lost.
 
 - **Map**: a ``map_server`` map (PGM/PNG + YAML). Its occupied cells (cell centres) are the registration target;
-  a likelihood field of them (:mod:`icpslam.slam.correlative`) serves the coarse searches.
+  a likelihood field of them (:mod:`icpslam.slam2d.correlative`) serves the coarse searches.
 - **Start**: with an initial pose, a correlative search in a window around it (``init_window_*``) and then ICP,
   so a start off by tens of centimetres and degrees converges; without one, global relocalization.
 - **Tracking**: each scan's pose is predicted from odometry (or constant velocity) and refined by ICP (PLICP by
@@ -31,15 +31,14 @@ from icpslam.datasets.laserscan import Laser2DLog, LaserScan
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.registration import RegistrationConfig, register
-from icpslam.slam import se2fast as se2f
-from icpslam.slam.correlative import (
+from icpslam.slam2d.correlative import (
     CorrelativeConfig,
     LikelihoodGrid,
     correlative_match,
     likelihood_from_occupancy,
 )
-from icpslam.slam.frontend2d import MotionModel, motion_increment
-from icpslam.slam.scan2d import ScanFilterConfig, scan_points
+from icpslam.slam2d.frontend import MotionModel, motion_increment
+from icpslam.slam2d.scan import ScanFilterConfig, scan_points
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -248,11 +247,11 @@ class Localizer:
         delta, _ = motion_increment(
             self.config.motion_model, self._last_odom, odom, self._last_delta, self._last_dt, dt
         )
-        return se2f.compose(self.pose, delta)
+        return se2.compose_one(self.pose, delta)
 
     def _remember(self, pose: FloatArray, odom: FloatArray | None, stamp: float) -> None:
         if self.pose is not None:
-            self._last_delta = se2f.relative(self.pose, pose)
+            self._last_delta = se2.relative_one(self.pose, pose)
             self._last_dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
         self.pose = pose
         self._last_odom = None if odom is None else np.asarray(odom, dtype=float).copy()

@@ -30,17 +30,17 @@ FloatArray = NDArray[np.float64]
 
 
 def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
-    """(MimSlamConfig, LoopClosureConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
+    """(MimSlamConfig, LoopClosure3DConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
     named after the classes), with ``overrides`` applied to the MimSlamConfig."""
     from icpslam.config import read_yaml_mapping
-    from icpslam.slam.loop_closure3d import LoopClosureConfig
-    from icpslam.slam.mim_slam import MimSlamConfig, default_optimizer_config
-    from icpslam.slam.optimizer import OptimizerConfig
+    from icpslam.posegraph.optimizer import OptimizerConfig
+    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+    from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
 
     doc: dict[str, Any] = {}
     if path is not None:
-        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosureConfig / OptimizerConfig")
-        unknown = set(doc) - {"MimSlamConfig", "LoopClosureConfig", "OptimizerConfig", "run"}
+        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosure3DConfig / OptimizerConfig")
+        unknown = set(doc) - {"MimSlamConfig", "LoopClosure3DConfig", "OptimizerConfig", "run"}
         if unknown:
             raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
 
@@ -48,7 +48,7 @@ def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, A
         return dict(doc.get(name) or {})
 
     mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
-    loop = LoopClosureConfig.create(**section("LoopClosureConfig"))
+    loop = LoopClosure3DConfig.create(**section("LoopClosure3DConfig"))
     opt_values = section("OptimizerConfig")
     opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
     return mim, loop, opt
@@ -154,8 +154,8 @@ def write_outputs(
     from icpslam.datasets.pointcloud import write_map
     from icpslam.eval.trajectory import write_kitti_trajectory, write_tum_trajectory
     from icpslam.outputs import write_text
-    from icpslam.slam.graph_io import write_graph
-    from icpslam.slam.loop_closure3d import CANDIDATE_COLUMNS
+    from icpslam.posegraph.io import write_graph
+    from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS
 
     paths: dict[str, Path] = {}
     paths["trajectory_tum"] = write_tum_trajectory(run.file("trajectory_tum.txt"), result.poses, result.stamps)
@@ -277,12 +277,12 @@ def _frames_with_progress(sequence: Any, show: bool) -> Iterator[Any]:
 
 
 def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = None) -> Any:
-    """An :class:`~icpslam.slam.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
+    """An :class:`~icpslam.slam3d.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
     KITTI pose file (one pose per input frame; in KITTI's cam0 convention, converted with ``Tr`` = T_cam0_lidar
     when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written). A malformed file is a
     DataFormatError naming its line (TUM stamps must be strictly increasing, KITTI rotations must be rotations)."""
     from icpslam.eval.trajectory import read_trajectory
-    from icpslam.slam.mim_slam import OdometryPrior
+    from icpslam.slam3d.mim_slam import OdometryPrior
 
     if format not in ("auto", "kitti", "tum"):
         raise ConfigError(f"prior format must be auto, kitti or tum, got {format!r}")
@@ -339,10 +339,10 @@ def run_sequence(
     progress: bool = False,
 ) -> dict[str, Any]:
     """One ``slam3d`` run of the sequence ``data`` into ``out`` (every product, atomically, at the end); returns
-    the metrics written to metrics.json. ``configs`` = (MimSlamConfig, LoopClosureConfig, OptimizerConfig)."""
+    the metrics written to metrics.json. ``configs`` = (MimSlamConfig, LoopClosure3DConfig, OptimizerConfig)."""
     from icpslam.datasets.lidar import open_lidar
     from icpslam.outputs import RunDir
-    from icpslam.slam.mim_slam import run_mim_slam
+    from icpslam.slam3d.mim_slam import run_mim_slam
 
     mim, loop, opt = configs
     seq = open_lidar(data, reader=reader, **options)

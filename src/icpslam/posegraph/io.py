@@ -24,9 +24,9 @@ iSAM
     J = diag(R_z, W^-1) (W maps Euler-angle rates to body angular velocity). Edges only.
 
 Files with edges and no vertices get their poses by chaining the odometry edges (see
-:func:`~icpslam.slam.pose_graph.chain_initial_guess`). Edges with ``|i - j| == 1`` are read as odometry, others
+:func:`~icpslam.posegraph.graph.chain_initial_guess`). Edges with ``|i - j| == 1`` are read as odometry, others
 as loop closures. Information matrices that are not positive definite are reported per edge in the
-:class:`ReadReport` and repaired by :func:`~icpslam.slam.pose_graph.repaired_information` (eigenvalue clipping)
+:class:`ReadReport` and repaired by :func:`~icpslam.posegraph.graph.repaired_information` (eigenvalue clipping)
 unless ``repair="keep"`` or ``"raise"``.
 """
 
@@ -44,7 +44,7 @@ import numpy as np
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.geometry import se2, se3
 from icpslam.outputs import atomic_open
-from icpslam.slam.pose_graph import (
+from icpslam.posegraph.graph import (
     Edge,
     EdgeKind,
     FloatArray,

@@ -27,8 +27,8 @@ from icpslam.eval.trajectory import write_tum_trajectory
 from icpslam.geometry import se2
 from icpslam.mapping.map2d import MapResult, build_map, write_map
 from icpslam.outputs import write_text
-from icpslam.slam.graph_io import write_graph
-from icpslam.slam.pipeline2d import Slam2DResult
+from icpslam.posegraph.io import write_graph
+from icpslam.slam2d.pipeline import Slam2DResult
 
 FloatArray = NDArray[np.float64]
 

@@ -7,7 +7,6 @@ in ``_SUBCOMMANDS`` below. Every ``IcpSlamError`` becomes a one-line message on 
 from __future__ import annotations
 
 import importlib
-import sys
 from typing import Annotated
 
 import typer
@@ -19,26 +18,26 @@ from icpslam.errors import IcpSlamError
 
 # (subcommand name, module with a typer app called ``app``, help)
 _SUBCOMMANDS: list[tuple[str, str, str]] = [
-    ("register", "icpslam.registration.commands", "Register two point clouds or scans; list the options."),
-    ("graph", "icpslam.slam.commands", "Pose graphs: optimize (GTSAM), inspect, convert g2o / TORO / iSAM."),
-    ("map2d", "icpslam.mapping.commands", "Occupancy grid from a 2D laser log (CARMEN, ROS bag) at known poses."),
-    ("sim", "icpslam.sim.commands", "Simulators with ground truth (2D laser: CARMEN, ROS 2 bag; 3D LiDAR: KITTI)."),
-    ("fastslam", "icpslam.fastslam.commands", "FastSLAM 1.0/2.0 on landmark maps: Bailey simulator, MR.CLAM."),
-    ("eval", "icpslam.eval.commands", "Score trajectories: KITTI odometry metric, ATE and RPE."),
-    ("slam2d", "icpslam.slam.commands2d", "2D ICP-SLAM (scan-to-submap, loop closure) on a CARMEN log or ROS bag."),
-    ("localize2d", "icpslam.slam.localize_commands2d", "Localize a 2D laser log in a saved map (map_server YAML)."),
+    ("register", "icpslam.cli.register", "Register two point clouds or scans; list the options."),
+    ("graph", "icpslam.cli.graph", "Pose graphs: optimize (GTSAM), inspect, convert g2o / TORO / iSAM."),
+    ("map2d", "icpslam.cli.map2d", "Occupancy grid from a 2D laser log (CARMEN, ROS bag) at known poses."),
+    ("sim", "icpslam.cli.sim", "Simulators with ground truth (2D laser: CARMEN, ROS 2 bag; 3D LiDAR: KITTI)."),
+    ("fastslam", "icpslam.cli.fastslam", "FastSLAM 1.0/2.0 on landmark maps: Bailey simulator, MR.CLAM."),
+    ("eval", "icpslam.cli.eval", "Score trajectories: KITTI odometry metric, ATE and RPE."),
+    ("slam2d", "icpslam.cli.slam2d", "2D ICP-SLAM (scan-to-submap, loop closure) on a CARMEN log or ROS bag."),
+    ("localize2d", "icpslam.cli.localize2d", "Localize a 2D laser log in a saved map (map_server YAML)."),
     (
         "slam3d",
-        "icpslam.slam.commands3d",
+        "icpslam.cli.slam3d",
         "MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.",
     ),
-    ("benchmark", "icpslam.eval.lidar_benchmark", "Benchmarks over many sequences at once on Dask distributed."),
-    ("multirobot", "icpslam.multirobot.commands", "Multi-robot map alignment and merging: MR.CLAM pairs, grids."),
-    ("config", "icpslam.config_commands", "The configuration reference (docs/configuration.md), from the models."),
-    ("report", "icpslam.report.commands", "A run folder (or the demo's out/) as one self-contained HTML page."),
+    ("benchmark", "icpslam.cli.benchmark", "Benchmarks over many sequences at once on Dask distributed."),
+    ("multirobot", "icpslam.cli.multirobot", "Multi-robot map alignment and merging: MR.CLAM pairs, grids."),
+    ("config", "icpslam.cli.config", "The configuration reference (docs/configuration.md), from the models."),
+    ("report", "icpslam.cli.report", "A run folder (or the demo's out/) as one self-contained HTML page."),
     (
         "experiment",
-        "icpslam.experiments.commands",
+        "icpslam.cli.experiment",
         "Reproducible studies (paper tables, dataset evaluations).",
     ),
 ]
@@ -125,7 +124,3 @@ def main(argv: list[str] | None = None) -> int:
             return int(exc.exit_code)  # type: ignore[attr-defined]
         raise
     return code if isinstance(code, int) else 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

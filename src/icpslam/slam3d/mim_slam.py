@@ -10,10 +10,10 @@ Per scan (:meth:`MimSlam.process`):
    constant-velocity prediction T_prev_cur = T_{k-2}^-1 T_{k-1} (or an odometry / IMU prior's relative motion,
    which with level 3 is also a pose-graph edge between keyframes: ``prior_factor``).
 2. **Level 2, scan-to-keyframe**: the result refined against the local map of the most recent keyframes
-   (:mod:`icpslam.slam.keyframes3d`). A new keyframe is made after ``keyframe_distance`` m or
+   (:mod:`icpslam.slam3d.keyframes`). A new keyframe is made after ``keyframe_distance`` m or
    ``keyframe_angle_deg`` of motion and keeps its cloud, its pose and its registration covariance.
-3. **Level 3, area-neighbour loop closure** (Algorithm 2, :mod:`icpslam.slam.loop_closure3d`) at each new
-   keyframe, on an incremental pose graph (ISAM2 through :class:`icpslam.slam.optimizer.IncrementalOptimizer`)
+3. **Level 3, area-neighbour loop closure** (Algorithm 2, :mod:`icpslam.slam3d.loop_closure`) at each new
+   keyframe, on an incremental pose graph (ISAM2 through :class:`icpslam.posegraph.optimizer.IncrementalOptimizer`)
    whose loop edges carry a robust kernel. After an accepted closure the front end is moved by the correction of
    the current keyframe, and the local map is rebuilt from the optimized keyframes.
 
@@ -44,12 +44,14 @@ from icpslam.config import field as cfield
 from icpslam.datasets.lidar import LidarScan
 from icpslam.errors import InputError
 from icpslam.geometry import se3
+from icpslam.posegraph.graph import Edge, EdgeKind, Node, PoseGraph, Prior, from_matrix, to_matrix
+from icpslam.posegraph.optimizer import IncrementalOptimizer, OptimizerConfig
 from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
 from icpslam.registration.config import Kernel
-from icpslam.slam.keyframes3d import Keyframe, KeyframeStore, keyframe_needed
-from icpslam.slam.loop_closure3d import (
-    LoopCandidate,
-    LoopClosureConfig,
+from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
+from icpslam.slam3d.loop_closure import (
+    LoopCandidate3D,
+    LoopClosure3DConfig,
     correction_limit,
     find_candidates,
     floored_information,
@@ -57,8 +59,6 @@ from icpslam.slam.loop_closure3d import (
     search_radius,
     verify_candidate,
 )
-from icpslam.slam.optimizer import IncrementalOptimizer, OptimizerConfig
-from icpslam.slam.pose_graph import Edge, EdgeKind, Node, PoseGraph, Prior, from_matrix, to_matrix
 from icpslam.spatial import voxel_downsample, voxel_indices
 from icpslam.spatial.deskew import azimuth_times, deskew, twist_from_poses
 from icpslam.spatial.preprocess import crop_range, finite_mask
@@ -188,7 +188,7 @@ class MimSlamResult:
     """(N, 4, 4) the front end's estimate when each frame was processed (no later correction)."""
     keyframes: KeyframeStore
     graph: PoseGraph
-    candidates: list[LoopCandidate]
+    candidates: list[LoopCandidate3D]
     counts: dict[str, int]
     timing_ms: dict[str, FloatArray]
     log: list[str]
@@ -340,12 +340,12 @@ class MimSlam:
     def __init__(
         self,
         config: MimSlamConfig | None = None,
-        loop_config: LoopClosureConfig | None = None,
+        loop_config: LoopClosure3DConfig | None = None,
         optimizer_config: OptimizerConfig | None = None,
         log: LogFn | None = None,
     ) -> None:
         self.config = config or MimSlamConfig()
-        self.loop_config = loop_config or LoopClosureConfig()
+        self.loop_config = loop_config or LoopClosure3DConfig()
         self.optimizer_config = optimizer_config or default_optimizer_config()
         if self.config.min_range >= self.config.max_range:
             raise InputError(f"min_range {self.config.min_range} m must be below max_range {self.config.max_range} m")
@@ -364,7 +364,7 @@ class MimSlam:
         # One adaptive threshold per level: level 1 absorbs the motion model's errors, level 2 only level 1's.
         self.adaptive = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
         self.adaptive2 = AdaptiveThreshold(self.config.initial_threshold, max_range=self.config.max_range)
-        self.candidates: list[LoopCandidate] = []
+        self.candidates: list[LoopCandidate3D] = []
         # Recent front-end fitness scores: the baseline of the loop gate (loop_closure3d.fitness_gate).
         self._scores: deque[float] = deque(maxlen=50)
         self.counts: dict[str, int] = {
@@ -618,7 +618,7 @@ class MimSlam:
         score: float,
         force_keyframe: bool = False,
         T_odom: FloatArray | None = None,
-    ) -> Keyframe | None:
+    ) -> Keyframe3D | None:
         """Advance the front-end state with the frame's pose; make a keyframe when it is due."""
         cfg = self.config
         T = _orthonormalize(T)
@@ -629,7 +629,7 @@ class MimSlam:
             self._odo_cov_since_kf += cov_body
         self._T_prev = T
         self._recent.append((scan.stamp, T))
-        kf: Keyframe | None = None
+        kf: Keyframe3D | None = None
         if force_keyframe or keyframe_needed(
             self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
         ):
@@ -650,11 +650,11 @@ class MimSlam:
         cov_body: FloatArray | None,
         score: float,
         T_odom: FloatArray | None = None,
-    ) -> Keyframe:
+    ) -> Keyframe3D:
         cfg = self.config
         t0 = time.perf_counter()
         kid = len(self.keyframes)
-        kf = Keyframe(
+        kf = Keyframe3D(
             id=kid,
             frame=len(self._stamps),
             stamp=scan.stamp,
@@ -696,7 +696,7 @@ class MimSlam:
         self._timing["keyframe"].append((time.perf_counter() - t0) * 1e3)
         return kf
 
-    def _prior_edge(self, prev: Keyframe, kf: Keyframe) -> Edge | None:
+    def _prior_edge(self, prev: Keyframe3D, kf: Keyframe3D) -> Edge | None:
         """The odometry / IMU prior's motion between keyframes ``prev`` and ``kf`` as a second odometry edge, with a
         diagonal information from the prior's per-metre stds; None without a prior pose for both or at levels < 3
         (nothing to fuse it in)."""
@@ -723,7 +723,7 @@ class MimSlam:
             self.keyframes.touch()
 
     # ---------------------------------------------------------------------------------------- level 3
-    def _loop_closure(self, kf: Keyframe) -> int:
+    def _loop_closure(self, kf: Keyframe3D) -> int:
         """Algorithm 2 for the new keyframe ``kf``: search, verify, add the first accepted edge, re-optimize."""
         lc = self.loop_config
         if self._cooldown > 0:
@@ -771,7 +771,7 @@ class MimSlam:
                 return 1
         return 0
 
-    def _close_loop(self, kf: Keyframe, cand: LoopCandidate) -> None:
+    def _close_loop(self, kf: Keyframe3D, cand: LoopCandidate3D) -> None:
         info = loop_information(cand, self.loop_config)
         self.optimizer.add_edge(cand.candidate, kf.id, from_matrix(cand.T_i_j), info, kind=EdgeKind.LOOP)
         self.optimizer.update(self.config.loop_update_iterations, full_backsubstitution=True)
@@ -872,7 +872,7 @@ class OdometryPrior:
 def run_mim_slam(
     scans: Iterable[LidarScan],
     config: MimSlamConfig | None = None,
-    loop_config: LoopClosureConfig | None = None,
+    loop_config: LoopClosure3DConfig | None = None,
     optimizer_config: OptimizerConfig | None = None,
     *,
     log: LogFn | None = None,

@@ -1,1 +1,0 @@
-"""slam (built by later issues)."""
