@@ -31,7 +31,7 @@ $(VENV)/.stamp-bench: pyproject.toml | $(BIN)/python
 	touch $@
 
 demo: $(VENV)/.stamp-core
-	$(BIN)/icpslam demo --out $(OUT)
+	$(BIN)/icpslam demo --out $(OUT) --overwrite
 
 lint: $(VENV)/.stamp-test
 	$(BIN)/ruff check $(LINT)

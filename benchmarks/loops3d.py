@@ -31,12 +31,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from _machine import cpu_model, load_average
-from icpslam.cli.slam3d import candidate_errors, ground_truth_for
 from icpslam.datasets.lidar import open_lidar
 from icpslam.eval.ate import absolute_trajectory_error, align_trajectories
 from icpslam.outputs import markdown_table, write_text
 from icpslam.posegraph.graph import to_matrix
 from icpslam.posegraph.optimizer import GtsamOptimizer
+from icpslam.runs.slam3d import candidate_errors, ground_truth_for
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.mim_slam import default_optimizer_config, run_mim_slam
 from slam3d import add_sequence_arguments, sequences_of

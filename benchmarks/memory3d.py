@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 
 from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
-from icpslam.cli.slam3d import ground_truth_for, loop_truth
 from icpslam.datasets.lidar import open_lidar
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
+from icpslam.runs.slam3d import ground_truth_for, loop_truth
 from icpslam.slam3d.mim_slam import MimSlam
 from slam3d import simulate
 

@@ -101,8 +101,9 @@ def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
 
 def run_sim() -> dict[str, Any]:
     from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
+    from icpslam.geometry.se2 import to_se3 as se2_to_se3
     from icpslam.mapping.grid import occupancy_iou
-    from icpslam.runs.slam2d import map_from_result, se2_to_se3
+    from icpslam.runs.slam2d import map_from_result
     from icpslam.sim.laser2d import (
         DiffDriveConfig,
         OdometryErrorConfig,

@@ -42,13 +42,13 @@ from typing import Any
 import numpy as np
 
 from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
-from icpslam.cli.slam3d import loop_truth
 from icpslam.data import data_root
 from icpslam.datasets.kitti import KittiSequence
+from icpslam.datasets.trajectory import read_kitti_trajectory
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.eval.kitti_metric import kitti_metric
-from icpslam.eval.trajectory import read_kitti_trajectory
 from icpslam.outputs import write_text
+from icpslam.runs.slam3d import loop_truth
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
+from icpslam.datasets.trajectory import read_trajectory
 from icpslam.eval.ate import absolute_trajectory_error
-from icpslam.eval.trajectory import read_trajectory
 from icpslam.report.runs import match_stamps
 
 pytestmark = pytest.mark.slow
@@ -81,7 +81,8 @@ def test_summary_is_read_from_the_run_folders(demo: tuple[Path, str, dict[str, f
         n += 1
     assert n >= 15
     # and the 2D ATE follows from the files the run wrote (trajectory against ground truth)
-    est, gt = read_trajectory(out / "slam2d" / "trajectory.tum"), read_trajectory(out / "slam2d" / "ground_truth.tum")
+    run2d = out / "slam2d"
+    est, gt = read_trajectory(run2d / "trajectory_tum.txt"), read_trajectory(run2d / "ground_truth_tum.txt")
     i, j = match_stamps(est, gt)
     assert i.size == len(est) == len(gt)
     ate = absolute_trajectory_error(gt.poses[j], est.poses[i]).rmse_m
@@ -92,20 +93,20 @@ def test_run_folders(demo: tuple[Path, str, dict[str, float]]) -> None:
     out, _, _ = demo
     products = {
         "slam2d": (
-            "trajectory.tum",
-            "ground_truth.tum",
+            "trajectory_tum.txt",
+            "ground_truth_tum.txt",
             "map.pgm",
             "map.yaml",
             "loop_candidates.csv",
             "pose_graph.g2o",
         ),
-        "localize2d": ("trajectory.tum", "ground_truth.tum", "status.txt"),
+        "localize2d": ("trajectory_tum.txt", "ground_truth_tum.txt", "status.txt"),
         "multirobot": (
             "pairs.md",
             "merged_map.csv",
             "merged_map.png",
-            "trajectory_robot1.tum",
-            "ground_truth_robot2.tum",
+            "trajectory_tum_robot1.txt",
+            "ground_truth_tum_robot2.txt",
         ),
         "slam3d": ("trajectory_tum.txt", "ground_truth_tum.txt", "map.ply", "loop_candidates.csv", "frames.csv"),
         "registration": ("table1.md", "room_point_to_line.png"),

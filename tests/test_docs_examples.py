@@ -54,7 +54,7 @@ def test_slam2d_example_beats_odometry_and_closes_loops(tmp_path: Path) -> None:
     odom = number(r"odometry position error: rmse ([\d.]+) m", out)
     assert number(r"loop closures: (\d+)", out) >= 1
     assert slam < 0.05 and slam < odom / 3
-    assert (tmp_path / "run" / "map.yaml").is_file() and (tmp_path / "run" / "trajectory.tum").is_file()
+    assert (tmp_path / "run" / "map.yaml").is_file() and (tmp_path / "run" / "trajectory_tum.txt").is_file()
 
 
 def test_multirobot_example_aligns_and_merges() -> None:

@@ -106,7 +106,7 @@ def test_cli_sim_writes_the_run_folder(tmp_path: Path, shared_data: Path) -> Non
         "config.yaml",
         "metrics.json",
         "trajectory_tum.txt",
-        "trajectory_gt_tum.txt",
+        "ground_truth_tum.txt",
         "landmarks.csv",
         "paths.png",
         "errors.png",
@@ -142,7 +142,7 @@ def test_cli_mrclam_writes_dead_reckoning_rows(tmp_path: Path, dataset6: Path) -
             "20",
             "--set",
             "mrclam.duration_s=60",
-            "--no-figures",
+            "--no-plots",
             "--quiet",
         ]
     )
@@ -155,5 +155,5 @@ def test_cli_mrclam_writes_dead_reckoning_rows(tmp_path: Path, dataset6: Path) -
         "robot2_dr_landmark_rmse_m",
         "robot2_n_robot_observations",
     } <= set(m)
-    assert (out / "trajectory_tum.txt").is_file() and (out / "trajectory_dr_tum.txt").is_file()
+    assert (out / "trajectory_tum.txt").is_file() and (out / "dead_reckoning_tum.txt").is_file()
     assert main(["fastslam", "mrclam", str(tmp_path / "missing"), "--out", str(out), "--quiet"]) == 1

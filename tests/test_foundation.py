@@ -14,8 +14,9 @@ from icpslam.config import Config, field
 from icpslam.data import data_path, data_root
 from icpslam.datasets.registry import reader_for, register_reader, strip_compression
 from icpslam.errors import ConfigError, DataFormatError, DataNotFoundError, IcpSlamError
-from icpslam.outputs import RunDir, atomic_open, markdown_table, write_text
+from icpslam.outputs import atomic_open, markdown_table, write_text
 from icpslam.registration import AdaptiveThreshold
+from icpslam.runs.folder import RunFolder
 
 
 class _Demo(Config):
@@ -59,12 +60,11 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path: Path) -> None:
     assert (tmp_path / "map2.yaml").stat().st_mode & 0o777 == 0o644
 
 
-def test_run_dir_files(tmp_path: Path) -> None:
-    run = RunDir(tmp_path / "run")
-    run.save_config(_Demo(), extra={"seed": 3})
-    run.save_metrics({"ate_rmse_m": np.float64(0.25), "bad_value_m": float("nan"), "count": np.int64(3)})
-    run.log("hello")
-    run.save_log()
+def test_run_folder_files(tmp_path: Path) -> None:
+    with RunFolder(tmp_path / "run") as run:
+        run.save_config(_Demo(), extra={"seed": 3})
+        run.save_metrics({"ate_rmse_m": np.float64(0.25), "bad_value_m": float("nan"), "count": np.int64(3)})
+        run.log("hello")
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics == {"ate_rmse_m": 0.25, "bad_value_m": None, "count": 3}
     assert (tmp_path / "run" / "log.txt").read_text() == "hello\n"

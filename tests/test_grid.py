@@ -270,7 +270,7 @@ def test_map2d_command_writes_the_map_files(tmp_path: Path, capsys: pytest.Captu
     assert log.ground_truth is not None
     poses = write_poses2d(tmp_path / "gt.txt", log.stamps, log.true_poses())
     out = tmp_path / "run"
-    assert main(["map2d", str(clf), "--poses", str(poses), "--out", str(out), "--no-progress"]) == 0
+    assert main(["map2d", str(clf), "--poses", str(poses), "--out", str(out), "--quiet"]) == 0
     for name in ("map.pgm", "map.yaml", "map.png", "map.npz", "config.yaml", "metrics.json", "log.txt"):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
@@ -282,18 +282,26 @@ def test_map2d_command_writes_the_map_files(tmp_path: Path, capsys: pytest.Captu
     assert "scans_integrated" in capsys.readouterr().out
     # the same map from the log's own TRUEPOS lines
     out2 = tmp_path / "run2"
-    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--no-progress"]) == 0
+    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--quiet"]) == 0
     np.testing.assert_array_equal(load_ros_map(out2 / "map.yaml").classes, ros.classes)
-    # a bad pose source is a one-line error, not a traceback
-    assert main(["map2d", str(clf), "--poses", "nowhere.txt", "--out", str(out2), "--no-progress"]) == 1
+    # a bad pose source is a one-line error, not a traceback, and leaves no run folder behind
+    out3 = tmp_path / "run3"
+    assert main(["map2d", str(clf), "--poses", "nowhere.txt", "--out", str(out3), "--quiet"]) == 1
     assert "not one of odom, truth, logged" in capsys.readouterr().err
+    assert not out3.exists()
+    # an existing run folder is not written into again unless --overwrite, which replaces it whole
+    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--quiet"]) == 1
+    assert "not empty (pass --overwrite" in capsys.readouterr().err
+    (out2 / "stale.txt").write_text("from an earlier run")
+    assert main(["map2d", str(clf), "--poses", "odom", "--out", str(out2), "--quiet", "--overwrite"]) == 0
+    assert not (out2 / "stale.txt").exists() and (out2 / "map.yaml").is_file()
 
 
 def test_sim_command_writes_carmen_bag_and_ground_truth(tmp_path: Path) -> None:
     out = tmp_path / "sim"
     args = ["sim", "laser2d", "--out", str(out), "--rooms", "S1", "--scan-rate", "1", "--laser", "rplidar_a1"]
     assert main(args) == 0
-    for name in ("sim.clf", "sim_bag/metadata.yaml", "ground_truth.txt", "odometry.txt", "metrics.json"):
+    for name in ("sim.clf", "sim_bag/metadata.yaml", "ground_truth_tum.txt", "odometry_tum.txt", "metrics.json"):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["beams_per_scan"] == 360 and metrics["scans"] > 50

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
+from icpslam.datasets.trajectory import read_kitti_trajectory
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error, align_trajectories, relative_pose_error
 from icpslam.eval.kitti_metric import (
@@ -18,7 +19,6 @@ from icpslam.eval.kitti_metric import (
     segment_errors,
     trajectory_distances,
 )
-from icpslam.eval.trajectory import read_kitti_trajectory
 from icpslam.geometry import se3
 
 REF = ("lidar3d", "kitti_reference_kissicp")
@@ -210,7 +210,7 @@ def test_bad_input_raises_input_error() -> None:
 
 
 def test_cli_reports_missing_segments_and_bad_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from icpslam.eval.trajectory import write_kitti_trajectory
+    from icpslam.datasets.trajectory import write_kitti_trajectory
 
     write_kitti_trajectory(tmp_path / "gt.txt", _straight(10))
     write_kitti_trajectory(tmp_path / "est.txt", _straight(10, 1.05))

@@ -15,9 +15,9 @@ import distributed
 import pytest
 from distributed.diagnostics.plugin import SchedulerPlugin
 
-from icpslam.cli.benchmark import sequence_names
 from icpslam.cli.main import main
 from icpslam.experiments.dask_executor import run_tasks
+from icpslam.runs.lidar_benchmark import sequence_names
 
 FRAMES = 4
 # Metrics that measure the machine (time, memory), not the run: they differ between any two runs.

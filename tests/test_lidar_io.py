@@ -30,8 +30,7 @@ from icpslam.datasets.pointcloud import (
 )
 from icpslam.datasets.registry import reader_for
 from icpslam.datasets.scan_folder import ScanFolder
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
-from icpslam.eval.trajectory import (
+from icpslam.datasets.trajectory import (
     Trajectory,
     read_kitti_trajectory,
     read_trajectory,
@@ -40,6 +39,7 @@ from icpslam.eval.trajectory import (
     write_trajectory,
     write_tum_trajectory,
 )
+from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.geometry import se3
 
 SEQUENCES = ("01", "03", "05")

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli.localize2d import parse_pose
 from icpslam.cli.main import main
+from icpslam.cli.options import parse_pose
 from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import DataNotFoundError
 from icpslam.geometry import se2
@@ -105,7 +105,7 @@ def test_map_yaml_with_missing_image(tmp_path: Path) -> None:
     with pytest.raises(DataNotFoundError):
         MapModel.load(y)
     out = tmp_path / "out"
-    assert main(["localize2d", str(y), "--map", str(y), "--out", str(out), "--no-progress"]) == 1
+    assert main(["localize2d", str(y), "--map", str(y), "--out", str(out), "--quiet"]) == 1
     assert not out.exists()
 
 
@@ -124,13 +124,13 @@ def test_cli_localizes_a_carmen_log(tmp_path: Path, lab: tuple[Laser2DLog, Path]
             str(yaml_path),
             "--out",
             str(out),
-            "--no-progress",
+            "--quiet",
             "--initial",
             f"{p0[0] + 0.2},{p0[1] - 0.2},{p0[2] + 0.1}",
         ]
     )
     assert code == 0
-    for name in ("trajectory.tum", "status.txt", "metrics.json", "config.yaml", "log.txt"):
+    for name in ("trajectory_tum.txt", "status.txt", "metrics.json", "config.yaml", "log.txt"):
         assert (out / name).is_file()
     import json
 

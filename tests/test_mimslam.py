@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, loop_truth
 from icpslam.datasets.lidar import LidarScan
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind
+from icpslam.runs.slam3d import load_configs, loop_truth
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig, default_optimizer_config, run_mim_slam
 
 # A quick simulated loop: the urban figure eight (one 200 m lap, it crosses itself at the centre), a 32-beam
@@ -172,7 +172,7 @@ def test_too_short_and_empty_sequences(sim_loop: tuple[list[LidarScan], np.ndarr
 def test_cli_on_kitti_frames(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     seq = shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05"
     out = tmp_path / "run"
-    code = main(["slam3d", str(seq), "--out", str(out), "--count", "6", "--no-progress", "--no-plots"])
+    code = main(["slam3d", str(seq), "--out", str(out), "--count", "6", "--quiet", "--no-plots"])
     assert code == 0
     names = {p.name for p in out.iterdir()}
     for f in ("config.yaml", "metrics.json", "trajectory_tum.txt", "trajectory_kitti.txt", "map.ply",
@@ -216,15 +216,15 @@ def _sequence_of(frames: list[LidarScan], length: int | None = None) -> object:
 def test_interrupted_run_leaves_no_outputs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
 ) -> None:
-    from icpslam.datasets import lidar
+    from icpslam.runs import slam3d as runs_slam3d
 
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:2], length=5))
+    monkeypatch.setattr(runs_slam3d, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:2], length=5))
     out = tmp_path / "run"
     # (The exit code is the shared CLI's business: with click 8.2 an abort is returned, not raised.)
-    main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress"])
+    main(["slam3d", str(tmp_path), "--out", str(out), "--quiet"])
     assert not out.exists() or not any(out.iterdir())
-    # Interrupted while writing the products (in the third file, after its data went out): the files already
-    # written are complete, the one being written is absent, no temporary file is left.
+    # Interrupted while writing the products (in the third file, after its data went out): the run folder is
+    # written whole or not at all, so nothing is left: no --out, no staging folder, no temporary file.
     import icpslam.outputs
 
     real_fsync, calls = icpslam.outputs.os.fsync, []
@@ -235,30 +235,29 @@ def test_interrupted_run_leaves_no_outputs(
             raise KeyboardInterrupt
         real_fsync(fd)
 
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:3]))
+    monkeypatch.setattr(runs_slam3d, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:3]))
     monkeypatch.setattr(icpslam.outputs.os, "fsync", fsync)
     out = tmp_path / "run2"
-    main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress", "--no-plots"])
+    main(["slam3d", str(tmp_path), "--out", str(out), "--quiet", "--no-plots"])
     monkeypatch.setattr(icpslam.outputs.os, "fsync", real_fsync)
-    names = sorted(p.name for p in out.iterdir())
-    assert names == ["trajectory_kitti.txt", "trajectory_tum.txt"]
-    assert np.loadtxt(out / "trajectory_tum.txt").shape == (3, 8)
-    assert np.loadtxt(out / "trajectory_kitti.txt").shape == (3, 12)
+    assert len(calls) == 3  # the interruption did happen while the products were being written
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("run2")) == []
 
 
 def test_cli_counts_bad_frames_in_metrics(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
 ) -> None:
-    from icpslam.datasets import lidar
+    from icpslam.runs import slam3d as runs_slam3d
 
     scans = sim_loop[0][:3]
     empty = _scan(np.zeros((0, 3)), scans[1].stamp + 0.01, 101)
     nan = _scan(np.full((300, 3), np.nan), scans[1].stamp + 0.02, 102)
     old = replace(scans[0], index=103)
     frames = [scans[0], scans[1], empty, nan, old, scans[2]]
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(frames))
+    monkeypatch.setattr(runs_slam3d, "open_lidar", lambda *a, **k: _sequence_of(frames))
     out = tmp_path / "run"
-    assert main(["slam3d", str(tmp_path), "--out", str(out), "--no-progress", "--no-plots", "--levels", "2"]) == 0
+    assert main(["slam3d", str(tmp_path), "--out", str(out), "--quiet", "--no-plots", "--levels", "2"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["count_input_frames"] == 6 and m["frames_processed"] == 3
     assert m["count_skipped_empty"] == 2 and m["count_skipped_out_of_order"] == 1
@@ -266,15 +265,15 @@ def test_cli_counts_bad_frames_in_metrics(
     log = (out / "log.txt").read_text()
     assert "frame 101: 0 usable points" in log and "frame 103: stamp" in log
     # Shorter than one keyframe: one frame gives its trajectory and says there is no graph to optimize.
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(scans[:1]))
+    monkeypatch.setattr(runs_slam3d, "open_lidar", lambda *a, **k: _sequence_of(scans[:1]))
     out1 = tmp_path / "one"
-    assert main(["slam3d", str(tmp_path), "--out", str(out1), "--no-progress", "--no-plots"]) == 0
+    assert main(["slam3d", str(tmp_path), "--out", str(out1), "--quiet", "--no-plots"]) == 0
     assert "only one keyframe" in (out1 / "log.txt").read_text()
     assert np.loadtxt(out1 / "trajectory_kitti.txt").shape == (12,)
     # Nothing usable at all: an InputError (exit code 1), and no outputs.
-    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of([empty, nan]))
+    monkeypatch.setattr(runs_slam3d, "open_lidar", lambda *a, **k: _sequence_of([empty, nan]))
     out2 = tmp_path / "none"
-    assert main(["slam3d", str(tmp_path), "--out", str(out2), "--no-progress"]) == 1
+    assert main(["slam3d", str(tmp_path), "--out", str(out2), "--quiet"]) == 1
     assert not out2.exists() or not any(out2.iterdir())
 
 

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpslam.cli.benchmark import run_benchmark, sequence_names
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, load_prior
+from icpslam.datasets.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import ConfigError, InputError
-from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.experiments.dask_executor import run_tasks
 from icpslam.geometry import se3
+from icpslam.runs.lidar_benchmark import run_benchmark, sequence_names
+from icpslam.runs.slam3d import load_configs, load_prior
 from icpslam.slam3d.mim_slam import OdometryPrior
 
 FRAMES = 8
@@ -139,7 +139,7 @@ def test_slam3d_uses_the_prior(two_sequences: list[Path], tmp_path: Path) -> Non
     runs = {}
     for name, f in (("good", good), ("still", still)):
         out = tmp_path / name
-        code = main(["slam3d", str(seq), "--out", str(out), "--levels", "1", "--prior", str(f), "--no-progress",
+        code = main(["slam3d", str(seq), "--out", str(out), "--levels", "1", "--prior", str(f), "--quiet",
                      "--no-plots"])  # fmt: skip
         assert code == 0
         runs[name] = json.loads((out / "metrics.json").read_text())

@@ -111,4 +111,6 @@ def test_cli_grid_merge(tmp_path: Path) -> None:
     merged = load_npz(out / "merged.npz")
     assert merged.occupied().sum() == m["merged_occupied_cells"]
     assert (out / "merged.yaml").is_file() and (out / "merged.pgm").is_file()
-    assert main(["multirobot", "grid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--init", "1,2"]) == 1
+    bad = ["multirobot", "grid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--init", "1,2"]
+    assert main([*bad, "--out", str(tmp_path / "bad")]) == 1
+    assert not (tmp_path / "bad").exists()

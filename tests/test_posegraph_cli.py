@@ -33,7 +33,7 @@ def test_optimize_writes_graph_run_folder_and_plot(
             "graph",
             "optimize",
             str(noisy_g2o),
-            "-o",
+            "--output",
             str(out_graph),
             "--robust",
             "dcs",

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
+from icpslam.datasets.poses2d import read_trajectory2d
 from icpslam.datasets.relations import Relations, read_relations
+from icpslam.datasets.trajectory import write_tum_trajectory
 from icpslam.errors import InputError
-from icpslam.eval.relations_metric import evaluate_relations, load_trajectory_xytheta, relation_errors
-from icpslam.eval.trajectory import write_tum_trajectory
+from icpslam.eval.relations_metric import evaluate_relations, relation_errors
 from icpslam.geometry import se2
-from icpslam.runs.slam2d import se2_to_se3
+from icpslam.geometry.se2 import to_se3 as se2_to_se3
 
 
 def _trajectory(rng: np.random.Generator, n: int = 60) -> np.ndarray:
@@ -87,7 +88,7 @@ def test_tum_round_trip_and_cli(tmp_path: Path, rng: np.random.Generator) -> Non
     P = _trajectory(rng, 30)
     t = 976052857.33753 + 0.0878 * np.arange(30)  # Intel-like stamps: the writer keeps 1e-9 s
     traj = write_tum_trajectory(tmp_path / "traj.tum", se2_to_se3(P), t)
-    stamps, back = load_trajectory_xytheta(traj)
+    stamps, back = read_trajectory2d(traj)
     assert np.allclose(back, P, atol=1e-8) and np.allclose(stamps, t, atol=1e-6)
     rel = _relations(P, t, [(0, 4), (4, 9), (9, 20)])
     lines = [

@@ -64,10 +64,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     log = simulate_run(laboratory_world(), laboratory_route(["S1"]), laser_preset("sick_lms200"),
                        np.random.default_rng(3), robot=DiffDriveConfig(scan_rate=5.0))  # fmt: skip
     clf = write_carmen(root / "lab.clf", log)
-    assert main(["slam2d", str(clf), "--out", str(root / "slam2d"), "--no-progress"]) == 0
+    assert main(["slam2d", str(clf), "--out", str(root / "slam2d"), "--quiet"]) == 0
     p0 = log.true_poses()[0]
     code = main(["localize2d", str(clf), "--map", str(root / "slam2d" / "map.yaml"), "--out",
-                 str(root / "localize2d"), "--max-scans", "40", "--no-progress", "--initial",
+                 str(root / "localize2d"), "--count", "40", "--quiet", "--initial",
                  f"{p0[0] + 0.2},{p0[1] - 0.1},{p0[2] + 0.05}"])  # fmt: skip
     assert code == 0
     cfg = DemoConfig(lidar_length=40.0)
@@ -108,8 +108,10 @@ def test_slam2d_report(runs: Path) -> None:
     rows = (d / "loop_candidates.csv").read_text().splitlines()[1:]
     assert f"{m['loop_candidates']} candidates in loop_candidates.csv" in text
     assert len(rows) == m["loop_candidates"]
-    # no ground truth in a CLI run folder: no error table
-    assert "errors against the ground truth" not in text
+    # the simulated log carries its ground truth (TRUEPOS lines): the run wrote it, and the page scores against it
+    assert (d / "ground_truth_tum.txt").is_file()
+    assert "errors against the ground truth" in text
+    assert _ate_cells(page)[0] == pytest.approx(m["ate_rmse_m"], abs=1e-3)
 
 
 def test_localize2d_report(runs: Path) -> None:
@@ -193,8 +195,8 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(DataFormatError, match=r"status.txt:3: expected"):
         build_report(loc)
     (loc / "status.txt").unlink()
-    (loc / "trajectory.tum").write_text("0.0 1 2 3 0 0 0 1\n0.1 1 2 nan 0 0 0 1\n")
-    with pytest.raises(DataFormatError, match=r"trajectory.tum:2"):
+    (loc / "trajectory_tum.txt").write_text("0.0 1 2 3 0 0 0 1\n0.1 1 2 nan 0 0 0 1\n")
+    with pytest.raises(DataFormatError, match=r"trajectory_tum.txt:2"):
         build_report(loc)
 
 
@@ -223,9 +225,9 @@ def test_rerun_export(runs: Path, tmp_path: Path) -> None:
 
     path, entities = export_rerun(runs / "slam3d", tmp_path / "run.rrd")
     assert path.is_file() and path.stat().st_size > 10_000
-    assert {"slam3d/map/map", "slam3d/trajectory_tum/estimate", "slam3d/trajectory_tum/ground_truth"} <= set(entities)
+    assert {"slam3d/map/map", "slam3d/trajectory/estimate", "slam3d/trajectory/ground_truth"} <= set(entities)
     m = json.loads((runs / "slam3d" / "metrics.json").read_text())
-    assert ("slam3d/trajectory_tum/loops" in entities) == (m["loop_closures"] > 0)
+    assert ("slam3d/trajectory/loops" in entities) == (m["loop_closures"] > 0)
     blob = path.read_bytes()
     assert all(e.encode() in blob for e in entities)  # every entity made it into the file
     # the CLI writes both the recording and the page

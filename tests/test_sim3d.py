@@ -202,7 +202,7 @@ def test_cli_sim_lidar3d(tmp_path: Path) -> None:
 
     out = tmp_path / "run"
     rc = main(["sim", "lidar3d", "--preset", "urban", "--length", "150", "--extent", "300", "--sensor", "vlp16",
-               "--frames", "3", "--no-plot", "--out", str(out)])  # fmt: skip
+               "--frames", "3", "--no-plots", "--out", str(out)])  # fmt: skip
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["frames"] == 3 and metrics["points_per_frame_mean"] > 1000

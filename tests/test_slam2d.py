@@ -13,8 +13,9 @@ from icpslam.datasets.laserscan import Laser2DLog, LaserScan
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.geometry import se2
+from icpslam.geometry.se2 import to_se3 as se2_to_se3
 from icpslam.mapping.grid import occupancy_iou
-from icpslam.runs.slam2d import se2_to_se3, write_slam_outputs
+from icpslam.runs.slam2d import write_slam_outputs
 from icpslam.sim.laser2d import (
     DiffDriveConfig,
     OdometryErrorConfig,
@@ -107,15 +108,15 @@ def test_frames_and_map_odom_correction(loop_log: Laser2DLog, loop_run: Slam2DRe
 
 def test_outputs_are_written_and_reload(tmp_path: Path, loop_log: Laser2DLog, loop_run: Slam2DResult) -> None:
     from icpslam.datasets.carmen import read_carmen
-    from icpslam.eval.relations_metric import load_trajectory_xytheta
+    from icpslam.datasets.poses2d import read_trajectory2d
     from icpslam.mapping.mapfiles import load_ros_map
     from icpslam.posegraph.io import read_graph
 
     _, mres, _ = write_slam_outputs(loop_run, loop_log, tmp_path)
     for name in (
-        "trajectory.tum",
-        "keyframes.tum",
-        "map_odom.tum",
+        "trajectory_tum.txt",
+        "keyframes_tum.txt",
+        "map_odom_tum.txt",
         "corrected.clf",
         "pose_graph.g2o",
         "map.pgm",
@@ -124,7 +125,7 @@ def test_outputs_are_written_and_reload(tmp_path: Path, loop_log: Laser2DLog, lo
         "loop_candidates.csv",
     ):
         assert (tmp_path / name).is_file(), name
-    stamps, poses = load_trajectory_xytheta(tmp_path / "trajectory.tum")
+    stamps, poses = read_trajectory2d(tmp_path / "trajectory_tum.txt")
     assert np.allclose(poses, loop_run.poses, atol=1e-6) and stamps.shape == loop_run.stamps.shape
     graph, _ = read_graph(tmp_path / "pose_graph.g2o")
     assert len(graph) == len(loop_run.keyframe_scans)
@@ -209,12 +210,12 @@ def test_bad_input_raises_clear_errors(tmp_path: Path, loop_log: Laser2DLog) -> 
     empty = tmp_path / "empty.clf"
     empty.write_text("# nothing here\n")
     out = tmp_path / "out_empty"
-    assert main(["slam2d", str(empty), "--out", str(out), "--no-progress"]) == 1
+    assert main(["slam2d", str(empty), "--out", str(out), "--quiet"]) == 1
     assert not out.exists()
     raw = tmp_path / "noodom.log"  # RAWLASER lines carry no odometry and there are no ODOM lines
     raw.write_text("RAWLASER1 0 -1.5707 3.1415 0.0174 10.0 0.01 0 5 1 1 1 1 1 0 1.0 host 1.0\n")
     out2 = tmp_path / "out_noodom"
-    assert main(["slam2d", str(raw), "--out", str(out2), "--no-progress"]) == 1
+    assert main(["slam2d", str(raw), "--out", str(out2), "--quiet"]) == 1
     assert not out2.exists()
 
 
@@ -224,10 +225,11 @@ def test_cli_maps_a_ros2_bag(tmp_path: Path, loop_log: Laser2DLog) -> None:
     short = Laser2DLog(loop_log.scans[:60], loop_log.report, loop_log.odometry, loop_log.ground_truth)
     bag = export_rosbag(short, tmp_path / "run_bag")
     out = tmp_path / "out"
-    assert main(["slam2d", str(bag), "--out", str(out), "--no-progress"]) == 0
-    for name in ("trajectory.tum", "map.yaml", "map.pgm", "pose_graph.g2o", "config.yaml", "metrics.json", "log.txt"):
+    assert main(["slam2d", str(bag), "--out", str(out), "--quiet"]) == 0
+    names = ("trajectory_tum.txt", "map.yaml", "map.pgm", "pose_graph.g2o", "config.yaml", "metrics.json", "log.txt")
+    for name in names:
         assert (out / name).is_file(), name
     # the saved config reproduces the run's options
-    assert main(["slam2d", str(bag), "--out", str(tmp_path / "again"), "--no-progress", "--config",
+    assert main(["slam2d", str(bag), "--out", str(tmp_path / "again"), "--quiet", "--config",
                  str(out / "config.yaml")]) == 0  # fmt: skip
-    assert (tmp_path / "again" / "trajectory.tum").read_text() == (out / "trajectory.tum").read_text()
+    assert (tmp_path / "again" / "trajectory_tum.txt").read_text() == (out / "trajectory_tum.txt").read_text()

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, load_prior, run_sequence
+from icpslam.datasets.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, IcpSlamError, InputError
-from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.geometry import se3
+from icpslam.runs.slam3d import load_configs, load_prior, slam3d
 
 FRAMES = 4
 IDENTITY_KITTI = "1 0 0 0 0 1 0 0 0 0 1 0"
@@ -152,7 +152,7 @@ def test_empty_priors(tmp_path: Path) -> None:
 
 
 def _slam3d(sequence: Path, out: Path, prior: Path, *extra: str) -> list[str]:
-    return ["slam3d", str(sequence), "--out", str(out), "--levels", "1", "--prior", str(prior), "--no-progress",
+    return ["slam3d", str(sequence), "--out", str(out), "--levels", "1", "--prior", str(prior), "--quiet",
             "--no-plots", *extra]  # fmt: skip
 
 
@@ -185,7 +185,7 @@ def test_cli_malformed_prior_is_one_line_and_exit_1(
         _assert_clean_failure(code, tmp_path / "out_empty", captured.out, captured.err, str(empty), what)
     code = main(_slam3d(sequence, tmp_path / "out_fmt", empty, "--prior-format", "csv"))
     captured = capsys.readouterr()
-    _assert_clean_failure(code, tmp_path / "out_fmt", captured.out, captured.err, "--prior-format must be")
+    _assert_clean_failure(code, tmp_path / "out_fmt", captured.out, captured.err, "prior format must be")
 
 
 def test_cli_subprocess_no_traceback(sequence: Path, tum_lines: list[str], tmp_path: Path) -> None:
@@ -226,12 +226,12 @@ def test_prior_with_fewer_poses_than_frames(sequence: Path, tmp_path: Path) -> N
     # reads fine: the mismatch is one of the pair prior / sequence).
     configs = load_configs(None, levels=1)
     with pytest.raises(InputError, match=re.escape(f"{short}: the odometry prior covers none of the 2 frames")):
-        run_sequence(sequence, tmp_path / "none1", configs, {"start": 2}, prior=short, plots=False)
+        slam3d(sequence, configs, tmp_path / "none1", options={"start": 2}, prior=short, plots=False)
     assert not (tmp_path / "none1").exists()
     clock = write_tum_trajectory(tmp_path / "clock.txt", truth.poses, truth.stamps + 1.7e9)
     assert len(load_prior(clock).poses) == FRAMES
     with pytest.raises(InputError, match=r"covers none of the 4 frames \(prior stamps 1700000000\.000\.\."):
-        run_sequence(sequence, tmp_path / "none2", configs, {}, prior=clock, plots=False)
+        slam3d(sequence, configs, tmp_path / "none2", prior=clock, plots=False)
     assert not (tmp_path / "none2").exists()
     code = main(_slam3d(sequence, tmp_path / "none3", clock))
     assert code == 1 and not (tmp_path / "none3").exists()

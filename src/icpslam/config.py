@@ -7,6 +7,7 @@ next to the description. ``to_yaml`` dumps all values (and derived ones, via ``d
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
 
@@ -114,6 +115,23 @@ class Config(BaseModel):
         return cls.create(**read_yaml_mapping(path))
 
     @classmethod
+    def from_file(cls, path: str | Path | None) -> Self:
+        """The defaults (``path`` None), a YAML of this class's fields, or a run's config.yaml, which nests them
+        under the class name (so a run's config.yaml is a valid ``--config``)."""
+        if path is None:
+            return cls()
+        doc = read_yaml_mapping(path)
+        if isinstance(doc.get(cls.__name__), dict):
+            doc = doc[cls.__name__]
+        return cls.create(**doc)
+
+    def with_overrides(self, changes: Mapping[str, Any]) -> Self:
+        """A copy with (possibly nested) fields changed: ``{"frontend": {"registration": {"method": ...}}}``."""
+        if not changes:
+            return self
+        return self.create(**_deep_merge(self.model_dump(), dict(changes)))
+
+    @classmethod
     def reference_table(cls) -> list[dict[str, str]]:
         """One row per field: name, type, default, unit, bounds, description."""
         rows = []
@@ -136,3 +154,42 @@ class Config(BaseModel):
                 }
             )
         return rows
+
+
+def parse_overrides(items: Sequence[str] | None, configs: Mapping[str, type[Config]]) -> dict[str, dict[str, Any]]:
+    """``--set KEY=VALUE`` items -> one nested mapping of changes per config (values parsed as YAML).
+
+    ``KEY`` is ``PREFIX.FIELD[.SUB...]`` (``PREFIX`` one of ``configs``) or ``FIELD[.SUB...]`` when exactly one of
+    the configs has that top-level field; nested fields of nested configs are reached with dots
+    (``frontend.registration.method=point_to_point``). An unknown or ambiguous key is a :class:`ConfigError`
+    listing what is known; the values themselves are checked when the configs are built."""
+    out: dict[str, dict[str, Any]] = {k: {} for k in configs}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {key}: cannot parse the value {raw!r}: {exc}") from None
+        parts = key.split(".")
+        if parts[0] in configs and len(parts) > 1 and parts[1] in configs[parts[0]].model_fields:
+            owners, path = [parts[0]], parts[1:]
+        else:
+            owners = [p for p, c in configs.items() if parts[0] in c.model_fields]
+            path = parts
+        if not owners:
+            known = sorted({f for c in configs.values() for f in c.model_fields})
+            prefixes = f" (prefixes: {', '.join(sorted(configs))})" if len(configs) > 1 else ""
+            raise ConfigError(f"--set {key}: no such option{prefixes}; known: {', '.join(known)}")
+        if len(owners) > 1:
+            raise ConfigError(f"--set {key}: ambiguous, prefix it with one of {owners}")
+        node = out[owners[0]]
+        for name in path[:-1]:
+            child = node.setdefault(name, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {key}: {name} is set twice, once as a value")
+            node = child
+        node[path[-1]] = value
+    return out

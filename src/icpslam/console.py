@@ -18,3 +18,8 @@ def print_table(
     for row in rows:
         table.add_row(*(str(c) for c in row))
     (console or Console()).print(table)
+
+
+def format_value(value: object, spec: str = ".4g") -> str:
+    """A table cell: floats with ``spec``, everything else as str."""
+    return format(value, spec) if isinstance(value, float) else str(value)

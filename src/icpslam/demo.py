@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,13 +31,45 @@ import numpy as np
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
+from icpslam.datasets.lidar import LidarScan
+from icpslam.datasets.trajectory import write_tum_trajectory
+from icpslam.experiments.multirobot import StudyConfig
 from icpslam.experiments.table1 import Table1Config, run_table1, table1_markdown, table1_metrics
+from icpslam.fastslam.config import MrclamConfig
+from icpslam.fastslam.run import run_fastslam
 from icpslam.geometry import se2
-from icpslam.outputs import RunDir, write_text
+from icpslam.multirobot.alignment import MapAlignmentConfig
+from icpslam.multirobot.merge import MergeConfig
+from icpslam.multirobot.mrclam import MrclamAlignConfig, RobotRun, result_metrics, run_mrclam_alignment
+from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
+from icpslam.multirobot.scenario import scenario
+from icpslam.outputs import write_text
 from icpslam.registration import RegistrationConfig, register
-from icpslam.sim.laser2d import LaserModel, OdometryErrorConfig, corridor_world, room_world, simulate_scan
-from icpslam.sim.lidar3d import WorldPreset
-from icpslam.slam3d.mim_slam import MimSlamConfig
+from icpslam.report.html import write_report
+from icpslam.runs.folder import RunFolder
+from icpslam.runs.localize2d import localize_run, write_localization_run
+from icpslam.runs.multirobot import write_alignment_products
+from icpslam.runs.slam2d import slam2d_run, write_slam2d_run
+from icpslam.runs.slam3d import Slam3DRun, scores, slam3d_run, write_slam3d_run
+from icpslam.sim.landmarks import preset, simulate_fleet
+from icpslam.sim.laser2d import (
+    DiffDriveConfig,
+    LaserModel,
+    OdometryErrorConfig,
+    corridor_world,
+    laboratory_route,
+    laboratory_world,
+    laser_preset,
+    room_world,
+    simulate_run,
+    simulate_scan,
+)
+from icpslam.sim.lidar3d import WorldConfig, WorldPreset, make_scenario, sensor_preset
+from icpslam.slam2d.localization import LocalizationConfig, MapModel
+from icpslam.slam2d.pipeline import Slam2DConfig
+from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
+from icpslam.viz.registration import covariance_ellipse, plot_alignment_2d
 
 
 def _poor_odometry() -> OdometryErrorConfig:
@@ -132,7 +164,6 @@ def _figures(metrics: dict[str, Any], spec: list[tuple[str, str, str]]) -> list[
 
 
 def _lab_log(rooms: tuple[str, ...], cfg: DemoConfig, rng: np.random.Generator, odometry: OdometryErrorConfig) -> Any:
-    from icpslam.sim.laser2d import DiffDriveConfig, laboratory_route, laboratory_world, laser_preset, simulate_run
 
     return simulate_run(
         laboratory_world(),
@@ -144,68 +175,47 @@ def _lab_log(rooms: tuple[str, ...], cfg: DemoConfig, rng: np.random.Generator, 
     )
 
 
-def _write_truth(path: Path, poses_xytheta: Any, stamps: Any) -> Path:
-    from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.runs.slam2d import se2_to_se3
-
-    P = np.asarray(poses_xytheta, dtype=float)
-    ok = np.all(np.isfinite(P), axis=1)
-    return write_tum_trajectory(path, se2_to_se3(P[ok]), np.asarray(stamps)[ok])
-
-
 def demo_slam2d(cfg: DemoConfig, out: Path) -> SystemResult:
-    """Map the laboratory loop; the run folder of ``icpslam slam2d`` plus ground_truth.tum and odometry.tum."""
-    from icpslam.cli.slam2d import save_slam_run
-    from icpslam.eval.ate import absolute_trajectory_error
-    from icpslam.runs.slam2d import se2_to_se3
-    from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d
-
+    """Map the laboratory loop; the run folder of ``icpslam slam2d`` (with the simulator's ground truth, which the
+    run scores itself against) plus odometry_tum.txt."""
     t0 = time.perf_counter()
     log = _lab_log(cfg.lab_rooms, cfg, np.random.default_rng([cfg.seed, 1]), cfg.odometry_error)
-    result = run_slam2d(log, Slam2DConfig())
-    truth = log.true_poses()
-    metrics: dict[str, Any] = result.metrics()
-    metrics.update(absolute_trajectory_error(se2_to_se3(truth), se2_to_se3(result.poses)).metrics())
-    metrics.update(absolute_trajectory_error(se2_to_se3(truth), se2_to_se3(log.odom_poses())).metrics("ate_odometry_"))
-    save_slam_run(
-        out, result, log, metrics, {"simulated": "laboratory", "rooms": list(cfg.lab_rooms), "seed": cfg.seed}
-    )
-    _write_truth(out / "ground_truth.tum", truth, log.stamps)
-    _write_truth(out / "odometry.tum", log.odom_poses(), log.stamps)
+    run = slam2d_run(log, Slam2DConfig())
+    with RunFolder(out) as folder:
+        write_slam2d_run(folder, run, {"simulated": "laboratory", "rooms": list(cfg.lab_rooms), "seed": cfg.seed})
+        write_tum_trajectory(folder.file("odometry_tum.txt"), se2.to_se3(log.odom_poses()), log.stamps)
     spec = [
         ("ATE after loop closure", "m", "ate_rmse_m"),
         ("ATE of the odometry alone", "m", "ate_odometry_rmse_m"),
         ("loop closures accepted", "-", "loop_closures_accepted"),
         ("scans", "-", "scans"),
     ]
-    return SystemResult("2D laser SLAM", out, _figures(metrics, spec), time.perf_counter() - t0)
+    return SystemResult("2D laser SLAM", out, _figures(run.metrics, spec), time.perf_counter() - t0)
 
 
-def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path) -> SystemResult:
-    """A second run through the lab localized in the map the SLAM run saved (from a rough initial pose)."""
-    from icpslam.cli.localize2d import save_localization_run
-    from icpslam.slam2d.localization import LocalizationConfig, MapModel, run_localization
-
+def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path, map_name: Path | None = None) -> SystemResult:
+    """A second run through the lab localized in the map the SLAM run saved (from a rough initial pose);
+    ``map_name`` is where the map will be once the demo is complete (config.yaml names it)."""
     t0 = time.perf_counter()
     log = _lab_log(cfg.localization_rooms, cfg, np.random.default_rng([cfg.seed, 2]), OdometryErrorConfig())
-    truth = log.true_poses()
-    initial = se2.compose_poses(truth[0], np.asarray(cfg.localization_offset, dtype=float))
-    loc_cfg = LocalizationConfig()
-    res = run_localization(log, MapModel.load(map_yaml), loc_cfg, initial)
-    metrics: dict[str, Any] = res.metrics(truth)
-    metrics["tracked_fraction"] = (metrics.get("scans_tracking", 0) + metrics.get("scans_initialized", 0)) / len(
-        log.scans
-    )
-    info = {"simulated": "laboratory", "rooms": list(cfg.localization_rooms), "map": str(map_yaml), "seed": cfg.seed}
-    save_localization_run(out, res, loc_cfg, metrics, {**info, "initial": [float(v) for v in initial]})
-    _write_truth(out / "ground_truth.tum", truth, log.stamps)
+    initial = se2.compose_poses(log.true_poses()[0], np.asarray(cfg.localization_offset, dtype=float))
+    run = localize_run(log, MapModel.load(map_yaml), LocalizationConfig(), initial)
+    rooms = list(cfg.localization_rooms)
+    info: dict[str, Any] = {
+        "simulated": "laboratory",
+        "rooms": rooms,
+        "map": str(map_name or map_yaml),
+        "seed": cfg.seed,
+    }
+    with RunFolder(out) as folder:
+        write_localization_run(folder, run, {**info, "initial": [float(v) for v in initial]})
     spec = [
         ("position error, mean", "m", "position_error_mean_m"),
         ("position error, max", "m", "position_error_max_m"),
         ("heading error, max", "deg", "heading_error_max_deg"),
         ("fraction of the scans tracked", "-", "tracked_fraction"),
     ]
-    return SystemResult("2D localization in the saved map", out, _figures(metrics, spec), time.perf_counter() - t0)
+    return SystemResult("2D localization in the saved map", out, _figures(run.metrics, spec), time.perf_counter() - t0)
 
 
 # ------------------------------------------------------------------------------------------------ two robots
@@ -218,12 +228,6 @@ def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
     MR.CLAM pipeline's per-robot runs (:class:`~icpslam.multirobot.mrclam.RobotRun`). Fusing every rendezvous
     step's measurement instead would average the measurement noise down to where the maps' own errors, not the
     initial guess, limit PLICP. Returns (runs, simulator config, FastSLAM config)."""
-    from icpslam.experiments.multirobot import StudyConfig
-    from icpslam.fastslam.run import run_fastslam
-    from icpslam.multirobot.mrclam import RobotRun
-    from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
-    from icpslam.multirobot.scenario import scenario
-    from icpslam.sim.landmarks import preset, simulate_fleet
 
     study = StudyConfig()
     sim_cfg, fs_cfg = preset("paper", {"sigma_steer_deg": study.sigma_steer_deg}, {"n_particles": study.n_particles})
@@ -264,11 +268,6 @@ def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
 def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """Rendezvous + PLICP alignment and merge of two simulated robots' maps; the run folder of ``icpslam
     multirobot mrclam`` plus each robot's estimated path at the rendezvous steps and its ground truth."""
-    from icpslam.cli.multirobot import write_alignment_products
-    from icpslam.fastslam.config import MrclamConfig
-    from icpslam.multirobot.alignment import MapAlignmentConfig
-    from icpslam.multirobot.merge import MergeConfig
-    from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
 
     t0 = time.perf_counter()
     runs, sim_cfg, fs_cfg = simulated_fleet_runs(cfg)
@@ -282,8 +281,8 @@ def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
         pose_graph_methods=("rendezvous", "plicp"),
     )
     noise = MrclamConfig(sigma_range_m=sim_cfg.sigma_range_m, sigma_bearing_deg=sim_cfg.sigma_bearing_deg)
-    run = RunDir(out)
-    res = run_mrclam_alignment("simulation", align_cfg, noise, fs_cfg, progress=run.log, runs=runs)
+    lines: list[str] = []
+    res = run_mrclam_alignment("simulation", align_cfg, noise, fs_cfg, progress=lines.append, runs=runs)
     metrics = result_metrics(res)
     for method in ("rendezvous", "plicp"):
         e = res.pairs[0].error(method)
@@ -291,15 +290,16 @@ def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
             metrics[f"{method}_error_m"] = float(np.hypot(e[0], e[1]))
             metrics[f"{method}_error_deg"] = float(np.degrees(abs(e[2])))
     metrics["rendezvous_events"] = res.pairs[0].n_events
-    run.save_config(align_cfg, sim_cfg, fs_cfg, extra={"simulated": "paper_scenario", "seed": cfg.seed})
-    write_alignment_products(run, res, metrics, plots)
-    from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.runs.slam2d import se2_to_se3
-
-    for r, rr in res.runs.items():  # each robot's weighted mean path (eq 7) in its own map frame
-        write_tum_trajectory(run.file(f"trajectory_robot{r}.tum"), se2_to_se3(rr.queries.path), rr.log_t)
-        _write_truth(run.file(f"ground_truth_robot{r}.tum"), rr.true_local, rr.log_t)
-    run.save_log()
+    with RunFolder(out) as run:
+        run.log_lines(lines)
+        run.save_config(align_cfg, sim_cfg, fs_cfg, extra={"simulated": "paper_scenario", "seed": cfg.seed})
+        write_alignment_products(run, res, metrics, plots)
+        for r, rr in res.runs.items():  # each robot's weighted mean path (eq 7) in its own map frame
+            write_tum_trajectory(run.file(f"trajectory_tum_robot{r}.txt"), se2.to_se3(rr.queries.path), rr.log_t)
+            ok = np.all(np.isfinite(rr.true_local), axis=1)
+            write_tum_trajectory(
+                run.file(f"ground_truth_tum_robot{r}.txt"), se2.to_se3(rr.true_local[ok]), rr.log_t[ok]
+            )
     spec = [
         ("alignment error, one rendezvous", "m", "rendezvous_error_m"),
         ("alignment error, rendezvous + PLICP", "m", "plicp_error_m"),
@@ -317,48 +317,35 @@ def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
 def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """MIM_SLAM on one lap of a simulated figure eight; the run folder of ``icpslam slam3d`` plus
     ground_truth_tum.txt."""
-    from icpslam.cli.slam3d import loop_truth, score, write_outputs
-    from icpslam.eval.trajectory import write_tum_trajectory
-    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
-    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-    from icpslam.slam3d.mim_slam import MimSlam, default_optimizer_config
-
     t0 = time.perf_counter()
     sensor = sensor_preset("hdl64e", columns=cfg.lidar_columns, rings=cfg.lidar_rings, elevation_split_deg=None)
     world_cfg = WorldConfig.create(preset=cfg.lidar_world, length=cfg.lidar_length, laps=1, extent=100.0)
-    scenario = make_scenario(world_cfg, sensor, seed=cfg.seed)
-    sim = scenario.simulator()
-    n_sweeps = sim.n_frames
+    sim = make_scenario(world_cfg, sensor, seed=cfg.seed).simulator()
     lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
-    loop_cfg, opt_cfg = LoopClosure3DConfig(), default_optimizer_config()
-    slam = MimSlam(cfg.mim, loop_cfg, opt_cfg, log=lines.append)
-    frames, truth, stamps = [], [], []
-    t_sim = 0.0
-    for k in range(0, n_sweeps, cfg.lidar_stride):
-        ts = time.perf_counter()
-        scan = sim.frame(k).scan
-        t_sim += time.perf_counter() - ts
-        truth.append(scan.T_world_lidar)
-        stamps.append(scan.stamp)
-        frames.append(slam.process(scan))
-    result = slam.result()
+    configs = (cfg.mim, LoopClosure3DConfig(), default_optimizer_config())
+    truth, stamps = [], []
+    t_sim = [0.0]
+
+    def scans() -> Iterator[LidarScan]:
+        for k in range(0, sim.n_frames, cfg.lidar_stride):
+            ts = time.perf_counter()
+            scan = sim.frame(k).scan
+            t_sim[0] += time.perf_counter() - ts
+            truth.append(scan.T_world_lidar)
+            stamps.append(scan.stamp)
+            yield scan
+
+    result, frames, _ = slam3d_run(scans(), configs, log=lines)
     G = np.asarray(truth)
     gt = np.linalg.inv(G[0]) @ G  # the estimate's world frame is the first frame's
-    metrics: dict[str, Any] = {"input": f"simulated {cfg.lidar_world}", "simulation_s": t_sim}
-    metrics.update(result.metrics())
-    metrics.update(score(result, gt))
-    metrics.update(loop_truth(result, gt))
-    run = RunDir(out)
-    for line in lines:
-        run.log(line)
-    write_outputs(run, result, frames, gt=gt, plots=plots)
-    write_tum_trajectory(run.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
-    run.save_config(
-        cfg.mim, loop_cfg, opt_cfg, extra={"run": {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}}
-    )
+    metrics: dict[str, Any] = {"input": f"simulated {cfg.lidar_world}", "simulation_s": t_sim[0]}
+    metrics.update(scores(result, gt))
     metrics["wall_s"] = time.perf_counter() - t0
-    run.save_metrics(metrics)
-    run.save_log()
+    run = Slam3DRun(result, frames, metrics, lines)
+    info = {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}
+    with RunFolder(out) as folder:
+        write_slam3d_run(folder, run, configs, info, gt=gt, plots=plots)
+        write_tum_trajectory(folder.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
     spec = [
         ("ATE after loop closure", "m", "ate_rmse_m"),
         ("ATE of the front end alone", "m", "ate_odometry_rmse_m"),
@@ -376,7 +363,11 @@ def registration_showcase(out: str | Path, seed: int = 0, plots: bool = True) ->
     """The registration core: Table I of the lab-robot paper, PLICP against point-to-point on scans of a simulated
     room (with Censi's covariance), the degeneracy report in a featureless corridor. Returns the summary rows and
     metrics (also written to ``out``)."""
-    run = RunDir(out)
+    with RunFolder(out) as run:
+        return _registration_showcase(run, seed, plots)
+
+
+def _registration_showcase(run: RunFolder, seed: int, plots: bool) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     summary: list[dict[str, Any]] = []
     metrics: dict[str, float] = {}
@@ -457,7 +448,6 @@ def registration_showcase(out: str | Path, seed: int = 0, plots: bool = True) ->
     lines = [f"{s['case']} | {s['method']} | {s['iterations']} | {s['error']} | {s['status']}" for s in summary]
     for line in lines:
         run.log(line)
-    run.save_log()
     write_text(
         run.file("summary.md"),
         "| case | method | iterations | error | status |\n|---|---|---|---|---|\n"
@@ -466,8 +456,6 @@ def registration_showcase(out: str | Path, seed: int = 0, plots: bool = True) ->
     )
 
     if plots:
-        from icpslam.viz.registration import covariance_ellipse, plot_alignment_2d
-
         before = se2.transform_points(init, cur)
         for method, res in registered.items():
             extra = []
@@ -511,47 +499,50 @@ def run_demo(
     config: DemoConfig | None = None,
     plots: bool = True,
     progress: Callable[[str], None] | None = None,
+    overwrite: bool = False,
 ) -> DemoResult:
-    """Run every system of the demo into ``out``; with ``plots`` also the figures and ``out/report.html``."""
+    """Run every system of the demo into ``out`` (one run folder per system; the whole of ``out`` appears only when
+    every system has finished); with ``plots`` also the figures and ``out/report.html``."""
     cfg = config or DemoConfig()
     say = progress or (lambda _m: None)
-    root = RunDir(out)
     t0 = time.perf_counter()
     systems: list[SystemResult] = []
+    with RunFolder(out, overwrite) as root:
 
-    def step(label: str, fn: Callable[[], SystemResult]) -> None:
-        say(f"{label} ...")
-        s = fn()
-        systems.append(s)
-        root.log(f"{s.name}: {s.seconds:.1f} s, outputs in {s.folder}")
-        say(f"{label}: {s.seconds:.1f} s")
+        def step(label: str, fn: Callable[[], SystemResult]) -> None:
+            say(f"{label} ...")
+            s = fn()
+            systems.append(s)
+            root.log(f"{s.name}: {s.seconds:.1f} s, outputs in {s.folder.name}/")
+            say(f"{label}: {s.seconds:.1f} s")
 
-    p = root.path
-    step("2D laser SLAM of the simulated laboratory", lambda: demo_slam2d(cfg, p / "slam2d"))
-    step("2D localization in the saved map", lambda: demo_localize2d(cfg, p / "localize2d", p / "slam2d" / "map.yaml"))
-    step("two-robot map alignment and merge", lambda: demo_multirobot(cfg, p / "multirobot", plots))
-    step("3D multi-level LiDAR SLAM", lambda: demo_slam3d(cfg, p / "slam3d", plots))
-    if cfg.registration:
-        step("registration showcase", lambda: demo_registration(cfg, p / "registration", plots))
-    metrics: dict[str, float] = {}
-    for s in systems:
-        prefix = s.folder.name
-        metrics.update({f"{prefix}_{f.key}": f.value for f in s.figures})
-        metrics[f"{prefix}_wall_s"] = s.seconds
-    result = DemoResult(systems, metrics, None, 0.0)
-    write_text(root.file("summary.md"), result.markdown())
-    root.save_config(cfg)
-    metrics["systems_wall_s"] = time.perf_counter() - t0
-    root.save_metrics(metrics)  # before the report, which shows it
-    if plots:
-        say("HTML report ...")
-        from icpslam.report.html import write_report
-
-        tr = time.perf_counter()
-        result.report = write_report(p, root.file("report.html"))
-        metrics["report_wall_s"] = time.perf_counter() - tr
-    result.seconds = metrics["total_wall_s"] = time.perf_counter() - t0
-    root.save_metrics(metrics)
-    root.log(f"total: {result.seconds:.1f} s")
-    root.save_log()
+        p = root.staging
+        step("2D laser SLAM of the simulated laboratory", lambda: demo_slam2d(cfg, p / "slam2d"))
+        saved_map = (p / "slam2d/map.yaml", root.final("slam2d/map.yaml"))
+        step("2D localization in the saved map", lambda: demo_localize2d(cfg, p / "localize2d", *saved_map))
+        step("two-robot map alignment and merge", lambda: demo_multirobot(cfg, p / "multirobot", plots))
+        step("3D multi-level LiDAR SLAM", lambda: demo_slam3d(cfg, p / "slam3d", plots))
+        if cfg.registration:
+            step("registration showcase", lambda: demo_registration(cfg, p / "registration", plots))
+        metrics: dict[str, float] = {}
+        for s in systems:
+            prefix = s.folder.name
+            metrics.update({f"{prefix}_{f.key}": f.value for f in s.figures})
+            metrics[f"{prefix}_wall_s"] = s.seconds
+        result = DemoResult(systems, metrics, None, 0.0)
+        root.write_text("summary.md", result.markdown())
+        root.save_config(cfg)
+        metrics["systems_wall_s"] = time.perf_counter() - t0
+        root.save_metrics(metrics)  # before the report, which shows it
+        if plots:
+            say("HTML report ...")
+            tr = time.perf_counter()
+            write_report(p, root.file("report.html"))
+            result.report = root.final("report.html")
+            metrics["report_wall_s"] = time.perf_counter() - tr
+        result.seconds = metrics["total_wall_s"] = time.perf_counter() - t0
+        root.save_metrics(metrics)
+        root.log(f"total: {result.seconds:.1f} s")
+    for s in systems:  # the folders as they are now that the run is in place
+        s.folder = root.final(s.folder.name)
     return result

@@ -46,3 +46,7 @@ class RegistrationError(IcpSlamError):
 
 class OptimizationError(IcpSlamError):
     """A solver failure: under-constrained system, indeterminant linear system, NaN measurements."""
+
+
+class OutputError(IcpSlamError):
+    """The output location cannot be used: a file where a folder is needed, not writable, not empty, ..."""

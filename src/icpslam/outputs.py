@@ -74,7 +74,7 @@ def write_with(path: str | Path, writer: Callable[[Path], None]) -> Path:
     return target
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     if hasattr(value, "item"):  # numpy scalar
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
@@ -102,7 +102,7 @@ class RunDir:
         return write_text(self.file("config.yaml"), yaml.safe_dump(doc, sort_keys=False))
 
     def save_metrics(self, metrics: dict[str, Any]) -> Path:
-        flat = {k: _jsonable(v) for k, v in metrics.items()}
+        flat = {k: jsonable(v) for k, v in metrics.items()}
         return write_text(self.file("metrics.json"), json.dumps(flat, indent=2, sort_keys=True) + "\n")
 
     def log(self, line: str) -> None:

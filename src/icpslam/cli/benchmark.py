@@ -1,167 +1,45 @@
-"""``icpslam benchmark lidar DATA... --out DIR [--scheduler tcp://HOST:PORT]``: MIM_SLAM on many LiDAR sequences
-at once, on Dask distributed.
-
-Each sequence is one task (:func:`icpslam.cli.slam3d.run_sequence`, the same run as ``icpslam slam3d``) whose
-products go to ``DIR/<name>/``; ``DIR`` also gets summary.md and summary.csv (one row per sequence: frames,
-keyframes, loop closures and false ones, ATE of the optimized and of the odometry trajectory, the KITTI metric,
-RPE per frame, frames/s, peak memory), metrics.json (the rows, flattened as ``<name>/<metric>``), config.yaml and
-log.txt. A sequence that fails with bad input is a row with its error message, not a failed benchmark. Tasks run
-on a ``LocalCluster`` of ``--workers`` processes by default, or on the cluster at ``--scheduler``.
-"""
+"""``icpslam benchmark lidar DATA... -o DIR [--scheduler tcp://HOST:PORT]``: MIM_SLAM on many LiDAR sequences at
+once, on Dask distributed (:mod:`icpslam.runs.lidar_benchmark`)."""
 
 from __future__ import annotations
 
-import csv
-import io
-import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from icpslam.errors import ConfigError, IcpSlamError
+from icpslam.cli import options as o
 
 app = typer.Typer(no_args_is_help=True)
-
-# (column header, metrics key, format) of the summary table.
-COLUMNS: tuple[tuple[str, str, str], ...] = (
-    ("frames", "frames_processed", "{:d}"),
-    ("keyframes", "keyframes", "{:d}"),
-    ("loops", "loop_closures", "{:d}"),
-    ("false loops", "loop_closures_false", "{:d}"),
-    ("ATE (m)", "ate_rmse_m", "{:.3f}"),
-    ("ATE odometry (m)", "ate_odometry_rmse_m", "{:.3f}"),
-    ("KITTI t_err (%)", "kitti_t_err_percent", "{:.3f}"),
-    ("KITTI r_err (deg/m)", "kitti_r_err_deg_per_m", "{:.5f}"),
-    ("RPE/frame (m)", "rpe_trans_mean_m", "{:.4f}"),
-    ("frames/s", "frames_per_s", "{:.1f}"),
-    ("peak RSS (MB)", "peak_rss_mb", "{:.0f}"),
-)
-
-
-def sequence_names(paths: Sequence[Path]) -> list[str]:
-    """A distinct folder name per input: the last path part, with parents prepended while names collide
-    (``a/sequences/00`` and ``b/sequences/00`` become ``a_sequences_00`` and ``b_sequences_00``)."""
-    depth = 1
-    while True:
-        names = ["_".join(Path(p).resolve().parts[-depth:]) for p in paths]
-        if len(set(names)) == len(names) or depth > 20:
-            return [n.replace(":", "_") for n in names]
-        depth += 1
-
-
-def benchmark_one(data: str, out: str, configs: tuple[Any, Any, Any], options: dict[str, Any], plots: bool) -> dict:
-    """One sequence (a Dask task): its metrics, or ``{"error": message}`` when its input is unusable."""
-    from icpslam.cli.slam3d import run_sequence
-
-    t0 = time.perf_counter()
-    try:
-        m = run_sequence(Path(data), Path(out), configs, options, plots=plots, progress=False)
-    except IcpSlamError as exc:
-        return {"error": f"{type(exc).__name__}: {exc}", "task_s": time.perf_counter() - t0}
-    return {**m, "task_s": time.perf_counter() - t0}
-
-
-def _cell(metrics: dict[str, Any], key: str, fmt: str) -> str:
-    v = metrics.get(key)
-    if v is None or (isinstance(v, float) and v != v):
-        return "-"
-    return fmt.format(v)
-
-
-def summary_markdown(results: dict[str, dict[str, Any]]) -> str:
-    """One row per sequence (in the order given)."""
-    from icpslam.outputs import markdown_table
-
-    rows = []
-    for name, m in results.items():
-        if "error" in m:
-            rows.append([name, m["error"]] + [""] * (len(COLUMNS) - 1))
-        else:
-            rows.append([name] + [_cell(m, key, fmt) for _, key, fmt in COLUMNS])
-    return markdown_table(["sequence"] + [c[0] for c in COLUMNS], rows)
-
-
-def summary_csv(results: dict[str, dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(["sequence", "error"] + [key for _, key, _ in COLUMNS])
-    for name, m in results.items():
-        w.writerow([name, m.get("error", "")] + [m.get(key, "") for _, key, _ in COLUMNS])
-    return buf.getvalue()
-
-
-def run_benchmark(
-    data: Sequence[Path],
-    out: Path,
-    configs: tuple[Any, Any, Any],
-    options: dict[str, Any],
-    *,
-    scheduler: str | None = None,
-    workers: int = 2,
-    processes: bool = True,
-    plots: bool = True,
-) -> dict[str, dict[str, Any]]:
-    """Every sequence of ``data`` as one Dask task into ``out/<name>/``; the summary files into ``out``.
-    Returns name -> metrics (or ``{"error": ...}``), in the order of ``data``."""
-    from icpslam.experiments.dask_executor import run_tasks
-    from icpslam.outputs import RunDir, write_text
-
-    if not data:
-        raise ConfigError("benchmark lidar: no sequence given")
-    names = sequence_names(data)
-    run = RunDir(out)
-    run.log(f"icpslam benchmark lidar {' '.join(str(p) for p in data)} --out {out}")
-    done: dict[str, dict[str, Any]] = {}
-
-    def store(name: str, metrics: dict[str, Any]) -> None:
-        done[name] = metrics
-        state = metrics.get("error") or f"{metrics.get('frames_processed')} frames in {metrics['task_s']:.1f} s"
-        run.log(f"{name}: {state}")
-
-    tasks = [(name, (str(p), str(out / name), configs, options, plots)) for name, p in zip(names, data, strict=True)]
-    t0 = time.perf_counter()
-    used = run_tasks(
-        benchmark_one, tasks, store, scheduler=scheduler, workers=workers, processes=processes, log=run.log
-    )
-    results = {name: done[name] for name in names}
-    write_text(out / "summary.md", summary_markdown(results))
-    write_text(out / "summary.csv", summary_csv(results))
-    flat: dict[str, Any] = {"sequences": len(names), "wall_s": time.perf_counter() - t0, "workers": str(used)}
-    flat["sequences_failed"] = sum(1 for m in results.values() if "error" in m)
-    for name, m in results.items():
-        flat.update({f"{name}/{k}": v for k, v in m.items() if isinstance(v, (int, float, str))})
-    run.save_config(*configs, extra={"run": {"data": [str(p) for p in data], **options, "scheduler": scheduler}})
-    run.save_metrics(flat)
-    run.save_log()
-    return results
 
 
 @app.command("lidar")
 def lidar(
     data: Annotated[list[Path], typer.Argument(help="KITTI sequence folders, scan folders or bags.")],
-    out: Annotated[Path, typer.Option("--out", help="Output folder (one subfolder per sequence).")] = Path(
-        "out/benchmark_lidar"
-    ),
+    out: o.Out,
     scheduler: Annotated[
         str | None, typer.Option(help="Dask scheduler address (tcp://HOST:PORT); default: a LocalCluster.")
     ] = None,
     workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0: no Dask).", min=0)] = 2,
-    config: Annotated[Path | None, typer.Option(help="config.yaml of a slam3d run.")] = None,
-    levels: Annotated[int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure.")] = None,
-    start: Annotated[int, typer.Option(help="First frame of every sequence.", min=0)] = 0,
-    count: Annotated[int | None, typer.Option(help="Frames per sequence (default: all).", min=1)] = None,
-    stride: Annotated[int, typer.Option(help="Use every n-th frame.", min=1)] = 1,
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write each sequence's figures.")] = True,
+    config: o.ConfigFile = None,
+    levels: Annotated[
+        int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
+    ] = None,
+    start: o.Start = 0,
+    count: o.Count = None,
+    stride: o.Stride = 1,
+    plots: o.Plots = True,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """MIM_SLAM on many sequences at once (Dask distributed): one output folder each and a summary table."""
-    from rich.console import Console
-
-    from icpslam.cli.slam3d import load_configs
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
+    from icpslam.runs.lidar_benchmark import run_benchmark, summary_markdown
+    from icpslam.runs.slam3d import load_configs
 
     configs = load_configs(config, levels=levels)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
-    run_benchmark(data, out, configs, options, scheduler=scheduler, workers=workers, plots=plots)
-    Console().print((out / "summary.md").read_text())
-    Console().print(f"outputs in {out}/")
+    results = run_benchmark(
+        data, out, configs, options, scheduler=scheduler, workers=workers, plots=plots, overwrite=overwrite
+    )
+    print(summary_markdown(results))
+    print(f"outputs in {out}/")

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
+
+from icpslam.cli import options as o
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -23,35 +25,29 @@ class _Format(StrEnum):
     tum = "tum"
 
 
-def trajectory_scores(gt: Any, est: Any, alignment: str = "se3", rpe_delta: int = 1) -> dict[str, Any]:
-    """KITTI metric, ATE and RPE of ``est`` against ``gt`` as one flat metrics dict."""
-    from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
-    from icpslam.eval.kitti_metric import kitti_metric
-
-    out: dict[str, Any] = {"frames": len(gt)}
-    out.update(kitti_metric(gt, est).metrics())
-    out.update(absolute_trajectory_error(gt, est, alignment).metrics())  # type: ignore[arg-type]
-    out.update(relative_pose_error(gt, est, rpe_delta).metrics())
-    return out
-
-
 @app.command("kitti")
 def kitti(
     est: Annotated[Path, typer.Argument(help="Estimated trajectory (KITTI or TUM pose file).")],
     gt: Annotated[Path, typer.Argument(help="Ground-truth trajectory, one pose per estimated pose.")],
-    out: Annotated[Path | None, typer.Option("--out", help="Write metrics.json and log.txt here.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder for metrics.json and log.txt.")] = None,
     fmt: Annotated[_Format, typer.Option("--format", help="Pose file format (auto: from the column count).")] = (
         _Format.auto
     ),
     align: Annotated[_Align, typer.Option(help="ATE alignment: se3 (Umeyama, no scale), origin, none.")] = (_Align.se3),
     rpe_delta: Annotated[int, typer.Option(help="RPE step (frames).", min=1)] = 1,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """KITTI odometry metric (translational %, rotational deg/m over 100..800 m segments), ATE and RPE."""
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from rich.console import Console
     from rich.table import Table
 
+    from icpslam.datasets.trajectory import read_trajectory
+    from icpslam.eval.ate import trajectory_scores
     from icpslam.eval.kitti_metric import kitti_metric
-    from icpslam.eval.trajectory import read_trajectory
+    from icpslam.runs.folder import RunFolder
+
+    folder = None if out is None else RunFolder(out, overwrite)
 
     G = read_trajectory(gt, fmt.value).poses
     E = read_trajectory(est, fmt.value).poses
@@ -89,12 +85,35 @@ def kitti(
             f"[yellow]the ground truth is {km.path_length_m:.1f} m long: no 100 m segment fits, the KITTI metric "
             "is undefined (NaN); use the RPE[/]"
         )
-    if out is not None:
-        from icpslam.outputs import RunDir
+    if folder is not None:
+        with folder:
+            folder.save_metrics(scores)
+            folder.log(f"icpslam eval kitti {est} {gt}")
+            folder.log_lines([f"{name}: {value} {unit}" for name, value, unit in rows])
 
-        run = RunDir(out)
-        run.save_metrics(scores)
-        run.log(f"icpslam eval kitti {est} {gt}")
-        for name, value, unit in rows:
-            run.log(f"{name}: {value} {unit}")
-        run.save_log()
+
+@app.command("relations")
+def relations(
+    trajectory: Annotated[Path, typer.Argument(help="TUM trajectory or a corrected CARMEN log.")],
+    relations_file: Annotated[Path, typer.Argument(metavar="RELATIONS", help="Relations file (t1 t2 x y z r p y).")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder for metrics.json and log.txt.")] = None,
+    tolerance: Annotated[float, typer.Option(help="Stamp matching tolerance (s).")] = 1e-4,
+    overwrite: o.Overwrite = False,
+) -> None:
+    """Kuemmerle et al. 2009 relations metric: mean +- std of absolute / squared translational and rotational errors."""
+    from icpslam.console import print_table
+    from icpslam.datasets.poses2d import read_trajectory2d
+    from icpslam.datasets.relations import read_relations
+    from icpslam.eval.relations_metric import evaluate_relations
+    from icpslam.runs.folder import RunFolder
+
+    folder = None if out is None else RunFolder(out, overwrite)
+    rel = read_relations(relations_file)
+    stamps, poses = read_trajectory2d(trajectory)
+    res = evaluate_relations(stamps, poses, rel, tolerance)
+    if folder is not None:
+        with folder:
+            folder.save_metrics(res.to_metrics())
+            folder.log(f"trajectory {trajectory}, relations {relations_file}: {len(res)} relations")
+    title = f"relations metric: {trajectory.name} vs {relations_file.name} ({len(res)} relations)"
+    print_table(title, ("quantity", "unit", "mean +- std"), res.summary_rows())

@@ -2,39 +2,32 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
-app = typer.Typer(no_args_is_help=True)
+from icpslam.cli import options as o
 
-OutOption = Annotated[Path, typer.Option("--out", help="Output folder (config.yaml, metrics.json, tables, log).")]
+app = typer.Typer(no_args_is_help=True)
 
 
 @app.command("table1")
 def table1(
-    out: OutOption = Path("out/table1"),
+    out: o.Out,
     trials: Annotated[int, typer.Option(help="Random clouds per cell.")] = 20,
     seed: Annotated[int, typer.Option(help="Seed of the random clouds.")] = 0,
     side: Annotated[float, typer.Option(help="Side of the square of random points (m).")] = 5.0,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """The lab-robot paper's Table I: 500 / 1000 random points, 10 deg + 0.5 m, every ICP variant."""
-    from rich.console import Console
-
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.console import print_table
-    from icpslam.experiments.table1 import Table1Config, run_table1, table1_markdown, table1_metrics
-    from icpslam.outputs import RunDir, write_text
+    from icpslam.experiments.table1 import Table1Config, table1_study
+    from icpslam.runs.folder import RunFolder
 
     cfg = Table1Config.create(trials=trials, seed=seed, side_m=side)
-    run = RunDir(out)
-    run.save_config(cfg)
-    rows = run_table1(cfg)
-    write_text(run.file("table1.md"), table1_markdown(rows))
-    run.save_metrics(table1_metrics(rows))
-    for r in rows:
-        run.log(str(r))
-    run.save_log()
+    with RunFolder(out, overwrite) as folder:
+        rows = table1_study(cfg, folder)
     print_table(
         f"Table I reproduction ({trials} clouds per row)",
         ("method", "points", "noise m", "iters", "max |rot err| deg", "max |t err| m", "ms"),
@@ -51,68 +44,28 @@ def table1(
             for r in rows
         ],
     )
-    Console().print(f"paper: 31 / 44 iterations, 0.97 / 0.36 deg rotation error; written to {out}")
+    print(f"paper: 31 / 44 iterations, 0.97 / 0.36 deg rotation error; written to {out}")
 
 
 @app.command("uncertainty")
 def uncertainty(
-    out: OutOption = Path("out/uncertainty"),
+    out: o.Out,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials per setting.")] = 150,
     seed: Annotated[int, typer.Option(help="Seed of the simulated noise.")] = 2024,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """Predicted covariance (Censi, Hessian) against Monte Carlo spread; degeneracy in a room and a corridor."""
-    import numpy as np
-    from rich.console import Console
+    from icpslam.experiments.uncertainty import uncertainty_study
+    from icpslam.runs.folder import RunFolder
 
-    from icpslam.experiments.uncertainty import covariance_monte_carlo, degeneracy_table, sick_like
-    from icpslam.outputs import RunDir, write_text
-
-    run = RunDir(out)
-    lines = [
-        "| covariance | noise model | beam spacing (deg) | range noise (m) | MC std x, y (mm), theta (mrad) "
-        "| predicted std | predicted / MC |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    metrics: dict[str, float] = {}
-    settings = [(1.0, 0.01), (1.0, 0.005), (0.5, 0.01), (0.5, 0.002), (0.25, 0.01)]
-    for covariance in ("censi", "hessian"):
-        for spacing, noise in settings:
-            chk = covariance_monte_carlo(
-                sick_like(spacing, noise), trials, np.random.default_rng([seed, round(spacing * 100)]), covariance
-            )
-            mc = np.asarray(chk.mc_std) * 1e3
-            pr = np.asarray(chk.predicted_std) * 1e3
-            ratio = ", ".join(f"{r:.2f}" for r in chk.ratio)
-            lines.append(
-                f"| {covariance} | {chk.noise_model if covariance == 'censi' else '-'} | {spacing:g} | {noise:g} "
-                f"| {mc[0]:.2f}, {mc[1]:.2f}, {mc[2]:.2f} | {pr[0]:.2f}, {pr[1]:.2f}, {pr[2]:.2f} | {ratio} |"
-            )
-            key = f"{covariance}_{spacing:g}deg_{round(noise * 1000)}mm"
-            for axis, r in zip(("x", "y", "theta"), chk.ratio, strict=True):
-                metrics[f"{key}_ratio_{axis}"] = r
-            run.log(f"{key}: {chk}")
-    deg_lines = [
-        "| scene | method | status | degenerate axes | relative eigenvalues | error along x (m) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for row in degeneracy_table(np.random.default_rng(seed)):
-        ev = ", ".join(f"{v:.4f}" for v in row.relative_eigenvalues)
-        deg_lines.append(
-            f"| {row.scene} | {row.method} | {row.status} | {','.join(row.degenerate_axes) or '-'} | {ev} "
-            f"| {row.error_along_x_m:.3f} |"
-        )
-        metrics[f"degeneracy_{row.scene}_{row.method}_min_rel_eigenvalue"] = min(row.relative_eigenvalues)
-    write_text(run.file("covariance.md"), "\n".join(lines) + "\n")
-    write_text(run.file("degeneracy.md"), "\n".join(deg_lines) + "\n")
-    run.save_config(extra={"trials": trials, "seed": seed, "settings": [list(s) for s in settings]})
-    run.save_metrics(metrics)
-    run.save_log()
-    Console().print("\n".join(lines + [""] + deg_lines), highlight=False)
+    with RunFolder(out, overwrite) as folder:
+        tables = uncertainty_study(trials, seed, folder)
+    print(tables)
 
 
 @app.command("laserazos")
 def laserazos(
-    out: OutOption = Path("out/laserazos"),
+    out: o.Out,
     pairs: Annotated[str, typer.Option(help="Pair set: xy0.1_th5, xy0.3_th15 or both.")] = "both",
     every: Annotated[int, typer.Option(help="Use every n-th pair (1 = all 778).")] = 1,
     repeats: Annotated[int, typer.Option(help="Runs per match; the fastest is the time reported.")] = 1,
@@ -122,14 +75,14 @@ def laserazos(
     tune: Annotated[
         bool, typer.Option("--tune", help="Also run the settings grid on xy0.1_th5 and check the best on xy0.3_th15.")
     ] = False,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """Laserazos displaced-copy pairs: point-to-point ICP and PLICP beside CSM's reference figures."""
-    from rich.console import Console
 
     from icpslam.console import print_table
     from icpslam.errors import ConfigError
     from icpslam.experiments import laserazos as lz
-    from icpslam.outputs import RunDir, write_text
+    from icpslam.runs.folder import RunFolder
 
     choices = {"xy0.1_th5": ("xy0.1_th5",), "xy0.3_th15": ("xy0.3_th15",), "both": ("xy0.1_th5", "xy0.3_th15")}
     if pairs not in choices:
@@ -137,24 +90,8 @@ def laserazos(
     cfg = lz.LaserazosConfig.create(pair_sets=choices[pairs], every=every, repeats=repeats)
     if not restarts:
         cfg = cfg.replace(restart_methods=())
-    run = RunDir(out)
-    run.save_config(cfg)
-    log: list[str] = []
-    summaries, records = lz.run_laserazos(cfg, log)
-    write_text(run.file("results.md"), lz.results_markdown(summaries))
-    write_text(run.file("matches.csv"), lz.records_csv(records))
-    metrics = lz.metrics(summaries)
-    if tune:
-        rows = lz.tune(cfg, log=log)
-        write_text(run.file("tuning.md"), lz.tune_markdown(rows, "xy0.1_th5", "xy0.3_th15"))
-        for r in rows:
-            if r.check is not None:
-                metrics[f"tuned_{r.method}_xy0.1_th5_success_pct"] = r.tune.success_pct
-                metrics[f"tuned_{r.method}_xy0.3_th15_success_pct"] = r.check.success_pct
-    run.save_metrics(metrics)
-    for line in log:
-        run.log(line)
-    run.save_log()
+    with RunFolder(out, overwrite) as folder:
+        summaries = lz.laserazos_study(cfg, folder, tune)
     table_rows = []
     for s in summaries:
         ref = lz.CSM_REFERENCE[(s.pair_set, s.method)]
@@ -175,12 +112,12 @@ def laserazos(
         ("pairs", "method", "success", "CSM", "mean it.", "CSM it.", "median ms", "CSM ms"),
         table_rows,
     )
-    Console().print(f"written to {out}")
+    print(f"written to {out}")
 
 
 @app.command("multirobot")
 def multirobot(
-    out: OutOption = Path("out/multirobot"),
+    out: o.Out,
     trials: Annotated[int, typer.Option(help="Trials per setting (the paper: 200).")] = 200,
     seed: Annotated[int, typer.Option(help="Study seed: trial i is seeded with (seed, i).")] = 2012,
     settings: Annotated[str, typer.Option(help="Comma-separated: paper, obs_xN (Table II), ctrl_xN (Table III).")] = (
@@ -199,7 +136,7 @@ def multirobot(
     ] = None,
     restart: Annotated[bool, typer.Option("--restart", help="Discard the trials already in --out.")] = False,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write fig3.png (needs matplotlib).")] = True,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: o.Quiet = False,
 ) -> None:
     """The multi-robot PLICP paper's Monte Carlo study on Dask: MAE, Fig. 3, Tables II-III (resumable)."""
     from rich.console import Console
@@ -233,35 +170,27 @@ def multirobot(
 
 @app.command("kitti-pairs")
 def kitti_pairs(
-    out: OutOption = Path("out/kitti_pairs"),
+    out: o.Out,
     voxel: Annotated[float, typer.Option(help="Voxel size of the downsampling (m).")] = 1.0,
     pyramid: Annotated[
         str, typer.Option(help="Comma-separated coarse voxel sizes (m) of the multi-level rows; '' for none.")
     ] = "2.0",
+    overwrite: o.Overwrite = False,
 ) -> None:
     """KITTI consecutive frame pairs (sequences 01, 03, 05; 27 pairs) against LiDAR-frame ground truth."""
-    from rich.console import Console
 
     from icpslam.console import print_table
     from icpslam.errors import ConfigError
     from icpslam.experiments import kitti_pairs as kp
-    from icpslam.outputs import RunDir, write_text
+    from icpslam.runs.folder import RunFolder
 
     try:
         levels = tuple(float(v) for v in pyramid.split(",") if v.strip())
     except ValueError:
         raise ConfigError(f"--pyramid must be comma-separated voxel sizes in metres, got {pyramid!r}") from None
     cfg = kp.KittiPairsConfig.create(voxel_size=voxel, pyramid_voxel_sizes=levels)
-    run = RunDir(out)
-    run.save_config(cfg)
-    log: list[str] = []
-    summaries, records = kp.run_kitti_pairs(cfg, log)
-    write_text(run.file("results.md"), kp.results_markdown(summaries, cfg.voxel_size, cfg.pyramid_voxel_sizes))
-    write_text(run.file("pairs.csv"), kp.records_csv(records))
-    run.save_metrics(kp.metrics(summaries))
-    for line in log:
-        run.log(line)
-    run.save_log()
+    with RunFolder(out, overwrite) as folder:
+        summaries = kp.kitti_pairs_study(cfg, folder)
     # The console shows a narrower table than results.md: short names, valid/pairs in one column.
     columns = {"method": "method", "levels": "levels", "valid": "valid", "median t err (cm)": "med t cm"}
     columns |= {"max t err (cm)": "max t cm", "median r err (deg)": "med r deg", "max r err (deg)": "max r deg"}
@@ -272,4 +201,4 @@ def kitti_pairs(
         c["valid"] = f"{c['valid']}/{c['pairs']}"
         rows.append([c[k] for k in columns])
     print_table(f"KITTI pairs, voxel {voxel:g} m, from the identity", list(columns.values()), rows)
-    Console().print(f"written to {out}")
+    print(f"written to {out}")

@@ -1,15 +1,14 @@
-"""``icpslam graph ...``: optimize, inspect and convert pose-graph files.
-
-Imports of the solver (GTSAM) and of matplotlib happen inside the commands so that ``icpslam --help`` stays fast.
-"""
+"""``icpslam graph ...``: optimize (:mod:`icpslam.runs.posegraph`), inspect and convert pose-graph files."""
 
 from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
+
+from icpslam.cli import options as o
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -51,15 +50,6 @@ class _Format(StrEnum):
     isam = "isam"
 
 
-# File names whose SE-Sync optimum is published (../shared/data/README.md); used when --f-star is not given.
-_KNOWN_FSTAR = {
-    "intel.g2o": "intel",
-    "manhattan_sesync.g2o": "manhattan",
-    "csail_sesync.g2o": "csail",
-    "parking-garage.g2o": "garage",
-    "sphere2500.g2o": "sphere",
-}
-
 InputPath = Annotated[Path, typer.Argument(help="Pose-graph file (g2o, TORO .graph, iSAM; .bz2 is fine).")]
 FormatOpt = Annotated[_Format | None, typer.Option("--format", help="Input format (default: from suffix/content).")]
 
@@ -67,10 +57,11 @@ FormatOpt = Annotated[_Format | None, typer.Option("--format", help="Input forma
 @app.command("optimize")
 def optimize(
     graph_file: InputPath,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the optimized graph here.")] = None,
+    output: Annotated[Path | None, typer.Option("--output", help="Write the optimized graph here.")] = None,
     fmt: FormatOpt = None,
     output_format: Annotated[
-        _Format | None, typer.Option("--output-format", help="Output format (default: from -o suffix, else g2o).")
+        _Format | None,
+        typer.Option("--output-format", help="Output format (default: from --output's suffix, else g2o)."),
     ] = None,
     robust: Annotated[_Robust, typer.Option(help="Robust kernel on loop / inter-robot edges.")] = _Robust.none,
     robust_width: Annotated[
@@ -97,21 +88,18 @@ def optimize(
     ] = None,
     plot: Annotated[Path | None, typer.Option(help="Plot the graph before and after (PNG).")] = None,
     out: Annotated[
-        Path | None, typer.Option(help="Run folder: config.yaml, metrics.json, log.txt, graph, plot.")
+        Path | None, typer.Option("--out", "-o", help="Run folder: config.yaml, metrics.json, log.txt, graph, plot.")
     ] = None,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """Optimize a pose graph and print a summary (chi^2 before / after, iterations, time)."""
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from rich.console import Console
     from rich.table import Table
 
-    from icpslam.outputs import RunDir
-    from icpslam.posegraph.graph import chi2
-    from icpslam.posegraph.io import default_suffix, read_graph, read_poses, write_graph
-    from icpslam.posegraph.metrics import pose_errors
-    from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
-    from icpslam.posegraph.sesync import PUBLISHED_OPTIMA, reweight_sesync, sesync_objective
+    from icpslam.posegraph.optimizer import OptimizerConfig
+    from icpslam.runs.posegraph import optimize_graph
 
-    graph, report = read_graph(graph_file, fmt.value if fmt else None, repair=repair.value)
     config = OptimizerConfig.create(
         algorithm="gn" if algorithm is _Algorithm.gn else "lm",
         max_iterations=max_iterations,
@@ -119,68 +107,15 @@ def optimize(
         robust_width=robust_width,
         init=init.value,
     )
-    solve = reweight_sesync(graph) if reweight is _Reweight.sesync else graph
-    if algorithm is _Algorithm.isam2:
-        result = IncrementalOptimizer(graph.dim, config).optimize(solve)
-    else:
-        result = GtsamOptimizer(config).optimize(solve)
-    optimized = graph.with_poses(result.poses)
-
-    metrics: dict[str, Any] = {
-        "nodes": len(graph),
-        "edges": len(graph.edges),
-        "loop_edges": sum(1 for e in graph.edges if e.kind.value != "odometry"),
-        "skipped_lines": sum(report.skipped.values()),
-        "information_not_pd": len(report.not_positive_definite),
-        **result.metrics(),
-    }
-    if reweight is _Reweight.sesync:
-        metrics["file_information_final_chi2"] = chi2(graph, result.poses)
-    f = sesync_objective(graph, result.poses)
-    metrics["sesync_objective"] = f
-    if f_star is None and graph_file.name in _KNOWN_FSTAR:
-        f_star = PUBLISHED_OPTIMA[_KNOWN_FSTAR[graph_file.name]]
-    if f_star is not None:
-        metrics["sesync_f_star"] = f_star
-        metrics["sesync_rel_diff_pct"] = 100.0 * (f - f_star) / f_star
-    truth = None
-    if ground_truth is not None:
-        truth = read_poses(ground_truth)
-        metrics.update(pose_errors(result.poses, truth).metrics("gt_"))
-        metrics.update(pose_errors({k: graph.pose(k) for k in graph.node_ids}, truth).metrics("gt_input_"))
-
-    run = RunDir(out) if out is not None else None
-    if output is not None:
-        write_graph(optimized, output, output_format.value if output_format else None)
-    if run is not None:
-        suffix = default_suffix(output_format.value) if output_format else ".g2o"
-        out_fmt = output_format.value if output_format else "g2o"
-        write_graph(optimized, run.file(f"optimized{suffix}"), out_fmt)
-        run.save_config(
-            config,
-            extra={
-                "input": str(graph_file),
-                "format": report.format,
-                "reweight": reweight.value,
-                "repair": repair.value,
-                "solver": algorithm.value,
-                "ground_truth": str(ground_truth) if ground_truth else None,
-            },
-        )
-        run.save_metrics(metrics)
-        for line in report.lines():
-            run.log(line)
-        run.log(f"init {result.init}: chi2 {result.initial_chi2:.6g} -> {result.final_chi2:.6g}")
-        run.log(f"{result.algorithm}: {result.iterations} iterations, {result.time_s * 1e3:.1f} ms")
-        run.save_log()
-    plots = [p for p in (plot, run.file("graph.png") if run else None) if p is not None]
-    if plots:
-        from icpslam.posegraph.plot import plot_graphs
-
-        panels = [("input", graph), ("optimized", optimized)]
-        for p in plots:
-            plot_graphs(panels, p, title=graph_file.name, ground_truth=truth)
-
+    run = optimize_graph(
+        graph_file, config, out, fmt=fmt.value if fmt else None, repair=repair.value,
+        incremental=algorithm is _Algorithm.isam2, sesync_weights=reweight is _Reweight.sesync,
+        ground_truth=ground_truth, f_star=f_star, output=output,
+        output_format=output_format.value if output_format else None, plot=plot, overwrite=overwrite,
+    )  # fmt: skip
+    graph, report, result, metrics, truth = run.graph, run.report, run.result, run.metrics, run.truth
+    f = metrics["sesync_objective"]
+    f_star = metrics.get("sesync_f_star")
     table = Table(title=f"icpslam graph optimize: {graph_file.name}", show_header=False)
     table.add_column("quantity")
     table.add_column("value", justify="right")

@@ -1,12 +1,14 @@
 """The ``icpslam`` command line (typer).
 
-Each capability adds its subcommands in its own ``commands`` module exposing ``app`` (a ``typer.Typer``), listed
-in ``_SUBCOMMANDS`` below. Every ``IcpSlamError`` becomes a one-line message on stderr and exit code 1.
+Each command lives in its own module of :mod:`icpslam.cli` exposing ``app`` (a ``typer.Typer``), listed in
+``_SUBCOMMANDS`` below; the options they share are in :mod:`icpslam.cli.options` (docs/cli.md). Every
+``IcpSlamError`` becomes a one-line message on stderr and exit code 1.
 """
 
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -73,7 +75,7 @@ for _name, _module, _help in _SUBCOMMANDS:
 
 @app.command("demo")
 def demo(
-    out: Annotated[str, typer.Option("--out", help="Output folder: one run folder per system, report.html.")] = "out",
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder: one run folder per system, report.html.")],
     seed: Annotated[int, typer.Option(help="Seed of the simulated data.")] = 0,
     plots: Annotated[
         bool, typer.Option("--plots/--no-plots", help="Write figures and report.html (needs matplotlib).")
@@ -81,22 +83,24 @@ def demo(
     registration: Annotated[
         bool, typer.Option("--registration/--no-registration", help="Also the registration showcase.")
     ] = True,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing non-empty --out whole.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")] = False,
 ) -> None:
     """All three systems on built-in simulated data: 2D SLAM + localization, two-robot alignment, 3D LiDAR SLAM."""
-    from rich.table import Table
-
+    # Imported here, not at the top: `icpslam --help` must stay fast.
+    from icpslam.cli.progress import messages
+    from icpslam.console import print_table
     from icpslam.demo import DemoConfig, run_demo
 
-    err = Console(stderr=True, log_path=False)
-    result = run_demo(out, DemoConfig(seed=seed, registration=registration), plots, progress=err.log)
-    table = Table(title="icpslam demo on simulated data: errors against ground truth")
-    for col in ("system", "figure", "value", "time (s)"):
-        table.add_column(col, justify="left" if col in ("system", "figure") else "right")
-    for system, quantity, value, unit, seconds in result.rows():
-        table.add_row(system, quantity, value if unit in ("-", "") else f"{value} {unit}", seconds)
-    Console().print(table)
+    result = run_demo(out, DemoConfig(seed=seed, registration=registration), plots, messages(quiet), overwrite)
+    rows = [
+        (system, quantity, value if unit in ("-", "") else f"{value} {unit}", seconds)
+        for system, quantity, value, unit, seconds in result.rows()
+    ]
+    print_table("icpslam demo on simulated data: errors against ground truth", ("system", "figure", "value",
+                "time (s)"), rows)  # fmt: skip
     where = f"; open {result.report}" if result.report is not None else ""
-    Console().print(f"total {result.seconds:.0f} s; run folders in {out}/{where}", highlight=False)
+    print(f"total {result.seconds:.0f} s; run folders in {out}/{where}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,6 +8,8 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from icpslam.cli import options as o
+
 app = typer.Typer(no_args_is_help=True)
 
 
@@ -29,27 +31,6 @@ def methods() -> None:
         console.print(f"    {escape(row['description'])}", highlight=False)
 
 
-_TEXT_SUFFIXES = (".txt", ".csv", ".xyz", ".pts")
-
-
-def load_points(path: Path) -> np.ndarray:
-    """An (N, 2) or (N, 3) cloud from a text file (2 or 3+ columns; x y [z] first) or a PCD / PLY / NPY / BIN."""
-    from icpslam.datasets.pointcloud import read_scan_file
-    from icpslam.errors import DataFormatError, DataNotFoundError
-
-    if not path.is_file():
-        raise DataNotFoundError(f"{path}: no such point-cloud file")
-    if path.suffix.lower() in _TEXT_SUFFIXES:
-        try:
-            data = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2, comments="#")
-        except ValueError as exc:
-            raise DataFormatError(path, None, f"expected rows of numbers (x y [z] ...): {exc}") from None
-        if data.shape[1] < 2:
-            raise DataFormatError(path, None, f"expected at least 2 columns (x y), found {data.shape[1]}")
-        return np.asarray(data[:, :3] if data.shape[1] >= 3 else data[:, :2], dtype=float)
-    return read_scan_file(path).points
-
-
 @app.command("pair")
 def pair(
     source: Annotated[Path, typer.Argument(help="Source cloud: .pcd .ply .npy .bin, or text x y [z] per line.")],
@@ -61,26 +42,31 @@ def pair(
     ] = "",
     voxel: Annotated[float, typer.Option(help="Voxel-downsample both clouds first (m); 0 keeps every point.")] = 0.0,
     max_distance: Annotated[float, typer.Option(help="max_correspondence_distance (m); 0 keeps the config's.")] = 0.0,
-    out: Annotated[Path | None, typer.Option("--out", help="Write transform.txt, metrics.json, config.yaml.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Run folder: transform.txt, metrics.json, config.yaml, log.")
+    ] = None,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """Register SOURCE onto TARGET and print T_target_source with the result's diagnostics."""
     from rich.console import Console
     from rich.table import Table
 
+    from icpslam.datasets.pointcloud import read_points
     from icpslam.errors import InputError
     from icpslam.geometry import se2, se3
-    from icpslam.outputs import RunDir, write_text
     from icpslam.registration import RegistrationConfig, register
+    from icpslam.runs.folder import RunFolder
     from icpslam.spatial import voxel_downsample
 
-    cfg = RegistrationConfig.from_yaml(config) if config else RegistrationConfig()
+    folder = None if out is None else RunFolder(out, overwrite)
+    cfg = RegistrationConfig.from_file(config)
     changes: dict[str, object] = {}
     if method:
         changes["method"] = method
     if max_distance > 0:
         changes["max_correspondence_distance"] = max_distance
     cfg = cfg.replace(**changes) if changes else cfg
-    src, tgt = load_points(source), load_points(target)
+    src, tgt = read_points(source), read_points(target)
     if voxel > 0:
         src, tgt = voxel_downsample(src, voxel, "closest"), voxel_downsample(tgt, voxel, "closest")
     T0 = None
@@ -112,22 +98,20 @@ def pair(
     console.print(table)
     console.print("T_target_source =")
     console.print(np.array2string(res.T_target_source, precision=6, suppress_small=True), highlight=False)
-    if out is not None:
-        run = RunDir(out)
-        run.save_config(cfg)
-        write_text(
-            run.file("transform.txt"),
-            "\n".join(" ".join(f"{v:.12g}" for v in row) for row in res.T_target_source) + "\n",
-        )
-        run.save_metrics(
-            {
-                "status": res.status.value,
-                "iterations": res.iterations,
-                "n_correspondences": res.n_correspondences,
-                "fitness": res.fitness,
-                "fitness_score_m2": res.fitness_score,
-                "inlier_rmse_m": res.inlier_rmse,
-            }
-        )
-        run.log(res.message)
-        run.save_log()
+    if folder is not None:
+        with folder as run:
+            run.save_config(cfg)
+            run.write_text(
+                "transform.txt", "\n".join(" ".join(f"{v:.12g}" for v in row) for row in res.T_target_source) + "\n"
+            )
+            run.save_metrics(
+                {
+                    "status": res.status.value,
+                    "iterations": res.iterations,
+                    "n_correspondences": res.n_correspondences,
+                    "fitness": res.fitness,
+                    "fitness_score_m2": res.fitness_score,
+                    "inlier_rmse_m": res.inlier_rmse,
+                }
+            )
+            run.log(res.message)

@@ -1,431 +1,39 @@
-"""``icpslam slam3d DATA --out DIR``: MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.
+"""``icpslam slam3d DATA -o DIR``: MIM_SLAM multi-level ICP LiDAR SLAM on a KITTI sequence, scan folder or bag.
 
-Writes into ``--out``: config.yaml, metrics.json, trajectory_tum.txt, trajectory_kitti.txt, map.ply, pose_graph.g2o,
-loop_candidates.csv (every candidate with its score and verdict), frames.csv, log.txt and, with ``--plots``, the
-figures trajectory_top.png and error_vs_distance.png. Every file is written atomically at the end of the run, so
-an interrupted run leaves no half-written product.
+The run folder (trajectories, map.ply, pose graph, loop candidates, frames.csv, figures, config, metrics, log) is
+described in :mod:`icpslam.runs.slam3d`.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import time
-from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
-from numpy.typing import NDArray
 
-from icpslam.errors import ConfigError, InputError
+from icpslam.cli import options as o
 
 app = typer.Typer(no_args_is_help=True, invoke_without_command=True, context_settings={"allow_interspersed_args": True})
-
-FloatArray = NDArray[np.float64]
-
-
-# ------------------------------------------------------------------------------------------------- library
-
-
-def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
-    """(MimSlamConfig, LoopClosure3DConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
-    named after the classes), with ``overrides`` applied to the MimSlamConfig."""
-    from icpslam.config import read_yaml_mapping
-    from icpslam.posegraph.optimizer import OptimizerConfig
-    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-    from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
-
-    doc: dict[str, Any] = {}
-    if path is not None:
-        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosure3DConfig / OptimizerConfig")
-        unknown = set(doc) - {"MimSlamConfig", "LoopClosure3DConfig", "OptimizerConfig", "run"}
-        if unknown:
-            raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
-
-    def section(name: str) -> dict[str, Any]:
-        return dict(doc.get(name) or {})
-
-    mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
-    loop = LoopClosure3DConfig.create(**section("LoopClosure3DConfig"))
-    opt_values = section("OptimizerConfig")
-    opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
-    return mim, loop, opt
-
-
-def ground_truth_for(result: Any, sequence: Any) -> FloatArray | None:
-    """Ground truth T_world_lidar of the processed frames, re-based so that the first processed frame is the
-    identity (the estimate's world frame), or None when the sequence has none."""
-    gt = sequence.ground_truth
-    if gt is None:
-        return None
-    ids = np.asarray(sequence.frame_ids)
-    pos = {int(f): k for k, f in enumerate(ids)}
-    try:
-        sel = np.array([pos[int(i)] for i in result.frame_indices], dtype=np.intp)
-    except KeyError:
-        return None
-    G = np.asarray(gt)[sel]
-    return np.linalg.inv(G[0]) @ G
-
-
-def score(result: Any, gt: FloatArray | None, Tr: FloatArray | None = None) -> dict[str, Any]:
-    """Metrics of a run against ground truth: KITTI metric (in the cam0 frame when ``Tr`` = T_cam0_lidar is known,
-    as KITTI's devkit sees it), ATE after alignment, ATE of the odometry (front end) poses, RPE per frame."""
-    from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
-    from icpslam.eval.kitti_metric import kitti_metric
-
-    out: dict[str, Any] = {}
-    if gt is None:
-        return out
-    E = result.poses
-    if Tr is not None:
-        Tinv = np.linalg.inv(Tr)
-        km = kitti_metric(Tr @ gt @ Tinv, Tr @ E @ Tinv)
-    else:
-        km = kitti_metric(gt, E)
-    out.update(km.metrics())
-    out.update(absolute_trajectory_error(gt, E).metrics())
-    out.update(absolute_trajectory_error(gt, result.poses_odometry).metrics("ate_odometry_"))
-    out.update(relative_pose_error(gt, E, 1).metrics())
-    return out
-
-
-def candidate_errors(result: Any, gt: FloatArray, accepted_only: bool = False) -> list[tuple[Any, float]]:
-    """Each loop candidate of ``result`` (or only the accepted ones) with the translation error (m) of its
-    registered relative pose T_i_j against the ground truth ``gt`` (one pose per processed frame)."""
-    out = []
-    for c in result.candidates:
-        if accepted_only and not c.accepted:
-            continue
-        fi, fj = result.keyframes[c.candidate].frame, result.keyframes[c.query].frame
-        T = np.linalg.inv(gt[fi]) @ gt[fj]
-        out.append((c, float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3]))))
-    return out
-
-
-def loop_truth(result: Any, gt: FloatArray | None, tolerance_m: float = 1.0) -> dict[str, Any]:
-    """Accepted loop edges checked against ground truth: a closure whose relative pose is off by more than
-    ``tolerance_m`` is counted false."""
-    out: dict[str, Any] = {}
-    if gt is None:
-        return out
-    e = np.asarray([err for _, err in candidate_errors(result, gt, accepted_only=True)])
-    out["loop_closures_false"] = int(np.count_nonzero(e > tolerance_m))
-    out["loop_edge_error_median_m"] = float(np.median(e)) if e.size else float("nan")
-    out["loop_edge_error_max_m"] = float(e.max()) if e.size else float("nan")
-    return out
-
-
-FRAME_COLUMNS = (
-    "index",
-    "stamp",
-    "skipped",
-    "level1",
-    "level2",
-    "fitness_score_m2",
-    "threshold_m",
-    "keyframe",
-    "loops",
-    "total_ms",
-)
-
-
-def _csv(rows: list[dict[str, Any]], columns: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns))
-    w.writeheader()
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def write_outputs(
-    run: Any,
-    result: Any,
-    frames: list[Any],
-    *,
-    Tr: FloatArray | None = None,
-    gt: FloatArray | None = None,
-    map_voxel: float | None = None,
-    plots: bool = True,
-) -> dict[str, Path]:
-    """Write every product of a run into ``run`` (a RunDir), atomically; returns name -> path."""
-    from icpslam.datasets.pointcloud import write_map
-    from icpslam.eval.trajectory import write_kitti_trajectory, write_tum_trajectory
-    from icpslam.outputs import write_text
-    from icpslam.posegraph.io import write_graph
-    from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS
-
-    paths: dict[str, Path] = {}
-    paths["trajectory_tum"] = write_tum_trajectory(run.file("trajectory_tum.txt"), result.poses, result.stamps)
-    K = result.poses if Tr is None else Tr @ result.poses @ np.linalg.inv(Tr)
-    paths["trajectory_kitti"] = write_kitti_trajectory(run.file("trajectory_kitti.txt"), K)
-    P = result.global_map(map_voxel)
-    if P.shape[0]:
-        paths["map"] = write_map(run.file("map.ply"), P)
-    if len(result.graph):
-        paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
-    rows_c = [c.row() for c in result.candidates]
-    paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv(rows_c, CANDIDATE_COLUMNS))
-    rows = [
-        dict(
-            zip(
-                FRAME_COLUMNS,
-                (
-                    f.index,
-                    f"{f.stamp:.6f}",
-                    f.skipped or "",
-                    f.level1,
-                    f.level2,
-                    f"{f.fitness_score:.5f}",
-                    f"{f.threshold_m:.4f}",
-                    "" if f.keyframe is None else f.keyframe,
-                    f.loops,
-                    f"{f.time_ms.get('total', float('nan')):.2f}",
-                ),
-                strict=True,
-            )
-        )
-        for f in frames
-    ]
-    paths["frames"] = write_text(run.file("frames.csv"), _csv(rows, FRAME_COLUMNS))
-    if plots:
-        try:
-            paths.update(write_figures(run, result, gt))
-        except ImportError:  # pragma: no cover - matplotlib is in the plot/test extras
-            run.log("matplotlib not installed: no figures")
-    return paths
-
-
-def write_figures(run: Any, result: Any, gt: FloatArray | None) -> dict[str, Path]:
-    """trajectory_top.png (estimate, odometry and ground truth from above, loop edges) and, with ground truth,
-    error_vs_distance.png (aligned position error against distance travelled)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from icpslam.eval.ate import absolute_trajectory_error
-    from icpslam.outputs import write_with
-
-    out: dict[str, Path] = {}
-    E = result.poses
-    T_align = np.eye(4) if gt is None else absolute_trajectory_error(gt, E).T_gt_est
-    A = T_align @ E
-    O = T_align @ result.poses_odometry
-    fig, ax = plt.subplots(figsize=(7, 7))
-    if gt is not None:
-        ax.plot(gt[:, 0, 3], gt[:, 1, 3], "k-", lw=1.5, label="ground truth")
-    ax.plot(O[:, 0, 3], O[:, 1, 3], "-", color="tab:orange", lw=0.8, label="front end (as estimated)")
-    ax.plot(A[:, 0, 3], A[:, 1, 3], "-", color="tab:blue", lw=1.0, label="MIM_SLAM (optimized)")
-    kfp = (T_align @ result.keyframes.poses())[:, :3, 3] if len(result.keyframes) else np.zeros((0, 3))
-    for c in result.candidates:
-        if c.accepted:
-            a, b = kfp[c.candidate], kfp[c.query]
-            ax.plot([a[0], b[0]], [a[1], b[1]], "g-", lw=0.6)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"trajectory, top view ({result.n_loops} loop closures in green)")
-    ax.legend(loc="best", fontsize=8)
-    out["trajectory_top"] = write_with(run.file("trajectory_top.png"), lambda p: fig.savefig(p, dpi=120, format="png"))
-    plt.close(fig)
-    if gt is not None:
-        d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))])
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(d, np.linalg.norm(A[:, :3, 3] - gt[:, :3, 3], axis=1), label="MIM_SLAM (optimized)")
-        T_o = absolute_trajectory_error(gt, result.poses_odometry).T_gt_est
-        O2 = T_o @ result.poses_odometry
-        ax.plot(d, np.linalg.norm(O2[:, :3, 3] - gt[:, :3, 3], axis=1), label="front end (as estimated)")
-        ax.set_xlabel("distance travelled (m)")
-        ax.set_ylabel("position error after alignment (m)")
-        ax.legend(loc="best", fontsize=8)
-        ax.grid(alpha=0.3)
-        out["error_vs_distance"] = write_with(
-            run.file("error_vs_distance.png"), lambda p: fig.savefig(p, dpi=120, format="png")
-        )
-        plt.close(fig)
-    return out
-
-
-# -------------------------------------------------------------------------------------------------- command
-
-
-def _frames_with_progress(sequence: Any, show: bool) -> Iterator[Any]:
-    """Scans of ``sequence`` with a rich progress bar (frames/s of the whole loop) on stderr."""
-    if not show:
-        yield from sequence
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    with Progress(
-        TextColumn("slam3d"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[fps]:.1f} frames/s"),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=True,
-    ) as bar:
-        task = bar.add_task("frames", total=len(sequence), fps=0.0)
-        t0 = time.perf_counter()
-        for k, scan in enumerate(sequence, 1):
-            yield scan
-            bar.update(task, advance=1, fps=k / max(time.perf_counter() - t0, 1e-9))
-
-
-def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = None) -> Any:
-    """An :class:`~icpslam.slam3d.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
-    KITTI pose file (one pose per input frame; in KITTI's cam0 convention, converted with ``Tr`` = T_cam0_lidar
-    when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written). A malformed file is a
-    DataFormatError naming its line (TUM stamps must be strictly increasing, KITTI rotations must be rotations)."""
-    from icpslam.eval.trajectory import read_trajectory
-    from icpslam.slam3d.mim_slam import OdometryPrior
-
-    if format not in ("auto", "kitti", "tum"):
-        raise ConfigError(f"prior format must be auto, kitti or tum, got {format!r}")
-    traj = read_trajectory(path, format, increasing=True)  # type: ignore[arg-type]
-    if len(traj) == 0:
-        raise InputError(f"{path}: the odometry prior has no pose (empty file, or only comments)")
-    poses = traj.poses
-    if traj.stamps is None and Tr is not None:
-        poses = np.linalg.inv(Tr) @ poses @ Tr
-    try:
-        return OdometryPrior(poses, traj.stamps)
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
-
-
-def prior_misses(prior: Any, sequence: Any) -> str | None:
-    """Why ``prior`` gives a pose to no frame of ``sequence`` (a KITTI prior shorter than the first selected frame
-    number; TUM stamps on another clock or of another recording), or None when it covers some. A prior that
-    covers only part of the frames is fine: the others use the constant-velocity guess."""
-    from icpslam.datasets.lidar import FileSequence
-
-    if prior.stamps is None:
-        ids = np.asarray(sequence.frame_ids)
-        if np.any((ids >= 0) & (ids < prior.poses.shape[0])):
-            return None
-        return f"{prior.poses.shape[0]} poses (frames 0..{prior.poses.shape[0] - 1}), frames {ids.min()}..{ids.max()}"
-    if isinstance(sequence, FileSequence):
-        t = np.asarray(sequence.stamps, dtype=float)
-        if np.any((t >= prior.stamps[0]) & (t <= prior.stamps[-1])):
-            return None
-        first, last = float(t.min()), float(t.max())
-    else:  # a bag: its stamps are read from every message; the first and last scans bound them
-        first, last = float(sequence[0].stamp), float(sequence[-1].stamp)
-        if first <= prior.stamps[-1] and prior.stamps[0] <= last:
-            return None
-    return f"prior stamps {prior.stamps[0]:.3f}..{prior.stamps[-1]:.3f} s, scan stamps {first:.3f}..{last:.3f} s"
-
-
-def _prior_used(prior: Any, frames: list[Any]) -> str:
-    n = sum(1 for f in frames if prior.pose_at(f.stamp, f.index) is not None)
-    return f"odometry prior: poses for {n} of {len(frames)} frames (the others: constant velocity)"
-
-
-def run_sequence(
-    data: Path,
-    out: Path,
-    configs: tuple[Any, Any, Any],
-    options: dict[str, Any],
-    *,
-    reader: str | None = None,
-    prior: Path | None = None,
-    prior_format: str = "auto",
-    plots: bool = True,
-    progress: bool = False,
-) -> dict[str, Any]:
-    """One ``slam3d`` run of the sequence ``data`` into ``out`` (every product, atomically, at the end); returns
-    the metrics written to metrics.json. ``configs`` = (MimSlamConfig, LoopClosure3DConfig, OptimizerConfig)."""
-    from icpslam.datasets.lidar import open_lidar
-    from icpslam.outputs import RunDir
-    from icpslam.slam3d.mim_slam import run_mim_slam
-
-    mim, loop, opt = configs
-    seq = open_lidar(data, reader=reader, **options)
-    if len(seq) == 0:
-        raise InputError(f"{data}: no frames selected ({options})")
-    Tr = getattr(seq, "Tr", None)
-    odo = None if prior is None else load_prior(prior, prior_format, Tr)
-    lines: list[str] = [f"icpslam slam3d {data} --out {out}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
-    if odo is not None:
-        miss = prior_misses(odo, seq)
-        if miss is not None:
-            raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
-        lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
-    frames: list[Any] = []
-    t0 = time.perf_counter()
-    result = run_mim_slam(
-        _frames_with_progress(seq, progress), mim, loop, opt, log=lines.append, progress=frames.append, prior=odo
-    )
-    wall = time.perf_counter() - t0
-    if odo is not None:
-        lines.append(_prior_used(odo, frames))
-    gt = ground_truth_for(result, seq)
-    metrics: dict[str, Any] = {"input": str(data), "wall_s": wall, "wall_frames_per_s": len(frames) / max(wall, 1e-9)}
-    metrics.update(result.metrics())
-    metrics.update(score(result, gt, Tr))
-    metrics.update(loop_truth(result, gt))
-    run = RunDir(out)
-    for line in result.log:
-        if line not in lines:
-            lines.append(line)
-    for line in lines:
-        run.log(line)
-    write_outputs(run, result, frames, Tr=Tr, gt=gt, plots=plots)
-    extra = {**options, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
-    run.save_config(mim, loop, opt, extra={"run": {"data": str(data), **extra}})
-    run.save_metrics(metrics)
-    run.save_log()
-    return metrics
-
-
-def metrics_table(title: str, metrics: dict[str, Any]) -> Any:
-    """The short rich table ``slam3d`` prints."""
-    from rich.table import Table
-
-    table = Table(title=title)
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    shown = [
-        ("frames processed", "frames_processed", "{:d}"),
-        ("keyframes", "keyframes", "{:d}"),
-        ("loop closures (candidates)", None, None),
-        ("frames/s (pipeline)", "frames_per_s", "{:.1f}"),
-        ("peak memory (MB)", "peak_rss_mb", "{:.0f}"),
-        ("KITTI t_err (%)", "kitti_t_err_percent", "{:.3f}"),
-        ("KITTI r_err (deg/m)", "kitti_r_err_deg_per_m", "{:.4f}"),
-        ("ATE (m)", "ate_rmse_m", "{:.3f}"),
-        ("ATE odometry (m)", "ate_odometry_rmse_m", "{:.3f}"),
-        ("RPE per frame (m)", "rpe_trans_mean_m", "{:.4f}"),
-    ]
-    for name, key, fmt in shown:
-        if key is None:
-            table.add_row(name, f"{metrics['loop_closures']} ({metrics['loop_candidates']})")
-        elif key in metrics and metrics[key] is not None and fmt is not None:
-            v = metrics[key]
-            if isinstance(v, float) and not np.isfinite(v):
-                continue
-            table.add_row(name, fmt.format(v))
-    return table
 
 
 @app.callback()
 def slam3d(
     data: Annotated[Path, typer.Argument(help="KITTI sequence folder, folder of scans, or ROS bag.")],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/slam3d"),
-    config: Annotated[Path | None, typer.Option(help="config.yaml of a previous run (or a hand-written one).")] = None,
-    levels: Annotated[int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure.")] = None,
+    out: o.Out,
+    config: o.ConfigFile = None,
+    levels: Annotated[
+        int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
+    ] = None,
+    planar: Annotated[
+        bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion. [default: no-planar]")
+    ] = None,
     reader: Annotated[str | None, typer.Option(help="Force a reader: kitti, scan_folder, rosbag.")] = None,
     sequence: Annotated[str | None, typer.Option(help="KITTI sequence number when DATA is the dataset root.")] = None,
-    start: Annotated[int, typer.Option(help="First frame.", min=0)] = 0,
-    count: Annotated[int | None, typer.Option(help="Number of frames (default: all).", min=1)] = None,
-    stride: Annotated[int, typer.Option(help="Use every n-th frame.", min=1)] = 1,
-    topic: Annotated[str | None, typer.Option(help="PointCloud2 topic of a bag.")] = None,
-    planar: Annotated[bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion.")] = None,
+    start: o.Start = 0,
+    count: o.Count = None,
+    stride: o.Stride = 1,
+    cloud_topic: o.CloudTopic = None,
+    ground_truth: o.GroundTruth = None,
     prior: Annotated[
         Path | None,
         typer.Option(
@@ -435,23 +43,27 @@ def slam3d(
         ),
     ] = None,
     prior_format: Annotated[str, typer.Option(help="Format of --prior: auto, kitti, tum.")] = "auto",
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write figures (matplotlib).")] = True,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    plots: o.Plots = True,
+    overwrite: o.Overwrite = False,
+    quiet: o.Quiet = False,
 ) -> None:
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
-    from rich.console import Console
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
+    from icpslam.cli.progress import counter
+    from icpslam.console import print_table
+    from icpslam.runs.slam3d import load_configs
+    from icpslam.runs.slam3d import slam3d as run_slam3d
 
     configs = load_configs(config, levels=levels, planar=planar)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
-    if sequence is not None:
-        options["sequence"] = sequence
-    if topic is not None:
-        options["topic"] = topic
-    if prior_format not in ("auto", "kitti", "tum"):
-        raise ConfigError(f"--prior-format must be auto, kitti or tum, got {prior_format!r}")
-    metrics = run_sequence(
-        data, out, configs, options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
-        progress=progress,
-    )  # fmt: skip
-    Console().print(metrics_table(f"slam3d: {data.name} ({metrics['frames_processed']} frames)", metrics))
-    Console().print(f"outputs in {out}/")
+    for key, value in (("sequence", sequence), ("topic", cloud_topic), ("poses", ground_truth)):
+        if value is not None:
+            options[key] = value
+    with counter("slam3d", quiet, unit="frames") as tick:
+        run = run_slam3d(
+            data, configs, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
+            overwrite=overwrite, progress=tick,
+        )  # fmt: skip
+    title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"
+    print_table(title, ("metric", "value"), run.summary())
+    print(f"outputs in {out}/")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.io import loadmat
 
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError
@@ -46,7 +47,6 @@ def read_points_csv(path: str | Path) -> FloatArray:
 
 
 def _read_mat(p: Path) -> tuple[FloatArray, FloatArray]:
-    from scipy.io import loadmat
 
     try:
         mat = loadmat(str(p))

@@ -26,7 +26,7 @@ import bz2
 import gzip
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -531,7 +531,6 @@ def _saturated_as_no_return(scans: list[LaserScan], fraction: float, report: Rea
 
 
 def _replace(scan: LaserScan, **changes: Any) -> LaserScan:
-    from dataclasses import replace
 
     return replace(scan, **changes)
 

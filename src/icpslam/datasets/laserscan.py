@@ -35,6 +35,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.geometry import se2
 
@@ -343,6 +344,23 @@ class Laser2DLog:
     def stamps(self) -> FloatArray:
         return np.array([s.stamp for s in self.scans], dtype=float)
 
+    def select(self, start: int = 0, count: int | None = None, stride: int = 1) -> Laser2DLog:
+        """The scans ``start``, ``start + stride``, ... (at most ``count`` of them), in file order; the odometry
+        and ground-truth streams are kept whole (they are looked up by stamp). The whole log when nothing is
+        selected away."""
+        if start < 0 or stride < 1 or (count is not None and count < 1):
+            raise InputError(
+                f"scan selection needs start >= 0, stride >= 1, count >= 1 (got {start}, {stride}, {count})"
+            )
+        if start == 0 and stride == 1 and (count is None or count >= len(self.scans)):
+            return self
+        stop = None if count is None else start + count * stride
+        keep = range(len(self.scans))[start:stop:stride]
+        logged = None if self.logged_poses is None else self.logged_poses[start:stop:stride]
+        return Laser2DLog(
+            [self.scans[i] for i in keep], self.report, self.odometry, self.ground_truth, self.params, logged
+        )
+
     def odom_poses(self) -> FloatArray:
         """(N, 3) odometry pose of every scan (NaN rows where a scan has none)."""
         return np.array(
@@ -414,9 +432,6 @@ def iter_lines(path: str | Path) -> Iterator[tuple[int, str]]:
 
 def load_laser2d(path: str | Path, reader: str | None = None, **options: Any) -> Laser2DLog:
     """Read any supported 2D laser log (CARMEN text, ROS 1 / ROS 2 bag), the reader chosen from the path."""
-    from icpslam.datasets import carmen, rosbag2d  # noqa: F401 - registers the readers
-    from icpslam.datasets.registry import reader_for
-
     info = reader_for(path, kind="laser2d", name=reader)
     result = info.func(path, **options)
     assert isinstance(result, Laser2DLog)

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -364,10 +365,6 @@ def open_lidar(path: str | Path, reader: str | None = None, **options: Any) -> S
     The reader is chosen from the path (``reader`` forces one: ``kitti``, ``scan_folder``, ``rosbag``); options
     go to it (``start``, ``count``, ``stride``, ``poses``, ``topic``, ...).
     """
-    # Import the reader modules so that they register themselves.
-    from icpslam.datasets import kitti, rosbag, scan_folder  # noqa: F401
-    from icpslam.datasets.registry import reader_for
-
     info = reader_for(path, kind="lidar3d", name=reader)
     seq = info.func(path, **options)
     assert isinstance(seq, ScanSequence)

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.fastslam.log import LandmarkLog
+from icpslam.fastslam.models import UnicycleModel, propagate
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -213,7 +214,6 @@ def mrclam_log(dataset: MrclamDataset, robot: int, duration_s: float | None = No
 
 def dead_reckoning(log: LandmarkLog) -> FloatArray:
     """Odometry integrated with the unicycle model from the local origin: (K+1, 3) poses in the local frame."""
-    from icpslam.fastslam.models import UnicycleModel, propagate
 
     path = propagate(UnicycleModel(0.0, 0.0), np.zeros((1, 3)), log.controls, log.dt)[0]
     return np.vstack([np.zeros((1, 3)), path])

@@ -22,10 +22,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icpslam.datasets.kitti import write_velodyne_bin
 from icpslam.datasets.lidar import LidarScan, NanPolicy, TimeUnit, scan_from_fields
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.outputs import atomic_open
+
+FloatArray = NDArray[np.float64]
 
 Fields = dict[str, NDArray[Any]]
 PcdEncoding = Literal["ascii", "binary", "binary_compressed"]
@@ -471,8 +474,6 @@ def write_cloud(path: str | Path, fields: Mapping[str, ArrayLike], encoding: Pcd
     if suffix == ".npy":
         return write_npy(p, fields)
     if suffix == ".bin":
-        from icpslam.datasets.kitti import write_velodyne_bin
-
         low = {k.lower(): k for k in fields}
         P = np.column_stack([np.asarray(fields[low[a]]) for a in ("x", "y", "z")])
         ik = next((low[k] for k in ("intensity", "reflectance") if k in low), None)
@@ -493,3 +494,23 @@ def write_map(
         Nn = np.asarray(normals, dtype=np.float32)
         extra = {"normal_x": Nn[:, 0], "normal_y": Nn[:, 1], "normal_z": Nn[:, 2]}
     return write_cloud(path, _points_fields(points, intensity, extra), encoding)
+
+
+_TEXT_SUFFIXES = (".txt", ".csv", ".xyz", ".pts")
+
+
+def read_points(path: str | Path) -> FloatArray:
+    """An (N, 2) or (N, 3) cloud (``icpslam register pair``) from a text file (2 or 3+ columns; x y [z] first) or
+    a PCD / PLY / NPY / BIN."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataNotFoundError(f"{path}: no such point-cloud file")
+    if path.suffix.lower() in _TEXT_SUFFIXES:
+        try:
+            data = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2, comments="#")
+        except ValueError as exc:
+            raise DataFormatError(path, None, f"expected rows of numbers (x y [z] ...): {exc}") from None
+        if data.shape[1] < 2:
+            raise DataFormatError(path, None, f"expected at least 2 columns (x y), found {data.shape[1]}")
+        return np.asarray(data[:, :3] if data.shape[1] >= 3 else data[:, :2], dtype=float)
+    return read_scan_file(path).points

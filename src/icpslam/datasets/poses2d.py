@@ -4,7 +4,7 @@ Read (the layout is chosen from the number of columns; ``#`` comments and blank 
 
 - 3 columns ``x y theta``: one pose per scan, in scan order (no stamps);
 - 4 columns ``stamp x y theta`` (what :func:`write_poses2d` writes; the simulator's ground truth);
-- 8 columns TUM ``stamp tx ty tz qx qy qz qw`` and 12 columns KITTI (via :mod:`icpslam.eval.trajectory`),
+- 8 columns TUM ``stamp tx ty tz qx qy qz qw`` and 12 columns KITTI (via :mod:`icpslam.datasets.trajectory`),
   reduced to (x, y, yaw).
 
 :func:`poses_for_scans` gives each scan its pose: by index for stamp-less files, else the pose with the same
@@ -20,8 +20,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from icpslam.datasets.carmen import read_carmen
 from icpslam.datasets.laserscan import FloatArray, PoseSeries, iter_lines
+from icpslam.datasets.registry import strip_compression
+from icpslam.datasets.trajectory import read_trajectory
 from icpslam.errors import DataFormatError, InputError
+from icpslam.geometry import se2
 from icpslam.outputs import atomic_open
 
 
@@ -70,7 +74,6 @@ def read_poses2d(path: str | Path) -> Poses2D:
         return Poses2D(a, None, str(p))
     if width == 4:
         return Poses2D(a[:, 1:4], a[:, 0], str(p))
-    from icpslam.eval.trajectory import read_trajectory
 
     traj = read_trajectory(p, "tum" if width == 8 else "kitti")
     T = traj.poses
@@ -118,3 +121,26 @@ def poses_for_scans(
         exact = np.abs(t[near] - s) <= tolerance
         out[exact] = series.poses[near[exact]]
     return out
+
+
+def read_trajectory2d(path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """(stamps, (N, 3) poses) of a stamped planar trajectory: a TUM / KITTI-with-stamps / ``stamp x y theta`` file
+    (:func:`read_poses2d`, TUM projected to the plane: x, y, yaw), or a CARMEN (corrected) log, whose logged laser
+    poses are turned into base poses (the trajectory a SLAM output carries)."""
+    p = Path(path)
+    if strip_compression(p) in (".clf", ".log", ".carmen"):
+        log = read_carmen(p)
+        if log.logged_poses is None:
+            raise InputError(f"{p}: the log's laser lines carry no logged poses")
+        # Laser pose -> base pose (T_world_base = T_world_laser T_base_laser^-1), per scan.
+        base = np.array(
+            [
+                se2.to_xytheta(se2.from_xytheta(lp) @ se2.inverse(s.T_base_laser_matrix))
+                for lp, s in zip(log.logged_poses, log.scans, strict=True)
+            ]
+        ).reshape(-1, 3)
+        return log.stamps, base
+    traj = read_poses2d(p)
+    if traj.stamps is None:
+        raise InputError(f"{p}: no stamped poses (a trajectory needs a stamp per pose)")
+    return traj.stamps, traj.poses

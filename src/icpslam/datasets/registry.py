@@ -3,6 +3,9 @@
     @register_reader("carmen", suffixes=(".clf", ".log"), kind="laser2d")
     def read_carmen(path, **options): ...
 
+The package (:mod:`icpslam.datasets`) imports every reader module, so every ``@register_reader`` has run before
+this registry is used; the registry imports no reader.
+
 ``reader_for(path, kind)`` picks the reader whose suffix (compression suffixes .bz2 / .gz ignored) or
 ``matches(path)`` predicate fits. Readers raise :class:`~icpslam.errors.DataFormatError` naming file and line.
 """
@@ -30,22 +33,6 @@ class ReaderInfo:
 
 
 _READERS: dict[str, ReaderInfo] = {}
-_DISCOVERED: list[bool] = []  # set once every reader module of the package has been imported
-
-
-def _discover() -> None:
-    """Import every module of ``icpslam.datasets`` once, so that their ``@register_reader`` calls have run."""
-    if _DISCOVERED:
-        return
-    import importlib
-    import pkgutil
-
-    import icpslam.datasets as package
-
-    for info in pkgutil.iter_modules(package.__path__):
-        if info.name != "registry":
-            importlib.import_module(f"{package.__name__}.{info.name}")
-    _DISCOVERED.append(True)
 
 
 def register_reader(
@@ -68,8 +55,7 @@ def register_reader(
 
 
 def readers(kind: str | None = None) -> list[ReaderInfo]:
-    """Every registered reader (of one kind), after importing all reader modules of the package."""
-    _discover()
+    """Every registered reader (of one kind); importing :mod:`icpslam.datasets` has registered them all."""
     return [r for r in _READERS.values() if kind is None or r.kind == kind]
 
 
@@ -84,7 +70,6 @@ def strip_compression(path: Path) -> str:
 def reader_for(path: str | Path, kind: str | None = None, name: str | None = None) -> ReaderInfo:
     """The registered reader for ``path`` (or the one called ``name``)."""
     p = Path(path)
-    _discover()
     if name is not None:
         if name not in _READERS:
             raise DataFormatError(p, None, f"unknown reader {name!r}; known: {sorted(_READERS)}")

@@ -34,6 +34,7 @@ from icpslam.datasets.lidar import (
     scan_from_fields,
 )
 from icpslam.datasets.registry import register_reader
+from icpslam.datasets.trajectory import read_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -160,8 +161,6 @@ class BagSequence(ScanSequence):
         self._gt: FloatArray | None = None
         self.missing_time_messages = 0
         if poses is not None:
-            from icpslam.eval.trajectory import read_trajectory
-
             traj = read_trajectory(poses)
             if len(traj) != len(bag_times):
                 raise DataFormatError(poses, None, f"{len(traj)} poses for {len(bag_times)} messages on {topic}")

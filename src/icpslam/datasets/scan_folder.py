@@ -15,11 +15,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.datasets.kitti import read_times
 from icpslam.datasets.lidar import FileSequence, FrameRange, LidarScan, NanPolicy, TimeUnit, natural_key
 from icpslam.datasets.pointcloud import CLOUD_SUFFIXES, read_scan_file
 from icpslam.datasets.registry import register_reader
+from icpslam.datasets.trajectory import TrajectoryFormat, read_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
-from icpslam.eval.trajectory import TrajectoryFormat, read_trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -112,8 +113,6 @@ class ScanFolder(FileSequence):
                     self.stamp_source = f"stamps of {pf.name}"
         times_path = self.dir / "times.txt"
         if stamps is None and times_path.is_file():
-            from icpslam.datasets.kitti import read_times
-
             t = read_times(times_path)
             if t.shape[0] != n_all:
                 raise DataFormatError(times_path, None, f"{t.shape[0]} stamps for {n_all} scans")

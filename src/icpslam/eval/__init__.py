@@ -1,1 +1,4 @@
-"""eval (built by later issues)."""
+"""Scores against ground truth: ATE and RPE (:mod:`~icpslam.eval.ate`), the KITTI odometry metric
+(:mod:`~icpslam.eval.kitti_metric`) and Kuemmerle et al.'s relations metric (:mod:`~icpslam.eval.relations_metric`).
+Pure functions of trajectories; the trajectory files themselves are read and written by
+:mod:`icpslam.datasets.trajectory`."""

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import InputError
-from icpslam.eval.kitti_metric import check_pose_pair
+from icpslam.eval.kitti_metric import check_pose_pair, kitti_metric
 from icpslam.geometry import rigid_align, se3
 
 FloatArray = NDArray[np.float64]
@@ -163,3 +163,14 @@ def relative_pose_error(gt: ArrayLike, est: ArrayLike, delta: int = 1) -> RpeRes
     t = np.linalg.norm(err[:, :3, 3], axis=1)
     r = np.rad2deg(se3.rotation_angle(err[:, :3, :3]))
     return RpeResult(Summary.of(t), Summary.of(r), delta, t, r)
+
+
+def trajectory_scores(
+    gt: ArrayLike, est: ArrayLike, alignment: Alignment = "se3", rpe_delta: int = 1
+) -> dict[str, Any]:
+    """KITTI metric, ATE and RPE of ``est`` against ``gt`` as one flat metrics dict (``icpslam eval kitti``)."""
+    out: dict[str, Any] = {"frames": len(np.asarray(gt))}
+    out.update(kitti_metric(gt, est).metrics())
+    out.update(absolute_trajectory_error(gt, est, alignment).metrics())
+    out.update(relative_pose_error(gt, est, rpe_delta).metrics())
+    return out

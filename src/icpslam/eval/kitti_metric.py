@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icpslam.datasets.trajectory import read_kitti_trajectory
 from icpslam.errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -223,7 +224,6 @@ def kitti_metric(
 
 def kitti_metric_files(est_path: str | Path, gt_path: str | Path) -> KittiMetric:
     """The KITTI metric of two KITTI pose files (12 numbers per line)."""
-    from icpslam.eval.trajectory import read_kitti_trajectory
 
     est = read_kitti_trajectory(est_path).poses
     gt = read_kitti_trajectory(gt_path).poses

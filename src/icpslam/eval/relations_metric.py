@@ -16,7 +16,6 @@ which stamps are missing: silently dropping relations would make a trajectory lo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -132,37 +131,3 @@ def evaluate_relations(
         )
     dt, dr = relation_errors(P, i1, i2, relations.delta)
     return RelationsResult(dt, dr, i1, i2)
-
-
-def load_trajectory_xytheta(path: str | Path) -> tuple[FloatArray, FloatArray]:
-    """(stamps, (N, 3) poses) from a TUM trajectory or a CARMEN (corrected) log.
-
-    A CARMEN log's logged laser poses are used (the corrected poses of a SLAM output); TUM poses are projected to
-    the plane (x, y, yaw).
-    """
-    p = Path(path)
-    from icpslam.datasets.registry import strip_compression
-
-    suffix = strip_compression(p)
-    if suffix in (".clf", ".log", ".carmen"):
-        from icpslam.datasets.carmen import read_carmen
-
-        log = read_carmen(p)
-        if log.logged_poses is None:
-            raise InputError(f"{p}: the log's laser lines carry no logged poses")
-        # Laser pose -> base pose (T_world_base = T_world_laser T_base_laser^-1), per scan.
-        base = np.array(
-            [
-                se2.to_xytheta(se2.from_xytheta(lp) @ se2.inverse(s.T_base_laser_matrix))
-                for lp, s in zip(log.logged_poses, log.scans, strict=True)
-            ]
-        ).reshape(-1, 3)
-        return log.stamps, base
-    from icpslam.eval.trajectory import read_tum_trajectory
-
-    traj = read_tum_trajectory(p)
-    if traj.stamps is None or len(traj) == 0:
-        raise InputError(f"{p}: no stamped poses")
-    T = traj.poses
-    yaw = np.arctan2(T[:, 1, 0], T[:, 0, 0])
-    return traj.stamps, np.column_stack([T[:, 0, 3], T[:, 1, 3], yaw])

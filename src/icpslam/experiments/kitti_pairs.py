@@ -27,6 +27,7 @@ from icpslam.datasets.kitti import poses_in_lidar_frame, read_calib, read_kitti_
 from icpslam.geometry import se3
 from icpslam.outputs import markdown_table
 from icpslam.registration import RegistrationConfig, register
+from icpslam.runs.folder import RunFolder
 from icpslam.spatial import voxel_downsample
 
 FloatArray = NDArray[np.float64]
@@ -267,3 +268,16 @@ def records_csv(records: Sequence[PairRecord]) -> str:
         for r in records
     ]
     return "\n".join([head, *rows]) + "\n"
+
+
+def kitti_pairs_study(cfg: KittiPairsConfig, folder: RunFolder) -> list[KittiSummary]:
+    """``icpslam experiment kitti-pairs``: every method, written into the open run folder (results.md, pairs.csv,
+    config, metrics)."""
+    folder.save_config(cfg)
+    log: list[str] = []
+    summaries, records = run_kitti_pairs(cfg, log)
+    folder.write_text("results.md", results_markdown(summaries, cfg.voxel_size, cfg.pyramid_voxel_sizes))
+    folder.write_text("pairs.csv", records_csv(records))
+    folder.save_metrics(metrics(summaries))
+    folder.log_lines(log)
+    return summaries

@@ -29,6 +29,7 @@ from icpslam.datasets.laserazos import PairSet, read_laserazos_pairs
 from icpslam.geometry import se2
 from icpslam.outputs import markdown_table
 from icpslam.registration import Registration, RegistrationConfig, Status, register
+from icpslam.runs.folder import RunFolder
 
 PairSetName = Literal["xy0.1_th5", "xy0.3_th15"]
 PAIR_FILES: dict[str, str] = {
@@ -351,3 +352,24 @@ def tune_markdown(rows: Sequence[TuneRow], tune_set: str, check_set: str) -> str
             f"| {r.tune.median_ms:.2f} | {chk} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def laserazos_study(cfg: LaserazosConfig, folder: RunFolder, tune_settings: bool = False) -> list[Summary]:
+    """``icpslam experiment laserazos``: every pair set and method, written into the open run folder (results.md,
+    matches.csv, with ``tune_settings`` tuning.md; config, metrics)."""
+    folder.save_config(cfg)
+    log: list[str] = []
+    summaries, records = run_laserazos(cfg, log)
+    folder.write_text("results.md", results_markdown(summaries))
+    folder.write_text("matches.csv", records_csv(records))
+    m = metrics(summaries)
+    if tune_settings:
+        rows = tune(cfg, log=log)
+        folder.write_text("tuning.md", tune_markdown(rows, "xy0.1_th5", "xy0.3_th15"))
+        for r in rows:
+            if r.check is not None:
+                m[f"tuned_{r.method}_xy0.1_th5_success_pct"] = r.tune.success_pct
+                m[f"tuned_{r.method}_xy0.3_th15_success_pct"] = r.check.success_pct
+    folder.save_metrics(m)
+    folder.log_lines(log)
+    return summaries

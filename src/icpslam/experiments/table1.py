@@ -18,6 +18,7 @@ from icpslam.config import Config, field
 from icpslam.geometry import se2
 from icpslam.outputs import markdown_table
 from icpslam.registration import RegistrationConfig, register
+from icpslam.runs.folder import RunFolder
 
 PAPER_TABLE_I = {
     500: {"iterations": 31, "x_err_m": -0.0006, "y_err_m": 0.0004, "rot_err_deg": 0.9661},
@@ -153,3 +154,13 @@ def table1_metrics(rows: list[Table1Row]) -> dict[str, float]:
         out[f"{key}_max_abs_trans_err_m"] = r.max_abs_trans_err_m
         out[f"{key}_ms_median"] = r.ms_median
     return out
+
+
+def table1_study(cfg: Table1Config, folder: RunFolder) -> list[Table1Row]:
+    """``icpslam experiment table1``: the rows, written into the open run folder (table1.md, config, metrics)."""
+    folder.save_config(cfg)
+    rows = run_table1(cfg)
+    folder.write_text("table1.md", table1_markdown(rows))
+    folder.save_metrics(table1_metrics(rows))
+    folder.log_lines([str(r) for r in rows])
+    return rows

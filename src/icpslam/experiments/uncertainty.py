@@ -14,6 +14,7 @@ import numpy as np
 
 from icpslam.geometry import se2
 from icpslam.registration import RegistrationConfig, register
+from icpslam.runs.folder import RunFolder
 from icpslam.sim.laser2d import LaserModel, corridor_world, room_world, simulate_scan
 
 POSE_REF = (3.5, 3.0, 0.2)
@@ -122,3 +123,48 @@ def degeneracy_table(rng: np.random.Generator) -> list[DegeneracyRow]:
                 )
             )
     return rows
+
+
+def uncertainty_study(trials: int, seed: int, folder: RunFolder) -> str:
+    """``icpslam experiment uncertainty``: predicted covariance (Censi, Hessian) against the Monte Carlo spread of
+    SICK-like scans, and the degeneracy table, into the open run folder (covariance.md, degeneracy.md, config,
+    metrics); returns both tables as markdown."""
+    lines = [
+        "| covariance | noise model | beam spacing (deg) | range noise (m) | MC std x, y (mm), theta (mrad) "
+        "| predicted std | predicted / MC |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    metrics: dict[str, float] = {}
+    settings = [(1.0, 0.01), (1.0, 0.005), (0.5, 0.01), (0.5, 0.002), (0.25, 0.01)]
+    for covariance in ("censi", "hessian"):
+        for spacing, noise in settings:
+            chk = covariance_monte_carlo(
+                sick_like(spacing, noise), trials, np.random.default_rng([seed, round(spacing * 100)]), covariance
+            )
+            mc = np.asarray(chk.mc_std) * 1e3
+            pr = np.asarray(chk.predicted_std) * 1e3
+            ratio = ", ".join(f"{r:.2f}" for r in chk.ratio)
+            lines.append(
+                f"| {covariance} | {chk.noise_model if covariance == 'censi' else '-'} | {spacing:g} | {noise:g} "
+                f"| {mc[0]:.2f}, {mc[1]:.2f}, {mc[2]:.2f} | {pr[0]:.2f}, {pr[1]:.2f}, {pr[2]:.2f} | {ratio} |"
+            )
+            key = f"{covariance}_{spacing:g}deg_{round(noise * 1000)}mm"
+            for axis, r in zip(("x", "y", "theta"), chk.ratio, strict=True):
+                metrics[f"{key}_ratio_{axis}"] = r
+            folder.log(f"{key}: {chk}")
+    deg_lines = [
+        "| scene | method | status | degenerate axes | relative eigenvalues | error along x (m) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in degeneracy_table(np.random.default_rng(seed)):
+        ev = ", ".join(f"{v:.4f}" for v in row.relative_eigenvalues)
+        deg_lines.append(
+            f"| {row.scene} | {row.method} | {row.status} | {','.join(row.degenerate_axes) or '-'} | {ev} "
+            f"| {row.error_along_x_m:.3f} |"
+        )
+        metrics[f"degeneracy_{row.scene}_{row.method}_min_rel_eigenvalue"] = min(row.relative_eigenvalues)
+    folder.write_text("covariance.md", "\n".join(lines) + "\n")
+    folder.write_text("degeneracy.md", "\n".join(deg_lines) + "\n")
+    folder.save_config(extra={"trials": trials, "seed": seed, "settings": [list(s) for s in settings]})
+    folder.save_metrics(metrics)
+    return "\n".join(lines + [""] + deg_lines)

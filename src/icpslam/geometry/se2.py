@@ -43,6 +43,16 @@ def from_xytheta(pose: ArrayLike) -> FloatArray:
     return T
 
 
+def to_se3(poses: ArrayLike) -> FloatArray:
+    """(N, 3) planar poses (x, y, theta) -> (N, 4, 4) homogeneous transforms (z = 0, rotation about z)."""
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    T = np.tile(np.eye(4), (P.shape[0], 1, 1))
+    c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, 0, 3], T[:, 1, 3] = P[:, 0], P[:, 1]
+    return T
+
+
 def to_xytheta(T: ArrayLike) -> FloatArray:
     """3x3 matrix -> (x, y, theta); (N, 3, 3) -> (N, 3)."""
     M = np.asarray(T, dtype=float)

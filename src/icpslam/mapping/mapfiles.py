@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.mapping.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, OccupancyGridConfig
+from icpslam.mapping.raytrace import bresenham_cells
 from icpslam.outputs import atomic_open, write_bytes, write_text
 
 UInt8Array = NDArray[np.uint8]
@@ -388,7 +389,6 @@ def render_image(
         raise InputError(f"style must be 'trinary' or 'probability', got {style!r}")
     if trajectory is None:
         return np.ascontiguousarray(np.flipud(grey))
-    from icpslam.mapping.raytrace import bresenham_cells
 
     rgb = np.repeat(grey[..., None], 3, axis=2)
     T = np.asarray(trajectory, dtype=float)

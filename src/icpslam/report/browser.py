@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from icpslam.errors import DataNotFoundError
+from icpslam.outputs import write_bytes, write_with
 from icpslam.report import MissingExtraError
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -125,8 +126,6 @@ def check_in_browser(report: str | Path, screenshot: str | Path | None = None, w
 def _full_page_screenshot(driver: Any, path: Path, width: int, height: int) -> None:
     """The whole page (up to 16000 px tall) through the DevTools protocol; the window otherwise."""
     import base64
-
-    from icpslam.outputs import write_bytes, write_with
 
     try:
         shot = driver.execute_cdp_cmd(

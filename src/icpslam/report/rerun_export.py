@@ -54,7 +54,7 @@ def export_rerun(root: str | Path, out: str | Path) -> tuple[Path, list[str]]:
             pts = np.column_stack([L, np.zeros(L.shape[0])])
             items.append((f"{base}/map/landmarks_{_entity(frames)}", rr.Points3D(pts, radii=0.3)))
         for tt in tracks:
-            name = f"{base}/{_entity(tt.path.stem)}"
+            name = f"{base}/{_entity(tt.path.stem.replace('_tum', ''))}"  # trajectory_tum_robot1 -> trajectory_robot1
             items.append((f"{name}/estimate", rr.LineStrips3D([tt.estimate.positions], colors=[(31, 119, 180)])))
             if tt.truth is not None:
                 items.append((f"{name}/ground_truth", rr.LineStrips3D([tt.truth.positions], colors=[(0, 0, 0)])))

@@ -7,8 +7,8 @@ its products). The kind is told by the config sections (``Slam2DConfig``, ``Loca
 runs, reported one section each.
 
 Ground truth is found beside an estimate by name: ``trajectory<rest>`` -> ``ground_truth<rest>`` (e.g.
-``trajectory.tum`` / ``ground_truth.tum``, ``trajectory_tum.txt`` / ``ground_truth_tum.txt``,
-``trajectory_robot1.tum`` / ``ground_truth_robot1.tum``), and wheel odometry as ``odometry<rest>``. Poses are
+``trajectory_tum.txt`` / ``ground_truth_tum.txt``, ``trajectory_tum_robot1.txt`` / ``ground_truth_tum_robot1.txt``),
+and wheel odometry as ``odometry<rest>``. Poses are
 paired by stamp (within :data:`STAMP_TOLERANCE_S`).
 """
 
@@ -21,10 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 
+from icpslam.datasets.pointcloud import read_ply
+from icpslam.datasets.trajectory import Trajectory, read_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
-from icpslam.eval.trajectory import Trajectory, read_trajectory
+from icpslam.mapping.mapfiles import load_ros_map
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -100,7 +103,6 @@ def read_metrics(path: Path) -> dict[str, Any]:
 
 
 def read_config(path: Path) -> tuple[dict[str, Any], str]:
-    import yaml
 
     try:
         text = path.read_text()
@@ -122,10 +124,8 @@ def _has(path: Path, *names: str) -> bool:
 
 
 def estimate_files(path: Path) -> list[Path]:
-    """Estimated trajectories of a folder: ``trajectory*.tum`` / ``trajectory*_tum.txt`` (TUM), else KITTI files."""
-    tum = sorted(
-        p for p in path.glob("trajectory*") if p.is_file() and (p.suffix == ".tum" or p.name.endswith("_tum.txt"))
-    )
+    """Estimated trajectories of a folder: ``trajectory_tum*.txt`` (TUM), else ``trajectory*.txt`` (KITTI)."""
+    tum = sorted(p for p in path.glob("trajectory_tum*.txt") if p.is_file())
     if tum:
         return tum
     return sorted(p for p in path.glob("trajectory*.txt") if p.is_file())
@@ -242,8 +242,8 @@ def loop_reason(row: dict[str, str]) -> str:
 
 
 def _keyframe_positions(run: RunFolder, est: Trajectory) -> dict[int, FloatArray]:
-    """Keyframe id -> position: 2D from keyframes.tum, 3D from frames.csv's keyframe column and the trajectory."""
-    kf_file = run.file("keyframes.tum")
+    """Keyframe id -> position: 2D from keyframes_tum.txt, 3D from frames.csv's keyframe column and the trajectory."""
+    kf_file = run.file("keyframes_tum.txt")
     if kf_file.is_file():
         kf = read_trajectory(kf_file)
         return {i: kf.positions[i] for i in range(len(kf))}
@@ -282,7 +282,6 @@ def loop_edges(run: RunFolder, est: Trajectory) -> FloatArray:
 
 def point_maps(run: RunFolder) -> list[tuple[Path, FloatArray]]:
     """(path, (N, 3) points) of every PLY point map in the folder."""
-    from icpslam.datasets.pointcloud import read_ply
 
     out = []
     for p in sorted(run.path.glob("*.ply")):
@@ -295,7 +294,6 @@ def point_maps(run: RunFolder) -> list[tuple[Path, FloatArray]]:
 
 def grid_maps(run: RunFolder) -> list[tuple[Path, Any]]:
     """(path, RosMap) of every map_server map (``*.yaml`` with an image) in the folder."""
-    from icpslam.mapping.mapfiles import load_ros_map
 
     out = []
     for p in sorted(run.path.glob("*.yaml")):

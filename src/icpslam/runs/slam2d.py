@@ -1,46 +1,235 @@
-"""What a 2D SLAM run writes into its ``--out`` folder (every file atomically, only after the run succeeded).
+"""A 2D ICP-SLAM run: open the laser log, run the pipeline, score it against what the input carries, write the folder.
+
+Used by ``icpslam slam2d``, the demo, the benchmarks and the tests: one path from a log to a run folder.
 
 | file | content |
 |---|---|
-| ``trajectory.tum`` | T_map_base of every scan (TUM: stamp tx ty tz qx qy qz qw) |
-| ``keyframes.tum`` | the keyframes' optimized poses |
-| ``map_odom.tum`` | the map -> odom correction T_map_odom = T_map_base T_odom_base^-1 per scan (with odometry) |
+| ``trajectory_tum.txt`` | T_map_base of every scan (TUM: stamp tx ty tz qx qy qz qw) |
+| ``keyframes_tum.txt`` | the keyframes' optimized poses |
+| ``map_odom_tum.txt`` | the map -> odom correction T_map_odom = T_map_base T_odom_base^-1 per scan (with odometry) |
+| ``ground_truth_tum.txt`` | the input's ground truth at the scans (TRUEPOS lines, a truth topic), if it has one |
 | ``corrected.clf`` | the input as a CARMEN log whose laser-pose fields hold the corrected laser poses |
 | ``pose_graph.g2o`` | the optimized pose graph (VERTEX_SE2 / EDGE_SE2 with information) |
 | ``map.pgm`` + ``map.yaml`` | the occupancy grid rebuilt from the optimized poses, ROS ``map_server`` format |
 | ``map.png`` / ``map.npz`` | a picture with the trajectory / the raw log-odds |
 | ``loop_candidates.csv`` | every loop-closure candidate with its scores and the gate that rejected it |
+| ``config.yaml``, ``metrics.json``, ``log.txt`` | every option (and the input's), the figures, what happened |
 """
 
 from __future__ import annotations
 
 import csv
 import io
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from icpslam.datasets.laserscan import Laser2DLog
-from icpslam.eval.trajectory import write_tum_trajectory
+from icpslam.datasets.carmen import write_carmen
+from icpslam.datasets.laserscan import Laser2DLog, load_laser2d
+from icpslam.datasets.registry import reader_for
+from icpslam.datasets.relations import Relations, read_relations
+from icpslam.datasets.trajectory import write_tum_trajectory
+from icpslam.errors import InputError
+from icpslam.eval.ate import absolute_trajectory_error
+from icpslam.eval.relations_metric import RelationsResult, evaluate_relations
 from icpslam.geometry import se2
 from icpslam.mapping.map2d import MapResult, build_map, write_map
 from icpslam.outputs import write_text
 from icpslam.posegraph.io import write_graph
-from icpslam.slam2d.pipeline import Slam2DResult
+from icpslam.runs.folder import Progress, RunFolder
+from icpslam.slam2d.pipeline import Slam2DConfig, Slam2DResult, run_slam2d
 
 FloatArray = NDArray[np.float64]
 
 
-def se2_to_se3(poses: FloatArray) -> FloatArray:
-    """(N, 3) planar poses -> (N, 4, 4) homogeneous transforms (z = 0, rotation about z)."""
-    P = np.asarray(poses, dtype=float).reshape(-1, 3)
-    T = np.tile(np.eye(4), (P.shape[0], 1, 1))
-    c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
-    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
-    T[:, 0, 3], T[:, 1, 3] = P[:, 0], P[:, 1]
-    return T
+# ------------------------------------------------------------------------------------------------- the input
+
+
+@dataclass(frozen=True)
+class LaserInput:
+    """Where the scans come from and which of them are used (the command line's input options)."""
+
+    path: Path
+    reader: str | None = None
+    """carmen or rosbag2d; None = from the path."""
+    range_max: float | None = None
+    """CARMEN: readings at or beyond are no-returns (m)."""
+    scan_topic: str | None = None
+    odom_topic: str | None = None
+    truth_topic: str | None = None
+    base_frame: str | None = None
+    start: int = 0
+    count: int | None = None
+    stride: int = 1
+
+    def reader_options(self) -> dict[str, Any]:
+        """The options given for the reader (CARMEN's range_max, a bag's topics and frame)."""
+        names = ("range_max", "scan_topic", "odom_topic", "truth_topic", "base_frame")
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": str(self.path), "reader": self.reader, **self.reader_options(),
+                "start": self.start, "count": self.count, "stride": self.stride}  # fmt: skip
+
+
+def open_laser_log(inp: LaserInput) -> Laser2DLog:
+    """The selected scans of the log (``start``, ``count``, ``stride``); no usable scan is an InputError."""
+    options = inp.reader_options()
+    bag_only = {k for k in options if k != "range_max"}
+    if bag_only and not _is_bag(inp):
+        raise InputError(f"{inp.path}: {', '.join(sorted(bag_only))} apply to ROS bags only")
+    if "range_max" in options and _is_bag(inp):
+        raise InputError(f"{inp.path}: --range-max applies to CARMEN logs only (a bag's scans carry range_max)")
+    log = load_laser2d(inp.path, reader=inp.reader, **options).select(inp.start, inp.count, inp.stride)
+    if len(log.scans) == 0:
+        raise InputError(f"{inp.path}: no usable scans (after start {inp.start}, stride {inp.stride}).\n"
+                         f"{log.report.summary()}")  # fmt: skip
+    return log
+
+
+def _is_bag(inp: LaserInput) -> bool:
+
+    return reader_for(inp.path, kind="laser2d", name=inp.reader).name != "carmen"
+
+
+# ------------------------------------------------------------------------------------------------ the scores
+
+
+def ground_truth_scores(truth: FloatArray, poses: FloatArray, prefix: str = "ate_") -> dict[str, Any]:
+    """ATE of ``poses`` (N, 3) against ``truth`` (N, 3; NaN rows where the input has no ground truth), after the
+    rigid alignment; {} when fewer than two scans have both."""
+    ok = np.all(np.isfinite(truth), axis=1) & np.all(np.isfinite(poses), axis=1)
+    if np.count_nonzero(ok) < 2:
+        return {}
+    m = absolute_trajectory_error(se2.to_se3(truth[ok]), se2.to_se3(poses[ok])).metrics(prefix)
+    m[f"{prefix}scans"] = int(np.count_nonzero(ok))
+    return m
+
+
+def relations_within(relations: Relations, stamps: FloatArray) -> tuple[Relations, int]:
+    """The relations whose two stamps are both among ``stamps`` (a selected part of a log), and how many were
+    left out."""
+    i1, i2 = relations.match(stamps)
+    inside = (i1 >= 0) & (i2 >= 0)
+    if inside.all():
+        return relations, 0
+    kept = Relations(relations.t1[inside], relations.t2[inside], relations.relation6[inside], relations.path)
+    return kept, int((~inside).sum())
+
+
+# -------------------------------------------------------------------------------------------------- the run
+
+
+@dataclass
+class Slam2DRun:
+    """A finished 2D SLAM run: the pipeline's result, its figures and what the log says about it."""
+
+    result: Slam2DResult
+    log: Laser2DLog
+    metrics: dict[str, Any]
+    relations: RelationsResult | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def truth(self) -> FloatArray:
+        return self.log.true_poses()
+
+    def summary(self) -> list[tuple[str, str]]:
+        """The rows of the short table the command prints."""
+        m = self.metrics
+        rows = [
+            ("scans", str(m["scans"])),
+            ("keyframes", str(m["keyframes"])),
+            ("loop closures accepted / candidates", f"{m['loop_closures_accepted']} / {m['loop_candidates']}"),
+            ("front end fell back (scans)", str(m.get("frontend_fallback", 0))),
+            ("degenerate matches (scans)", str(m.get("frontend_degenerate", 0))),
+            ("wall time (s)", f"{m['time_total_s']:.1f}"),
+            ("scans/s", f"{m['scans_per_s']:.0f}"),
+            ("real-time factor", f"{m['real_time_factor']:.1f}"),
+        ]
+        if "ate_rmse_m" in m:
+            rows.append(("ATE against the input's ground truth (m)", f"{m['ate_rmse_m']:.4f}"))
+        if self.relations is not None:
+            rows += [(f"relations: {q} ({u})", v) for q, u, v in self.relations.summary_rows()]
+        return rows
+
+
+def slam2d_run(
+    log: Laser2DLog,
+    config: Slam2DConfig | None = None,
+    relations: Relations | None = None,
+    progress: Progress | None = None,
+) -> Slam2DRun:
+    """Run the pipeline on ``log`` and score it: against the log's own ground truth (ATE) when it has one, and
+    against ``relations`` (Kuemmerle et al. 2009) when given (only those within the selected scans)."""
+    n = len(log.scans)
+    tick = None if progress is None else (lambda i: progress(i, n))
+    result = run_slam2d(log, config or Slam2DConfig(), progress=tick)
+    metrics: dict[str, Any] = result.metrics()
+    truth = log.true_poses()
+    metrics.update(ground_truth_scores(truth, result.poses))
+    metrics.update(ground_truth_scores(truth, log.odom_poses(), "ate_odometry_"))
+    score = None
+    notes: list[str] = []
+    if relations is not None:
+        rel, left_out = relations_within(relations, result.stamps)
+        if left_out:
+            notes.append(f"relations: {len(rel)} of {len(relations)} lie within the selected scans")
+        score = evaluate_relations(result.stamps, result.poses, rel)
+        metrics.update(score.to_metrics())
+    metrics.update(log.report.to_metrics())
+    return Slam2DRun(result, log, metrics, score, notes)
+
+
+def slam2d(
+    inp: LaserInput,
+    config: Slam2DConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    relations: str | Path | None = None,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> Slam2DRun:
+    """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all."""
+    folder = None if out is None else RunFolder(out, overwrite)  # the output location is checked before work
+    rel = None if relations is None else read_relations(relations)
+    run = slam2d_run(open_laser_log(inp), config, rel, progress)
+    if folder is not None:
+        with folder:
+            write_slam2d_run(folder, run, {**inp.to_dict(), "relations": None if relations is None else str(relations)})
+    return run
+
+
+# ------------------------------------------------------------------------------------------------ the folder
+
+
+def write_slam2d_run(folder: RunFolder, run: Slam2DRun, input_info: dict[str, Any]) -> dict[str, Path]:
+    """Every product of ``run`` into the open ``folder``: the files of the table above."""
+    files, mres, notes = write_slam_outputs(run.result, run.log, folder.staging)
+    metrics = dict(run.metrics)
+    metrics.update(
+        {
+            f"map_{k}": v
+            for k, v in mres.metrics().items()
+            if k in ("cells_occupied", "cells_free", "map_width_m", "map_height_m")
+        }
+    )
+    truth = run.truth
+    ok = np.all(np.isfinite(truth), axis=1)
+    if ok.any():
+        files["ground_truth"] = write_tum_trajectory(
+            folder.file("ground_truth_tum.txt"), se2.to_se3(truth[ok]), run.result.stamps[ok]
+        )
+    folder.log(run.log.report.summary())
+    folder.log_lines([*run.notes, *notes, *run.result.log])
+    folder.log("files: " + ", ".join(p.name for p in files.values()))
+    folder.save_config(run.result.config, extra={"input": input_info})
+    folder.save_metrics(metrics)
+    run.metrics = metrics
+    return files
 
 
 def map_from_result(result: Slam2DResult, log: Laser2DLog) -> MapResult:
@@ -53,26 +242,16 @@ def map_from_result(result: Slam2DResult, log: Laser2DLog) -> MapResult:
     return build_map(log, poses, result.config.grid)
 
 
+CANDIDATE_COLUMNS = (
+    "current", "candidate", "distance_m", "radius_m", "angular_window_deg", "correlative_score", "fitness",
+    "rmse_m", "overlap", "refine_shift_m", "flatness", "status", "gate",
+)  # fmt: skip
+
+
 def candidates_csv(result: Slam2DResult) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(
-        [
-            "current",
-            "candidate",
-            "distance_m",
-            "radius_m",
-            "angular_window_deg",
-            "correlative_score",
-            "fitness",
-            "rmse_m",
-            "overlap",
-            "refine_shift_m",
-            "flatness",
-            "status",
-            "gate",
-        ]
-    )
+    w.writerow(CANDIDATE_COLUMNS)
     for c in result.candidates:
         w.writerow(
             [
@@ -115,19 +294,19 @@ def corrected_log(result: Slam2DResult, log: Laser2DLog) -> tuple[Laser2DLog, st
 def write_slam_outputs(
     result: Slam2DResult, log: Laser2DLog, out: str | Path
 ) -> tuple[dict[str, Path], MapResult, list[str]]:
-    """Write every product of a run into ``out``; returns (files, the map, notes for the log)."""
-    from icpslam.datasets.carmen import write_carmen
-
+    """Write every product of a run into the folder ``out``; returns (files, the map, notes for the log)."""
     o = Path(out)
     files: dict[str, Path] = {}
     notes: list[str] = []
-    files["trajectory"] = write_tum_trajectory(o / "trajectory.tum", se2_to_se3(result.poses), result.stamps)
+    files["trajectory"] = write_tum_trajectory(o / "trajectory_tum.txt", se2.to_se3(result.poses), result.stamps)
     if result.keyframe_scans:
         kf = np.asarray(result.keyframe_scans)
-        files["keyframes"] = write_tum_trajectory(o / "keyframes.tum", se2_to_se3(result.poses[kf]), result.stamps[kf])
+        files["keyframes"] = write_tum_trajectory(
+            o / "keyframes_tum.txt", se2.to_se3(result.poses[kf]), result.stamps[kf]
+        )
     mo = result.map_odom()
     if mo is not None:
-        files["map_odom"] = write_tum_trajectory(o / "map_odom.tum", se2_to_se3(mo), result.stamps)
+        files["map_odom"] = write_tum_trajectory(o / "map_odom_tum.txt", se2.to_se3(mo), result.stamps)
     clog, note = corrected_log(result, log)
     if note:
         notes.append(note)

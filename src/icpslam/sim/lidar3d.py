@@ -1585,7 +1585,7 @@ def write_kitti_sequence(
     LiDAR frame of frame 0). Returns per-frame statistics. Each file is written atomically.
     """
     from icpslam.datasets.kitti import LABELS_DIR, RINGS_DIR, TIMES_DIR, write_calib, write_velodyne_bin
-    from icpslam.eval.trajectory import write_kitti_trajectory, write_tum_trajectory
+    from icpslam.datasets.trajectory import write_kitti_trajectory, write_tum_trajectory
     from icpslam.outputs import atomic_open, write_text
 
     root = Path(out)

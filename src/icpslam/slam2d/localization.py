@@ -17,6 +17,7 @@ unknown start by a global search over the map's free space, and say when the mat
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +31,7 @@ from icpslam.config import field as cfield
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan
 from icpslam.errors import InputError
 from icpslam.geometry import se2
+from icpslam.mapping.mapfiles import load_ros_map
 from icpslam.registration import RegistrationConfig, register
 from icpslam.slam2d.correlative import (
     CorrelativeConfig,
@@ -116,7 +118,6 @@ class MapModel:
     @classmethod
     def load(cls, yaml_path: str | Path) -> MapModel:
         """Load a map_server YAML (+ its image); a missing image raises DataNotFoundError."""
-        from icpslam.mapping.mapfiles import load_ros_map
 
         m = load_ros_map(yaml_path)
         return cls.from_classes(m.classes, m.origin, m.resolution)
@@ -342,7 +343,6 @@ def run_localization(
     progress: Callable[[int], None] | None = None,
 ) -> LocalizationResult:
     """Localize every scan of ``log`` in ``map_model`` (from ``initial`` (x, y, theta), or globally)."""
-    import time
 
     if len(log.scans) == 0:
         raise InputError(f"{log.report.path}: the log has no scans")

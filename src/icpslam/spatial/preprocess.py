@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.errors import InputError
+from icpslam.spatial.deskew import deskew, reference_time
 from icpslam.spatial.normals import estimate_normals
 from icpslam.spatial.voxel import voxel_indices
 
@@ -304,7 +305,6 @@ def preprocess_scan(
     :func:`icpslam.spatial.deskew.twist_from_poses`; None (first frame) skips deskewing and says so in
     ``counts["deskewed"] = 0``. A scan without per-point times raises when deskewing is requested.
     """
-    from icpslam.spatial.deskew import deskew, reference_time
 
     cfg = config or PreprocessConfig()
     timing: dict[str, float] = {}

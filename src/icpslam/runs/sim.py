@@ -1,0 +1,113 @@
+"""Simulated datasets with ground truth, written as run folders (``icpslam sim laser2d`` / ``sim lidar3d``).
+
+2D laser (``sim laser2d``):
+
+| file | content |
+|---|---|
+| ``sim.clf`` | the run as a CARMEN log (FLASER + ODOM + TRUEPOS lines) |
+| ``sim_bag/`` or ``sim.bag`` | the run as a ROS 2 (sqlite3 / mcap) or ROS 1 bag: scans, odometry, TF, truth |
+| ``ground_truth_tum.txt`` | T_world_base at every odometry sample (TUM) |
+| ``odometry_tum.txt`` | T_odom_base at every odometry sample (TUM) |
+| ``config.yaml``, ``metrics.json``, ``log.txt`` | the laser, robot and odometry-error models; scans, path, drift |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.datasets.trajectory import write_tum_trajectory
+from icpslam.errors import InputError
+from icpslam.geometry import se2
+from icpslam.runs.folder import RunFolder
+from icpslam.sim import laser2d as sim2d
+
+FloatArray = NDArray[np.float64]
+BAG_STORAGES = ("sqlite3", "mcap", "ros1")
+
+
+@dataclass
+class SimRun:
+    metrics: dict[str, Any]
+    files: list[Path]
+
+
+def laser2d_world(world: str, rooms: list[str] | None, waypoints: str | Path | None) -> tuple[Any, FloatArray]:
+    """The world and the route of ``sim laser2d``: laboratory (its rooms), corridor, room, or an occupancy image /
+    map_server YAML (with ``waypoints``, a text file of ``x y`` rows)."""
+    route: FloatArray | None
+    if world == "laboratory":
+        w = sim2d.laboratory_world()
+        route = sim2d.laboratory_route(rooms) if rooms else w.route
+    elif world == "corridor":
+        w = sim2d.long_corridor_world()
+        route = w.route
+    elif world == "room":
+        w = sim2d.as_world(sim2d.room_world())
+        route = np.array([[1.0, 3.0], [7.0, 3.0], [7.0, 1.0], [4.0, 0.6], [1.0, 3.0]])
+    else:
+        w = sim2d.world_from_image(world)
+        route = None
+    if waypoints is not None:
+        route = np.loadtxt(waypoints, ndmin=2)[:, :2]
+    if route is None:
+        raise InputError(f"world {world!r} has no route: pass --waypoints FILE")
+    return w, route
+
+
+def sim_laser2d(
+    out: str | Path,
+    *,
+    world: str = "laboratory",
+    rooms: list[str] | None = None,
+    waypoints: str | Path | None = None,
+    laser: sim2d.LaserModel,
+    robot: sim2d.DiffDriveConfig,
+    errors: sim2d.OdometryErrorConfig,
+    people: bool = False,
+    seed: int = 0,
+    start_stamp: float = 1.7e9,
+    carmen: bool = True,
+    bag: bool = True,
+    storage: str = "sqlite3",
+    overwrite: bool = False,
+) -> SimRun:
+    """Simulate a differential-drive robot with a 2D laser through ``world``; write the run folder above."""
+    if storage not in BAG_STORAGES:
+        raise InputError(f"bag storage must be one of {', '.join(BAG_STORAGES)}, got {storage!r}")
+    folder = RunFolder(out, overwrite)
+    w, route = laser2d_world(world, rooms, waypoints)
+    rng = np.random.default_rng(seed)
+    walkers = sim2d.laboratory_people() if people and w.name == "laboratory" else []
+    log = sim2d.simulate_run(
+        w, route, laser, rng, robot=robot, odometry_error=errors, people=walkers, start_stamp=start_stamp
+    )
+    gt, odo = log.ground_truth, log.odometry
+    assert gt is not None and odo is not None  # the simulator always writes both
+    drift = np.hypot(*(odo.poses[-1, :2] - gt.poses[-1, :2]))
+    metrics = {
+        "scans": len(log.scans),
+        "beams_per_scan": log.scans[0].count,
+        "duration_s": float(log.params["duration_s"]),
+        "path_length_m": float(log.params["path_length_m"]),
+        "final_odometry_error_m": float(drift),
+        "seed": seed,
+    }
+    files = []
+    with folder:
+        if carmen:
+            files.append(sim2d.export_carmen(log, folder.file("sim.clf")))
+        if bag:
+            name = "sim.bag" if storage == "ros1" else "sim_bag"
+            files.append(sim2d.export_rosbag(log, folder.file(name), storage=storage, overwrite=True))
+        files.append(write_tum_trajectory(folder.file("ground_truth_tum.txt"), se2.to_se3(gt.poses), gt.stamps))
+        files.append(write_tum_trajectory(folder.file("odometry_tum.txt"), se2.to_se3(odo.poses), odo.stamps))
+        folder.save_config(laser, robot, errors, extra={"world": world, "rooms": rooms, "people": len(walkers)})
+        folder.save_metrics(metrics)
+        folder.log(log.report.summary())
+        folder.log("files: " + ", ".join(p.name for p in files))
+    return SimRun(metrics, [folder.final(p.name) for p in files])

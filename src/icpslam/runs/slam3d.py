@@ -1,0 +1,441 @@
+"""A MIM_SLAM run: open the LiDAR sequence, run the three levels, score against the ground truth the sequence carries,
+write the run folder (``icpslam slam3d``, ``icpslam benchmark lidar``, the demo, the benchmarks, the tests).
+
+| file | content |
+|---|---|
+| ``trajectory_tum.txt`` | T_world_lidar of every processed frame |
+| ``trajectory_kitti.txt`` | the same in KITTI's format (in the cam0 frame when the sequence has a calib.txt) |
+| ``map.ply`` | the point map from the optimized keyframes |
+| ``pose_graph.g2o`` | the keyframe pose graph |
+| ``loop_candidates.csv`` | every loop candidate with its score and verdict |
+| ``frames.csv`` | per frame: levels' outcomes, fitness, threshold, keyframe, loops, time |
+| ``trajectory_top.png``, ``error_vs_distance.png`` | figures (with ``plots``) |
+| ``config.yaml``, ``metrics.json``, ``log.txt`` | every option; the figures (KITTI metric, ATE, RPE); the log |
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.config import read_yaml_mapping
+from icpslam.datasets.lidar import FileSequence, LidarScan, open_lidar
+from icpslam.datasets.pointcloud import write_map
+from icpslam.datasets.trajectory import read_trajectory, write_kitti_trajectory, write_tum_trajectory
+from icpslam.errors import ConfigError, InputError
+from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
+from icpslam.eval.kitti_metric import kitti_metric
+from icpslam.outputs import write_text, write_with
+from icpslam.posegraph.io import write_graph
+from icpslam.posegraph.optimizer import OptimizerConfig
+from icpslam.runs.folder import Progress, RunFolder
+from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS, LoopClosure3DConfig
+from icpslam.slam3d.mim_slam import (
+    FrameResult,
+    MimSlamConfig,
+    MimSlamResult,
+    OdometryPrior,
+    default_optimizer_config,
+    run_mim_slam,
+)
+
+FloatArray = NDArray[np.float64]
+
+
+def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
+    """(MimSlamConfig, LoopClosure3DConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
+    named after the classes), with ``overrides`` applied to the MimSlamConfig."""
+
+    doc: dict[str, Any] = {}
+    if path is not None:
+        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosure3DConfig / OptimizerConfig")
+        unknown = set(doc) - {"MimSlamConfig", "LoopClosure3DConfig", "OptimizerConfig", "run"}
+        if unknown:
+            raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
+
+    def section(name: str) -> dict[str, Any]:
+        return dict(doc.get(name) or {})
+
+    mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
+    loop = LoopClosure3DConfig.create(**section("LoopClosure3DConfig"))
+    opt_values = section("OptimizerConfig")
+    opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
+    return mim, loop, opt
+
+
+def ground_truth_for(result: Any, sequence: Any) -> FloatArray | None:
+    """Ground truth T_world_lidar of the processed frames, re-based so that the first processed frame is the
+    identity (the estimate's world frame), or None when the sequence has none."""
+    gt = sequence.ground_truth
+    if gt is None:
+        return None
+    ids = np.asarray(sequence.frame_ids)
+    pos = {int(f): k for k, f in enumerate(ids)}
+    try:
+        sel = np.array([pos[int(i)] for i in result.frame_indices], dtype=np.intp)
+    except KeyError:
+        return None
+    G = np.asarray(gt)[sel]
+    return np.linalg.inv(G[0]) @ G
+
+
+def score(result: Any, gt: FloatArray | None, Tr: FloatArray | None = None) -> dict[str, Any]:
+    """Metrics of a run against ground truth: KITTI metric (in the cam0 frame when ``Tr`` = T_cam0_lidar is known,
+    as KITTI's devkit sees it), ATE after alignment, ATE of the odometry (front end) poses, RPE per frame."""
+
+    out: dict[str, Any] = {}
+    if gt is None:
+        return out
+    E = result.poses
+    if Tr is not None:
+        Tinv = np.linalg.inv(Tr)
+        km = kitti_metric(Tr @ gt @ Tinv, Tr @ E @ Tinv)
+    else:
+        km = kitti_metric(gt, E)
+    out.update(km.metrics())
+    out.update(absolute_trajectory_error(gt, E).metrics())
+    out.update(absolute_trajectory_error(gt, result.poses_odometry).metrics("ate_odometry_"))
+    out.update(relative_pose_error(gt, E, 1).metrics())
+    return out
+
+
+def candidate_errors(result: Any, gt: FloatArray, accepted_only: bool = False) -> list[tuple[Any, float]]:
+    """Each loop candidate of ``result`` (or only the accepted ones) with the translation error (m) of its
+    registered relative pose T_i_j against the ground truth ``gt`` (one pose per processed frame)."""
+    out = []
+    for c in result.candidates:
+        if accepted_only and not c.accepted:
+            continue
+        fi, fj = result.keyframes[c.candidate].frame, result.keyframes[c.query].frame
+        T = np.linalg.inv(gt[fi]) @ gt[fj]
+        out.append((c, float(np.linalg.norm((np.linalg.inv(T) @ c.T_i_j)[:3, 3]))))
+    return out
+
+
+def loop_truth(result: Any, gt: FloatArray | None, tolerance_m: float = 1.0) -> dict[str, Any]:
+    """Accepted loop edges checked against ground truth: a closure whose relative pose is off by more than
+    ``tolerance_m`` is counted false."""
+    out: dict[str, Any] = {}
+    if gt is None:
+        return out
+    e = np.asarray([err for _, err in candidate_errors(result, gt, accepted_only=True)])
+    out["loop_closures_false"] = int(np.count_nonzero(e > tolerance_m))
+    out["loop_edge_error_median_m"] = float(np.median(e)) if e.size else float("nan")
+    out["loop_edge_error_max_m"] = float(e.max()) if e.size else float("nan")
+    return out
+
+
+FRAME_COLUMNS = (
+    "index",
+    "stamp",
+    "skipped",
+    "level1",
+    "level2",
+    "fitness_score_m2",
+    "threshold_m",
+    "keyframe",
+    "loops",
+    "total_ms",
+)
+
+
+def _csv(rows: list[dict[str, Any]], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns))
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_outputs(
+    run: RunFolder,
+    result: MimSlamResult,
+    frames: list[FrameResult],
+    *,
+    Tr: FloatArray | None = None,
+    gt: FloatArray | None = None,
+    map_voxel: float | None = None,
+    plots: bool = True,
+) -> dict[str, Path]:
+    """Write every product of a run into the open folder ``run``, atomically; returns name -> path."""
+
+    paths: dict[str, Path] = {}
+    paths["trajectory_tum"] = write_tum_trajectory(run.file("trajectory_tum.txt"), result.poses, result.stamps)
+    K = result.poses if Tr is None else Tr @ result.poses @ np.linalg.inv(Tr)
+    paths["trajectory_kitti"] = write_kitti_trajectory(run.file("trajectory_kitti.txt"), K)
+    P = result.global_map(map_voxel)
+    if P.shape[0]:
+        paths["map"] = write_map(run.file("map.ply"), P)
+    if len(result.graph):
+        paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
+    rows_c = [c.row() for c in result.candidates]
+    paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv(rows_c, CANDIDATE_COLUMNS))
+    rows = [
+        dict(
+            zip(
+                FRAME_COLUMNS,
+                (
+                    f.index,
+                    f"{f.stamp:.6f}",
+                    f.skipped or "",
+                    f.level1,
+                    f.level2,
+                    f"{f.fitness_score:.5f}",
+                    f"{f.threshold_m:.4f}",
+                    "" if f.keyframe is None else f.keyframe,
+                    f.loops,
+                    f"{f.time_ms.get('total', float('nan')):.2f}",
+                ),
+                strict=True,
+            )
+        )
+        for f in frames
+    ]
+    paths["frames"] = write_text(run.file("frames.csv"), _csv(rows, FRAME_COLUMNS))
+    if plots:
+        try:
+            paths.update(write_figures(run, result, gt))
+        except ImportError:  # pragma: no cover - matplotlib is in the plot/test extras
+            run.log("matplotlib not installed: no figures")
+    return paths
+
+
+def write_figures(run: RunFolder, result: MimSlamResult, gt: FloatArray | None) -> dict[str, Path]:
+    """trajectory_top.png (estimate, odometry and ground truth from above, loop edges) and, with ground truth,
+    error_vs_distance.png (aligned position error against distance travelled)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out: dict[str, Path] = {}
+    E = result.poses
+    T_align = np.eye(4) if gt is None else absolute_trajectory_error(gt, E).T_gt_est
+    A = T_align @ E
+    O = T_align @ result.poses_odometry
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if gt is not None:
+        ax.plot(gt[:, 0, 3], gt[:, 1, 3], "k-", lw=1.5, label="ground truth")
+    ax.plot(O[:, 0, 3], O[:, 1, 3], "-", color="tab:orange", lw=0.8, label="front end (as estimated)")
+    ax.plot(A[:, 0, 3], A[:, 1, 3], "-", color="tab:blue", lw=1.0, label="MIM_SLAM (optimized)")
+    kfp = (T_align @ result.keyframes.poses())[:, :3, 3] if len(result.keyframes) else np.zeros((0, 3))
+    for c in result.candidates:
+        if c.accepted:
+            a, b = kfp[c.candidate], kfp[c.query]
+            ax.plot([a[0], b[0]], [a[1], b[1]], "g-", lw=0.6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"trajectory, top view ({result.n_loops} loop closures in green)")
+    ax.legend(loc="best", fontsize=8)
+    out["trajectory_top"] = write_with(run.file("trajectory_top.png"), lambda p: fig.savefig(p, dpi=120, format="png"))
+    plt.close(fig)
+    if gt is not None:
+        d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))])
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(d, np.linalg.norm(A[:, :3, 3] - gt[:, :3, 3], axis=1), label="MIM_SLAM (optimized)")
+        T_o = absolute_trajectory_error(gt, result.poses_odometry).T_gt_est
+        O2 = T_o @ result.poses_odometry
+        ax.plot(d, np.linalg.norm(O2[:, :3, 3] - gt[:, :3, 3], axis=1), label="front end (as estimated)")
+        ax.set_xlabel("distance travelled (m)")
+        ax.set_ylabel("position error after alignment (m)")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        out["error_vs_distance"] = write_with(
+            run.file("error_vs_distance.png"), lambda p: fig.savefig(p, dpi=120, format="png")
+        )
+        plt.close(fig)
+    return out
+
+
+def load_prior(path: str | Path, format: str = "auto", Tr: FloatArray | None = None) -> Any:
+    """An :class:`~icpslam.slam3d.mim_slam.OdometryPrior` from a TUM file (interpolated at the scan stamps) or a
+    KITTI pose file (one pose per input frame; in KITTI's cam0 convention, converted with ``Tr`` = T_cam0_lidar
+    when the sequence has a calib.txt, as ``trajectory_kitti.txt`` is written). A malformed file is a
+    DataFormatError naming its line (TUM stamps must be strictly increasing, KITTI rotations must be rotations)."""
+
+    if format not in ("auto", "kitti", "tum"):
+        raise ConfigError(f"prior format must be auto, kitti or tum, got {format!r}")
+    traj = read_trajectory(path, format, increasing=True)  # type: ignore[arg-type]
+    if len(traj) == 0:
+        raise InputError(f"{path}: the odometry prior has no pose (empty file, or only comments)")
+    poses = traj.poses
+    if traj.stamps is None and Tr is not None:
+        poses = np.linalg.inv(Tr) @ poses @ Tr
+    try:
+        return OdometryPrior(poses, traj.stamps)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def prior_misses(prior: Any, sequence: Any) -> str | None:
+    """Why ``prior`` gives a pose to no frame of ``sequence`` (a KITTI prior shorter than the first selected frame
+    number; TUM stamps on another clock or of another recording), or None when it covers some. A prior that
+    covers only part of the frames is fine: the others use the constant-velocity guess."""
+
+    if prior.stamps is None:
+        ids = np.asarray(sequence.frame_ids)
+        if np.any((ids >= 0) & (ids < prior.poses.shape[0])):
+            return None
+        return f"{prior.poses.shape[0]} poses (frames 0..{prior.poses.shape[0] - 1}), frames {ids.min()}..{ids.max()}"
+    if isinstance(sequence, FileSequence):
+        t = np.asarray(sequence.stamps, dtype=float)
+        if np.any((t >= prior.stamps[0]) & (t <= prior.stamps[-1])):
+            return None
+        first, last = float(t.min()), float(t.max())
+    else:  # a bag: its stamps are read from every message; the first and last scans bound them
+        first, last = float(sequence[0].stamp), float(sequence[-1].stamp)
+        if first <= prior.stamps[-1] and prior.stamps[0] <= last:
+            return None
+    return f"prior stamps {prior.stamps[0]:.3f}..{prior.stamps[-1]:.3f} s, scan stamps {first:.3f}..{last:.3f} s"
+
+
+def _prior_used(prior: Any, frames: list[Any]) -> str:
+    n = sum(1 for f in frames if prior.pose_at(f.stamp, f.index) is not None)
+    return f"odometry prior: poses for {n} of {len(frames)} frames (the others: constant velocity)"
+
+
+@dataclass
+class Slam3DRun:
+    """A finished MIM_SLAM run: the result, every frame's record, the figures."""
+
+    result: MimSlamResult
+    frames: list[FrameResult]
+    metrics: dict[str, Any]
+    log: list[str] = field(default_factory=list)
+
+    def summary(self) -> list[tuple[str, str]]:
+        return summary_rows(self.metrics)
+
+
+def slam3d_run(
+    scans: Iterable[LidarScan],
+    configs: tuple[Any, Any, Any],
+    *,
+    prior: OdometryPrior | None = None,
+    log: list[str] | None = None,
+    total: int | None = None,
+    progress: Progress | None = None,
+) -> tuple[MimSlamResult, list[FrameResult], float]:
+    """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s). ``configs`` = (MimSlamConfig,
+    LoopClosure3DConfig, OptimizerConfig)."""
+    mim, loop, opt = configs
+    lines = [] if log is None else log
+    frames: list[FrameResult] = []
+
+    def record(frame: FrameResult) -> None:
+        frames.append(frame)
+        if progress is not None:
+            progress(len(frames), total or 0)
+
+    t0 = time.perf_counter()
+    result = run_mim_slam(scans, mim, loop, opt, log=lines.append, progress=record, prior=prior)
+    return result, frames, time.perf_counter() - t0
+
+
+def scores(result: MimSlamResult, gt: FloatArray | None, Tr: FloatArray | None = None) -> dict[str, Any]:
+    """The run's own figures, and (with ground truth) the KITTI metric, ATE, RPE and the false loop closures."""
+    metrics: dict[str, Any] = dict(result.metrics())
+    metrics.update(score(result, gt, Tr))
+    metrics.update(loop_truth(result, gt))
+    return metrics
+
+
+def slam3d(
+    data: str | Path,
+    configs: tuple[Any, Any, Any],
+    out: str | Path | None = None,
+    *,
+    options: dict[str, Any] | None = None,
+    reader: str | None = None,
+    prior: str | Path | None = None,
+    prior_format: str = "auto",
+    plots: bool = True,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> Slam3DRun:
+    """``icpslam slam3d``: open the sequence ``data`` (``options``: start, count, stride, sequence, topic), run
+    MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
+    at all. ``configs`` = (MimSlamConfig, LoopClosure3DConfig, OptimizerConfig)."""
+    folder = None if out is None else RunFolder(out, overwrite)
+    if prior_format not in ("auto", "kitti", "tum"):
+        raise ConfigError(f"prior format must be auto, kitti or tum, got {prior_format!r}")
+    opts = dict(options or {})
+    seq = open_lidar(data, reader=reader, **opts)
+    if len(seq) == 0:
+        raise InputError(f"{data}: no frames selected ({opts})")
+    Tr = getattr(seq, "Tr", None)
+    odo = None if prior is None else load_prior(prior, prior_format, Tr)
+    lines: list[str] = [f"icpslam slam3d {data}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
+    if odo is not None:
+        miss = prior_misses(odo, seq)
+        if miss is not None:
+            raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
+        lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
+    result, frames, wall = slam3d_run(seq, configs, prior=odo, log=lines, total=len(seq), progress=progress)
+    if odo is not None:
+        lines.append(_prior_used(odo, frames))
+    gt = ground_truth_for(result, seq)
+    metrics: dict[str, Any] = {"input": str(data), "wall_s": wall, "wall_frames_per_s": len(frames) / max(wall, 1e-9)}
+    metrics.update(scores(result, gt, Tr))
+    for line in result.log:
+        if line not in lines:
+            lines.append(line)
+    run = Slam3DRun(result, frames, metrics, lines)
+    if folder is not None:
+        extra = {**opts, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
+        with folder:
+            write_slam3d_run(folder, run, configs, {"data": str(data), **extra}, Tr=Tr, gt=gt, plots=plots)
+    return run
+
+
+def write_slam3d_run(
+    folder: RunFolder,
+    run: Slam3DRun,
+    configs: tuple[Any, Any, Any],
+    input_info: dict[str, Any],
+    *,
+    Tr: FloatArray | None = None,
+    gt: FloatArray | None = None,
+    plots: bool = True,
+) -> dict[str, Path]:
+    """Every product of ``run`` (the files of the table above) into the open ``folder``."""
+    folder.log_lines(run.log)
+    paths = write_outputs(folder, run.result, run.frames, Tr=Tr, gt=gt, plots=plots)
+    folder.save_config(*configs, extra={"run": input_info})
+    folder.save_metrics(run.metrics)
+    return paths
+
+
+def summary_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
+    """The rows of the short table ``slam3d`` prints (figures the run does not have are left out)."""
+    shown = [
+        ("frames processed", "frames_processed", "{:d}"),
+        ("keyframes", "keyframes", "{:d}"),
+        ("loop closures (candidates)", None, None),
+        ("frames/s (pipeline)", "frames_per_s", "{:.1f}"),
+        ("peak memory (MB)", "peak_rss_mb", "{:.0f}"),
+        ("KITTI t_err (%)", "kitti_t_err_percent", "{:.3f}"),
+        ("KITTI r_err (deg/m)", "kitti_r_err_deg_per_m", "{:.4f}"),
+        ("ATE (m)", "ate_rmse_m", "{:.3f}"),
+        ("ATE odometry (m)", "ate_odometry_rmse_m", "{:.3f}"),
+        ("RPE per frame (m)", "rpe_trans_mean_m", "{:.4f}"),
+    ]
+    rows = []
+    for name, key, fmt in shown:
+        if key is None:
+            rows.append((name, f"{metrics['loop_closures']} ({metrics['loop_candidates']})"))
+        elif key in metrics and metrics[key] is not None and fmt is not None:
+            v = metrics[key]
+            if isinstance(v, float) and not np.isfinite(v):
+                continue
+            rows.append((name, fmt.format(v)))
+    return rows
