@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bz2
 import json
 import subprocess
 import sys
@@ -11,7 +12,8 @@ import pytest
 import yaml
 
 from icpslam import __version__
-from icpslam.cli.main import main
+from icpslam.cli.main import describe, main
+from icpslam.errors import IcpSlamError
 
 
 def test_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
@@ -153,3 +155,27 @@ def test_main_returns_the_code_of_typer_exit(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(cli, "app", probe)
     assert cli.main(["3"]) == 3
     assert cli.main(["0"]) == 0
+
+
+def test_errors_from_bad_input_are_one_line_and_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Not only IcpSlamError: a truncated compressed log (click turns its EOFError into an abort), an OS error on a
+    path, undecodable text. Each is one line and exit code 1; ``--debug`` gives the traceback instead."""
+    clf = tmp_path / "cut.clf.bz2"
+    clf.write_bytes(
+        bz2.compress(b"".join(f"ODOM {i} 0 0 0 0 0 {i}.0 host {i}.0\n".encode() for i in range(20000)))[:400]
+    )
+    assert main(["slam2d", str(clf), "--out", str(tmp_path / "run"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "truncated or corrupt" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+    # an error Python raises on a path: named in the message
+
+    assert (
+        describe(IsADirectoryError(21, "Is a directory", str(tmp_path)))
+        == f"{tmp_path}: is a folder, where a file was expected"
+    )
+    assert "not UTF-8" in describe(UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"))
+    assert "truncated or corrupt" in describe(EOFError("Compressed file ended"))
+    # --debug: the traceback, for a bug report
+    with pytest.raises(IcpSlamError):
+        main(["--debug", "slam2d", str(tmp_path / "missing.clf"), "--out", str(tmp_path / "r2"), "--quiet"])

@@ -8,6 +8,9 @@ Each command lives in its own module of :mod:`icpslam.cli` exposing ``app`` (a `
 from __future__ import annotations
 
 import importlib
+import lzma
+import sys
+import zlib
 from pathlib import Path
 from typing import Annotated
 
@@ -64,6 +67,7 @@ def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
     ] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show the traceback of an error (for bug reports).")] = False,
 ) -> None:
     """ICP-based SLAM toolkit."""
 
@@ -103,28 +107,82 @@ def demo(
     print(f"total {result.seconds:.0f} s; run folders in {out}/{where}")
 
 
+# Errors raised while reading input or writing output that are not the package's own: each becomes one line naming
+# the file (when Python knows it) and what went wrong. Anything else is a bug: one line asking for --debug.
+_INPUT_ERRORS: tuple[type[BaseException], ...] = (OSError, UnicodeDecodeError, MemoryError, EOFError, zlib.error,
+                                                  lzma.LZMAError)  # fmt: skip
+
+
+def _is_linalg_error(exc: BaseException) -> bool:
+    # numpy is not imported at start-up (``icpslam --help`` stays fast): look it up only if it was loaded.
+    np = sys.modules.get("numpy")
+    return np is not None and isinstance(exc, np.linalg.LinAlgError)
+
+
+def describe(exc: BaseException) -> str:
+    """The one-line message of an error raised while reading input or writing output."""
+    if isinstance(exc, OSError):
+        where = exc.filename if exc.filename is not None else None
+        what = exc.strerror or str(exc) or type(exc).__name__
+        if isinstance(exc, IsADirectoryError):
+            what = "is a folder, where a file was expected"
+        elif isinstance(exc, NotADirectoryError):
+            what = "a part of the path is a file, where a folder was expected"
+        return f"{where}: {what}" if where else what
+    if isinstance(exc, UnicodeDecodeError):
+        return f"a text file holds bytes that are not UTF-8 text (binary content?): {exc.reason} at byte {exc.start}"
+    if isinstance(exc, MemoryError):
+        return "not enough memory for this input (is a resolution, count or size option far too large?)"
+    if isinstance(exc, EOFError | zlib.error | lzma.LZMAError):
+        return f"a compressed input is truncated or corrupt ({exc or type(exc).__name__})"
+    if _is_linalg_error(exc):
+        return f"degenerate input: a linear system has no unique solution ({exc})"
+    return f"{type(exc).__name__}: {exc}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console-script entry point: run the app, mapping IcpSlamError to a one-line message and exit code 1."""
+    """Console-script entry point: run the app; every IcpSlamError, and every error raised by bad input or an unusable
+    output location, becomes one line on stderr and exit code 1 (a traceback only with ``--debug``)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in args
     err = Console(stderr=True)
+
+    def fail(message: str) -> int:
+        err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+        return 1
+
     try:
         # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
-        code = app(args=argv, standalone_mode=False)
+        code = app(args=args, standalone_mode=False)
     except IcpSlamError as exc:
-        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-        return 1
+        if debug:
+            raise
+        return fail(str(exc))
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:
-        err.print("aborted")
+    except typer.Abort as exc:
+        # click turns an EOFError (e.g. a truncated .bz2) into Abort, like Ctrl-C: tell them apart by the cause.
+        cause = exc.__context__
+        if isinstance(cause, EOFError):
+            return fail(describe(cause))
+        err.print("interrupted")
         return 130
     except KeyboardInterrupt:
         err.print("interrupted")
         return 130
+    except _INPUT_ERRORS as exc:
+        if debug:
+            raise
+        return fail(describe(exc))
     except Exception as exc:
         # Usage errors (click's, or the copy typer vendors) arrive here with standalone_mode=False.
         show = getattr(exc, "show", None)
         if callable(show) and isinstance(getattr(exc, "exit_code", None), int):
             show()
             return int(exc.exit_code)  # type: ignore[attr-defined]
-        raise
+        if debug:
+            raise
+        if _is_linalg_error(exc):
+            return fail(describe(exc))
+        return fail(f"internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback)")
     return code if isinstance(code, int) else 0
