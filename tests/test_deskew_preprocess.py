@@ -98,6 +98,36 @@ def test_preprocess_chain_times_every_step(frames: dict[str, tuple[LidarScan, np
     assert preprocess_scan(scan, cfg).counts["deskewed"] == 0
 
 
+def test_preprocess_keeps_the_times_of_the_points_it_keeps(frames: dict[str, tuple[LidarScan, np.ndarray]]) -> None:
+    """The per-point times come along with the points (MIM_SLAM deskews the kept points itself, several times);
+    without recorded times the azimuth gives an estimate; non-finite times are no times."""
+    from icpslam.spatial.deskew import azimuth_times
+
+    scan, _ = frames["sparse"]
+    assert scan.times is not None
+    cfg = PreprocessConfig(deskew=False, ground="none", voxel_size=0.5)
+    out = preprocess_scan(scan, cfg)
+    assert out.times is not None
+    np.testing.assert_array_equal(out.times, scan.times[out.index])
+    # ground "none": one point per voxel of the whole cloud, in input order
+    np.testing.assert_array_equal(np.diff(out.index) > 0, True)
+    assert preprocess_scan(scan, cfg.replace(point_times="none")).times is None
+    bare = LidarScan(points=scan.points, stamp=scan.stamp)
+    assert preprocess_scan(bare, cfg).times is None
+    est = preprocess_scan(bare, cfg.replace(point_times="azimuth", sweep_period=0.2))
+    assert est.times is not None
+    np.testing.assert_allclose(est.times, azimuth_times(scan.points[est.index], 0.2) - 0.1)
+    # recorded times win over the estimate; one non-finite time (on a finite point) makes them unusable
+    np.testing.assert_array_equal(preprocess_scan(scan, cfg.replace(point_times="azimuth")).times, out.times)
+    bad = scan.times.copy()
+    bad[0] = np.nan
+    broken = LidarScan(points=scan.points, stamp=scan.stamp, times=bad, source="broken.pcd")
+    assert preprocess_scan(broken, cfg).times is None
+    assert preprocess_scan(broken, cfg.replace(point_times="azimuth")).times is not None
+    with pytest.raises(InputError, match=r"broken.pcd.*no per-point times"):
+        preprocess_scan(broken, cfg.replace(deskew=True), twist=np.zeros(6))
+
+
 def test_preprocess_refuses_to_deskew_without_times(rng: np.random.Generator) -> None:
     scan = LidarScan(points=rng.normal(size=(500, 3)) * 10, stamp=0.0, source="scan_0001.pcd")
     with pytest.raises(InputError, match=r"scan_0001.pcd.*no per-point times"):

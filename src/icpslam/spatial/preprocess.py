@@ -262,6 +262,9 @@ def segment_ground(
 # ---------------------------------------------------------------------------------------------- the chain
 
 
+PointTimes = Literal["scan", "azimuth", "none"]
+
+
 class PreprocessConfig(Config):
     """The preprocessing chain applied to every scan before registration."""
 
@@ -269,6 +272,14 @@ class PreprocessConfig(Config):
     deskew_reference: Literal["stamp", "start", "middle", "end"] = cfield(
         "start", "Instant of the sweep the deskewed points refer to"
     )
+    point_times: PointTimes = cfield(
+        "scan",
+        "Per-point times, kept with the points (PreprocessedScan.times) and used to deskew: scan = as recorded (none "
+        "when the scan has none or one of its finite points has a non-finite time); azimuth = as recorded, else "
+        "estimated from each point's azimuth for a sensor spinning once per sweep_period, 0 when it faces forward "
+        "(where KITTI's stamps are taken); none = ignored",
+    )
+    sweep_period: float = cfield(0.1, "Sweep duration of the azimuth time estimate", "s", gt=0)
     min_range: float = cfield(1.5, "Drop points closer than this (the vehicle itself)", "m", ge=0)
     max_range: float = cfield(100.0, "Drop points farther than this", "m", gt=0)
     ground: GroundMethod = cfield("patches", "Ground / non-ground split: none, plane, patches or rings")
@@ -288,8 +299,36 @@ class PreprocessedScan:
     intensity: FloatArray | None
     normals: FloatArray | None
     normals_valid: BoolArray | None
+    times: FloatArray | None = None
+    """Per-point times (s, on the scan's clock: relative to its stamp) per ``point_times``; None without any."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
+
+
+def per_point_times(
+    scan: LidarScan, finite: NDArray[np.intp], points: FloatArray, config: PreprocessConfig
+) -> FloatArray | None:
+    """The times of the scan's points ``finite`` (whose coordinates are ``points``) per ``config.point_times``."""
+    if config.point_times == "none":
+        return None
+    times = None if scan.times is None else np.asarray(scan.times, dtype=float)[finite]
+    if times is not None and not np.all(np.isfinite(times)):
+        times = None
+    if times is None and config.point_times == "azimuth" and points.shape[0]:
+        from icpslam.spatial.deskew import azimuth_times
+
+        # Relative to the middle of the sweep: KITTI's stamps are taken when the sensor faces forward.
+        times = azimuth_times(points, config.sweep_period) - 0.5 * config.sweep_period
+    return times
+
+
+def _first_per_voxel(P: FloatArray, ground: BoolArray, voxel: float) -> NDArray[np.intp]:
+    """Index of the first point of every voxel, ground and non-ground downsampled apart (no voxel mixes the two
+    labels), in input order."""
+    if not ground.any() or ground.all():
+        return voxel_indices(P, voxel)[0]
+    parts = (np.flatnonzero(ground), np.flatnonzero(~ground))
+    return np.sort(np.concatenate([part[voxel_indices(P[part], voxel)[0]] for part in parts]))
 
 
 def preprocess_scan(
@@ -298,10 +337,12 @@ def preprocess_scan(
     twist: ArrayLike | None = None,
     rng: np.random.Generator | None = None,
 ) -> PreprocessedScan:
-    """Deskew (when ``config.deskew`` and a ``twist`` is given), crop, split ground, downsample, estimate normals.
+    """Drop non-finite points, deskew (when ``config.deskew`` and a ``twist`` is given), crop, split ground,
+    downsample, estimate normals; the per-point times of the points kept come along (``times``).
 
     ``twist`` is the body-frame velocity (v, omega) for deskewing, e.g. from
-    :func:`icpslam.spatial.deskew.twist_from_poses`; None (first frame) skips deskewing and says so in
+    :func:`icpslam.spatial.deskew.twist_from_poses`; None (first frame, or a caller that deskews the kept points
+    itself, as MIM_SLAM does with each new motion estimate) skips deskewing and says so in
     ``counts["deskewed"] = 0``. A scan without per-point times raises when deskewing is requested.
     """
     from icpslam.spatial.deskew import deskew, reference_time
@@ -310,51 +351,44 @@ def preprocess_scan(
     timing: dict[str, float] = {}
     counts: dict[str, int] = {"input": len(scan)}
     t0 = time.perf_counter()
-    P = scan.points
+    P = np.asarray(scan.points, dtype=float)
     keep = finite_mask(P)
     counts["nonfinite"] = int(keep.size - np.count_nonzero(keep))
     idx = np.flatnonzero(keep)
-    P = P[idx]
+    # compress(): a boolean row selection of an (N, 3) array, four times faster than P[mask].
+    P = P.compress(keep, axis=0)
+    times = per_point_times(scan, idx, P, cfg)
     t1 = time.perf_counter()
     timing["finite_ms"] = (t1 - t0) * 1e3
     counts["deskewed"] = 0
     if cfg.deskew and twist is not None:
-        if scan.times is None:
+        if times is None:
             raise InputError(
                 f"{scan.source or 'scan'}: deskewing requested but the scan has no per-point times "
-                "(set PreprocessConfig(deskew=False) to process it as is)"
+                "(set PreprocessConfig(deskew=False) to process it as is, or point_times='azimuth' to estimate them)"
             )
-        t = scan.times[idx]
-        P = deskew(P, t, twist, reference_time(scan.times, cfg.deskew_reference))
+        P = deskew(P, times, twist, reference_time(times if scan.times is None else scan.times, cfg.deskew_reference))
         counts["deskewed"] = 1
     t2 = time.perf_counter()
     timing["deskew_ms"] = (t2 - t1) * 1e3
     m = crop_range(P, cfg.min_range, cfg.max_range)
-    P, idx = P[m], idx[m]
+    P, idx = P.compress(m, axis=0), idx[m]
+    times = None if times is None else times[m]
     counts["cropped"] = int(P.shape[0])
     t3 = time.perf_counter()
     timing["crop_ms"] = (t3 - t2) * 1e3
     ring = None if scan.ring is None else scan.ring[idx]
+    if rng is None and cfg.ground == "plane":
+        rng = np.random.default_rng(0)
     ground = segment_ground(
-        P,
-        cfg.ground,
-        ring=ring,
-        rng=rng if rng is not None else np.random.default_rng(0),
-        distance=cfg.ground_distance,
-        max_slope_deg=cfg.ground_max_slope_deg,
+        P, cfg.ground, ring=ring, rng=rng, distance=cfg.ground_distance, max_slope_deg=cfg.ground_max_slope_deg
     )
     t4 = time.perf_counter()
     timing["ground_ms"] = (t4 - t3) * 1e3
     if cfg.voxel_size > 0 and P.shape[0]:
-        # Downsample ground and non-ground separately so that no voxel mixes the two labels.
-        sel = []
-        for g in (True, False):
-            part = np.flatnonzero(ground == g)
-            if part.size:
-                first, _ = voxel_indices(P[part], cfg.voxel_size)
-                sel.append(part[first])
-        keep_i = np.sort(np.concatenate(sel)) if sel else np.zeros(0, dtype=np.intp)
+        keep_i = _first_per_voxel(P, ground, cfg.voxel_size)
         P, idx, ground = P[keep_i], idx[keep_i], ground[keep_i]
+        times = None if times is None else times[keep_i]
     counts["downsampled"] = int(P.shape[0])
     counts["ground"] = int(np.count_nonzero(ground))
     t5 = time.perf_counter()
@@ -372,6 +406,7 @@ def preprocess_scan(
         intensity=None if scan.intensity is None else scan.intensity[idx],
         normals=normals,
         normals_valid=valid,
+        times=times,
         timing_ms=timing,
         counts=counts,
     )
