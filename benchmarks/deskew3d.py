@@ -1,7 +1,7 @@
 """Which rates of the deskew twist matter, on the first frames of a simulated sequence (levels 1 and 2 only).
 
 The front end deskews each sweep under a constant body twist estimated from its own recent poses
-(``slam.mim_slam.deskew_twist``). This compares, on the same frames:
+(``slam3d.frontend.deskew_twist``). This compares, on the same frames:
 
 - ``one-frame``: all six rates from the last frame's motion (``deskew_tilt_window: 1``, KISS-ICP's deskew);
 - ``tilt 10`` (the default): roll and pitch rates averaged over 10 frames, speed and yaw rate from the last one;
@@ -36,7 +36,9 @@ from _machine import cpu_model, load_average
 from icpslam.datasets.lidar import LidarScan, open_lidar
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
-from icpslam.slam3d.mim_slam import FrameResult, MimSlam, MimSlamConfig, window_twist
+from icpslam.slam3d.frontend import FrontEnd, window_twist
+from icpslam.slam3d.keyframes import KeyframeStore
+from icpslam.slam3d.mim_slam import FrameResult, MimSlam, MimSlamConfig
 from icpslam.spatial.deskew import twist_from_poses
 from slam3d import add_sequence_arguments, sequences_of
 
@@ -45,31 +47,41 @@ VARIANTS = ("one-frame", "tilt 10", "all 10", "translation 10", "oracle", "oracl
 WINDOW = 200
 
 
-class _Variant(MimSlam):
-    """MimSlam whose deskew twist is one of the variants above (the pipeline is otherwise unchanged)."""
+class _VariantFrontEnd(FrontEnd):
+    """The front end whose deskew twist is one of the variants above (the pipeline is otherwise unchanged)."""
 
-    def __init__(self, variant: str, truth: np.ndarray, stamps: np.ndarray) -> None:
-        super().__init__(MimSlamConfig(levels=2, deskew_tilt_window=1 if variant == "one-frame" else 10))
+    def __init__(self, config: MimSlamConfig, keyframes: KeyframeStore, variant: str, truth: np.ndarray,
+                 stamps: np.ndarray) -> None:  # fmt: skip
+        super().__init__(config, keyframes)
         self.variant, self.truth, self.truth_stamps = variant, truth, stamps
-        self._frame = 0
+        self.frame = 0
 
-    def process(self, scan: LidarScan, *args: Any, **kwargs: Any) -> FrameResult:
-        self._frame = scan.index
-        return super().process(scan, *args, **kwargs)
-
-    def _window_twist(self, T_end: np.ndarray, stamp_end: float, ago: int = 0) -> np.ndarray | None:
+    def _twist(self, T_end: np.ndarray, stamp_end: float, ago: int = 0) -> np.ndarray | None:
         if self.variant in ("one-frame", "tilt 10"):
-            return super()._window_twist(T_end, stamp_end, ago)
+            return super()._twist(T_end, stamp_end, ago)
         if self.variant.startswith("oracle"):
-            k = self._frame - (1 if self.variant == "oracle one frame late" else 0)
+            k = self.frame - (1 if self.variant == "oracle one frame late" else 0)
             k = min(max(k, 0), len(self.truth) - 2)
             G, t = self.truth, self.truth_stamps
             return twist_from_poses(G[k], G[k + 1], t[k + 1] - t[k])
-        hist = list(self._recent)[: len(self._recent) - ago]
+        recent = self.state.recent
+        hist = list(recent)[: len(recent) - ago]
         last, mean = window_twist(hist, T_end, stamp_end, 1), window_twist(hist, T_end, stamp_end, 10)
         if last is None or mean is None:
             return last
         return mean if self.variant == "all 10" else np.r_[mean[:3], last[3:]]
+
+
+class _Variant(MimSlam):
+    """MimSlam with the variant's front end."""
+
+    def __init__(self, variant: str, truth: np.ndarray, stamps: np.ndarray) -> None:
+        super().__init__(MimSlamConfig(levels=2, deskew_tilt_window=1 if variant == "one-frame" else 10))
+        self.front = self.variant_front = _VariantFrontEnd(self.config, self.keyframes, variant, truth, stamps)
+
+    def process(self, scan: LidarScan, *args: Any, **kwargs: Any) -> FrameResult:
+        self.variant_front.frame = scan.index
+        return super().process(scan, *args, **kwargs)
 
 
 def drift(G: np.ndarray, P: np.ndarray, K: int = WINDOW) -> np.ndarray:

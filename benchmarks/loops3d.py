@@ -38,7 +38,7 @@ from icpslam.outputs import markdown_table, write_text
 from icpslam.posegraph.graph import to_matrix
 from icpslam.posegraph.optimizer import GtsamOptimizer
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-from icpslam.slam3d.mim_slam import default_optimizer_config, run_mim_slam
+from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config, run_mim_slam
 from slam3d import add_sequence_arguments, sequences_of
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -58,7 +58,7 @@ def _pct(v: list[float]) -> str:
 def analyse(seq_dir: Path, loop: LoopClosure3DConfig) -> dict[str, Any]:
     seq = open_lidar(seq_dir)
     t0 = time.perf_counter()
-    res = run_mim_slam(seq, loop_config=loop)
+    res = run_mim_slam(seq, MimSlamConfig(loop=loop))
     wall = time.perf_counter() - t0
     gt = ground_truth_for(res, seq)
     if gt is None:

@@ -121,8 +121,8 @@ def metric_section(root: Path) -> list[str]:
 # ------------------------------------------------------------------------------------------------- methods
 
 
-def run_mim(scans: Callable[[], Iterable[Any]], config: MimSlamConfig, loop: LoopClosure3DConfig) -> dict[str, Any]:
-    slam = MimSlam(config, loop)
+def run_mim(scans: Callable[[], Iterable[Any]], config: MimSlamConfig) -> dict[str, Any]:
+    slam = MimSlam(config)
     ms: list[float] = []
     for scan in scans():
         t0 = time.perf_counter()
@@ -161,9 +161,9 @@ def run_kiss(scans: Callable[[], Iterable[Any]], kitti: bool, deskew: bool = Tru
 
 def methods(loop: LoopClosure3DConfig) -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
     return {
-        "standard ICP (level 1)": lambda s, k: run_mim(s, MimSlamConfig(levels=1), loop),
-        "MIM_SLAM levels 1+2 (no loop closure)": lambda s, k: run_mim(s, MimSlamConfig(levels=2), loop),
-        "MIM_SLAM (3 levels)": lambda s, k: run_mim(s, MimSlamConfig(levels=3), loop),
+        "standard ICP (level 1)": lambda s, k: run_mim(s, MimSlamConfig(levels=1, loop=loop)),
+        "MIM_SLAM levels 1+2 (no loop closure)": lambda s, k: run_mim(s, MimSlamConfig(levels=2, loop=loop)),
+        "MIM_SLAM (3 levels)": lambda s, k: run_mim(s, MimSlamConfig(levels=3, loop=loop)),
         "KISS-ICP": lambda s, k: run_kiss(s, k),
         "KISS-ICP (no deskew)": lambda s, k: run_kiss(s, k, deskew=False),
     }

@@ -16,7 +16,6 @@ import numpy as np
 
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
-from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
 
 
@@ -32,7 +31,7 @@ def main() -> None:
         WorldConfig(preset="sparse", length=args.length, laps=2, extent=300.0), sensor_preset("vlp16"), args.seed
     )
     sim = scenario.simulator()
-    slam = MimSlam(MimSlamConfig(levels=args.levels), LoopClosure3DConfig())
+    slam = MimSlam(MimSlamConfig(levels=args.levels))  # loop closure and optimizer: MimSlamConfig.loop, .optimizer
     truth = []
     for k in range(0, sim.n_frames, args.stride):
         scan = sim.frame(k).scan  # LidarScan: raw (distorted) points, per-point times, ground-truth pose

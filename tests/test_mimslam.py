@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, loop_truth
+from icpslam.cli.slam3d import load_config, loop_truth
 from icpslam.datasets.lidar import LidarScan
-from icpslam.errors import InputError
+from icpslam.errors import ConfigError, InputError
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind
+from icpslam.slam3d.config import Steps
+from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig, default_optimizer_config, run_mim_slam
 
 # A quick simulated loop: the urban figure eight (one 200 m lap, it crosses itself at the centre), a 32-beam
@@ -161,8 +163,8 @@ def test_too_short_and_empty_sequences(sim_loop: tuple[list[LidarScan], np.ndarr
         run_mim_slam([_scan(np.zeros((0, 3)), 0.0, 0), _scan(np.full((9, 3), np.nan), 0.1, 1)], MimSlamConfig())
     with pytest.raises(InputError, match="no usable frame among 0"):
         run_mim_slam([], MimSlamConfig())
-    with pytest.raises(InputError, match="min_range"):
-        MimSlam(MimSlamConfig(min_range=50.0, max_range=40.0))
+    with pytest.raises(ConfigError, match="min_range"):
+        MimSlamConfig.create(min_range=50.0, max_range=40.0)
 
 
 # ---------------------------------------------------------------------------------------------------- CLI
@@ -187,9 +189,9 @@ def test_cli_on_kitti_frames(shared_data: Path, tmp_path: Path, capsys: pytest.C
     kitti = np.loadtxt(out / "trajectory_kitti.txt")
     assert kitti.shape == (6, 12)
     np.testing.assert_allclose(kitti[0], np.eye(4)[:3].reshape(-1), atol=1e-9)
-    # config.yaml of a run is a valid --config for the next one.
-    mim, _loop, opt = load_configs(out / "config.yaml")
-    assert mim == MimSlamConfig() and opt == default_optimizer_config()
+    # config.yaml of a run is a valid --config for the next one: one MimSlamConfig section, the rest nested.
+    cfg = load_config(out / "config.yaml")
+    assert cfg == MimSlamConfig() and cfg.optimizer == default_optimizer_config()
 
 
 def _sequence_of(frames: list[LidarScan], length: int | None = None) -> object:
@@ -284,3 +286,64 @@ def test_cli_rejects_bad_config(tmp_path: Path) -> None:
     assert main(["slam3d", str(tmp_path), "--config", str(bad), "--out", str(tmp_path / "o")]) == 1
     bad.write_text("Nonsense: {}\n")
     assert main(["slam3d", str(tmp_path), "--config", str(bad), "--out", str(tmp_path / "o")]) == 1
+
+
+# ------------------------------------------------------------------------------------------------- config
+
+
+def test_levels_are_decided_in_one_place() -> None:
+    assert MimSlamConfig(levels=1).steps == Steps(scan_to_map=False, pose_graph=False, loop_search=False)
+    assert MimSlamConfig(levels=2).steps == Steps(scan_to_map=True, pose_graph=False, loop_search=False)
+    assert MimSlamConfig(levels=3).steps == Steps(scan_to_map=True, pose_graph=True, loop_search=True)
+    assert MimSlamConfig(levels=3, loop={"enabled": False}).steps.loop_search is False
+    assert MimSlamConfig(levels=2).to_dict()["derived"]["steps"]["pose_graph"] is False
+
+
+def test_voxel_rules_are_validated() -> None:
+    # The local map merges clouds kept at map_voxel: finer is an error (it used to be a silent max()), unset
+    # follows map_voxel, and the effective value is written beside the fields.
+    with pytest.raises(ConfigError, match=r"local_map_voxel: .*below map_voxel \(0.5 m\)"):
+        MimSlamConfig.create(local_map_voxel=0.3)
+    assert MimSlamConfig().local_map_voxel_m == 0.5
+    coarse = MimSlamConfig.create(map_voxel=1.0)
+    assert coarse.local_map_voxel_m == 1.0 and coarse.to_dict()["derived"]["local_map_voxel_m"] == 1.0
+    assert MimSlamConfig.create(local_map_voxel=0.8).local_map_voxel_m == 0.8
+    with pytest.raises(ConfigError, match=r"loop.pyramid_voxel_sizes: .*decreasing"):
+        MimSlamConfig.create(loop={"pyramid_voxel_sizes": (2.0, 4.0)})
+    with pytest.raises(ConfigError, match=r"max_threshold: .*min_threshold"):
+        MimSlamConfig.create(min_threshold=4.0)
+    # A partial mapping for a nested config keeps the other defaults.
+    cfg = MimSlamConfig.create(loop={"fitness_ratio": 2.0}, optimizer={"robust_width": 500.0})
+    assert cfg.loop == LoopClosure3DConfig(fitness_ratio=2.0)
+    assert cfg.optimizer == default_optimizer_config().replace(robust_width=500.0)
+
+
+def test_run_config_round_trips_and_old_layout_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sim_loop: tuple[list[LidarScan], np.ndarray]
+) -> None:
+    from icpslam.datasets import lidar
+
+    monkeypatch.setattr(lidar, "open_lidar", lambda *a, **k: _sequence_of(sim_loop[0][:3]))
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(
+        "MimSlamConfig:\n  keyframe_distance: 3.0\n  map_voxel: 0.6\n  loop:\n    fitness_ratio: 2.0\n"
+        "    pyramid_voxel_sizes: [3.0]\n  optimizer:\n    robust_width: 500.0\n"
+    )
+    out = tmp_path / "run"
+    assert main(["slam3d", str(tmp_path), "--config", str(mine), "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    written = load_config(out / "config.yaml")
+    assert written == load_config(mine) != MimSlamConfig()
+    assert written.loop.pyramid_voxel_sizes == (3.0,) and written.optimizer.robust_width == 500.0
+    assert written.local_map_voxel is None and written.local_map_voxel_m == 0.6
+    # A run's config.yaml is one MimSlamConfig section with the loop closure and the optimizer nested in it.
+    import yaml
+
+    doc = yaml.safe_load((out / "config.yaml").read_text())
+    assert set(doc) == {"MimSlamConfig", "run"}
+    assert doc["MimSlamConfig"]["loop"]["fitness_ratio"] == 2.0
+    # The old three-section layout: a clear error that says how to convert it, exit code 1 from the CLI.
+    old = tmp_path / "old.yaml"
+    old.write_text("MimSlamConfig:\n  levels: 2\nLoopClosure3DConfig:\n  fitness_ratio: 2.0\nOptimizerConfig: {}\n")
+    with pytest.raises(ConfigError, match=r"old layout.*MimSlamConfig\.loop.*MimSlamConfig\.optimizer"):
+        load_config(old)
+    assert main(["slam3d", str(tmp_path), "--config", str(old), "--out", str(tmp_path / "o"), "--no-progress"]) == 1

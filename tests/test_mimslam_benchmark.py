@@ -12,7 +12,7 @@ import pytest
 
 from icpslam.cli.benchmark import run_benchmark, sequence_names
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, load_prior
+from icpslam.cli.slam3d import load_config, load_prior
 from icpslam.errors import ConfigError, InputError
 from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.experiments.dask_executor import run_tasks
@@ -46,9 +46,9 @@ def test_benchmark_two_sequences_on_a_local_cluster(two_sequences: list[Path], t
     out = tmp_path / "bench"
     bad = tmp_path / "empty_folder"
     bad.mkdir()
-    configs = load_configs(None, levels=2)
+    config = load_config(None, levels=2)
     results = run_benchmark(
-        [*two_sequences, bad], out, configs, {"start": 0, "count": None, "stride": 1}, workers=1,
+        [*two_sequences, bad], out, config, {"start": 0, "count": None, "stride": 1}, workers=1,
         processes=False, plots=False,
     )  # fmt: skip
     names = sequence_names([*two_sequences, bad])

@@ -12,6 +12,8 @@ from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind, from_matrix, to_matrix
 from icpslam.posegraph.optimizer import IncrementalOptimizer, OptimizerConfig
+from icpslam.slam3d.config import default_optimizer_config
+from icpslam.slam3d.frontend import deskew_twist, window_twist
 from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
 from icpslam.slam3d.loop_closure import (
     LoopClosure3DConfig,
@@ -23,7 +25,6 @@ from icpslam.slam3d.loop_closure import (
     target_to_tangent_covariance,
     verify_candidate,
 )
-from icpslam.slam3d.mim_slam import default_optimizer_config, deskew_twist, window_twist
 from icpslam.spatial import voxel_downsample
 from icpslam.spatial.deskew import twist_from_poses
 

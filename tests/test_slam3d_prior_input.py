@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.cli.slam3d import load_configs, load_prior, run_sequence
+from icpslam.cli.slam3d import load_config, load_prior, run_sequence
 from icpslam.errors import DataFormatError, DataNotFoundError, IcpSlamError, InputError
 from icpslam.eval.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.geometry import se3
@@ -224,14 +224,14 @@ def test_prior_with_fewer_poses_than_frames(sequence: Path, tmp_path: Path) -> N
     assert "odometry prior: poses for 3 of 4 frames" in (out / "log.txt").read_text()
     # Covering nothing: frames 2.. with a two-pose KITTI prior; TUM stamps on another clock (the file itself
     # reads fine: the mismatch is one of the pair prior / sequence).
-    configs = load_configs(None, levels=1)
+    config = load_config(None, levels=1)
     with pytest.raises(InputError, match=re.escape(f"{short}: the odometry prior covers none of the 2 frames")):
-        run_sequence(sequence, tmp_path / "none1", configs, {"start": 2}, prior=short, plots=False)
+        run_sequence(sequence, tmp_path / "none1", config, {"start": 2}, prior=short, plots=False)
     assert not (tmp_path / "none1").exists()
     clock = write_tum_trajectory(tmp_path / "clock.txt", truth.poses, truth.stamps + 1.7e9)
     assert len(load_prior(clock).poses) == FRAMES
     with pytest.raises(InputError, match=r"covers none of the 4 frames \(prior stamps 1700000000\.000\.\."):
-        run_sequence(sequence, tmp_path / "none2", configs, {}, prior=clock, plots=False)
+        run_sequence(sequence, tmp_path / "none2", config, {}, prior=clock, plots=False)
     assert not (tmp_path / "none2").exists()
     code = main(_slam3d(sequence, tmp_path / "none3", clock))
     assert code == 1 and not (tmp_path / "none3").exists()

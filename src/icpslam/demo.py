@@ -320,8 +320,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     from icpslam.cli.slam3d import loop_truth, score, write_outputs
     from icpslam.eval.trajectory import write_tum_trajectory
     from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
-    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-    from icpslam.slam3d.mim_slam import MimSlam, default_optimizer_config
+    from icpslam.slam3d.mim_slam import MimSlam
 
     t0 = time.perf_counter()
     sensor = sensor_preset("hdl64e", columns=cfg.lidar_columns, rings=cfg.lidar_rings, elevation_split_deg=None)
@@ -330,8 +329,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     sim = scenario.simulator()
     n_sweeps = sim.n_frames
     lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
-    loop_cfg, opt_cfg = LoopClosure3DConfig(), default_optimizer_config()
-    slam = MimSlam(cfg.mim, loop_cfg, opt_cfg, log=lines.append)
+    slam = MimSlam(cfg.mim, log=lines.append)
     frames, truth, stamps = [], [], []
     t_sim = 0.0
     for k in range(0, n_sweeps, cfg.lidar_stride):
@@ -353,9 +351,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
         run.log(line)
     write_outputs(run, result, frames, gt=gt, plots=plots)
     write_tum_trajectory(run.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
-    run.save_config(
-        cfg.mim, loop_cfg, opt_cfg, extra={"run": {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}}
-    )
+    run.save_config(cfg.mim, extra={"run": {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}})
     metrics["wall_s"] = time.perf_counter() - t0
     run.save_metrics(metrics)
     run.save_log()

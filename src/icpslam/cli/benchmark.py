@@ -51,13 +51,13 @@ def sequence_names(paths: Sequence[Path]) -> list[str]:
         depth += 1
 
 
-def benchmark_one(data: str, out: str, configs: tuple[Any, Any, Any], options: dict[str, Any], plots: bool) -> dict:
+def benchmark_one(data: str, out: str, config: Any, options: dict[str, Any], plots: bool) -> dict:
     """One sequence (a Dask task): its metrics, or ``{"error": message}`` when its input is unusable."""
     from icpslam.cli.slam3d import run_sequence
 
     t0 = time.perf_counter()
     try:
-        m = run_sequence(Path(data), Path(out), configs, options, plots=plots, progress=False)
+        m = run_sequence(Path(data), Path(out), config, options, plots=plots, progress=False)
     except IcpSlamError as exc:
         return {"error": f"{type(exc).__name__}: {exc}", "task_s": time.perf_counter() - t0}
     return {**m, "task_s": time.perf_counter() - t0}
@@ -95,7 +95,7 @@ def summary_csv(results: dict[str, dict[str, Any]]) -> str:
 def run_benchmark(
     data: Sequence[Path],
     out: Path,
-    configs: tuple[Any, Any, Any],
+    config: Any,
     options: dict[str, Any],
     *,
     scheduler: str | None = None,
@@ -120,7 +120,7 @@ def run_benchmark(
         state = metrics.get("error") or f"{metrics.get('frames_processed')} frames in {metrics['task_s']:.1f} s"
         run.log(f"{name}: {state}")
 
-    tasks = [(name, (str(p), str(out / name), configs, options, plots)) for name, p in zip(names, data, strict=True)]
+    tasks = [(name, (str(p), str(out / name), config, options, plots)) for name, p in zip(names, data, strict=True)]
     t0 = time.perf_counter()
     used = run_tasks(
         benchmark_one, tasks, store, scheduler=scheduler, workers=workers, processes=processes, log=run.log
@@ -132,7 +132,7 @@ def run_benchmark(
     flat["sequences_failed"] = sum(1 for m in results.values() if "error" in m)
     for name, m in results.items():
         flat.update({f"{name}/{k}": v for k, v in m.items() if isinstance(v, (int, float, str))})
-    run.save_config(*configs, extra={"run": {"data": [str(p) for p in data], **options, "scheduler": scheduler}})
+    run.save_config(config, extra={"run": {"data": [str(p) for p in data], **options, "scheduler": scheduler}})
     run.save_metrics(flat)
     run.save_log()
     return results
@@ -158,10 +158,10 @@ def lidar(
     """MIM_SLAM on many sequences at once (Dask distributed): one output folder each and a summary table."""
     from rich.console import Console
 
-    from icpslam.cli.slam3d import load_configs
+    from icpslam.cli.slam3d import load_config
 
-    configs = load_configs(config, levels=levels)
+    cfg = load_config(config, levels=levels)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
-    run_benchmark(data, out, configs, options, scheduler=scheduler, workers=workers, plots=plots)
+    run_benchmark(data, out, cfg, options, scheduler=scheduler, workers=workers, plots=plots)
     Console().print((out / "summary.md").read_text())
     Console().print(f"outputs in {out}/")

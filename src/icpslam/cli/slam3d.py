@@ -29,29 +29,33 @@ FloatArray = NDArray[np.float64]
 # ------------------------------------------------------------------------------------------------- library
 
 
-def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
-    """(MimSlamConfig, LoopClosure3DConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
-    named after the classes), with ``overrides`` applied to the MimSlamConfig."""
+OLD_SECTIONS = ("LoopClosure3DConfig", "OptimizerConfig")
+
+
+def load_config(path: str | Path | None, **overrides: Any) -> Any:
+    """The MimSlamConfig of a config.yaml written by a previous run (its ``MimSlamConfig`` section, with the loop
+    closure and the optimizer nested in it as ``loop`` and ``optimizer``), with ``overrides`` (those not None)
+    applied. A file in the old layout (separate LoopClosure3DConfig / OptimizerConfig sections) is a ConfigError
+    that says how to convert it."""
     from icpslam.config import read_yaml_mapping
-    from icpslam.posegraph.optimizer import OptimizerConfig
-    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-    from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
+    from icpslam.slam3d.config import MimSlamConfig
 
     doc: dict[str, Any] = {}
     if path is not None:
-        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosure3DConfig / OptimizerConfig")
-        unknown = set(doc) - {"MimSlamConfig", "LoopClosure3DConfig", "OptimizerConfig", "run"}
+        doc = read_yaml_mapping(path, "a mapping with a MimSlamConfig section")
+        old = [name for name in OLD_SECTIONS if name in doc]
+        if old:
+            raise ConfigError(
+                f"{path}: {' and '.join(old)} sections are the old layout: the loop closure and the optimizer are "
+                "now nested in MimSlamConfig; move the fields of LoopClosure3DConfig under MimSlamConfig.loop and "
+                "those of OptimizerConfig under MimSlamConfig.optimizer (indented one level more), or start from "
+                "the config.yaml of a new run"
+            )
+        unknown = set(doc) - {"MimSlamConfig", "run"}
         if unknown:
-            raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
-
-    def section(name: str) -> dict[str, Any]:
-        return dict(doc.get(name) or {})
-
-    mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
-    loop = LoopClosure3DConfig.create(**section("LoopClosure3DConfig"))
-    opt_values = section("OptimizerConfig")
-    opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
-    return mim, loop, opt
+            raise ConfigError(f"{path}: unknown sections {sorted(unknown)} (expected MimSlamConfig, run)")
+    values = dict(doc.get("MimSlamConfig") or {})
+    return MimSlamConfig.create(**{**values, **{k: v for k, v in overrides.items() if v is not None}})
 
 
 def ground_truth_for(result: Any, sequence: Any) -> FloatArray | None:
@@ -329,7 +333,7 @@ def _prior_used(prior: Any, frames: list[Any]) -> str:
 def run_sequence(
     data: Path,
     out: Path,
-    configs: tuple[Any, Any, Any],
+    config: Any,
     options: dict[str, Any],
     *,
     reader: str | None = None,
@@ -339,12 +343,11 @@ def run_sequence(
     progress: bool = False,
 ) -> dict[str, Any]:
     """One ``slam3d`` run of the sequence ``data`` into ``out`` (every product, atomically, at the end); returns
-    the metrics written to metrics.json. ``configs`` = (MimSlamConfig, LoopClosure3DConfig, OptimizerConfig)."""
+    the metrics written to metrics.json. ``config``: the run's MimSlamConfig."""
     from icpslam.datasets.lidar import open_lidar
     from icpslam.outputs import RunDir
     from icpslam.slam3d.mim_slam import run_mim_slam
 
-    mim, loop, opt = configs
     seq = open_lidar(data, reader=reader, **options)
     if len(seq) == 0:
         raise InputError(f"{data}: no frames selected ({options})")
@@ -359,7 +362,7 @@ def run_sequence(
     frames: list[Any] = []
     t0 = time.perf_counter()
     result = run_mim_slam(
-        _frames_with_progress(seq, progress), mim, loop, opt, log=lines.append, progress=frames.append, prior=odo
+        _frames_with_progress(seq, progress), config, log=lines.append, progress=frames.append, prior=odo
     )
     wall = time.perf_counter() - t0
     if odo is not None:
@@ -377,7 +380,7 @@ def run_sequence(
         run.log(line)
     write_outputs(run, result, frames, Tr=Tr, gt=gt, plots=plots)
     extra = {**options, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
-    run.save_config(mim, loop, opt, extra={"run": {"data": str(data), **extra}})
+    run.save_config(config, extra={"run": {"data": str(data), **extra}})
     run.save_metrics(metrics)
     run.save_log()
     return metrics
@@ -441,7 +444,7 @@ def slam3d(
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     from rich.console import Console
 
-    configs = load_configs(config, levels=levels, planar=planar)
+    cfg = load_config(config, levels=levels, planar=planar)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
     if sequence is not None:
         options["sequence"] = sequence
@@ -450,7 +453,7 @@ def slam3d(
     if prior_format not in ("auto", "kitti", "tum"):
         raise ConfigError(f"--prior-format must be auto, kitti or tum, got {prior_format!r}")
     metrics = run_sequence(
-        data, out, configs, options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
+        data, out, cfg, options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
         progress=progress,
     )  # fmt: skip
     Console().print(metrics_table(f"slam3d: {data.name} ({metrics['frames_processed']} frames)", metrics))

@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import field_validator
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
@@ -84,7 +86,10 @@ class LoopClosure3DConfig(Config):
     )
     method: str = cfield("point_to_plane", "Registration method of the verification (Algorithm 1: point_to_plane)")
     pyramid_voxel_sizes: tuple[float, ...] = cfield(
-        (4.0, 2.0), "Coarse-to-fine voxel levels before the full-resolution one", "m"
+        (4.0, 2.0),
+        "Coarse-to-fine voxel levels (positive, decreasing) before the query submap's own resolution (the front "
+        "end's source_voxel)",
+        "m",
     )
     max_correspondence_distance: float = cfield(1.0, "Pair gate of the fine level", "m", gt=0)
     max_iterations: int = cfield(30, "ICP iterations per pyramid level", "iterations", ge=1)
@@ -112,6 +117,13 @@ class LoopClosure3DConfig(Config):
     )
     sigma_floor_translation: float = cfield(0.05, "Smallest standard deviation of a loop edge's translation", "m", gt=0)
     sigma_floor_rotation: float = cfield(0.002, "Smallest standard deviation of a loop edge's rotation", "rad", gt=0)
+
+    @field_validator("pyramid_voxel_sizes")
+    @classmethod
+    def _coarse_to_fine(cls, sizes: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not v > 0 for v in sizes) or any(a <= b for a, b in pairwise(sizes)):
+            raise ValueError(f"pyramid voxel sizes must be positive and decreasing (coarse to fine), got {sizes}")
+        return sizes
 
     def registration(self) -> RegistrationConfig:
         return RegistrationConfig.create(

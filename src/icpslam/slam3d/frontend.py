@@ -1,0 +1,356 @@
+"""MIM_SLAM's front end: levels 1 and 2 of the multi-level ICP (Wang, Zhao, Chen 2018, Sec. 3.2), one step each.
+
+- :meth:`FrontEnd.predict`: the motion since the previous frame, constant velocity T_{k-1,k} = T_{k-2}^-1 T_{k-1}
+  (or an odometry / IMU prior's), and the twist that deskews the sweep (:func:`deskew_twist`);
+- :meth:`FrontEnd.deskew`: the scan's kept points (from :func:`icpslam.spatial.preprocess.preprocess_scan`)
+  deskewed with that twist, and the coarser subset that is registered;
+- :meth:`FrontEnd.level1`: **level 1**, scan-to-scan (Algorithm 1, point-to-plane ICP) from the prediction;
+- :meth:`FrontEnd.level2`: **level 2**, the result refined against the local map of the recent keyframes;
+- :meth:`FrontEnd.update`: planar projection, the adaptive thresholds, the kept cloud deskewed with the estimate;
+- :meth:`FrontEnd.advance`: the state moved to the frame's pose (Sec. 3.2: T_k = T_{k-1} T_{k-1,k}).
+
+Every step returns a small frozen result; all that carries over from frame to frame is in :class:`FrontEndState`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.geometry import se3
+from icpslam.registration import AdaptiveThreshold, Status, TargetCache, register
+from icpslam.slam3d.config import MimSlamConfig
+from icpslam.slam3d.keyframes import KeyframeStore
+from icpslam.slam3d.loop_closure import target_to_tangent_covariance
+from icpslam.spatial import voxel_indices
+from icpslam.spatial.deskew import deskew, twist_from_poses
+from icpslam.spatial.preprocess import PreprocessedScan
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+# The world frame is the LiDAR frame of the first processed scan.
+T_WORLD_FIRST = np.eye(4)
+T_WORLD_FIRST.flags.writeable = False
+
+# A registration that stopped for one of these gives the estimate; otherwise the frame keeps the prediction.
+USABLE = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE)
+
+
+def window_twist(
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, window: int
+) -> FloatArray | None:
+    """The constant body twist (v, omega per second) that moves the pose ``window`` frames before (``stamp_end``,
+    ``T_end``) to it: xi = log(T_0^-1 T_end) / (t_end - t_0), with (t_0, T_0) the ``window``-th newest entry of
+    ``history`` (time order, newest last; the oldest when there are fewer). None when ``history`` is empty or
+    not earlier than ``stamp_end``."""
+    if not history:
+        return None
+    stamp0, T0 = history[max(0, len(history) - window)]
+    if not stamp_end > stamp0:
+        return None
+    return twist_from_poses(T0, T_end, stamp_end - stamp0)
+
+
+def deskew_twist(
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, tilt_window: int
+) -> FloatArray | None:
+    """The twist that deskews the sweep ending the window: speed and yaw rate from the last frame's motion, roll
+    and pitch rates (omega_x, omega_y) averaged over ``tilt_window`` frames (:func:`window_twist`).
+
+    Each registered relative motion carries its own error (about a centimetre and 0.1 mrad per frame on the
+    simulated sequences), which a one-frame twist divides by 0.1 s. Over ``tilt_window`` frames the errors add up
+    to less than ``tilt_window`` times that (independent ones grow as its square root) while the time grows
+    ``tilt_window`` times. The average lags a rate that changes, which is why only the tilt rates, which follow
+    the terrain slowly, are averaged: at a street corner the yaw rate changes within a few frames. The mixed
+    twist is exact to first order (the rates are small over one sweep)."""
+    last = window_twist(history, T_end, stamp_end, 1)
+    if last is None or tilt_window <= 1:
+        return last
+    mean = window_twist(history, T_end, stamp_end, tilt_window)
+    assert mean is not None  # the window's oldest frame is no later than the last one
+    out = last.copy()
+    out[3:5] = mean[3:5]
+    return out
+
+
+def orthonormalize(T: FloatArray) -> FloatArray:
+    """T with its rotation block projected back onto SO(3) (products of many poses drift off it)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.array(T, dtype=float)
+    out[:3, :3] = R
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
+def planar(T: FloatArray, T_ref: FloatArray) -> FloatArray:
+    """T with the z, roll and pitch of T_ref (relative to T_ref's frame only yaw and x, y remain)."""
+    D = se3.inverse(T_ref) @ T
+    yaw = math.atan2(D[1, 0], D[0, 0])
+    P = np.eye(4)
+    P[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    P[:2, 3] = D[:2, 3]
+    return T_ref @ P
+
+
+def body_covariance(cov: FloatArray | None, T_world_body: FloatArray) -> FloatArray | None:
+    """A registration covariance over (dt, dtheta) in the world (target) frame as the body-frame right
+    perturbation of the pose (:func:`~icpslam.slam3d.loop_closure.target_to_tangent_covariance`); None when it
+    is missing or not finite."""
+    if cov is None or not np.all(np.isfinite(cov)):
+        return None
+    return target_to_tangent_covariance(cov, T_world_body)
+
+
+def deskewed(P: FloatArray, times: FloatArray | None, twist: FloatArray | None) -> FloatArray:
+    """``P`` in the sensor frame at the stamp under a constant twist (unchanged without times or twist)."""
+    if times is None or twist is None or P.shape[0] == 0:
+        return P
+    return deskew(P, times, twist, reference="stamp")
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predict: the motion T_{k-1,k} since the previous frame and what it implies."""
+
+    T_last_current: FloatArray
+    """Constant velocity (the previous frame's motion) or the prior's relative motion; identity on the first frame."""
+    T_world_predicted: FloatArray | None
+    """T_{k-1} T_{k-1,k}: the prediction of the pose (None on the first frame)."""
+    twist: FloatArray | None
+    """The body twist (per second) that deskews this sweep; None when there is no motion estimate yet."""
+
+
+@dataclass(frozen=True)
+class Source:
+    """The scan ready for registration: its kept points deskewed with the prediction's twist, and the subset
+    registered (one per ``source_voxel``: KISS-ICP's double downsampling, a dense target and a sparse source)."""
+
+    points: FloatArray
+    """One point per ``map_voxel`` as measured (the preprocessing's output: deskewed again later)."""
+    times: FloatArray | None
+    cloud: FloatArray
+    """``points`` deskewed with the prediction's twist (``points`` themselves when it cannot be)."""
+    index: IntArray
+    """Rows of ``cloud`` that are registered."""
+    deskewed: bool
+
+    @property
+    def registered(self) -> FloatArray:
+        return self.cloud[self.index]
+
+
+@dataclass(frozen=True)
+class LevelEstimate:
+    """The outcome of level 1 or 2: the pose estimate after it and what the registration said."""
+
+    status: Status
+    usable: bool
+    """The registration gave the estimate (else the level kept the one it started from)."""
+    T_world_lidar: FloatArray
+    covariance: FloatArray | None
+    """6x6 body-frame covariance of the registration (right perturbation)."""
+    fitness_score: float
+    """Algorithm 1's fitness score: the mean squared distance of the pairs (m^2)."""
+    threshold_m: float
+    """The correspondence distance used (Algorithm 1, line 5)."""
+
+
+@dataclass
+class FrontEndState:
+    """All that the front end carries from frame to frame."""
+
+    recent: deque[tuple[float, FloatArray]]
+    """(stamp, T_world_lidar) of the last ``deskew_tilt_window + 1`` accepted frames, newest last: the previous
+    pose, the constant-velocity prediction and the deskew twist's baseline."""
+    level1_threshold: AdaptiveThreshold
+    level2_threshold: AdaptiveThreshold
+    """One adaptive threshold per level: level 1 absorbs the motion model's errors, level 2 only level 1's."""
+    scores: deque[float] = field(default_factory=lambda: deque(maxlen=50))
+    """Recent fitness scores: the baseline of the loop gate (:func:`~icpslam.slam3d.loop_closure.fitness_gate`)."""
+    target: FloatArray | None = None
+    """Level 1's target: the previous frame's kept cloud."""
+    first_raw: tuple[FloatArray, FloatArray | None] | None = None
+    """The first frame's points and times, until the second frame's motion estimate deskews it."""
+    path_m: float = 0.0
+    covariance_since_keyframe: FloatArray = field(default_factory=lambda: np.zeros((6, 6)))
+    map_targets: TargetCache = field(default_factory=TargetCache)
+    """Level 2's local map only changes with a new keyframe or a pose update: its tree and normals are reused."""
+
+    @property
+    def last(self) -> tuple[float, FloatArray] | None:
+        """(stamp, pose) of the previous accepted frame."""
+        return self.recent[-1] if self.recent else None
+
+
+class FrontEnd:
+    """Levels 1 and 2 over a shared :class:`KeyframeStore` (the back end adds the keyframes)."""
+
+    def __init__(self, config: MimSlamConfig, keyframes: KeyframeStore) -> None:
+        self.config = config
+        self.keyframes = keyframes
+        self.state = FrontEndState(
+            recent=deque(maxlen=config.deskew_tilt_window + 1),
+            level1_threshold=AdaptiveThreshold(config.initial_threshold, max_range=config.max_range),
+            level2_threshold=AdaptiveThreshold(config.initial_threshold, max_range=config.max_range),
+        )
+
+    def predict(self, stamp: float, T_prior_last_current: FloatArray | None) -> Prediction:
+        """Constant velocity, T_{k-1,k} = T_{k-2}^-1 T_{k-1}, or the prior's motion; the deskew twist from the
+        prior's motion over the elapsed time or from the recent frames (:func:`deskew_twist`)."""
+        s, last = self.state, self.state.last
+        V = np.eye(4)
+        if last is not None and len(s.recent) >= 2:
+            V = se3.inverse(s.recent[-2][1]) @ last[1]
+        if T_prior_last_current is not None:
+            V = np.asarray(T_prior_last_current, dtype=float)
+        V = orthonormalize(V)
+        if last is None:
+            return Prediction(V, None, None)
+        twist = None
+        dt = stamp - last[0]
+        if dt > 0 and T_prior_last_current is not None:
+            twist = twist_from_poses(np.eye(4), V, dt)
+        elif len(s.recent) >= 2:
+            # The last frame's motion, its tilt rates averaged (deskew_twist), ending at the previous frame.
+            twist = self._twist(last[1], last[0], ago=1)
+        return Prediction(V, last[1] @ V, twist)
+
+    def deskew(self, pre: PreprocessedScan, prediction: Prediction) -> Source:
+        """The kept points deskewed with the prediction's twist, and the registered subset."""
+        cloud = deskewed(pre.points, pre.times, prediction.twist)
+        index, _ = voxel_indices(cloud, self.config.source_voxel)
+        done = pre.times is not None and prediction.twist is not None
+        if done:
+            # A prior's twist deskews the second scan: the first (the target) must then be deskewed too.
+            self._deskew_first_keyframe(prediction.twist)
+        return Source(pre.points, pre.times, cloud, index, done)
+
+    def level1(self, source: Source, prediction: Prediction) -> LevelEstimate:
+        """Level 1: Algorithm 1 of the source onto the previous frame's cloud from T_{k-1,k}; the pose
+        T_k = T_{k-1} T_{k-1,k} (Sec. 3.2), or the prediction when the registration failed."""
+        last, target = self.state.last, self.state.target
+        assert last is not None and target is not None and prediction.T_world_predicted is not None
+        thr = self._threshold(self.state.level1_threshold)
+        V = prediction.T_last_current
+        r = register(source.registered, target, init=V, config=self.config.registration(thr))
+        usable = r.status in USABLE
+        T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
+        cov = body_covariance(r.covariance, r.T_target_source)
+        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr)
+
+    def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
+        """Level 2: Algorithm 1 of the source onto the local map from level 1's pose; level 1's estimate stays
+        when the registration fails."""
+        points = source.registered
+        twist = None if source.times is None else self._twist(level1.T_world_lidar, stamp)
+        if source.times is not None and twist is not None:
+            # Level 1 measured this scan's motion: deskew the source again with it before level 2 (the
+            # prediction's twist is wrong wherever the motion changes, e.g. entering a turn).
+            points = deskewed(source.points[source.index], source.times[source.index], twist)
+            self._deskew_first_keyframe(twist)
+        local = self.keyframes.local_map()
+        thr = self._threshold(self.state.level2_threshold)
+        cfg = self.config.registration(thr)
+        r = register(points, local, init=level1.T_world_lidar, config=cfg, target_cache=self.state.map_targets)
+        if r.status in USABLE:
+            T = r.T_target_source
+            out = LevelEstimate(r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr)
+        else:
+            out = LevelEstimate(r.status, False, level1.T_world_lidar, level1.covariance, level1.fitness_score, thr)
+        correction = se3.inverse(level1.T_world_lidar) @ out.T_world_lidar
+        self.state.level2_threshold.update(correction, prediction.T_last_current)
+        return out
+
+    def update(
+        self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate, estimate: LevelEstimate
+    ) -> tuple[FloatArray, FloatArray]:
+        """The frame's pose (planar when asked) and its kept cloud, deskewed with the motion just estimated; level
+        1's adaptive threshold learns from the correction of the prediction (KISS-ICP's model update)."""
+        s = self.state
+        T = estimate.T_world_lidar
+        if self.config.planar:
+            T = planar(T, T_WORLD_FIRST)
+        assert prediction.T_world_predicted is not None
+        correction = se3.inverse(prediction.T_world_predicted) @ level1.T_world_lidar
+        s.level1_threshold.update(correction, prediction.T_last_current)
+        cloud = source.cloud
+        if source.times is not None:
+            # The motion just estimated ends at this scan: the previous scan and the keyframes then carry the
+            # registration's estimate rather than the prediction's, which keeps the deskew of the next scans from
+            # feeding back on itself.
+            post = self._twist(T, stamp)
+            if post is not None:
+                cloud = deskewed(source.points, source.times, post)
+                self._deskew_first_keyframe(post)
+        s.first_raw = None
+        if math.isfinite(estimate.fitness_score):
+            s.scores.append(estimate.fitness_score)
+        return T, cloud
+
+    def start(self, source: Source) -> FloatArray:
+        """The first frame: the world frame; its raw points wait for the second frame's motion to deskew them."""
+        self.state.first_raw = (source.points, source.times)
+        return T_WORLD_FIRST.copy()
+
+    def advance(self, stamp: float, T: FloatArray, cloud: FloatArray, covariance: FloatArray | None) -> FloatArray:
+        """Move the state to the frame's pose (returned, orthonormalized); ``cloud`` is the next level 1's target."""
+        s = self.state
+        T = orthonormalize(T)
+        if s.last is not None:
+            s.path_m += float(np.linalg.norm((se3.inverse(s.last[1]) @ T)[:3, 3]))
+        if covariance is not None:
+            s.covariance_since_keyframe += covariance
+        s.recent.append((stamp, T))
+        s.target = cloud
+        return T
+
+    def take_covariance(self) -> FloatArray:
+        """The registration covariances summed since the last keyframe (for its odometry edge), reset to zero."""
+        cov = self.state.covariance_since_keyframe
+        self.state.covariance_since_keyframe = np.zeros((6, 6))
+        return cov
+
+    def correct(self, C: FloatArray) -> None:
+        """A loop closure moved the current keyframe by ``C`` (world frame): move the recent frames with it."""
+        s = self.state
+        s.recent = deque(((t, C @ T) for t, T in s.recent), maxlen=s.recent.maxlen)
+
+    def pose(self) -> FloatArray:
+        """The current pose estimate (identity before the first frame)."""
+        last = self.state.last
+        return np.eye(4) if last is None else last[1].copy()
+
+    # ------------------------------------------------------------------------------------------- helpers
+    def _threshold(self, adaptive: AdaptiveThreshold) -> float:
+        cfg = self.config
+        if not cfg.adaptive_threshold:
+            return cfg.fixed_threshold
+        return min(max(adaptive.threshold(), cfg.min_threshold), cfg.max_threshold)
+
+    def _twist(self, T_end: FloatArray, stamp_end: float, ago: int = 0) -> FloatArray | None:
+        """:func:`deskew_twist` over the recent frames; ``ago`` = 1 when the frame ending the window is the newest
+        of them already (the prediction, before this scan is registered)."""
+        hist = list(self.state.recent)
+        return deskew_twist(hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window)
+
+    def _deskew_first_keyframe(self, twist: FloatArray | None) -> None:
+        """The first scan had no motion estimate to deskew with: use the second scan's (constant velocity)."""
+        s = self.state
+        if s.first_raw is None or twist is None:
+            return
+        P0, t0 = s.first_raw
+        if t0 is not None:
+            # While the first scan is still the previous one it is also level 1's target.
+            s.target = deskewed(P0, t0, twist)
+            self.keyframes[0].cloud = s.target.astype(np.float32)
+            self.keyframes.touch()
