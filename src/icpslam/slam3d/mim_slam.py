@@ -256,26 +256,26 @@ class MimSlam:
         self.counts["input_frames"] += 1
         if not self._in_order(scan):
             return FrameResult(scan.index, scan.stamp, front.pose(), skipped="out_of_order")
-        pre = self._preprocessed(scan)
+        pre = self._preprocessed(scan)  # finite, within [min_range, max_range], one point per map_voxel
         if pre is None:
             return FrameResult(scan.index, scan.stamp, front.pose(), skipped="empty")
-        prediction = front.predict(scan.stamp, T_prior_prev_cur)
-        source = front.deskew(pre, prediction)
+        prediction = front.predict(scan.stamp, T_prior_prev_cur)  # T_{k-1,k}: constant velocity or the prior
+        source = front.deskew(pre, prediction)  # deskewed with the predicted twist; the source_voxel subset
         self.counts["deskewed"] += source.deskewed
         clock.lap("preprocess")
         if front.state.last is None:
             return self._first_frame(scan, source, T_odom_lidar, clock)
-        level1 = front.level1(source, prediction)
+        level1 = front.level1(source, prediction)  # Algorithm 1 scan-to-scan: T_k = T_{k-1} T_{k-1,k} (Sec. 3.2)
         clock.lap("level1")
         estimate = level1
         if self.steps.scan_to_map:
-            estimate = front.level2(scan.stamp, source, prediction, level1)
+            estimate = front.level2(scan.stamp, source, prediction, level1)  # Algorithm 1 onto the local map
             clock.lap("level2")
         self._count(level1, estimate)
-        T, cloud = front.update(scan.stamp, source, prediction, level1, estimate)
-        kf = self._accept(scan, T, cloud, estimate.covariance, estimate.fitness_score, T_odom_lidar)
+        T, cloud = front.update(scan.stamp, source, prediction, level1, estimate)  # thresholds, re-deskew
+        kf = self._accept(scan, T, cloud, estimate.covariance, estimate.fitness_score, T_odom_lidar)  # keyframe
         clock.lap()
-        loops = self._loop_search(kf) if kf is not None and self.steps.loop_search else 0
+        loops = self._loop_search(kf) if kf is not None and self.steps.loop_search else 0  # Algorithm 2
         clock.lap("loop")
         return self._frame_result(scan, level1, estimate, kf, loops, clock)
 

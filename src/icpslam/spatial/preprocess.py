@@ -306,9 +306,10 @@ class PreprocessedScan:
 
 
 def per_point_times(
-    scan: LidarScan, finite: NDArray[np.intp], points: FloatArray, config: PreprocessConfig
+    scan: LidarScan, finite: BoolArray, points: FloatArray, config: PreprocessConfig
 ) -> FloatArray | None:
-    """The times of the scan's points ``finite`` (whose coordinates are ``points``) per ``config.point_times``."""
+    """The times of the scan's points where ``finite`` is True (whose coordinates are ``points``) per
+    ``config.point_times``."""
     if config.point_times == "none":
         return None
     times = None if scan.times is None else np.asarray(scan.times, dtype=float)[finite]
@@ -357,7 +358,7 @@ def preprocess_scan(
     idx = np.flatnonzero(keep)
     # compress(): a boolean row selection of an (N, 3) array, four times faster than P[mask].
     P = P.compress(keep, axis=0)
-    times = per_point_times(scan, idx, P, cfg)
+    times = per_point_times(scan, keep, P, cfg)
     t1 = time.perf_counter()
     timing["finite_ms"] = (t1 - t0) * 1e3
     counts["deskewed"] = 0
@@ -377,7 +378,7 @@ def preprocess_scan(
     counts["cropped"] = int(P.shape[0])
     t3 = time.perf_counter()
     timing["crop_ms"] = (t3 - t2) * 1e3
-    ring = None if scan.ring is None else scan.ring[idx]
+    ring = None if scan.ring is None or cfg.ground != "rings" else scan.ring[idx]
     if rng is None and cfg.ground == "plane":
         rng = np.random.default_rng(0)
     ground = segment_ground(
