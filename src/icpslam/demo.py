@@ -67,8 +67,7 @@ from icpslam.sim.laser2d import (
 from icpslam.sim.lidar3d import WorldConfig, WorldPreset, make_scenario, sensor_preset
 from icpslam.slam2d.localization import LocalizationConfig, MapModel
 from icpslam.slam2d.pipeline import Slam2DConfig
-from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
+from icpslam.slam3d.mim_slam import MimSlamConfig
 from icpslam.viz.registration import covariance_ellipse, plot_alignment_2d
 
 
@@ -322,7 +321,6 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     world_cfg = WorldConfig.create(preset=cfg.lidar_world, length=cfg.lidar_length, laps=1, extent=100.0)
     sim = make_scenario(world_cfg, sensor, seed=cfg.seed).simulator()
     lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
-    configs = (cfg.mim, LoopClosure3DConfig(), default_optimizer_config())
     truth, stamps = [], []
     t_sim = [0.0]
 
@@ -335,7 +333,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
             stamps.append(scan.stamp)
             yield scan
 
-    result, frames, _ = slam3d_run(scans(), configs, log=lines)
+    result, frames, _ = slam3d_run(scans(), cfg.mim, log=lines)
     G = np.asarray(truth)
     gt = np.linalg.inv(G[0]) @ G  # the estimate's world frame is the first frame's
     metrics: dict[str, Any] = {"input": f"simulated {cfg.lidar_world}", "simulation_s": t_sim[0]}
@@ -344,7 +342,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     run = Slam3DRun(result, frames, metrics, lines)
     info = {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}
     with RunFolder(out) as folder:
-        write_slam3d_run(folder, run, configs, info, gt=gt, plots=plots)
+        write_slam3d_run(folder, run, cfg.mim, info, gt=gt, plots=plots)
         write_tum_trajectory(folder.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
     spec = [
         ("ATE after loop closure", "m", "ate_rmse_m"),

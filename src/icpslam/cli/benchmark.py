@@ -34,12 +34,12 @@ def lidar(
     """MIM_SLAM on many sequences at once (Dask distributed): one output folder each and a summary table."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.runs.lidar_benchmark import run_benchmark, summary_markdown
-    from icpslam.runs.slam3d import load_configs
+    from icpslam.runs.slam3d import load_config
 
-    configs = load_configs(config, levels=levels)
+    cfg = load_config(config, levels=levels)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
     results = run_benchmark(
-        data, out, configs, options, scheduler=scheduler, workers=workers, plots=plots, overwrite=overwrite
+        data, out, cfg, options, scheduler=scheduler, workers=workers, plots=plots, overwrite=overwrite
     )
     print(summary_markdown(results))
     print(f"outputs in {out}/")

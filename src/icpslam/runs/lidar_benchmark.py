@@ -22,6 +22,7 @@ from icpslam.experiments.dask_executor import run_tasks
 from icpslam.outputs import markdown_table
 from icpslam.runs.folder import RunFolder
 from icpslam.runs.slam3d import slam3d
+from icpslam.slam3d.config import MimSlamConfig
 
 # (column header, metrics key, format) of the summary table.
 COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -50,11 +51,11 @@ def sequence_names(paths: Sequence[Path]) -> list[str]:
         depth += 1
 
 
-def benchmark_one(data: str, out: str, configs: tuple[Any, Any, Any], options: dict[str, Any], plots: bool) -> dict:
+def benchmark_one(data: str, out: str, config: MimSlamConfig, options: dict[str, Any], plots: bool) -> dict:
     """One sequence (a Dask task): its metrics, or ``{"error": message}`` when its input is unusable."""
     t0 = time.perf_counter()
     try:
-        m = slam3d(data, configs, out, options=options, plots=plots).metrics
+        m = slam3d(data, config, out, options=options, plots=plots).metrics
     except IcpSlamError as exc:
         return {"error": f"{type(exc).__name__}: {exc}", "task_s": time.perf_counter() - t0}
     return {**m, "task_s": time.perf_counter() - t0}
@@ -90,7 +91,7 @@ def summary_csv(results: dict[str, dict[str, Any]]) -> str:
 def run_benchmark(
     data: Sequence[Path],
     out: Path,
-    configs: tuple[Any, Any, Any],
+    config: MimSlamConfig,
     options: dict[str, Any],
     *,
     scheduler: str | None = None,
@@ -106,14 +107,14 @@ def run_benchmark(
         raise ConfigError("benchmark lidar: no sequence given")
     names = sequence_names(data)
     with RunFolder(out, overwrite) as run:
-        return _run_tasks(run, data, names, configs, options, scheduler, workers, processes, plots)
+        return _run_tasks(run, data, names, config, options, scheduler, workers, processes, plots)
 
 
 def _run_tasks(
     run: RunFolder,
     data: Sequence[Path],
     names: list[str],
-    configs: tuple[Any, Any, Any],
+    config: MimSlamConfig,
     options: dict[str, Any],
     scheduler: str | None,
     workers: int,
@@ -128,9 +129,7 @@ def _run_tasks(
         state = metrics.get("error") or f"{metrics.get('frames_processed')} frames in {metrics['task_s']:.1f} s"
         run.log(f"{name}: {state}")
 
-    tasks = [
-        (name, (str(p), str(run.file(name)), configs, options, plots)) for name, p in zip(names, data, strict=True)
-    ]
+    tasks = [(name, (str(p), str(run.file(name)), config, options, plots)) for name, p in zip(names, data, strict=True)]
     t0 = time.perf_counter()
     used = run_tasks(
         benchmark_one, tasks, store, scheduler=scheduler, workers=workers, processes=processes, log=run.log
@@ -142,6 +141,6 @@ def _run_tasks(
     flat["sequences_failed"] = sum(1 for m in results.values() if "error" in m)
     for name, m in results.items():
         flat.update({f"{name}/{k}": v for k, v in m.items() if isinstance(v, (int, float, str))})
-    run.save_config(*configs, extra={"run": {"data": [str(p) for p in data], **options, "scheduler": scheduler}})
+    run.save_config(config, extra={"run": {"data": [str(p) for p in data], **options, "scheduler": scheduler}})
     run.save_metrics(flat)
     return results
