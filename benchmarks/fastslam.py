@@ -21,10 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from _machine import cpu_model
-from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
-from icpslam.sim.landmarks import bailey_world, preset, simulate
+from icpslam.fastslam.evaluate import dead_reckoning, dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
+from icpslam.fastslam.presets import bicycle_model, preset
+from icpslam.sim.landmarks import bailey_world, simulate
 
 OUT = Path(__file__).parent / "results" / "fastslam.md"
 
@@ -55,7 +56,7 @@ def full_runs(repeats: int) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(100 + r),
@@ -84,7 +85,7 @@ def scaling(quick: bool) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(2),
@@ -117,7 +118,7 @@ def accuracy(seeds: list[int]) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(s + 1),

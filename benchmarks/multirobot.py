@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from icpslam.experiments import multirobot as mr
+from icpslam.fastslam.presets import bicycle_model
 from icpslam.fastslam.run import run_fastslam
 from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
 from icpslam.multirobot.rendezvous import rendezvous_transform, simulate_measurement
@@ -85,7 +86,7 @@ def alignment_peers(repeats: int) -> list[str]:
     la, lb = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
     K = min(la.n_steps, lb.n_steps)
     assert la.true_poses is not None and lb.true_poses is not None
-    motion = sim_cfg.motion_model()
+    motion = bicycle_model(sim_cfg)
     runs = [
         run_fastslam(lg, fs_cfg, motion, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, r, query_steps=[K])
         for lg, r in ((la, fa), (lb, fb))

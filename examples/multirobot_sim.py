@@ -17,11 +17,12 @@ import math
 import numpy as np
 
 from icpslam.fastslam import run_fastslam
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.geometry import se2
 from icpslam.multirobot.alignment import align_maps
 from icpslam.multirobot.merge import MergedMap, merge_maps
 from icpslam.multirobot.rendezvous import rendezvous_transform, simulate_measurement
-from icpslam.sim.landmarks import paper_scenario, preset, simulate_fleet
+from icpslam.sim.landmarks import paper_scenario, simulate_fleet
 
 
 def error(x: np.ndarray, truth: np.ndarray) -> str:
@@ -42,7 +43,7 @@ def main() -> None:
     steps = math.floor(args.time / sim_cfg.dt_control_s)
     log_a, log_b = (lg.truncated(steps) for lg in simulate_fleet(world, vehicles, sim_cfg, rng_sim))
 
-    motion = sim_cfg.motion_model()
+    motion = bicycle_model(sim_cfg)
     est_a, est_b = (
         run_fastslam(lg, fs_cfg, motion, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, r).final
         for lg, r in ((log_a, rng_a), (log_b, rng_b))

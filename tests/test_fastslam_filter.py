@@ -24,9 +24,9 @@ from icpslam.fastslam import (
 from icpslam.fastslam.evaluate import (
     map_errors,
     map_errors_unknown,
-    nees,
     nees_band,
     path_errors,
+    pose_nees,
     to_local,
     to_world,
 )
@@ -37,8 +37,9 @@ from icpslam.fastslam.models import (
     propagate,
     propagate_covariance,
 )
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.geometry.se2 import wrap_angle
-from icpslam.sim.landmarks import LandmarkWorld, SimConfig, preset, simulate
+from icpslam.sim.landmarks import LandmarkWorld, SimConfig, simulate
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def _run(log, fs_cfg, sim_cfg, seed):  # type: ignore[no-untyped-def]
     return run_fastslam(
         log,
         fs_cfg,
-        sim_cfg.motion_model(),
+        bicycle_model(sim_cfg),
         sim_cfg.sigma_range_m,
         sim_cfg.sigma_bearing_rad,
         np.random.default_rng(seed),
@@ -255,7 +256,7 @@ def test_bounded_errors_with_noise_at_fixed_seed(webmap: LandmarkWorld) -> None:
     assert log.true_poses is not None and log.true_landmarks is not None
     pe, _ = path_errors(to_world(log.start_pose, res.path), log.true_poses)
     me = map_errors(res.final.map, log.start_pose, log.true_landmarks)
-    dr = propagate(sim_cfg.motion_model(), np.zeros((1, 3)), log.controls, log.dt)[0]
+    dr = propagate(bicycle_model(sim_cfg), np.zeros((1, 3)), log.controls, log.dt)[0]
     dre, _ = path_errors(dr, log.true_poses[1:])
     assert me.n == 30
     assert np.sqrt(np.mean(pe**2)) < 10.0
@@ -278,7 +279,9 @@ def test_nees_of_weighted_pose_is_consistent_over_monte_carlo_runs(webmap: Landm
         log = simulate(webmap, sim_cfg, np.random.default_rng(1000 + r)).truncated(800)
         res = _run(log, fs_cfg, sim_cfg, r)
         assert log.true_poses is not None
-        runs.append(nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step])))
+        runs.append(
+            pose_nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
+        )
     avg = np.mean(runs, axis=0)
     lo, hi = nees_band(3, R)
     assert avg.size > 80

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import path_errors, to_world
+from icpslam.fastslam.evaluate import dead_reckoning, path_errors, to_world
 from icpslam.sim.landmarks import LandmarkWorld, SimConfig, drive
 
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from icpslam.datasets.bailey import read_landmark_world
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.datasets.registry import reader_for
 from icpslam.errors import ConfigError, DataFormatError, DataNotFoundError, InputError
-from icpslam.fastslam.log import LandmarkLog
+from icpslam.fastslam.presets import preset
 from icpslam.geometry.se2 import relative_pose, wrap_angle
 from icpslam.sim.landmarks import (
     PAPER_T_1_2,
@@ -21,7 +22,6 @@ from icpslam.sim.landmarks import (
     VehicleSpec,
     drive,
     paper_scenario,
-    preset,
     range_bearing,
     simulate,
     simulate_fleet,

@@ -8,8 +8,8 @@ import pytest
 from icpslam.errors import InputError
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
-from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps, mahalanobis_solve
-from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates
+from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
+from icpslam.multirobot.estimate import AlignmentEstimate, fuse_estimates, mahalanobis_solve
 from icpslam.sim.landmarks import LandmarkWorld
 
 T_AB = np.array([3.0, -2.0, 0.8])

@@ -16,7 +16,8 @@ from icpslam.multirobot.calibration import (
     joint_covariance,
     procrustes,
 )
-from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates, rendezvous_transform, simulate_measurement
+from icpslam.multirobot.estimate import AlignmentEstimate, fuse_estimates
+from icpslam.multirobot.rendezvous import rendezvous_transform, simulate_measurement
 from icpslam.sim.landmarks import LandmarkWorld
 
 T_AB = np.array([12.0, -5.0, 2.2])

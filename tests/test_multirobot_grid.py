@@ -13,8 +13,8 @@ from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig, build_grid, logit
 from icpslam.mapping.mapfiles import load_npz, save_npz
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.grid import align_grids, merge_grids, occupied_points
-from icpslam.multirobot.rendezvous import AlignmentEstimate
 from icpslam.sim import laser2d as sim
 
 CFG = OccupancyGridConfig(resolution=0.05)

@@ -8,8 +8,8 @@ import pytest
 from icpslam.errors import InputError
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.merge import MergeConfig, MergedMap, PairwiseEstimate, fleet_frames, merge_fleet, merge_maps
-from icpslam.multirobot.rendezvous import AlignmentEstimate
 from icpslam.sim.landmarks import LandmarkWorld
 
 

@@ -9,10 +9,9 @@ import pytest
 
 from icpslam.errors import DegenerateGeometryError, InputError
 from icpslam.geometry import se2
+from icpslam.multirobot.estimate import AlignmentEstimate, fuse_estimates
 from icpslam.multirobot.rendezvous import (
-    AlignmentEstimate,
     RendezvousMeasurement,
-    fuse_estimates,
     line_of_sight,
     mutually_visible,
     one_way_alignment,

@@ -116,12 +116,13 @@ def test_cli_experiment_writes_metrics_tables_and_fig3(tmp_path: Path) -> None:
 
 def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
     from icpslam.fastslam import run_fastslam
-    from icpslam.sim.landmarks import paper_scenario, preset, simulate_fleet
+    from icpslam.fastslam.presets import bicycle_model, preset
+    from icpslam.sim.landmarks import paper_scenario, simulate_fleet
 
     sim_cfg, fs_cfg = preset("paper", None, {"n_particles": 20})
     world, vehicles = paper_scenario(np.random.default_rng(0))
     log = simulate_fleet(world, vehicles, sim_cfg, np.random.default_rng(1))[0].truncated(200)
-    args = (log, fs_cfg, sim_cfg.motion_model(), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad)
+    args = (log, fs_cfg, bicycle_model(sim_cfg), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad)
     plain = run_fastslam(*args, np.random.default_rng(2))
     steps = [int(log.scan_step[3]), int(log.scan_step[3]) + 3, 150]  # on a scan step, between scans
     q = run_fastslam(*args, np.random.default_rng(2), query_steps=steps, record_path=False)
@@ -138,9 +139,10 @@ def test_filter_with_rendezvous_queries_is_the_plain_fastslam_run() -> None:
 def test_progressive_routes_overlap_from_about_step_28_and_keep_growing() -> None:
     import math
 
+    from icpslam.fastslam.presets import preset
     from icpslam.geometry.se2 import relative_pose
     from icpslam.multirobot.scenario import scenario
-    from icpslam.sim.landmarks import PAPER_T_1_2, drive, preset, range_bearing, visible
+    from icpslam.sim.landmarks import PAPER_T_1_2, drive, range_bearing, visible
 
     sim_cfg, _ = preset("paper")
     world, vehicles = scenario("progressive", np.random.default_rng(0))

@@ -219,11 +219,12 @@ def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
     step's measurement instead would average the measurement noise down to where the maps' own errors, not the
     initial guess, limit PLICP. Returns (runs, simulator config, FastSLAM config)."""
     from icpslam.experiments.multirobot import StudyConfig
+    from icpslam.fastslam.presets import bicycle_model, preset
     from icpslam.fastslam.run import run_fastslam
     from icpslam.multirobot.mrclam import RobotRun
     from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
     from icpslam.multirobot.scenario import scenario
-    from icpslam.sim.landmarks import preset, simulate_fleet
+    from icpslam.sim.landmarks import simulate_fleet
 
     study = StudyConfig()
     sim_cfg, fs_cfg = preset("paper", {"sigma_steer_deg": study.sigma_steer_deg}, {"n_particles": study.n_particles})
@@ -240,7 +241,7 @@ def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
         m = simulate_measurement(pa, pb, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, meas_rng, s * dt)
         sightings[1][2].append(Sighting(m.t, m.r_ab, m.phi_ab))
         sightings[2][1].append(Sighting(m.t, m.r_ba, m.phi_ba))
-    motion = sim_cfg.motion_model(fs_cfg.noise_inflation)
+    motion = bicycle_model(sim_cfg, fs_cfg.noise_inflation)
     runs: dict[int, Any] = {}
     for r, (lg, rng) in enumerate(zip(logs, filter_rngs, strict=True), start=1):
         q = run_fastslam(

@@ -106,7 +106,7 @@ def _landmarks_csv(local_map: Any, start_pose: np.ndarray, true_landmarks: np.nd
 
 
 def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarray | None, figures: bool) -> None:
-    from icpslam.fastslam.evaluate import nees, path_errors, to_local, to_world
+    from icpslam.fastslam.evaluate import path_errors, pose_nees, to_local, to_world
     from icpslam.fastslam.plots import plot_errors, plot_paths
     from icpslam.outputs import write_text
 
@@ -141,7 +141,7 @@ def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarr
         ne = None
         if log.n_scans and dr_path is None:
             tru = to_local(log.start_pose, log.true_poses[res.scan_step])
-            ne = nees(res.scan_pose, res.scan_pose_cov, tru)
+            ne = pose_nees(res.scan_pose, res.scan_pose_cov, tru)
         plot_errors(run.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne)
 
 
@@ -192,9 +192,10 @@ def sim_command(
     """Simulate a landmark world (Bailey's simulator) and run FastSLAM on it; metrics against the truth."""
     from icpslam.fastslam.config import FastSLAMConfig
     from icpslam.fastslam.evaluate import run_metrics
+    from icpslam.fastslam.presets import bicycle_model, preset
     from icpslam.fastslam.run import run_fastslam
     from icpslam.outputs import RunDir
-    from icpslam.sim.landmarks import LandmarkWorld, SimConfig, bailey_world, paper_scenario, preset, simulate_fleet
+    from icpslam.sim.landmarks import LandmarkWorld, SimConfig, bailey_world, paper_scenario, simulate_fleet
 
     ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
     for key, val in (("variant", variant), ("n_particles", particles), ("association", association)):
@@ -219,7 +220,7 @@ def sim_command(
     run.log(f"simulated {len(logs)} vehicle(s) in {sim_time:.3f} s")
     metrics: dict[str, Any] = {"simulation_wall_time_s": sim_time}
     rows = []
-    motion = sim_cfg.motion_model()
+    motion = bicycle_model(sim_cfg)
     for log, frng in zip(logs, filt_rng.spawn(len(logs)), strict=True):
         with _progress(f"{log.name} {fs_cfg.variant}", quiet) as cb:
             res = run_fastslam(log, fs_cfg, motion, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, frng, progress=cb)
@@ -254,9 +255,16 @@ def mrclam_command(
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """FastSLAM per robot on MR.CLAM (landmarks by barcode), with dead reckoning as the baseline."""
-    from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+    from icpslam.datasets.mrclam import mrclam_log, read_mrclam
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
+    from icpslam.fastslam.evaluate import (
+        dead_reckoning,
+        dead_reckoning_map,
+        map_errors,
+        path_errors,
+        run_metrics,
+        to_world,
+    )
     from icpslam.fastslam.models import UnicycleModel
     from icpslam.fastslam.run import run_fastslam
     from icpslam.outputs import RunDir
@@ -327,7 +335,8 @@ def options_command() -> None:
 
     from icpslam.console import print_table
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.sim.landmarks import PRESETS, SimConfig
+    from icpslam.fastslam.presets import PRESETS
+    from icpslam.sim.landmarks import SimConfig
 
     columns = ("name", "default", "unit", "bounds", "description")
     for prefix, cls in (("sim", SimConfig), ("fastslam", FastSLAMConfig), ("mrclam", MrclamConfig)):

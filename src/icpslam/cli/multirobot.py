@@ -146,8 +146,8 @@ def grid(
     from rich.console import Console
 
     from icpslam.mapping.mapfiles import load_npz, save_npz, save_png, save_ros_map
+    from icpslam.multirobot.estimate import AlignmentEstimate
     from icpslam.multirobot.grid import align_grids, default_grid_registration, merge_grids
-    from icpslam.multirobot.rendezvous import AlignmentEstimate
     from icpslam.outputs import RunDir
 
     try:

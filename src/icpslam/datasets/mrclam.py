@@ -8,10 +8,10 @@ One folder per dataset (``Dataset6/``) with whitespace-separated text files, ``#
 - ``RobotN_Measurement.dat``: t s, barcode, range m, bearing rad;
 - ``RobotN_Groundtruth.dat``: t s, x m, y m, theta rad (Vicon).
 
-:func:`mrclam_log` turns one robot into a :class:`~icpslam.fastslam.log.LandmarkLog` for FastSLAM: landmark ids
-0..L-1 in the order of ``Landmark_Groundtruth.dat``; a measurement of another robot's barcode is a robot-robot
-observation, not a landmark, and is excluded; a barcode missing from ``Barcodes.dat`` (a spurious read) is
-skipped; both are counted in :class:`MrclamStats`. The time grid is the odometry times plus the measurement
+:func:`mrclam_log` turns one robot into a :class:`~icpslam.datasets.landmark_log.LandmarkLog` for FastSLAM:
+landmark ids 0..L-1 in the order of ``Landmark_Groundtruth.dat``; a measurement of another robot's barcode is a
+robot-robot observation, not a landmark, and is excluded; a barcode missing from ``Barcodes.dat`` (a spurious
+read) is skipped; both are counted in :class:`MrclamStats`. The time grid is the odometry times plus the measurement
 times; each odometry sample's (v, w) is held until the next one. Ground truth is interpolated at the grid times
 and the local frame is the robot's first ground-truth pose at the first odometry time.
 """
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
-from icpslam.fastslam.log import LandmarkLog
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -209,11 +209,3 @@ def mrclam_log(dataset: MrclamDataset, robot: int, duration_s: float | None = No
         duration_s=float(grid[-1] - grid[0]),
     )
     return log, stats
-
-
-def dead_reckoning(log: LandmarkLog) -> FloatArray:
-    """Odometry integrated with the unicycle model from the local origin: (K+1, 3) poses in the local frame."""
-    from icpslam.fastslam.models import UnicycleModel, propagate
-
-    path = propagate(UnicycleModel(0.0, 0.0), np.zeros((1, 3)), log.controls, log.dt)[0]
-    return np.vstack([np.zeros((1, 3)), path])

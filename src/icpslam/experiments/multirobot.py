@@ -44,6 +44,7 @@ from icpslam.config import Config, field
 from icpslam.errors import ConfigError, IcpSlamError, InputError
 from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.fastslam.estimate import LocalMap
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.fastslam.run import run_fastslam
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
@@ -55,14 +56,10 @@ from icpslam.multirobot.calibration import (
     joint_covariance,
     nees,
 )
-from icpslam.multirobot.rendezvous import (
-    AlignmentEstimate,
-    mutually_visible,
-    rendezvous_transform,
-    simulate_measurement,
-)
+from icpslam.multirobot.estimate import AlignmentEstimate
+from icpslam.multirobot.rendezvous import mutually_visible, rendezvous_transform, simulate_measurement
 from icpslam.multirobot.scenario import Scenario, scenario
-from icpslam.sim.landmarks import SimConfig, preset, simulate_fleet
+from icpslam.sim.landmarks import SimConfig, simulate_fleet
 
 FloatArray = NDArray[np.float64]
 
@@ -241,7 +238,7 @@ def _trial(cfg: StudyConfig, setting: str, trial: int) -> dict[str, Any]:
     if not steps:
         why = "the robots never observed each other" if cfg.rendezvous_mode == "sensor" else "no rendezvous step"
         return {**base, "aligned": False, "message": f"{why} ({cand.size} candidate steps)", "n_steps": 0}
-    motion = sim_cfg.motion_model(fs_cfg.noise_inflation)
+    motion = bicycle_model(sim_cfg, fs_cfg.noise_inflation)
     method_cfgs: dict[str, MapAlignmentConfig | None] = {}
     for m in cfg.methods:
         opts = METHODS[m]

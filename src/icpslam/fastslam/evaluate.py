@@ -1,4 +1,4 @@
-"""Errors of a FastSLAM run against ground truth: pose and landmark RMSE, aligned map RMSE, NEES.
+"""Errors of a FastSLAM run against ground truth: pose and landmark RMSE, aligned map RMSE, NEES of the poses.
 
 The filter works in its local frame (the start pose); ground truth is in the world frame. Estimates are taken
 to the world with ``T_world_local = log.start_pose`` (the simulator knows it; for real data it is the first
@@ -16,9 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.errors import InputError
+from icpslam.eval.consistency import nees
 from icpslam.fastslam.estimate import LocalMap
-from icpslam.fastslam.log import LandmarkLog
+from icpslam.fastslam.models import UnicycleModel, inverse_observation, propagate
 from icpslam.geometry.alignment import rigid_align
 from icpslam.geometry.se2 import compose_poses, from_xytheta, inverse, to_xytheta, transform_points, wrap_angle
 
@@ -74,15 +76,12 @@ def map_errors(
     return MapErrors(int(est.shape[0]), rmse, arm, T)
 
 
-def nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
-    """Normalised estimation error squared e^T P^-1 e per row (3 dof) of poses in one frame."""
+def pose_nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
+    """NEES (:func:`icpslam.eval.consistency.nees`, 3 dof) of each pose against the true pose in the same frame;
+    :class:`InputError` if a covariance is singular."""
     e = true_local - est_local
     e[:, 2] = wrap_angle(e[:, 2])
-    try:
-        sol = np.linalg.solve(cov, e[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        raise InputError("a pose covariance is singular: NEES undefined") from None
-    return np.einsum("ni,ni->n", e, sol)
+    return nees(e, cov)
 
 
 def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -91,10 +90,15 @@ def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, f
     return float(chi2.ppf(a, dof * n_runs) / n_runs), float(chi2.ppf(1.0 - a, dof * n_runs) / n_runs)
 
 
+def dead_reckoning(log: LandmarkLog) -> FloatArray:
+    """Odometry (unicycle controls, e.g. MR.CLAM's) integrated from the local origin: (K+1, 3) poses in the local
+    frame."""
+    path = propagate(UnicycleModel(0.0, 0.0), np.zeros((1, 3)), log.controls, log.dt)[0]
+    return np.vstack([np.zeros((1, 3)), path])
+
+
 def dead_reckoning_map(log: LandmarkLog, path_local: FloatArray) -> LocalMap:
     """Landmarks placed by dead reckoning: the mean of every inverse observation of each id from ``path_local``."""
-    from icpslam.fastslam.models import inverse_observation
-
     steps = np.repeat(log.scan_step, np.diff(log.scan_offsets))
     m, _ = inverse_observation(path_local[steps], log.z)
     ids = np.unique(log.ids)
@@ -130,7 +134,7 @@ def run_metrics(log: LandmarkLog, result: FastSLAMResult) -> dict[str, float | i
         if log.n_scans:
             tru = to_local(log.start_pose, log.true_poses[result.scan_step])
             try:
-                ne = nees(result.scan_pose, result.scan_pose_cov, tru)
+                ne = pose_nees(result.scan_pose, result.scan_pose_cov, tru)
                 lo, hi = chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)
                 out.update(
                     nees_mean=float(np.mean(ne)),

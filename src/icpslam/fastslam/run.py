@@ -1,4 +1,4 @@
-"""Run a FastSLAM filter over a whole :class:`~icpslam.fastslam.log.LandmarkLog`.
+"""Run a FastSLAM filter over a whole :class:`~icpslam.datasets.landmark_log.LandmarkLog`.
 
 The controls between two events (scans, or steps where the caller wants the estimate) are applied as one block
 (:meth:`FastSLAM.predict`, vectorised over particles and steps), then the scans of that step are processed; the
@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.errors import InputError
 from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.fastslam.estimate import FastSLAMEstimate, LocalMap, estimate, weighted_map, weighted_path, weighted_pose
 from icpslam.fastslam.filter import FastSLAM
-from icpslam.fastslam.log import LandmarkLog
 from icpslam.fastslam.models import MotionModel
 
 FloatArray = NDArray[np.float64]

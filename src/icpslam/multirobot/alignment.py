@@ -22,7 +22,7 @@ Variants (same loop, same gating, selectable with ``method`` / ``ransac`` / ``fu
 
 - ``point_to_point``: eq 13, sum ||R p + t - q||^2 in closed form (:func:`icpslam.geometry.rigid_align`);
 - ``mahalanobis``: sum e^T (C_q + R C_p R^T)^-1 e, e = q - R p - t, with the landmark covariances of eq 6
-  (Gauss-Newton on (t_x, t_y, theta), :func:`mahalanobis_solve`);
+  (Gauss-Newton on (t_x, t_y, theta), :func:`~icpslam.multirobot.estimate.mahalanobis_solve`);
 - ``ransac``: before the loop, 2-point RANSAC over candidate correspondences within ``ransac_search_radius_m``
   of the rendezvous prediction; the loop then starts from the consensus transform (the paper's future work for
   high noise); if no consensus of more than c landmarks is found the rendezvous estimate is kept;
@@ -50,7 +50,15 @@ from icpslam.errors import DegenerateGeometryError, InputError
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
-from icpslam.multirobot.rendezvous import AlignmentEstimate, fuse_estimates
+from icpslam.multirobot.estimate import (
+    PERP,
+    AlignmentEstimate,
+    covariance_of_information,
+    fuse_estimates,
+    mahalanobis_solve,
+    pair_covariances,
+    transform_jacobians,
+)
 from icpslam.registration.point_to_line import solve_point_to_line
 from icpslam.spatial import KDTree
 
@@ -58,8 +66,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 AlignMethod = Literal["point_to_line", "point_to_point", "mahalanobis"]
-
-_PERP = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
 class MapAlignmentConfig(Config):
@@ -136,78 +142,21 @@ def correspondences(tree_a: KDTree, points_b_in_a: FloatArray, max_distance: flo
     return ib, j[ib].astype(np.intp)
 
 
-def _rotated_perp(T: FloatArray, p: FloatArray) -> FloatArray:
-    """d(R(theta) p)/d theta = perp(R p), row per point."""
-    return (p @ T[:2, :2].T) @ _PERP.T
-
-
-def _jacobians(T: FloatArray, p: FloatArray) -> FloatArray:
-    """(N, 2, 3) Jacobians of R p + t with respect to (t_x, t_y, theta)."""
-    J = np.zeros((p.shape[0], 2, 3))
-    J[:, 0, 0] = 1.0
-    J[:, 1, 1] = 1.0
-    J[:, :, 2] = _rotated_perp(T, p)
-    return J
-
-
-def _pair_covs(T: FloatArray, Cp: FloatArray, Cq: FloatArray) -> FloatArray:
-    R = T[:2, :2]
-    return Cq + R @ Cp @ R.T
-
-
-def _inv_info(H: FloatArray) -> FloatArray | None:
-    if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
-        return None
-    C = np.linalg.inv(H)
-    return 0.5 * (C + C.T)
-
-
-def mahalanobis_solve(
-    p: FloatArray, q: FloatArray, Cp: FloatArray, Cq: FloatArray, T0: FloatArray, iterations: int = 10
-) -> tuple[FloatArray, FloatArray | None]:
-    """argmin over (t, theta) of sum e^T (C_q + R C_p R^T)^-1 e, e = q - (R p + t), by Gauss-Newton from T0.
-
-    Returns (T, covariance over (t_x, t_y, theta) = inverse information at the solution, or None if singular)."""
-    x = se2.to_xytheta(T0)
-    H = np.eye(3)
-    for _ in range(iterations):
-        T = se2.from_xytheta(x)
-        W = np.linalg.inv(_pair_covs(T, Cp, Cq))
-        e = q - (p @ T[:2, :2].T + T[:2, 2])
-        J = _jacobians(T, p)
-        JtW = np.einsum("nki,nkl->nil", J, W)
-        H = np.einsum("nil,nlj->ij", JtW, J)
-        g = np.einsum("nil,nl->i", JtW, e)
-        try:
-            dx = np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            raise DegenerateGeometryError("Mahalanobis alignment: singular normal equations") from None
-        x = x + dx
-        x[2] = float(se2.wrap_angle(x[2]))
-        if np.all(np.abs(dx) < 1e-12):
-            break
-    T = se2.from_xytheta(x)
-    W = np.linalg.inv(_pair_covs(T, Cp, Cq))
-    J = _jacobians(T, p)
-    H = np.einsum("nki,nkl,nlj->ij", J, W, J)
-    return T, _inv_info(H)
-
-
 def point_to_line_covariance(
     T: FloatArray, p: FloatArray, n: FloatArray, Cp: FloatArray, Cq: FloatArray
 ) -> FloatArray | None:
     """Covariance of the eq 14 solution with each residual's variance n^T (C_q + R C_p R^T) n."""
-    J = _jacobians(T, p)
+    J = transform_jacobians(T, p)
     nJ = np.einsum("nk,nki->ni", n, J)  # (N, 3)
-    var = np.einsum("nk,nkl,nl->n", n, _pair_covs(T, Cp, Cq), n)
+    var = np.einsum("nk,nkl,nl->n", n, pair_covariances(T, Cp, Cq), n)
     var = np.maximum(var, 1e-18)
-    return _inv_info((nJ / var[:, None]).T @ nJ)
+    return covariance_of_information((nJ / var[:, None]).T @ nJ)
 
 
 def point_to_point_covariance(T: FloatArray, p: FloatArray, Cp: FloatArray, Cq: FloatArray) -> FloatArray | None:
-    J = _jacobians(T, p)
-    W = np.linalg.inv(_pair_covs(T, Cp, Cq))
-    return _inv_info(np.einsum("nki,nkl,nlj->ij", J, W, J))
+    J = transform_jacobians(T, p)
+    W = np.linalg.inv(pair_covariances(T, Cp, Cq))
+    return covariance_of_information(np.einsum("nki,nkl,nlj->ij", J, W, J))
 
 
 def _plicp_step(Pb: FloatArray, Pa_sub: FloatArray, T: FloatArray) -> tuple[FloatArray, IntArray, FloatArray] | None:
@@ -223,7 +172,7 @@ def _plicp_step(Pb: FloatArray, Pa_sub: FloatArray, T: FloatArray) -> tuple[Floa
     length = np.hypot(seg[:, 0], seg[:, 1])
     if np.any(length <= 0):
         return None
-    n = (seg @ _PERP.T) / length[:, None]
+    n = (seg @ PERP.T) / length[:, None]
     T_new, determined = solve_point_to_line(Pb, q1, n)
     if not determined or not np.all(np.isfinite(T_new)):
         return None

@@ -44,7 +44,8 @@ from icpslam.fastslam.estimate import LocalMap
 from icpslam.fastslam.filter import FastSLAM
 from icpslam.geometry import se2
 from icpslam.multirobot.alignment import MapAlignment, point_to_point_covariance
-from icpslam.multirobot.rendezvous import AlignmentEstimate, RendezvousMeasurement, rendezvous_jacobian
+from icpslam.multirobot.estimate import AlignmentEstimate
+from icpslam.multirobot.rendezvous import RendezvousMeasurement, rendezvous_jacobian
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, logit
-from icpslam.multirobot.rendezvous import AlignmentEstimate
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.registration import Registration, RegistrationConfig, register
 
 FloatArray = NDArray[np.float64]

@@ -31,7 +31,7 @@ from icpslam.config import field as cfield
 from icpslam.errors import InputError
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
-from icpslam.multirobot.rendezvous import AlignmentEstimate
+from icpslam.multirobot.estimate import AlignmentEstimate
 
 FloatArray = NDArray[np.float64]
 

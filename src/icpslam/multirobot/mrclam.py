@@ -39,12 +39,11 @@ from icpslam.fastslam.run import FastSLAMResult, run_fastslam
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
 from icpslam.multirobot.alignment import MapAlignmentConfig, align_maps
+from icpslam.multirobot.estimate import AlignmentEstimate, fuse_estimates
 from icpslam.multirobot.merge import FleetFrames, MergeConfig, MergedMap, PairwiseEstimate, fleet_frames, merge_fleet
 from icpslam.multirobot.rendezvous import (
-    AlignmentEstimate,
     RendezvousMeasurement,
     Sighting,
-    fuse_estimates,
     one_way_alignment,
     pair_measurements,
     rendezvous_transform,

@@ -32,7 +32,6 @@ measurements from ground truth (:func:`simulate_measurement`), and the alignment
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,31 +40,9 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.errors import DegenerateGeometryError, InputError
 from icpslam.geometry import se2
 from icpslam.geometry.alignment import rigid_align
+from icpslam.multirobot.estimate import AlignmentEstimate, mahalanobis_solve
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class AlignmentEstimate:
-    """``T_A_B`` as ``x = (t_x m, t_y m, theta rad)`` with its covariance over the same parameters (additive)."""
-
-    x: FloatArray
-    cov: FloatArray | None = None
-
-    @property
-    def T(self) -> FloatArray:
-        """The 3x3 matrix ``T_A_B`` (maps points of frame B into frame A)."""
-        return se2.from_xytheta(self.x)
-
-    @classmethod
-    def from_matrix(cls, T: ArrayLike, cov: FloatArray | None = None) -> AlignmentEstimate:
-        return cls(se2.to_xytheta(T), cov)
-
-    def error(self, truth: ArrayLike) -> FloatArray:
-        """(t_x, t_y, theta) minus the truth, theta wrapped to [-pi, pi)."""
-        e = self.x - np.asarray(truth, dtype=float)
-        e[2] = float(se2.wrap_angle(e[2]))
-        return e
 
 
 @dataclass(frozen=True)
@@ -161,29 +138,6 @@ def rendezvous_transform(
     J = rendezvous_jacobian(pa, pb, m)
     C = J @ S @ J.T
     return AlignmentEstimate(np.array([tx, ty, theta]), 0.5 * (C + C.T))
-
-
-def fuse_estimates(estimates: Sequence[AlignmentEstimate]) -> AlignmentEstimate:
-    """Information-weighted mean of several estimates of one transform (angles unwrapped around the first).
-
-    Treats the estimates as independent; estimates without covariance get equal weights."""
-    if not estimates:
-        raise InputError("fuse_estimates needs at least one estimate")
-    if len(estimates) == 1:
-        return estimates[0]
-    x0 = estimates[0].x
-    infos, xs = [], []
-    for e in estimates:
-        d = e.x - x0
-        d[2] = float(se2.wrap_angle(d[2]))
-        xs.append(x0 + d)
-        infos.append(np.eye(3) if e.cov is None else np.linalg.pinv(e.cov, hermitian=True))
-    Isum = np.sum(infos, axis=0)
-    C = np.linalg.pinv(Isum, hermitian=True)
-    x = C @ np.sum([I @ v for I, v in zip(infos, xs, strict=True)], axis=0)
-    x[2] = float(se2.wrap_angle(x[2]))
-    have_cov = all(e.cov is not None for e in estimates)
-    return AlignmentEstimate(x, 0.5 * (C + C.T) if have_cov else None)
 
 
 # ----------------------------------------------------------------------------------------------- simulation
@@ -321,8 +275,6 @@ def one_way_alignment(
     own pose in B (and the other way round). Two or more points that are at least ``min_spread_m`` apart fix
     the transform: closed-form weighted alignment, refined by Gauss-Newton on the Mahalanobis distances when
     covariances are given (covariance from the same information)."""
-    from icpslam.multirobot.alignment import mahalanobis_solve
-
     A = np.asarray(points_a, dtype=float).reshape(-1, 2)
     B = np.asarray(points_b, dtype=float).reshape(-1, 2)
     if A.shape != B.shape or A.shape[0] == 0:

@@ -11,12 +11,12 @@ taken, and after the last one the route starts again until ``n_loops`` loops are
 Every ``dt_observe`` (time accumulated as Bailey does: ``dtsum += dt; if dtsum >= DT_OBSERVE``, so with the float
 0.025 s step an observation falls every 9th step, not every 8th) the vehicle measures range and bearing to every
 landmark closer than ``max_range`` and within +-fov/2 of its heading (Bailey: the front half-plane), with noise
-N(0, sigma_range^2), N(0, sigma_bearing^2). The result is a :class:`~icpslam.fastslam.log.LandmarkLog` carrying
-the true poses, controls and landmarks; landmark identities are always recorded and a filter decides whether to
-use them (``FastSLAMConfig.association``).
+N(0, sigma_range^2), N(0, sigma_bearing^2). The result is a :class:`~icpslam.datasets.landmark_log.LandmarkLog`
+carrying the true poses, controls and landmarks; landmark identities are always recorded and a filter decides
+whether to use them (``FastSLAMConfig.association``).
 
-Presets (:func:`preset`): ``bailey`` = the defaults of Bailey's configfile.m; ``paper`` = the settings of Xu et
-al., section IV (control at 8 Hz, observations at 1 Hz, one pass along each route). Every value can be overridden.
+:class:`SimConfig`'s defaults are Bailey's configfile.m; the presets that configure the simulator and the filter
+together (``bailey``, ``paper``) are :func:`icpslam.fastslam.presets.preset`.
 
 Several vehicles share one world (:func:`simulate_fleet`): each has its own route, start pose and random stream
 (children of one ``numpy.random.Generator``), and all use the same control period, so step k of every vehicle is
@@ -26,10 +26,9 @@ at time k * dt_control. :func:`paper_scenario` builds the two-robot world of the
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -37,10 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
-from icpslam.errors import ConfigError, InputError
-from icpslam.fastslam.config import FastSLAMConfig
-from icpslam.fastslam.log import LandmarkLog
-from icpslam.fastslam.models import BicycleModel
+from icpslam.datasets.landmark_log import LandmarkLog
+from icpslam.errors import InputError
 from icpslam.geometry.se2 import compose_poses, wrap_angle
 
 FloatArray = NDArray[np.float64]
@@ -75,37 +72,9 @@ class SimConfig(Config):
             "min_turn_radius_m": self.wheelbase_m / math.tan(math.radians(self.max_steer_deg)),
         }
 
-    def motion_model(self, inflation: float = 1.0) -> BicycleModel:
-        """The bicycle model with this config's control noise, for the filter."""
-        return BicycleModel(
-            self.wheelbase_m, self.sigma_speed_mps * inflation, math.radians(self.sigma_steer_deg) * inflation
-        )
-
     @property
     def sigma_bearing_rad(self) -> float:
         return math.radians(self.sigma_bearing_deg)
-
-
-# Overrides of each preset relative to the defaults above (SimConfig, FastSLAMConfig).
-PRESETS: Mapping[str, tuple[Mapping[str, Any], Mapping[str, Any]]] = MappingProxyType(
-    {
-        "bailey": (MappingProxyType({}), MappingProxyType({})),
-        "paper": (
-            MappingProxyType({"dt_control_s": 0.125, "dt_observe_s": 1.0, "n_loops": 1}),
-            MappingProxyType({}),
-        ),
-    }
-)
-
-
-def preset(
-    name: str, sim: Mapping[str, Any] | None = None, fastslam: Mapping[str, Any] | None = None
-) -> tuple[SimConfig, FastSLAMConfig]:
-    """The configs of a preset (``bailey`` or ``paper``) with any field overridden."""
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; known: {sorted(PRESETS)}")
-    s, f = PRESETS[name]
-    return SimConfig.create(**{**s, **(sim or {})}), FastSLAMConfig.create(**{**f, **(fastslam or {})})
 
 
 @dataclass(frozen=True)
