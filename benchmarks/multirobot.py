@@ -68,10 +68,10 @@ def trial_parts(n: int) -> list[str]:
     for key, label in (
         ("time_sim_s", "simulation of both robots and the rendezvous measurements"),
         ("time_filter_s", "FastSLAM 2.0 of both robots (100 particles), estimate read at every rendezvous"),
-        ("time_align_s", f"map alignment: {len(cfg.methods) - 1} methods x {recs[0]['n_steps']} rendezvous steps"),
+        ("time_align_s", f"map alignment: {len(cfg.methods) - 1} methods x {recs[0].n_steps} rendezvous steps"),
         ("time_total_s", "whole trial"),
     ):
-        v = [r[key] for r in recs]
+        v = [float(getattr(r, key)) for r in recs]
         rows.append(f"| {label} | {statistics.median(v):.3f} | {min(v):.3f} | {max(v):.3f} |")
     return rows
 
@@ -167,8 +167,8 @@ def study_walls(trials: int) -> tuple[list[str], dict[str, float]]:
         run = mr.run_study(cfg, tmp, workers=workers)
         wall = time.perf_counter() - t0
         shutil.rmtree(tmp, ignore_errors=True)
-        inside = statistics.median(r["time_total_s"] for r in run.records)
-        recs = [mr.strip_timing(r) for r in run.records]
+        inside = statistics.median(float(r.time_total_s or 0.0) for r in run.records)
+        recs = [r.without_timing() for r in run.records]
         ref = ref or recs
         serial = serial or wall
         walls[label] = wall

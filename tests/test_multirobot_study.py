@@ -19,22 +19,26 @@ SHORT = {"max_time_s": 45.0, "n_particles": 20}
 def test_one_trial_record_and_the_rendezvous_keeps_until_maps_overlap() -> None:
     cfg = mr.study_config(trials=1, settings=("paper",), **SHORT)
     rec = mr.run_trial(cfg, "paper", 0)
-    assert rec["aligned"] and rec["n_steps"] == 72
-    np.testing.assert_allclose(rec["truth"], [74.555, -76.090, 2.618], atol=1e-9)
-    ren, pl = rec["methods"]["rendezvous"], rec["methods"]["plicp"]
-    first = pl["first_update_step"]
+    assert rec.aligned and rec.n_steps == 72
+    np.testing.assert_allclose(rec.truth, [74.555, -76.090, 2.618], atol=1e-9)
+    ren, pl = rec.methods["rendezvous"], rec.methods["plicp"]
+    first = pl.first_update_step
     assert first is not None and first > 10  # no overlap at the start: the rendezvous estimate is kept ...
-    e_r, e_p = np.array(ren["error"]), np.array(pl["error"])
+    e_r, e_p = np.array(ren.error), np.array(pl.error)
     np.testing.assert_array_equal(e_r[: first - 1], e_p[: first - 1])
     assert not np.array_equal(e_r[first - 1], e_p[first - 1])  # ... until more than c correspondences exist
-    n_corr = rec["n_correspondences_plicp"]
+    n_corr = rec.n_correspondences_plicp
     assert all(n <= 5 for n in n_corr[: first - 1]) and n_corr[first - 1] > 5
-    assert set(rec["methods"]) == set(mr.METHODS)
+    assert set(rec.methods) == set(mr.METHODS)
     # a trial is a pure function of (study seed, trial index)
     again = mr.run_trial(cfg, "paper", 0)
-    assert mr.strip_timing(again) == mr.strip_timing(rec)
+    assert again.without_timing() == rec.without_timing()
     other = mr.run_trial(cfg, "paper", 1)
-    assert other["methods"]["rendezvous"]["error"] != rec["methods"]["rendezvous"]["error"]
+    assert other.methods["rendezvous"].error != rec.methods["rendezvous"].error
+    # the record is what trials.jsonl holds: its JSON reads back to the same record, key for key
+    line = json.dumps(rec.to_json())
+    assert mr.TrialRecord.from_json(json.loads(line)) == rec
+    assert json.dumps(mr.TrialRecord.from_json(json.loads(line)).to_json()) == line
 
 
 def test_results_identical_with_1_and_2_dask_workers_and_in_process(tmp_path: Path) -> None:
@@ -43,9 +47,9 @@ def test_results_identical_with_1_and_2_dask_workers_and_in_process(tmp_path: Pa
     for w in (0, 1, 2):
         run = mr.run_study(cfg, tmp_path / f"w{w}", workers=w)
         assert run.computed == 4 and len(run.records) == 4
-        runs[w] = [json.dumps(mr.strip_timing(r), sort_keys=True) for r in run.records]
+        runs[w] = [r.without_timing() for r in run.records]
     assert runs[1] == runs[0] and runs[2] == runs[0]
-    assert mr.metrics([json.loads(r) for r in runs[2]], cfg) == mr.metrics([json.loads(r) for r in runs[0]], cfg)
+    assert mr.metrics(runs[2], cfg) == mr.metrics(runs[0], cfg)
 
 
 def test_interrupted_study_resumes_where_it_stopped(tmp_path: Path) -> None:
@@ -59,7 +63,7 @@ def test_interrupted_study_resumes_where_it_stopped(tmp_path: Path) -> None:
     again = mr.run_study(cfg, tmp_path, workers=0, progress=lambda d, t: seen.append((d, t)))
     assert again.resumed == 2 and again.computed == 1
     assert seen[0] == (2, 3) and seen[-1] == (3, 3)
-    assert [mr.strip_timing(r) for r in again.records] == [mr.strip_timing(r) for r in first.records]
+    assert [r.without_timing() for r in again.records] == [r.without_timing() for r in first.records]
     assert len(path.read_text().splitlines()) == 3
     # more trials later: only the new ones run
     more = mr.run_study(cfg.replace(trials=4), tmp_path, workers=0)
@@ -74,8 +78,8 @@ def test_trials_without_alignment_are_reported_and_the_study_completes(tmp_path:
     # sensor mode: the robots start 106 m apart at 3 m/s each, so within 8 s they stay more than 30 m apart
     cfg = mr.study_config(trials=2, settings=("paper",), rendezvous_mode="sensor", max_time_s=8.0, n_particles=10)
     run = mr.run_study(cfg, tmp_path, workers=0)
-    assert len(run.records) == 2 and not any(r["aligned"] for r in run.records)
-    assert all("never observed each other" in r["message"] for r in run.records)
+    assert len(run.records) == 2 and not any(r.aligned for r in run.records)
+    assert all("never observed each other" in r.message for r in run.records)
     m = mr.write_products(run, cfg, tmp_path, plots=False)
     assert m["paper_trials_without_alignment"] == 2 and "mae_plicp" not in m
     assert "trial 1: the robots never observed each other" in (tmp_path / "tables.md").read_text()

@@ -211,80 +211,43 @@ def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path) -> SystemResult:
 # ------------------------------------------------------------------------------------------------ two robots
 
 
-def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
+def simulated_fleet(cfg: DemoConfig) -> tuple[list[Any], Any, Any]:
     """Two FastSLAM 2.0 robots in the multi-robot study's world (:class:`~icpslam.experiments.multirobot.StudyConfig`
     defaults: scenario, noise, particles, rendezvous rate) that measure each other once, at the last rendezvous
     step while both drive (the paper's final estimate: one mutual measurement, eqs 9-12, then PLICP), as the
-    MR.CLAM pipeline's per-robot runs (:class:`~icpslam.multirobot.mrclam.RobotRun`). Fusing every rendezvous
-    step's measurement instead would average the measurement noise down to where the maps' own errors, not the
-    initial guess, limit PLICP. Returns (runs, simulator config, FastSLAM config)."""
-    from icpslam.experiments.multirobot import StudyConfig
-    from icpslam.fastslam.presets import bicycle_model, preset
-    from icpslam.fastslam.run import run_fastslam
-    from icpslam.multirobot.mrclam import RobotRun
-    from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
-    from icpslam.multirobot.scenario import scenario
+    pipeline's input (:class:`~icpslam.multirobot.pipeline.RobotInput`). Fusing every rendezvous step's
+    measurement instead would average the measurement noise down to where the maps' own errors, not the initial
+    guess, limit PLICP. Returns (robots, simulator config, FastSLAM config)."""
+    from icpslam.experiments.multirobot import StudyConfig, setting_configs
+    from icpslam.multirobot.scenario import rendezvous_steps, robot_inputs, scenario, simulate_rendezvous
     from icpslam.sim.landmarks import simulate_fleet
 
     study = StudyConfig()
-    sim_cfg, fs_cfg = preset("paper", {"sigma_steer_deg": study.sigma_steer_deg}, {"n_particles": study.n_particles})
+    sim_cfg, fs_cfg = setting_configs(study, "paper")
     world, vehicles = scenario(study.scenario, np.random.default_rng([cfg.seed, 3]), n_landmarks=study.n_landmarks)
     sim_rng, meas_rng, *filter_rngs = np.random.default_rng([cfg.seed, 4]).spawn(4)
-    logs = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
-    dt = sim_cfg.dt_control_s
-    K = min(lg.n_steps for lg in logs)  # the robots meet only while both drive
-    rate = study.rendezvous_rate_hz
-    steps = [min(K, round(math.floor(K * dt * rate + 1e-9) / rate / dt))]  # the last step of the rendezvous grid
-    sightings: dict[int, dict[int, list[Sighting]]] = {1: {2: []}, 2: {1: []}}
-    for s in steps:
-        pa, pb = (lg.true_poses[s] for lg in logs if lg.true_poses is not None)
-        m = simulate_measurement(pa, pb, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, meas_rng, s * dt)
-        sightings[1][2].append(Sighting(m.t, m.r_ab, m.phi_ab))
-        sightings[2][1].append(Sighting(m.t, m.r_ba, m.phi_ba))
-    motion = bicycle_model(sim_cfg, fs_cfg.noise_inflation)
-    runs: dict[int, Any] = {}
-    for r, (lg, rng) in enumerate(zip(logs, filter_rngs, strict=True), start=1):
-        q = run_fastslam(
-            lg,
-            fs_cfg,
-            motion,
-            sim_cfg.sigma_range_m,
-            sim_cfg.sigma_bearing_rad,
-            rng,
-            query_steps=steps,
-            query_map=False,
-        )
-        assert lg.true_poses is not None
-        true_local = se2.to_xytheta(se2.inverse(se2.from_xytheta(lg.start_pose)) @ se2.from_xytheta(lg.true_poses))
-        runs[r] = RobotRun(
-            r, 0.0, lg.t, lg.start_pose, q, q.final.map, sightings[r], int(lg.z.shape[0]), world.landmarks, true_local
-        )
-    return runs, sim_cfg, fs_cfg
+    la, lb = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
+    K = min(la.n_steps, lb.n_steps)  # the robots meet only while both drive
+    last = rendezvous_steps(K, sim_cfg.dt_control_s, study.rendezvous_rate_hz)[-1:]
+    meas, _ = simulate_rendezvous(la, lb, last, sim_cfg, meas_rng)
+    robots = robot_inputs((la, lb), meas, sim_cfg, fs_cfg.noise_inflation, (filter_rngs[0], filter_rngs[1]))
+    return robots, sim_cfg, fs_cfg
 
 
 def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """Rendezvous + PLICP alignment and merge of two simulated robots' maps; the run folder of ``icpslam
     multirobot mrclam`` plus each robot's estimated path at the rendezvous steps and its ground truth."""
     from icpslam.cli.multirobot import write_alignment_products
-    from icpslam.fastslam.config import MrclamConfig
-    from icpslam.multirobot.alignment import MapAlignmentConfig
-    from icpslam.multirobot.merge import MergeConfig
-    from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
+    from icpslam.multirobot.pipeline import MultiRobotConfig, run_pipeline
+    from icpslam.multirobot.report import result_metrics
 
     t0 = time.perf_counter()
-    runs, sim_cfg, fs_cfg = simulated_fleet_runs(cfg)
-    # The paper's Table I options and a 2 m merge gate: this world's landmarks stand at least 5 m apart.
-    align_cfg = MrclamAlignConfig(
-        robots=(1, 2),
-        n_particles=fs_cfg.n_particles,
-        seed=cfg.seed,
-        alignment=MapAlignmentConfig(),
-        merge=MergeConfig(),
-        pose_graph_methods=("rendezvous", "plicp"),
-    )
-    noise = MrclamConfig(sigma_range_m=sim_cfg.sigma_range_m, sigma_bearing_deg=sim_cfg.sigma_bearing_deg)
+    robots, sim_cfg, fs_cfg = simulated_fleet(cfg)
+    # The paper's Table I options and a 2 m merge gate (the defaults): this world's landmarks stand at least 5 m
+    # apart.
+    align_cfg = MultiRobotConfig(pose_graph_methods=("rendezvous", "plicp"))
     run = RunDir(out)
-    res = run_mrclam_alignment("simulation", align_cfg, noise, fs_cfg, progress=run.log, runs=runs)
+    res = run_pipeline(robots, align_cfg, fs_cfg, record_path=True, progress=run.log)
     metrics = result_metrics(res)
     for method in ("rendezvous", "plicp"):
         e = res.pairs[0].error(method)

@@ -56,7 +56,8 @@ def mrclam(
     from rich.console import Console
 
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.multirobot.mrclam import MrclamAlignConfig, result_metrics, run_mrclam_alignment
+    from icpslam.multirobot.mrclam import MrclamAlignConfig, run_mrclam_alignment
+    from icpslam.multirobot.report import result_metrics
     from icpslam.outputs import RunDir
 
     ov = _overrides(set_)
@@ -88,7 +89,7 @@ def write_alignment_products(run: Any, res: Any, metrics: dict[str, Any], plots:
     """pairs.md (per pair: errors of every method), metrics.json (``metrics``), merged_map.csv (every merged map's
     landmarks with covariances and sources) and, with ``plots``, merged_map.png into ``run`` (a RunDir); returns
     the pairs markdown."""
-    from icpslam.multirobot.mrclam import pairs_markdown
+    from icpslam.multirobot.report import pairs_markdown
     from icpslam.outputs import write_text
 
     md = pairs_markdown(res)

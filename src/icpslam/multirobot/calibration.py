@@ -190,16 +190,6 @@ def calibrated_fusion(
     return fused, AlignmentEstimate(alignment.map_estimate.x, C[3:, 3:])
 
 
-def nees(error: FloatArray, cov: FloatArray | None) -> float:
-    """Normalised estimation error squared e^T C^-1 e (NaN without a usable covariance)."""
-    if cov is None or not np.all(np.isfinite(cov)):
-        return float("nan")
-    try:
-        return float(error @ np.linalg.solve(cov, error))
-    except np.linalg.LinAlgError:
-        return float("nan")
-
-
 def cross_validated_fusion(err_r: FloatArray, err_m: FloatArray, folds: int = 2) -> FloatArray:
     """Errors of the fusion x_r + K (x_m - x_r) with K from the *other* trials' errors (k-fold by trial index).
 
