@@ -242,24 +242,32 @@ def rendezvous_events(a: int, b: int, runs: Mapping[int, RobotRun], config: Mult
     return PairRendezvous(a, b, tuple(events), len(pairing.unpaired_ab) + len(pairing.unpaired_ba))
 
 
+def _one_way_points(
+    observer: RobotRun, observed: RobotRun, sightings: Sequence[Sighting]
+) -> tuple[list[FloatArray], list[FloatArray], list[FloatArray], list[FloatArray]]:
+    """Each sighting of ``observed`` by ``observer`` as one point in both frames: (points in the observer's frame,
+    their covariances, the observed robot's own positions, their covariances)."""
+    seen, seen_cov, own, own_cov = [], [], [], []
+    for s in sightings:
+        eo, ee = observer.at(s.t), observed.at(s.t)
+        seen.append(sighting_point(eo.pose, s.r, s.phi))
+        seen_cov.append(
+            sighting_point_cov(eo.pose, eo.pose_cov, s.r, s.phi, observer.sigma_range_m, observer.sigma_bearing_rad)
+        )
+        own.append(ee.pose[:2])
+        own_cov.append(ee.pose_cov[:2, :2])
+    return seen, seen_cov, own, own_cov
+
+
 def one_way_prior(a: int, b: int, runs: Mapping[int, RobotRun], config: MultiRobotConfig) -> AlignmentEstimate:
     """``T_A_B`` from every one-way sighting of the pair (either direction): each is a point known in both frames
     (:func:`~icpslam.multirobot.rendezvous.one_way_alignment`); :class:`DegenerateGeometryError` when they cannot
     fix the transform, :class:`InputError` when there are none."""
     ra, rb = runs[a], runs[b]
-    pts_a, pts_b, cov_a, cov_b = [], [], [], []
-    for s in ra.sightings.get(b, []):
-        ea, eb = ra.at(s.t), rb.at(s.t)
-        pts_a.append(sighting_point(ea.pose, s.r, s.phi))
-        cov_a.append(sighting_point_cov(ea.pose, ea.pose_cov, s.r, s.phi, ra.sigma_range_m, ra.sigma_bearing_rad))
-        pts_b.append(eb.pose[:2])
-        cov_b.append(eb.pose_cov[:2, :2])
-    for s in rb.sightings.get(a, []):
-        ea, eb = ra.at(s.t), rb.at(s.t)
-        pts_b.append(sighting_point(eb.pose, s.r, s.phi))
-        cov_b.append(sighting_point_cov(eb.pose, eb.pose_cov, s.r, s.phi, rb.sigma_range_m, rb.sigma_bearing_rad))
-        pts_a.append(ea.pose[:2])
-        cov_a.append(ea.pose_cov[:2, :2])
+    ab_seen, ab_seen_cov, ab_own, ab_own_cov = _one_way_points(ra, rb, ra.sightings.get(b, []))  # a sees b
+    ba_seen, ba_seen_cov, ba_own, ba_own_cov = _one_way_points(rb, ra, rb.sightings.get(a, []))  # b sees a
+    pts_a, cov_a = ab_seen + ba_own, ab_seen_cov + ba_own_cov
+    pts_b, cov_b = ab_own + ba_seen, ab_own_cov + ba_seen_cov
     if not pts_a:
         raise InputError("the robots never observed each other")
     floor = np.eye(2) * 1e-6
