@@ -149,6 +149,10 @@ def test_an_aligned_record_round_trips_and_drops_its_timing() -> None:
     assert all(k not in rec.without_timing().to_json() for k in mr.TIMING_KEYS)
     with pytest.raises(InputError, match="not a multi-robot study trial record"):
         mr.TrialRecord.from_json({"trial": 1})
+    broken = json.loads(line)
+    del broken["methods"]["plicp"]["final_error"]
+    with pytest.raises(InputError, match="malformed study trial record"):
+        mr.TrialRecord.from_json(broken)
 
 
 # ----------------------------------------------------------------------------------------------- NEES

@@ -159,6 +159,15 @@ class TrialRecord:
         """A record from its JSON object; :class:`InputError` if it is not a study trial record."""
         if not isinstance(d, Mapping) or "setting" not in d or "trial" not in d:
             raise InputError("not a multi-robot study trial record: missing setting / trial")
+        try:
+            return cls._parse(d)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise InputError(
+                f"malformed study trial record ({d.get('setting')} trial {d.get('trial')}): {type(exc).__name__} {exc}"
+            ) from None
+
+    @classmethod
+    def _parse(cls, d: Mapping[str, Any]) -> TrialRecord:
         seed = d.get("seed")
         sizes = d.get("map_sizes")
         return cls(
