@@ -16,7 +16,7 @@ import pytest
 from distributed.diagnostics.plugin import SchedulerPlugin
 
 from icpslam.cli.main import main
-from icpslam.experiments.dask_executor import run_tasks
+from icpslam.runs.dask_executor import run_tasks
 from icpslam.runs.lidar_benchmark import sequence_names
 
 FRAMES = 4

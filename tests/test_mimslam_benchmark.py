@@ -13,8 +13,8 @@ import pytest
 from icpslam.cli.main import main
 from icpslam.datasets.trajectory import read_tum_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import ConfigError, InputError
-from icpslam.experiments.dask_executor import run_tasks
 from icpslam.geometry import se3
+from icpslam.runs.dask_executor import run_tasks
 from icpslam.runs.lidar_benchmark import run_benchmark, sequence_names
 from icpslam.runs.slam3d import load_config, load_prior
 from icpslam.slam3d.mim_slam import OdometryPrior

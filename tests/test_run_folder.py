@@ -117,3 +117,25 @@ def test_runs_nest_inside_a_run(tmp_path: Path) -> None:
 def test_files_are_only_given_while_the_folder_is_open(tmp_path: Path) -> None:
     with pytest.raises(OutputError, match="not open"):
         RunFolder(tmp_path / "run").file("x.txt")
+
+
+def test_a_resumable_run_keeps_its_staging_folder_and_continues_from_it(tmp_path: Path) -> None:
+    """A long study appends its records as it goes: interrupted, it leaves ``DIR.incomplete`` (clearly named), which
+    the next resumable run continues from; a finished one is extended from its own files; it appears whole."""
+    out = tmp_path / "study"
+    with pytest.raises(KeyboardInterrupt), RunFolder(out, resumable=True) as folder:
+        (folder.staging / "trials.jsonl").write_text('{"trial": 0}\n')
+        raise KeyboardInterrupt
+    assert not out.exists() and (tmp_path / f"study{STAGING_SUFFIX}" / "trials.jsonl").is_file()
+    with RunFolder(out, resumable=True) as folder:
+        with open(folder.staging / "trials.jsonl", "a") as fh:
+            fh.write('{"trial": 1}\n')
+    assert (out / "trials.jsonl").read_text().splitlines() == ['{"trial": 0}', '{"trial": 1}']
+    assert not (tmp_path / f"study{STAGING_SUFFIX}").exists()
+    with RunFolder(out, resumable=True) as folder:  # extend the finished study
+        with open(folder.staging / "trials.jsonl", "a") as fh:
+            fh.write('{"trial": 2}\n')
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 3
+    with RunFolder(out, overwrite=True) as folder:  # --restart: start from scratch, replace it whole
+        folder.write_text("trials.jsonl", '{"trial": 0}\n')
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 1

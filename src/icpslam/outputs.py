@@ -1,13 +1,8 @@
-"""Run outputs: atomic file writes and the standard ``--out`` folder layout.
-
-Every pipeline command writes ``config.yaml``, ``metrics.json`` (flat keys with the unit in the name),
-``log.txt`` and its own products into one folder. Each file is written to a temporary file in the same folder and
-renamed into place, so an interrupted run never leaves a half-written file.
-"""
+"""Atomic file writes: each file is written to a temporary file in the same folder and renamed into place, so an
+interrupted run never leaves a half-written file. The run folder built on them is :mod:`icpslam.runs.folder`."""
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import tempfile
@@ -15,8 +10,6 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
-
-from icpslam.config import Config
 
 
 def _umask_mode() -> int:
@@ -80,36 +73,6 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-class RunDir:
-    """The ``--out`` folder of one run: config.yaml, metrics.json, log.txt and products."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self.path.mkdir(parents=True, exist_ok=True)
-        self._log: list[str] = []
-
-    def file(self, name: str) -> Path:
-        return self.path / name
-
-    def save_config(self, *configs: Config, extra: dict[str, Any] | None = None) -> Path:
-        import yaml
-
-        doc: dict[str, Any] = {type(c).__name__: c.to_dict() for c in configs}
-        if extra:
-            doc.update(extra)
-        return write_text(self.file("config.yaml"), yaml.safe_dump(doc, sort_keys=False))
-
-    def save_metrics(self, metrics: dict[str, Any]) -> Path:
-        flat = {k: jsonable(v) for k, v in metrics.items()}
-        return write_text(self.file("metrics.json"), json.dumps(flat, indent=2, sort_keys=True) + "\n")
-
-    def log(self, line: str) -> None:
-        self._log.append(line)
-
-    def save_log(self) -> Path:
-        return write_text(self.file("log.txt"), "\n".join(self._log) + ("\n" if self._log else ""))
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:

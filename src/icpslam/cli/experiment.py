@@ -134,33 +134,42 @@ def multirobot(
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="KEY=VALUE for StudyConfig, alignment.KEY for Table I.")
     ] = None,
-    restart: Annotated[bool, typer.Option("--restart", help="Discard the trials already in --out.")] = False,
+    restart: Annotated[
+        bool, typer.Option("--restart", help="Start from scratch: discard the trials already in --out.")
+    ] = False,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write fig3.png (needs matplotlib).")] = True,
     quiet: o.Quiet = False,
 ) -> None:
-    """The multi-robot PLICP paper's Monte Carlo study on Dask: MAE, Fig. 3, Tables II-III (resumable)."""
+    """The multi-robot PLICP paper's Monte Carlo study on Dask: MAE, Fig. 3, Tables II-III (resumable: an interrupted
+    study continues from OUT.incomplete, a finished one is extended with more trials or settings)."""
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
 
+    from icpslam.config import parse_overrides
     from icpslam.experiments import multirobot as mr
+    from icpslam.runs.folder import RunFolder
 
-    values = mr.parse_overrides(set_ or [])
+    values = parse_overrides(set_, {"study": mr.StudyConfig})["study"]
     values.update(trials=trials, seed=seed, settings=tuple(s.strip() for s in settings.split(",") if s.strip()))
     values["rendezvous_mode"] = mode
     if methods != "all":
         values["methods"] = tuple(m.strip() for m in methods.split(",") if m.strip())
     cfg = mr.study_config(**values)
     console = Console()
-    with Progress(
+    # --restart replaces the folder whole at the end; otherwise the study resumes (records appended as trials end).
+    folder = RunFolder(out, overwrite=restart, resumable=not restart)
+    with folder, Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TimeRemainingColumn(), console=console, disable=quiet,
     ) as bar:  # fmt: skip
         task = bar.add_task("trials", total=None)
         run = mr.run_study(
-            cfg, out, scheduler=scheduler, workers=workers, restart=restart,
-            progress=lambda done, total: bar.update(task, completed=done, total=total), log=console.log,
+            cfg, folder.staging, scheduler=scheduler, workers=workers,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+            log=(lambda _line: None) if quiet else console.log,
         )  # fmt: skip
-    m = mr.write_products(run, cfg, out, plots)
+        m = mr.write_products(run, cfg, folder, plots)
     console.print(mr.tables_markdown(run.records, cfg).split("\n\n### Table II")[0], highlight=False)
     console.print(
         f"paper: rendezvous {list(mr.PAPER_MAE['rendezvous'])}, PLICP {list(mr.PAPER_MAE['plicp'])}; "

@@ -47,8 +47,9 @@ def sim_command(
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.fastslam.config import FastSLAMConfig
+    from icpslam.fastslam.presets import preset
     from icpslam.runs.fastslam import fastslam_sim
-    from icpslam.sim.landmarks import SimConfig, preset
+    from icpslam.sim.landmarks import SimConfig
 
     ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
     for key, val in (("variant", variant), ("n_particles", particles), ("association", association)):
@@ -106,7 +107,8 @@ def options_command() -> None:
 
     from icpslam.console import print_table
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
-    from icpslam.sim.landmarks import PRESETS, SimConfig
+    from icpslam.fastslam.presets import PRESETS
+    from icpslam.sim.landmarks import SimConfig
 
     columns = ("name", "default", "unit", "bounds", "description")
     for prefix, cls in (("sim", SimConfig), ("fastslam", FastSLAMConfig), ("mrclam", MrclamConfig)):

@@ -72,13 +72,15 @@ def lidar3d(
     range_noise: Annotated[float | None, typer.Option(help="Range noise std (m; default from the sensor).")] = None,
     dropout: Annotated[float | None, typer.Option(help="Random dropout probability (default: sensor).")] = None,
     stamp_at: Annotated[str, typer.Option(help="Stamp = start, middle or end of the sweep.")] = "start",
-    seed: Annotated[int, typer.Option(help="Seed of the world, trajectory and sensor noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the world, trajectory and sensor noise.")] = 0,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write world.png (top view).")] = True,
+    overwrite: o.Overwrite = False,
 ) -> None:
     """Simulate a 3D LiDAR driving a procedural world; write KITTI-layout scans and the ground truth."""
     from rich.console import Console
     from rich.table import Table
 
+    from icpslam.runs.sim import sim_lidar3d
     from icpslam.sim import lidar3d as sim3d
 
     changes: dict[str, object] = {"stamp_at": stamp_at}
@@ -88,8 +90,9 @@ def lidar3d(
         changes["dropout_prob"] = dropout
     model = sim3d.sensor_preset(sensor, **changes)
     cfg = sim3d.WorldConfig.create(preset=preset, length=length, laps=laps, speed=speed, extent=extent)
-    metrics = sim3d.simulate_kitti(out, cfg, model, seed=seed, frames=frames, stride=stride, sequence=sequence,
-                                   plot=plots)  # fmt: skip
+    metrics = sim_lidar3d(
+        out, cfg, model, seed=seed, frames=frames, stride=stride, sequence=sequence, plot=plots, overwrite=overwrite
+    )
     table = Table(title=f"icpslam sim lidar3d: {preset}, {model.name}")
     table.add_column("quantity")
     table.add_column("value", justify="right")

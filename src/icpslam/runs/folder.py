@@ -5,6 +5,10 @@ it has finished: an interrupted or failed run leaves nothing under ``--out`` (on
 named ``*.incomplete`` folder, which the next run into the same ``--out`` removes). An existing non-empty ``--out``
 is refused unless ``overwrite``, which replaces it whole (no file of the old run survives beside the new ones).
 
+A *resumable* run (a long study that appends its records as it goes) keeps its staging folder when it fails or is
+interrupted, and the next resumable run into the same ``--out`` continues from it (or from the finished ``--out``,
+to extend it); it still appears at ``--out`` only when complete.
+
 Every check on the output location runs when the folder is opened, before any work:
 
     with RunFolder(out, overwrite=False) as run:      # OutputError here: out is a file, not writable, not empty ...
@@ -65,10 +69,11 @@ def check_output_location(out: str | Path, overwrite: bool = False) -> Path:
 class RunFolder:
     """The ``--out`` folder of one run (see the module docstring): config.yaml, metrics.json, log.txt, products."""
 
-    def __init__(self, out: str | Path, overwrite: bool = False) -> None:
-        self.path = check_output_location(out, overwrite)
+    def __init__(self, out: str | Path, overwrite: bool = False, resumable: bool = False) -> None:
+        self.path = check_output_location(out, overwrite or resumable)
         """The final folder (exists only once the run is committed)."""
         self.overwrite = overwrite
+        self.resumable = resumable and not overwrite
         self.staging = self.path.with_name(self.path.name + STAGING_SUFFIX)
         """Where the products are written while the run goes."""
         self._log: list[str] = []
@@ -87,9 +92,14 @@ class RunFolder:
             for d in reversed(missing):
                 d.mkdir()
                 self._created.append(d)
-            if self.staging.exists():  # left by a run that was killed before it could clean up
-                shutil.rmtree(self.staging)
-            self.staging.mkdir()
+            if self.resumable and self.staging.is_dir():
+                pass  # an interrupted resumable run: continue from what it wrote
+            elif self.resumable and self.path.is_dir() and any(self.path.iterdir()):
+                shutil.copytree(self.path, self.staging)  # a finished one being extended: start from its files
+            else:
+                if self.staging.exists():  # left by a run that was killed before it could clean up
+                    shutil.rmtree(self.staging)
+                self.staging.mkdir()
         except OSError as exc:
             self._remove_created()
             raise OutputError(f"{self.path}: cannot create the run folder: {exc.strerror or exc}") from None
@@ -102,6 +112,8 @@ class RunFolder:
         self._open = False
         if exc_type is None:
             self.commit()
+        elif self.resumable:
+            self._remove_created()  # keep the staging folder: the next resumable run continues from it
         else:
             self.discard()
 

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from icpslam.errors import ConfigError, IcpSlamError
-from icpslam.experiments.dask_executor import run_tasks
 from icpslam.outputs import markdown_table
+from icpslam.runs.dask_executor import run_tasks
 from icpslam.runs.folder import RunFolder
 from icpslam.runs.slam3d import slam3d
 from icpslam.slam3d.config import MimSlamConfig

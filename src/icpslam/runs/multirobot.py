@@ -25,22 +25,18 @@ import numpy as np
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.geometry import se2
 from icpslam.mapping.mapfiles import load_npz, save_npz, save_png, save_ros_map
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.grid import GridAlignment, align_grids, default_grid_registration, merge_grids
-from icpslam.multirobot.mrclam import (
-    MrclamAlignConfig,
-    MrclamAlignResult,
-    pairs_markdown,
-    result_metrics,
-    run_mrclam_alignment,
-)
-from icpslam.multirobot.rendezvous import AlignmentEstimate
+from icpslam.multirobot.mrclam import MrclamAlignConfig, run_mrclam_alignment
+from icpslam.multirobot.pipeline import FleetResult
+from icpslam.multirobot.report import pairs_markdown, result_metrics
 from icpslam.outputs import write_with
 from icpslam.runs.folder import RunFolder
 
 
 @dataclass
 class MrclamRun:
-    result: MrclamAlignResult
+    result: FleetResult
     metrics: dict[str, Any]
     pairs: str
     """The pairs table (markdown)."""
@@ -77,7 +73,7 @@ def multirobot_mrclam(
     return run
 
 
-def write_alignment_products(folder: RunFolder, res: MrclamAlignResult, metrics: dict[str, Any], plots: bool) -> str:
+def write_alignment_products(folder: RunFolder, res: FleetResult, metrics: dict[str, Any], plots: bool) -> str:
     """pairs.md, metrics.json (``metrics``), merged_map.csv and, with ``plots``, merged_map.png into the open
     ``folder``; returns the pairs markdown."""
     md = pairs_markdown(res)
@@ -94,7 +90,7 @@ def write_alignment_products(folder: RunFolder, res: MrclamAlignResult, metrics:
     return md
 
 
-def plot_merged(res: MrclamAlignResult, path: Path) -> None:
+def plot_merged(res: FleetResult, path: Path) -> None:
     """The merged map of every choice of frames against the true landmarks, side by side."""
     import matplotlib  # lazy: matplotlib is the plot extra, and slow to import
 

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.errors import InputError
-from icpslam.spatial.deskew import deskew, reference_time
+from icpslam.spatial.deskew import azimuth_times, deskew, reference_time
 from icpslam.spatial.normals import estimate_normals
 from icpslam.spatial.voxel import voxel_indices
 
@@ -317,8 +317,6 @@ def per_point_times(
     if times is not None and not np.all(np.isfinite(times)):
         times = None
     if times is None and config.point_times == "azimuth" and points.shape[0]:
-        from icpslam.spatial.deskew import azimuth_times
-
         # Relative to the middle of the sweep: KITTI's stamps are taken when the sensor faces forward.
         times = azimuth_times(points, config.sweep_period) - 0.5 * config.sweep_period
     return times
