@@ -15,7 +15,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "icpslam"
 
 # Each top-level package or module of icpslam and its layer; a module may import only from its own layer or below.
 LAYERS: dict[str, int] = {
-    "__init__": 0, "errors": 0, "config": 0, "outputs": 0, "geometry": 0, "data": 0, "console": 0,
+    "__init__": 0, "errors": 0, "config": 0, "outputs": 0, "inputs": 0, "geometry": 0, "data": 0, "console": 0,
     "datasets": 1,
     "spatial": 2, "eval": 2, "sim": 2, "viz": 2,
     "registration": 3, "mapping": 3, "posegraph": 3,

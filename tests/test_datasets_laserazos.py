@@ -139,7 +139,7 @@ def test_pair_count_must_match_header(tmp_path: Path) -> None:
 def test_corrupt_compressed_stream(tmp_path: Path) -> None:
     good = bz2.compress((json.dumps(header()) + "\n" + json.dumps(pair()) + "\n").encode())
     (tmp_path / "c.jsonl.bz2").write_bytes(good[: len(good) // 2])
-    with pytest.raises(DataFormatError, match="cannot read"):
+    with pytest.raises(DataFormatError, match="compressed stream is truncated or corrupt"):
         read_laserazos_pairs(tmp_path / "c.jsonl.bz2")
 
 

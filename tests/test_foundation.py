@@ -27,7 +27,7 @@ class _Demo(Config):
 def test_config_bounds_units_and_yaml(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="speed"):
         _Demo.create(speed=5)
-    with pytest.raises(ConfigError, match="Extra inputs"):
+    with pytest.raises(ConfigError, match="unknown field"):
         _Demo.create(sped=1.0)
     cfg = _Demo.create(speed=1.0)
     with pytest.raises(ValidationError):  # frozen

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pytest
@@ -84,20 +83,17 @@ def test_a_stale_staging_folder_is_removed(tmp_path: Path) -> None:
     assert not stale.exists() and not (out / "half.txt").exists()
 
 
-def test_unusable_locations_are_one_line_errors_before_any_work(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_unusable_locations_are_one_line_errors_before_any_work(tmp_path: Path) -> None:
     f = tmp_path / "a_file"
     f.write_text("x")
     with pytest.raises(OutputError, match="not a folder"):
         check_output_location(f)
     with pytest.raises(OutputError, match="is a file"):
         check_output_location(f / "run")
-    # a folder that cannot be written (simulated: the tests may run as root, who can write anywhere)
-    real_access = os.access
-    monkeypatch.setattr(os, "access", lambda p, mode: False if Path(p) == tmp_path else real_access(p, mode))
-    with pytest.raises(OutputError, match="not writable"):
-        check_output_location(tmp_path / "run")
+    # A folder where nothing can be created: tried for real (permission bits do not stop root), so /proc, which
+    # refuses every new entry whoever asks, stands for a read-only one.
+    with pytest.raises(OutputError, match="cannot create the run folder in /proc"):
+        check_output_location("/proc/icpslam_run")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing was created
 
 

@@ -105,7 +105,7 @@ def _malformed(tmp_path: Path, tum_lines: list[str]) -> list[tuple[Path, str, st
          "auto", r"3: the 3x3 block is not a rotation"),
         # not a text file
         (_write(tmp_path, "binary.txt", IDENTITY_KITTI.encode() + b"\n\xff\xfe\x00\x01\n"), "auto",
-         r"2: not a text file"),
+         r"2: binary content"),
     ]  # fmt: skip
     return cases
 
@@ -142,7 +142,8 @@ def test_empty_priors(tmp_path: Path) -> None:
         for fmt in ("kitti", "tum"):
             with pytest.raises(InputError, match=re.escape(f"{f}: the odometry prior has no pose")):
                 load_prior(f, fmt)
-    with pytest.raises(DataNotFoundError, match=re.escape(f"{tmp_path / 'absent.txt'}: no such trajectory file")):
+    absent = re.escape(f"{tmp_path / 'absent.txt'}: no such file, expected a trajectory file")
+    with pytest.raises(DataNotFoundError, match=absent):
         load_prior(tmp_path / "absent.txt")
     with pytest.raises(IcpSlamError, match="prior format must be auto, kitti or tum, got 'csv'"):
         load_prior(empty, "csv")

@@ -7,6 +7,8 @@ next to the description. ``to_yaml`` dumps all values (and derived ones, via ``d
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
@@ -14,7 +16,8 @@ from typing import Any, Self
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from icpslam.errors import ConfigError
+from icpslam.errors import ConfigError, DataFormatError, InputError
+from icpslam.inputs import read_yaml
 
 
 def _deep_merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
@@ -26,18 +29,39 @@ def _deep_merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]
 
 def read_yaml_mapping(path: str | Path, expected: str = "a mapping of config fields") -> dict[str, Any]:
     """The mapping in a YAML config file, without the ``derived`` blocks ``to_yaml`` writes (they are outputs, not
-    settings); an unreadable file or a document that is not a mapping is a :class:`ConfigError`."""
+    settings); a file that cannot be read as YAML (missing, binary, a syntax error: named with its line) or a
+    document that is not a mapping is a :class:`ConfigError`."""
     try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read config: {exc}") from None
+        doc = read_yaml(path, f"a YAML config ({expected})") or {}
+    except DataFormatError as exc:  # a config that cannot be read is a configuration error, named the same way
+        raise ConfigError(str(exc)) from None
     if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected {expected}")
+        raise ConfigError(f"{path}: expected {expected}, found a YAML {type(doc).__name__}")
     return _without_derived(doc)
 
 
 def _without_derived(doc: dict[str, Any]) -> dict[str, Any]:
     return {k: _without_derived(v) if isinstance(v, dict) else v for k, v in doc.items() if k != "derived"}
+
+
+def describe_validation_error(cls: type[BaseModel], exc: ValidationError) -> str:
+    """pydantic's first validation error as one line: ``Class.field.sub: what is wrong (got VALUE)``; an unknown
+    field lists the known ones."""
+    first = exc.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    name = f"{cls.__name__}.{loc}" if loc else cls.__name__
+    msg = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        model: Any = cls
+        for part in first["loc"][:-1]:  # down the nested configs to the one that has no such field
+            fields = getattr(model, "model_fields", {})
+            model = fields[str(part)].annotation if str(part) in fields else None
+        known = sorted(getattr(model, "model_fields", {}))
+        return f"{name}: unknown field" + (f" (known: {', '.join(known)})" if known else "")
+    given = first.get("input")
+    if loc and not isinstance(given, dict | BaseModel):
+        return f"{name}: {msg} (got {given!r})"
+    return f"{name}: {msg}"
 
 
 def field(
@@ -62,10 +86,34 @@ def field(
     )
 
 
-class Config(BaseModel):
-    """Base of every icpslam configuration object."""
+def _range_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
+    """The (lower, upper) field pairs whose names differ by one word, min / max (min_range / max_range,
+    range_min / range_max, elevation_min_deg / elevation_max_deg)."""
+    out = []
+    for n in names:
+        parts = n.split("_")
+        for i, word in enumerate(parts):
+            other = "_".join([*parts[:i], "max", *parts[i + 1 :]])
+            if word == "min" and other in names:
+                out.append((n, other))
+    return out
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+class Config(BaseModel):
+    """Base of every icpslam configuration object.
+
+    Every number must be finite (``allow_inf_nan=False``: a NaN would pass no bound and poison every result), and
+    every pair of fields whose names differ by min / max (``min_range`` / ``max_range``) must be in order."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _ordered_ranges(self) -> Self:
+        for lo, hi in _range_pairs(list(type(self).model_fields)):
+            a, b = getattr(self, lo), getattr(self, hi)
+            if isinstance(a, int | float) and isinstance(b, int | float) and not isinstance(a, bool) and a > b:
+                raise ValueError(f"{lo} ({a:g}) is above {hi} ({b:g})")
+        return self
 
     @model_validator(mode="before")
     @classmethod
@@ -84,13 +132,12 @@ class Config(BaseModel):
 
     @classmethod
     def create(cls, **values: Any) -> Self:
-        """Build a config, turning pydantic's validation error into a :class:`ConfigError`."""
+        """Build a config, turning pydantic's validation error into a :class:`ConfigError` (one line: the field,
+        what is wrong, the value given)."""
         try:
             return cls(**values)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(p) for p in first["loc"])
-            raise ConfigError(f"{cls.__name__}.{loc}: {first['msg']}") from None
+            raise ConfigError(describe_validation_error(cls, exc)) from None
 
     def replace(self, **changes: Any) -> Self:
         """A copy with some fields changed, validated."""
@@ -112,7 +159,11 @@ class Config(BaseModel):
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> Self:
-        return cls.create(**read_yaml_mapping(path))
+        doc = read_yaml_mapping(path)
+        try:
+            return cls.create(**doc)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
 
     @classmethod
     def from_file(cls, path: str | Path | None) -> Self:
@@ -123,7 +174,10 @@ class Config(BaseModel):
         doc = read_yaml_mapping(path)
         if isinstance(doc.get(cls.__name__), dict):
             doc = doc[cls.__name__]
-        return cls.create(**doc)
+        try:
+            return cls.create(**doc)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
 
     def with_overrides(self, changes: Mapping[str, Any]) -> Self:
         """A copy with (possibly nested) fields changed: ``{"frontend": {"registration": {"method": ...}}}``."""
@@ -193,3 +247,30 @@ def parse_overrides(items: Sequence[str] | None, configs: Mapping[str, type[Conf
             node = child
         node[path[-1]] = value
     return out
+
+
+def physical_memory_bytes() -> int:
+    """The machine's physical memory (bytes); 16 GiB where the platform does not say."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return 16 << 30
+
+
+def check_memory(nbytes: float, what: str, hint: str = "") -> None:
+    """The resource guard: an allocation of ``nbytes`` for ``what`` that exceeds the machine's physical memory (it
+    would fail, or swap for hours) is an :class:`InputError` before anything is allocated or written. ``hint``
+    says which option or input value to look at."""
+    limit = physical_memory_bytes()
+    if not nbytes <= limit:  # NaN included
+        more = f": {hint}" if hint else ""
+        raise InputError(f"{what} would need {_size(nbytes)}, more than this machine's {_size(limit)}{more}")
+
+
+def _size(nbytes: float) -> str:
+    if not math.isfinite(nbytes):
+        return "an unbounded amount of memory"
+    for unit, scale in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes:.0f} bytes"

@@ -9,7 +9,7 @@ import typer
 
 from icpslam.config_reference import REGENERATE, check, generate, iter_config_classes
 from icpslam.errors import ConfigError
-from icpslam.outputs import write_text
+from icpslam.outputs import check_output_file, write_text
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -32,6 +32,8 @@ def reference(
             raise ConfigError(f"{path} is out of date with the config models: run `{REGENERATE}`")
         typer.echo(f"{path} is up to date ({len(iter_config_classes())} config models)", err=True)
         return
+    if out is not None:
+        check_output_file(out)
     text = generate()
     if out is None:
         typer.echo(text, nl=False)

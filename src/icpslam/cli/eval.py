@@ -97,7 +97,7 @@ def relations(
     trajectory: Annotated[Path, typer.Argument(help="TUM trajectory or a corrected CARMEN log.")],
     relations_file: Annotated[Path, typer.Argument(metavar="RELATIONS", help="Relations file (t1 t2 x y z r p y).")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder for metrics.json and log.txt.")] = None,
-    tolerance: Annotated[float, typer.Option(help="Stamp matching tolerance (s).")] = 1e-4,
+    tolerance: Annotated[float, typer.Option(callback=o.finite, min=0, help="Stamp matching tolerance (s).")] = 1e-4,
     overwrite: o.Overwrite = False,
 ) -> None:
     """Kuemmerle et al. 2009 relations metric: mean +- std of absolute / squared translational and rotational errors."""

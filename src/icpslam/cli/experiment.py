@@ -15,8 +15,8 @@ app = typer.Typer(no_args_is_help=True)
 def table1(
     out: o.Out,
     trials: Annotated[int, typer.Option(help="Random clouds per cell.")] = 20,
-    seed: Annotated[int, typer.Option(help="Seed of the random clouds.")] = 0,
-    side: Annotated[float, typer.Option(help="Side of the square of random points (m).")] = 5.0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the random clouds.")] = 0,
+    side: Annotated[float, typer.Option(callback=o.finite, help="Side of the square of random points (m).")] = 5.0,
     overwrite: o.Overwrite = False,
 ) -> None:
     """The lab-robot paper's Table I: 500 / 1000 random points, 10 deg + 0.5 m, every ICP variant."""
@@ -51,7 +51,7 @@ def table1(
 def uncertainty(
     out: o.Out,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials per setting.")] = 150,
-    seed: Annotated[int, typer.Option(help="Seed of the simulated noise.")] = 2024,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulated noise.")] = 2024,
     overwrite: o.Overwrite = False,
 ) -> None:
     """Predicted covariance (Censi, Hessian) against Monte Carlo spread; degeneracy in a room and a corridor."""
@@ -119,7 +119,7 @@ def laserazos(
 def multirobot(
     out: o.Out,
     trials: Annotated[int, typer.Option(help="Trials per setting (the paper: 200).")] = 200,
-    seed: Annotated[int, typer.Option(help="Study seed: trial i is seeded with (seed, i).")] = 2012,
+    seed: Annotated[int, typer.Option(min=0, help="Study seed: trial i is seeded with (seed, i).")] = 2012,
     settings: Annotated[str, typer.Option(help="Comma-separated: paper, obs_xN (Table II), ctrl_xN (Table III).")] = (
         "paper,obs_x2,obs_x4,obs_x8,ctrl_x2,ctrl_x4,ctrl_x8"
     ),
@@ -158,7 +158,7 @@ def multirobot(
     cfg = mr.study_config(**values)
     console = Console()
     # --restart replaces the folder whole at the end; otherwise the study resumes (records appended as trials end).
-    folder = RunFolder(out, overwrite=restart, resumable=not restart)
+    folder = RunFolder(out, overwrite=restart, resumable=not restart, resume_marker="study.json")
     with folder, Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TimeRemainingColumn(), console=console, disable=quiet,
@@ -180,7 +180,7 @@ def multirobot(
 @app.command("kitti-pairs")
 def kitti_pairs(
     out: o.Out,
-    voxel: Annotated[float, typer.Option(help="Voxel size of the downsampling (m).")] = 1.0,
+    voxel: Annotated[float, typer.Option(callback=o.finite, help="Voxel size of the downsampling (m).")] = 1.0,
     pyramid: Annotated[
         str, typer.Option(help="Comma-separated coarse voxel sizes (m) of the multi-level rows; '' for none.")
     ] = "2.0",

@@ -35,7 +35,7 @@ def sim_command(
     world: Annotated[
         str | None, typer.Option(help="webmap (bailey default), paper (paper default), or a .mat / _lm.csv file.")
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation and the filter's random streams.")] = 1,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation and the filter's random streams.")] = 1,
     set_: SetOpt = None,
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,
@@ -72,7 +72,7 @@ def mrclam_command(
     robot: Annotated[list[int] | None, typer.Option(help="Robot number 1-5 (repeatable; default: all).")] = None,
     variant: Annotated[str | None, typer.Option(help="fastslam1 or fastslam2. [default: fastslam2]")] = None,
     particles: Annotated[int | None, typer.Option(help="Number of particles. [default: 100]")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the filter's random stream.")] = 1,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the filter's random stream.")] = 1,
     set_: SetOpt = None,
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,

@@ -65,7 +65,10 @@ def optimize(
     ] = None,
     robust: Annotated[_Robust, typer.Option(help="Robust kernel on loop / inter-robot edges.")] = _Robust.none,
     robust_width: Annotated[
-        float | None, typer.Option(help="Kernel width (Huber/Cauchy: sigma; DCS: Phi). Default per kernel.")
+        float | None,
+        typer.Option(
+            callback=o.finite, min=0, help="Kernel width (Huber/Cauchy: sigma; DCS: Phi). Default per kernel."
+        ),
     ] = None,
     reweight: Annotated[
         _Reweight, typer.Option(help="sesync: solve with SE-Sync's isotropic weights diag(tau I, 2 kappa I).")
@@ -84,7 +87,10 @@ def optimize(
         Path | None, typer.Option(help="True poses: a graph file or an 'x y theta' table (.dat).")
     ] = None,
     f_star: Annotated[
-        float | None, typer.Option(help="Published SE-Sync optimum to compare with (default: known files).")
+        float | None,
+        typer.Option(
+            callback=o.finite, min=0, help="Published SE-Sync optimum to compare with (default: known files)."
+        ),
     ] = None,
     plot: Annotated[Path | None, typer.Option(help="Plot the graph before and after (PNG).")] = None,
     out: Annotated[
@@ -179,8 +185,10 @@ def convert(
     output_format: Annotated[_Format | None, typer.Option("--output-format", help="Output format.")] = None,
 ) -> None:
     """Convert between g2o, TORO and iSAM (information matrices converted exactly as documented)."""
+    from icpslam.outputs import check_output_file
     from icpslam.posegraph.io import read_graph, write_graph
 
+    check_output_file(output)
     graph, _ = read_graph(graph_file, fmt.value if fmt else None, repair="keep")
     write_graph(graph, output, output_format.value if output_format else None)
     typer.echo(f"wrote {output} ({len(graph)} nodes, {len(graph.edges)} edges)")

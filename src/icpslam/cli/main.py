@@ -11,6 +11,7 @@ import importlib
 import lzma
 import sys
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -80,7 +81,7 @@ for _name, _module, _help in _SUBCOMMANDS:
 @app.command("demo")
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder: one run folder per system, report.html.")],
-    seed: Annotated[int, typer.Option(help="Seed of the simulated data.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulated data.")] = 0,
     plots: Annotated[
         bool, typer.Option("--plots/--no-plots", help="Write figures and report.html (needs matplotlib).")
     ] = True,
@@ -140,6 +141,19 @@ def describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def usage_error(exc: Exception, fail: Callable[[str], int]) -> int:
+    """A usage error as one line with where to look: a bad value of an option is bad input (exit code 1, like a
+    value out of a config's bounds), an unknown option or a missing argument a usage error (exit code 2)."""
+    classes = {c.__name__ for c in type(exc).__mro__}
+    message = exc.format_message()  # type: ignore[attr-defined]
+    if not message:  # `icpslam CMD` without arguments: the help was shown
+        return int(exc.exit_code)  # type: ignore[attr-defined]
+    ctx = getattr(exc, "ctx", None)
+    where = f" (see {ctx.command_path} --help)" if ctx is not None else ""
+    fail(message + where)
+    return 1 if "BadParameter" in classes and "MissingParameter" not in classes else 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point: run the app; every IcpSlamError, and every error raised by bad input or an unusable
     output location, becomes one line on stderr and exit code 1 (a traceback only with ``--debug``)."""
@@ -153,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
-        code = app(args=args, standalone_mode=False)
+        code = app(args=args, standalone_mode=False, prog_name="icpslam")
     except IcpSlamError as exc:
         if debug:
             raise
@@ -176,10 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail(describe(exc))
     except Exception as exc:
         # Usage errors (click's, or the copy typer vendors) arrive here with standalone_mode=False.
-        show = getattr(exc, "show", None)
-        if callable(show) and isinstance(getattr(exc, "exit_code", None), int):
-            show()
-            return int(exc.exit_code)  # type: ignore[attr-defined]
+        if callable(getattr(exc, "format_message", None)) and isinstance(getattr(exc, "exit_code", None), int):
+            return usage_error(exc, fail)
         if debug:
             raise
         if _is_linalg_error(exc):

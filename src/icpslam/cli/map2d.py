@@ -19,9 +19,13 @@ def map2d(
     poses: Annotated[
         str, typer.Option("--poses", help="odom, truth, logged (a corrected CARMEN log) or a trajectory file.")
     ] = "odom",
-    resolution: Annotated[float | None, typer.Option(help="Cell size (m). [default: 0.05]")] = None,
-    max_range: Annotated[float | None, typer.Option(help="Cut hits beyond this (m). [default: 30]")] = None,
-    miss_range: Annotated[float | None, typer.Option(help="Free space of no-return beams (m). [default: 5]")] = None,
+    resolution: Annotated[float | None, typer.Option(callback=o.finite, help="Cell size (m). [default: 0.05]")] = None,
+    max_range: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Cut hits beyond this (m). [default: 30]")
+    ] = None,
+    miss_range: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Free space of no-return beams (m). [default: 5]")
+    ] = None,
     config: o.ConfigFile = None,
     set_: o.Set = None,
     mode: Annotated[str, typer.Option(help="PGM mode: trinary or scale.")] = "trinary",

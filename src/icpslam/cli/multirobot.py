@@ -24,8 +24,10 @@ def mrclam(
     ],
     out: o.Out,
     particles: Annotated[int, typer.Option(help="FastSLAM particles per robot.")] = 100,
-    duration: Annotated[float | None, typer.Option(help="Use only the first seconds of each log.")] = None,
-    seed: Annotated[int, typer.Option(help="Robot r's filter is seeded with (seed, r).")] = 1,
+    duration: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Use only the first seconds of each log.")
+    ] = None,
+    seed: Annotated[int, typer.Option(min=0, help="Robot r's filter is seeded with (seed, r).")] = 1,
     set_: Annotated[
         list[str] | None,
         typer.Option(

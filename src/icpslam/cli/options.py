@@ -14,10 +14,23 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import typer
+
+F = TypeVar("F", float, float | None, list[float] | None)
+
+
+def finite(value: F) -> F:
+    """typer callback of every float option: a finite number (click's ranges and the parser let NaN and inf pass,
+    and a NaN passes no bound further on)."""
+    for v in value if isinstance(value, list) else [value]:
+        if v is not None and not math.isfinite(v):
+            raise typer.BadParameter(f"expected a finite number, got {v}")
+    return value
+
 
 Out = Annotated[Path, typer.Option("--out", "-o", help="Run folder to write (whole or not at all).")]
 Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing non-empty --out whole.")]
@@ -33,12 +46,13 @@ Plots = Annotated[bool, typer.Option("--plots/--no-plots", help="Write the figur
 Start = Annotated[int, typer.Option("--start", help="First scan / frame of the input.", min=0)]
 Count = Annotated[int | None, typer.Option("--count", "-n", help="Number of scans / frames (default: all).", min=1)]
 Stride = Annotated[int, typer.Option("--stride", help="Use every n-th scan / frame.", min=1)]
-Seed = Annotated[int, typer.Option("--seed", help="Seed of every random draw.")]
+Seed = Annotated[int, typer.Option("--seed", min=0, help="Seed of every random draw.")]
 
 # 2D laser input (CARMEN logs, ROS 1 / ROS 2 bags)
 LaserReader = Annotated[str | None, typer.Option("--reader", help="Force a reader: carmen or rosbag2d.")]
 RangeMax = Annotated[
-    float | None, typer.Option("--range-max", help="CARMEN: readings at or beyond are no-returns (m).")
+    float | None,
+    typer.Option("--range-max", help="CARMEN: readings at or beyond are no-returns (m).", min=0, callback=finite),
 ]
 ScanTopic = Annotated[str | None, typer.Option("--scan-topic", help="Bag: LaserScan topic (default /scan or busiest).")]
 OdomTopic = Annotated[str | None, typer.Option("--odom-topic", help="Bag: Odometry topic (default /odom or busiest).")]

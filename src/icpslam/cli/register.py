@@ -40,8 +40,13 @@ def pair(
     init: Annotated[
         str, typer.Option(help="First guess: 'x y theta' (2D) or 'x y z rx ry rz' (3D, rotation vector, rad).")
     ] = "",
-    voxel: Annotated[float, typer.Option(help="Voxel-downsample both clouds first (m); 0 keeps every point.")] = 0.0,
-    max_distance: Annotated[float, typer.Option(help="max_correspondence_distance (m); 0 keeps the config's.")] = 0.0,
+    voxel: Annotated[
+        float,
+        typer.Option(callback=o.finite, min=0, help="Voxel-downsample both clouds first (m); 0 keeps every point."),
+    ] = 0.0,
+    max_distance: Annotated[
+        float, typer.Option(callback=o.finite, min=0, help="max_correspondence_distance (m); 0 keeps the config's.")
+    ] = 0.0,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Run folder: transform.txt, metrics.json, config.yaml, log.")
     ] = None,
@@ -69,6 +74,10 @@ def pair(
     src, tgt = read_points(source), read_points(target)
     if voxel > 0:
         src, tgt = voxel_downsample(src, voxel, "closest"), voxel_downsample(tgt, voxel, "closest")
+    for path, cloud in ((source, src), (target, tgt)):
+        if cloud.shape[0] < 3:
+            after = f" after the {voxel:g} m voxel filter" if voxel > 0 else ""
+            raise InputError(f"{path}: {cloud.shape[0]} points{after}; registration needs at least 3")
     T0 = None
     if init:
         try:

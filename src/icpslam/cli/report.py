@@ -28,10 +28,14 @@ def report(
     """Maps and trajectories against ground truth, error against time, loop candidates, metrics, the config."""
     from rich.console import Console
 
+    from icpslam.outputs import check_output_file
     from icpslam.report.html import write_report
     from icpslam.report.runs import find_runs
 
     console = Console(highlight=False)
+    for target in (out or run_dir / "report.html", rerun):  # both checked before any work
+        if target is not None:
+            check_output_file(target)
     if rerun is not None:  # first, so that a missing extra fails before any file is written
         from icpslam.report.rerun_export import export_rerun
 

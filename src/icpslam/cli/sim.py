@@ -25,13 +25,17 @@ def laser2d(
     laser: Annotated[str, typer.Option(help="hokuyo_ust10lx, sick_lms200, sick_lms200_0.5deg, rplidar_a1.")] = (
         "hokuyo_ust10lx"
     ),
-    scan_rate: Annotated[float, typer.Option(help="Scans per second.")] = 10.0,
-    dropout: Annotated[float, typer.Option(help="Probability of a beam returning nothing.")] = 0.0,
-    mixed_pixels: Annotated[float, typer.Option(help="Probability of a mixed pixel at a depth edge.")] = 0.0,
+    scan_rate: Annotated[float, typer.Option(callback=o.finite, help="Scans per second.")] = 10.0,
+    dropout: Annotated[float, typer.Option(callback=o.finite, help="Probability of a beam returning nothing.")] = 0.0,
+    mixed_pixels: Annotated[
+        float, typer.Option(callback=o.finite, help="Probability of a mixed pixel at a depth edge.")
+    ] = 0.0,
     people: Annotated[bool, typer.Option("--people/--no-people", help="People walking the corridor.")] = False,
     perfect_odometry: Annotated[bool, typer.Option(help="Odometry without systematic or random error.")] = False,
     seed: o.Seed = 0,
-    start_stamp: Annotated[float, typer.Option(help="Stamp of the first scan (s; ROS treats 0 as unset).")] = (1.7e9),
+    start_stamp: Annotated[
+        float, typer.Option(callback=o.finite, help="Stamp of the first scan (s; ROS treats 0 as unset).")
+    ] = (1.7e9),
     carmen: Annotated[bool, typer.Option("--carmen/--no-carmen", help="Write sim.clf (CARMEN).")] = True,
     bag: Annotated[bool, typer.Option("--bag/--no-bag", help="Write the ROS 2 bag folder sim_bag/.")] = True,
     storage: Annotated[str, typer.Option(help="Bag storage: sqlite3, mcap or ros1 (a .bag file).")] = "sqlite3",
@@ -61,18 +65,24 @@ def laser2d(
 def lidar3d(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (KITTI layout under sequences/<seq>/).")],
     preset: Annotated[str, typer.Option(help="World: urban, sparse or campus.")] = "sparse",
-    length: Annotated[float, typer.Option(help="Trajectory length (m).")] = 2000.0,
+    length: Annotated[float, typer.Option(callback=o.finite, help="Trajectory length (m).")] = 2000.0,
     sensor: Annotated[str, typer.Option(help="LiDAR preset: hdl64e, vlp16 or os1-64.")] = "hdl64e",
     laps: Annotated[int, typer.Option(help="Laps of the figure eight.")] = 2,
-    speed: Annotated[float | None, typer.Option(help="Cruise speed (m/s; default from the preset).")] = None,
-    extent: Annotated[float, typer.Option(help="Minimum world width (m).")] = 2000.0,
+    speed: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Cruise speed (m/s; default from the preset).")
+    ] = None,
+    extent: Annotated[float, typer.Option(callback=o.finite, help="Minimum world width (m).")] = 2000.0,
     frames: Annotated[int | None, typer.Option(help="Write at most this many frames.")] = None,
     stride: Annotated[int, typer.Option(help="Keep every stride-th sweep.")] = 1,
     sequence: Annotated[str, typer.Option(help="Sequence folder name.")] = "00",
-    range_noise: Annotated[float | None, typer.Option(help="Range noise std (m; default from the sensor).")] = None,
-    dropout: Annotated[float | None, typer.Option(help="Random dropout probability (default: sensor).")] = None,
+    range_noise: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Range noise std (m; default from the sensor).")
+    ] = None,
+    dropout: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Random dropout probability (default: sensor).")
+    ] = None,
     stamp_at: Annotated[str, typer.Option(help="Stamp = start, middle or end of the sweep.")] = "start",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the world, trajectory and sensor noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the world, trajectory and sensor noise.")] = 0,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write world.png (top view).")] = True,
     overwrite: o.Overwrite = False,
 ) -> None:

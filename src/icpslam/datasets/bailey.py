@@ -15,6 +15,7 @@ from scipy.io import loadmat
 
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError
+from icpslam.inputs import read_text
 
 FloatArray = NDArray[np.float64]
 
@@ -26,10 +27,8 @@ def _is_world_csv(path: Path) -> bool:
 def read_points_csv(path: str | Path) -> FloatArray:
     """``x,y`` rows (``#`` comments, blank lines skipped) -> (n, 2); errors name the file and line."""
     p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: file not found")
     rows: list[tuple[float, float]] = []
-    for lineno, line in enumerate(p.read_text().splitlines(), start=1):
+    for lineno, line in enumerate(read_text(p, "a CSV of x,y points").splitlines(), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue

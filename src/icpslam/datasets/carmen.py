@@ -41,14 +41,17 @@ from icpslam.datasets.laserscan import (
     PoseSeries,
     ReadReport,
     classify_ranges,
-    iter_lines,
 )
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se2
+from icpslam.inputs import iter_lines
 from icpslam.outputs import atomic_open
 
 CARMEN_DEFAULT_RANGE_MAX = 80.0  # SICK LMS 2xx maximum range (m); Intel logs no-returns as 81.83
+# Largest coordinate (m) taken as a pose: UTM northings stay below 1e7 m; a pose beyond 1e8 m is a corrupt field,
+# which would otherwise overflow the trigonometry and the map's extent far downstream.
+MAX_COORDINATE = 1e8
 LASER_TYPES = {
     "FLASER": "front",
     "RLASER": "rear",
@@ -85,7 +88,11 @@ class CarmenReadOptions(Config):
         ge=0,
     )
     fov_deg: float | None = cfield(
-        None, "Field of view of FLASER/RLASER lines (they carry none); default from PARAM or beam count", "deg", gt=0
+        None,
+        "Field of view of FLASER/RLASER lines (they carry none); default from PARAM or beam count",
+        "deg",
+        gt=0,
+        le=360,
     )
     angle_min_deg: float | None = cfield(
         None, "Bearing of the first FLASER/RLASER beam; default -fov/2", "deg", ge=-360, le=360
@@ -176,6 +183,27 @@ class _Line:
             bad = next(t for t in self.tokens[start:stop] if not _is_float(t))
             raise self.fail(f"expected numbers for {what}, found {bad!r}") from None
 
+    def finite(self, start: int, stop: int, what: str, bound: float = math.inf) -> FloatArray:
+        """Numbers that must be finite (and at most ``bound`` in magnitude): poses, stamps, geometry."""
+        v = self.floats(start, stop, what)
+        bad = np.flatnonzero(~(np.abs(v) <= bound))
+        if bad.size:
+            k = int(bad[0])
+            limit = "" if math.isinf(bound) else f" (at most {bound:g} in magnitude)"
+            raise self.fail(f"{what}: field {start + k} is {self.tokens[start + k]!r}, expected a finite number{limit}")
+        return v
+
+    def trailer(self, end: int, layout: str) -> None:
+        """The line ends at field ``end`` (just after its ipc_timestamp), or two fields later (hostname,
+        logger_timestamp): anything else means a count field disagrees with the data, which would shift every
+        field after it."""
+        extra = len(self.tokens) - end
+        if extra not in (0, 2):
+            raise self.fail(
+                f"{len(self.tokens)} fields, expected {end} or {end + 2} ({layout} [ipc_hostname logger_timestamp]):"
+                " a count field disagrees with the data"
+            )
+
     def integer(self, index: int, what: str, minimum: int = 0) -> int:
         try:
             value = int(self.tokens[index])
@@ -187,7 +215,31 @@ class _Line:
         return value
 
     def stamp(self, index: int) -> float:
-        return float(self.floats(index, index + 1, "ipc_timestamp")[0])
+        return float(self.finite(index, index + 1, "ipc_timestamp")[0])
+
+    def poses(self, start: int, stop: int, what: str) -> FloatArray:
+        return self.finite(start, stop, what, MAX_COORDINATE)
+
+
+# Parameters that shape the scans, by the end of their name: each must be a number within (lo, hi] (a negative
+# field of view would mirror every scan, a zero one collapse it onto one bearing).
+_PARAM_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "_laser_fov": (0.0, 360.0, "a field of view in degrees, in (0, 360]"),
+    "_laser_max": (0.0, math.inf, "a maximum range in metres, above 0"),
+    "_laser_max_range": (0.0, math.inf, "a maximum range in metres, above 0"),
+    RANGE_MIN_PARAM: (-1e-300, math.inf, "a minimum range in metres, at least 0"),
+}
+
+
+def _check_param(ln: _Line) -> None:
+    name = ln.tokens[1]
+    rule = next((r for end, r in _PARAM_BOUNDS.items() if name.endswith(end)), None)
+    if rule is None:
+        return
+    lo, hi, what = rule
+    value = float(ln.finite(2, 3, f"PARAM {name}")[0])
+    if not lo < value <= hi:
+        raise ln.fail(f"{name} = {value:g}: expected {what}")
 
 
 def _is_float(token: str) -> bool:
@@ -203,12 +255,13 @@ def _parse_laser(ln: _Line) -> CarmenLaser:
     if kind in ("FLASER", "RLASER"):
         n = ln.integer(1, "number of readings", minimum=1)
         ln.need(2 + n + 7, f"type, count, {n} ranges, x y theta, odom_x odom_y odom_theta, ipc_timestamp")
+        ln.trailer(2 + n + 7, f"type, count, {n} ranges, x y theta, odom_x odom_y odom_theta, ipc_timestamp")
         ranges = ln.floats(2, 2 + n, "ranges")
-        poses = ln.floats(2 + n, 8 + n, "the laser and odometry poses")
+        poses = ln.poses(2 + n, 8 + n, "the laser and odometry poses")
         return CarmenLaser(kind, ln.lineno, ln.stamp(8 + n), ranges, None, None, None, None, None, poses[:3], poses[3:])
     # ROBOTLASERn / RAWLASERn share the geometry header
     ln.need(9, "type, laser_type, start_angle, fov, resolution, max_range, accuracy, remission_mode, count")
-    head = ln.floats(2, 8, "the laser geometry")
+    head = ln.finite(2, 8, "the laser geometry")
     n = ln.integer(8, "number of readings", minimum=1)
     ln.need(10 + n, f"{n} ranges and the number of remissions")
     ranges = ln.floats(9, 9 + n, "ranges")
@@ -220,13 +273,16 @@ def _parse_laser(ln: _Line) -> CarmenLaser:
         remissions = None  # a remission count that differs from the beams cannot be attached per beam
     start, fov, res, max_range = head[0], head[1], head[2], head[3]
     if kind.startswith("ROBOTLASER"):
-        ln.need(rem_stop + 12, "laser pose, robot pose, tv rv, safety distances, turn axis, ipc_timestamp")
-        poses = ln.floats(rem_stop, rem_stop + 6, "the laser and robot poses")
+        layout = "laser pose, robot pose, tv rv, safety distances, turn axis, ipc_timestamp"
+        ln.need(rem_stop + 12, layout)
+        ln.trailer(rem_stop + 12, f"{n} ranges, {m} remissions, {layout}")
+        poses = ln.poses(rem_stop, rem_stop + 6, "the laser and robot poses")
         return CarmenLaser(
             kind, ln.lineno, ln.stamp(rem_stop + 11), ranges, remissions, start, fov, res, max_range, poses[:3],
             poses[3:],
         )  # fmt: skip
     ln.need(rem_stop + 1, "ipc_timestamp")
+    ln.trailer(rem_stop + 1, f"{n} ranges, {m} remissions, ipc_timestamp")
     return CarmenLaser(kind, ln.lineno, ln.stamp(rem_stop), ranges, remissions, start, fov, res, max_range, None, None)
 
 
@@ -237,7 +293,7 @@ def iter_carmen(path: str | Path, report: ReadReport | None = None) -> Iterator[
     """
     p = Path(path)
     rep = report if report is not None else ReadReport(str(p), "carmen")
-    for lineno, raw in iter_lines(p):
+    for lineno, raw in iter_lines(p, "a CARMEN log"):
         tokens = raw.split()
         if not tokens or tokens[0].startswith("#"):
             rep.ignored["comment"] += 1
@@ -248,14 +304,17 @@ def iter_carmen(path: str | Path, report: ReadReport | None = None) -> Iterator[
             rec: CarmenRecord = _parse_laser(ln)
         elif kind == "ODOM":
             ln.need(8, "x y theta tv rv accel ipc_timestamp")
-            v = ln.floats(1, 7, "x y theta tv rv accel")
+            ln.trailer(8, "ODOM x y theta tv rv accel ipc_timestamp")
+            v = ln.poses(1, 7, "x y theta tv rv accel")
             rec = CarmenOdom(lineno, ln.stamp(7), v[:3], v[3:])
         elif kind == "TRUEPOS":
             ln.need(8, "true_x true_y true_theta odom_x odom_y odom_theta ipc_timestamp")
-            v = ln.floats(1, 7, "true and odometry poses")
+            ln.trailer(8, "TRUEPOS true_x true_y true_theta odom_x odom_y odom_theta ipc_timestamp")
+            v = ln.poses(1, 7, "true and odometry poses")
             rec = CarmenTruePos(lineno, ln.stamp(7), v[:3], v[3:])
         elif kind == "PARAM":
             ln.need(3, "name value")
+            _check_param(ln)
             rec = CarmenParam(lineno, tokens[1], tokens[2])
         else:
             rep.unknown[kind] += 1

@@ -17,7 +17,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.datasets.lidar import FileSequence, FrameRange, LidarScan, NanPolicy, natural_key
 from icpslam.datasets.registry import register_reader
+from icpslam.datasets.trajectory import read_kitti_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.geometry import se3
+from icpslam.inputs import read_bytes, read_text
 from icpslam.outputs import atomic_open, write_text
 
 FloatArray = NDArray[np.float64]
@@ -26,13 +29,10 @@ FloatArray = NDArray[np.float64]
 def read_velodyne_bin(path: str | Path) -> NDArray[np.float32]:
     """(N, 4) float32 x y z reflectance of one KITTI Velodyne scan."""
     p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such scan file")
-    size = p.stat().st_size
-    if size % 16 != 0:
-        raise DataFormatError(p, None, f"size {size} bytes is not a multiple of 16 (4 float32 per point)")
-    pts = np.fromfile(p, dtype=np.float32).reshape(-1, 4)
-    return pts
+    data = read_bytes(p, "a KITTI Velodyne scan (float32 x y z reflectance)")
+    if len(data) % 16 != 0:
+        raise DataFormatError(p, None, f"size {len(data)} bytes is not a multiple of 16 (4 float32 per point)")
+    return np.frombuffer(data, dtype=np.float32).reshape(-1, 4)
 
 
 def _parse_matrix_line(path: Path, lineno: int, values: list[str], n: int) -> FloatArray:
@@ -48,7 +48,9 @@ def read_calib(path: str | Path) -> dict[str, FloatArray]:
     """calib.txt as 4x4 matrices (P0..P3 padded, Tr = T_cam0_velo)."""
     p = Path(path)
     out: dict[str, FloatArray] = {}
-    for i, line in enumerate(p.read_text().splitlines(), 1):
+    tr_line = 0
+    text = read_text(p, "a KITTI calib.txt (P0..P3 and Tr: 12 numbers each)")
+    for i, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         key, _, rest = line.partition(":")
@@ -56,23 +58,18 @@ def read_calib(path: str | Path) -> dict[str, FloatArray]:
         M = np.eye(4)
         M[:3, :4] = vals.reshape(3, 4)
         out[key.strip()] = M
+        tr_line = i if key.strip() == "Tr" else tr_line
     if "Tr" not in out:
         raise DataFormatError(p, None, "no 'Tr:' line (velodyne -> cam0 transform)")
+    problem = se3.rigidity_problem(out["Tr"])
+    if problem is not None:  # every ground-truth pose is conjugated by Tr: a scaled or zero Tr corrupts them all
+        raise DataFormatError(p, tr_line, f"Tr (velodyne -> cam0) is not a rigid transform: {problem}")
     return out
 
 
 def read_kitti_poses(path: str | Path) -> FloatArray:
     """(N, 4, 4) poses from a KITTI pose file (12 numbers per line, 3x4 row-major)."""
-    p = Path(path)
-    rows = []
-    for i, line in enumerate(p.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        rows.append(_parse_matrix_line(p, i, line.split(), 12))
-    T = np.tile(np.eye(4), (len(rows), 1, 1))
-    if rows:
-        T[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
-    return T
+    return read_kitti_trajectory(path).poses
 
 
 def poses_in_lidar_frame(T_cam: FloatArray, Tr: FloatArray) -> FloatArray:
@@ -117,7 +114,7 @@ def read_times(path: str | Path) -> FloatArray:
     """times.txt: one stamp (s) per line."""
     p = Path(path)
     vals = []
-    for i, line in enumerate(p.read_text().splitlines(), 1):
+    for i, line in enumerate(read_text(p, "a times.txt (one stamp in seconds per line)").splitlines(), 1):
         s = line.strip()
         if not s:
             continue
@@ -125,6 +122,8 @@ def read_times(path: str | Path) -> FloatArray:
             vals.append(float(s.split()[0]))
         except ValueError:
             raise DataFormatError(p, i, f"expected a time in seconds, found {s[:40]!r}") from None
+        if not np.isfinite(vals[-1]):
+            raise DataFormatError(p, i, f"the stamp {s[:40]!r} is not finite")
     return np.asarray(vals, dtype=float)
 
 
@@ -231,10 +230,10 @@ class KittiSequence(FileSequence):
         if not f.is_file():
             return None
         item = np.dtype(dtype).itemsize
-        size = f.stat().st_size
-        if size != n * item:
-            raise DataFormatError(f, None, f"{size} bytes for {n} points (expected {n * item})")
-        return np.fromfile(f, dtype=dtype)
+        data = read_bytes(f, f"a per-point {sub} file")
+        if len(data) != n * item:
+            raise DataFormatError(f, None, f"{len(data)} bytes for {n} points (expected {n * item})")
+        return np.frombuffer(data, dtype=dtype)
 
     def _load(self, i: int) -> LidarScan:
         f = self.files[i]

@@ -12,20 +12,19 @@ the ref frame, p_ref = R(theta) p_sens + (x, y). The matcher starts from ``first
 
 from __future__ import annotations
 
-import bz2
-import gzip
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.datasets.registry import register_reader
-from icpslam.errors import DataFormatError, DataNotFoundError
+from icpslam.errors import DataFormatError
 from icpslam.geometry.se2 import from_xytheta
+from icpslam.inputs import iter_lines
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -90,15 +89,6 @@ def scan_points(ranges: FloatArray, theta: FloatArray) -> tuple[FloatArray, IntA
     pts[:, 0] = r * np.cos(theta[idx])
     pts[:, 1] = r * np.sin(theta[idx])
     return pts, idx
-
-
-def _open_text(path: Path) -> IO[str]:
-    name = path.name.lower()
-    if name.endswith(".bz2"):
-        return bz2.open(path, "rt", encoding="utf-8")
-    if name.endswith(".gz"):
-        return gzip.open(path, "rt", encoding="utf-8")
-    return path.open("r", encoding="utf-8")
 
 
 def _ranges(path: Path, lineno: int, obj: dict[str, Any], key: str, nrays: int) -> FloatArray:
@@ -169,40 +159,33 @@ def _parse_header(path: Path, line: str) -> tuple[dict[str, Any], FloatArray, in
 def read_laserazos_pairs(path: str | Path) -> PairSet:
     """Read a ``pairs_*.jsonl[.bz2|.gz]`` file; a malformed line raises :class:`DataFormatError` (file, line)."""
     p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such scan-pairs file")
     pairs: list[ScanPair] = []
     header: dict[str, Any] | None = None
     theta = np.zeros(0)
     nrays = 0
-    try:
-        with _open_text(p) as fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
-                    continue
-                if header is None:
-                    header, theta, nrays = _parse_header(p, line)
-                    continue
-                try:
-                    obj = json.loads(line)
-                except json.JSONDecodeError as exc:
-                    raise DataFormatError(p, lineno, f"not valid JSON: {exc.msg}") from None
-                if not isinstance(obj, dict):
-                    raise DataFormatError(p, lineno, "a pair must be a JSON object")
-                pairs.append(
-                    ScanPair(
-                        id=_int(p, lineno, obj, "id", len(pairs)),
-                        scan=_int(p, lineno, obj, "scan", -1),
-                        theta=theta,
-                        ref=_ranges(p, lineno, obj, "ref", nrays),
-                        sens=_ranges(p, lineno, obj, "sens", nrays),
-                        first_guess=_pose(p, lineno, obj, "first_guess"),
-                        true=_pose(p, lineno, obj, "true"),
-                    )
-                )
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
-        # bz2/gzip raise OSError/EOFError on a corrupt or truncated stream.
-        raise DataFormatError(p, None, f"cannot read: {exc}") from None
+    for lineno, line in iter_lines(p, "a scan-pairs file (JSON Lines)"):
+        if not line.strip():
+            continue
+        if header is None:
+            header, theta, nrays = _parse_header(p, line)
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise DataFormatError(p, lineno, f"not valid JSON: {exc.msg}") from None
+        if not isinstance(obj, dict):
+            raise DataFormatError(p, lineno, "a pair must be a JSON object")
+        pairs.append(
+            ScanPair(
+                id=_int(p, lineno, obj, "id", len(pairs)),
+                scan=_int(p, lineno, obj, "scan", -1),
+                theta=theta,
+                ref=_ranges(p, lineno, obj, "ref", nrays),
+                sens=_ranges(p, lineno, obj, "sens", nrays),
+                first_guess=_pose(p, lineno, obj, "first_guess"),
+                true=_pose(p, lineno, obj, "true"),
+            )
+        )
     if header is None:
         raise DataFormatError(p, None, "empty file: expected a header line and one line per pair")
     declared = header.get("n_pairs")

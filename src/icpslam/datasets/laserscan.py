@@ -15,28 +15,24 @@ into frame a (see :mod:`icpslam.geometry.se2`).
 Range conventions (the same for every reader): a beam is a usable return iff its range is finite and
 ``range_min <= r < range_max``. A reading ``r >= range_max`` (including +inf) is a *no-return* (max-range
 reading): it carries no hit but says the beam travelled freely, which the occupancy grid uses up to a cap.
-NaN, negative and below-``range_min`` readings are invalid and ignored. (REP 117 counts ``r == range_max`` as
+NaN, negative, zero and below-``range_min`` readings are invalid and ignored (a zero range is no return at the
+sensor's origin but a driver's "no measurement"). (REP 117 counts ``r == range_max`` as
 valid; CARMEN logs store no-returns as the maximum value itself, so the boundary is excluded here.)
 """
 
 from __future__ import annotations
 
-import bz2
-import gzip
-import io
-import lzma
 from collections import Counter
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.datasets.registry import reader_for
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import InputError
 from icpslam.geometry import se2
 
 FloatArray = NDArray[np.float64]
@@ -51,13 +47,13 @@ def classify_ranges(
     """(valid, no_return, counts) for raw ranges under the module's range conventions.
 
     ``counts`` has the number of beams per class: ``valid``, ``no_return``, ``nan``, ``negative`` (< 0 or -inf)
-    and ``below_min`` (0 <= r < range_min).
+    and ``below_min`` (0 <= r < range_min, and r == 0 whatever range_min).
     """
     r = np.asarray(ranges, dtype=float)
     nan = np.isnan(r)
     negative = r < 0.0
     no_return = r >= range_max  # +inf included; NaN compares False
-    below = (r >= 0.0) & (r < range_min)
+    below = (r >= 0.0) & ((r < range_min) | (r == 0.0))
     valid = ~(nan | negative | no_return | below)
     counts = {
         "valid": int(valid.sum()),
@@ -374,60 +370,6 @@ class Laser2DLog:
             [s.true_pose if s.true_pose is not None else (np.nan, np.nan, np.nan) for s in self.scans],
             dtype=float,
         ).reshape(-1, 3)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Streaming text input with transparent decompression
-
-
-@contextmanager
-def open_text(path: str | Path) -> Iterator[IO[str]]:
-    """Open a text file for streaming, decompressing ``.bz2`` / ``.gz`` / ``.xz`` on the fly.
-
-    Undecodable bytes become U+FFFD (so they surface as a parse error on their line, not a crash).
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such file")
-    suffix = p.suffix.lower()
-    raw: Any
-    if suffix == ".bz2":
-        raw = bz2.open(p, "rb")
-    elif suffix == ".gz":
-        raw = gzip.open(p, "rb")
-    elif suffix == ".xz":
-        raw = lzma.open(p, "rb")
-    else:
-        raw = open(p, "rb")
-    try:
-        yield io.TextIOWrapper(raw, encoding="utf-8", errors="replace", newline=None)
-    finally:
-        raw.close()
-
-
-DECOMPRESSION_ERRORS: tuple[type[BaseException], ...] = (EOFError, OSError, lzma.LZMAError, gzip.BadGzipFile)
-
-
-def iter_lines(path: str | Path) -> Iterator[tuple[int, str]]:
-    """(line number, line) of a possibly compressed text file, streamed.
-
-    A truncated or corrupt compressed stream raises :class:`DataFormatError` naming the last good line.
-    """
-    p = Path(path)
-    lineno = 0
-    with open_text(p) as fh:
-        it = iter(fh)
-        while True:
-            try:
-                line = next(it)
-            except StopIteration:
-                return
-            except DECOMPRESSION_ERRORS as exc:
-                raise DataFormatError(
-                    p, lineno + 1, f"compressed stream is truncated or corrupt after line {lineno} ({exc})"
-                ) from None
-            lineno += 1
-            yield lineno, line
 
 
 def load_laser2d(path: str | Path, reader: str | None = None, **options: Any) -> Laser2DLog:

@@ -7,6 +7,7 @@ back; the 2D simulator reads worlds from them.
 from __future__ import annotations
 
 import io
+import math
 import struct
 import zlib
 from dataclasses import dataclass
@@ -14,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, InputError
+from icpslam.inputs import read_bytes, read_yaml
 
 UInt8Array = NDArray[np.uint8]
 
@@ -189,9 +190,7 @@ def decode_png(data: bytes, path: str | Path = "<bytes>") -> UInt8Array:
 def read_image(path: str | Path) -> NDArray[Any]:
     """An occupancy image (PGM, or PNG / other formats through Pillow if installed) as an integer array."""
     p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such image")
-    data = p.read_bytes()
+    data = read_bytes(p, "an occupancy image (PGM or PNG)")
     if data[:2] in (b"P5", b"P2"):
         return decode_pgm(data, p)
     try:
@@ -230,12 +229,7 @@ class MapYaml:
 def read_map_yaml(path: str | Path) -> MapYaml:
     """Parse a map_server YAML (the image path is resolved relative to the YAML file)."""
     p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such map YAML")
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise DataFormatError(p, None, f"invalid YAML: {exc}") from None
+    doc = read_yaml(p, "a map_server YAML (image, resolution, origin, ...)")
     if not isinstance(doc, dict):
         raise DataFormatError(p, None, "expected a mapping with image, resolution, origin, ...")
     missing = [k for k in ("image", "resolution", "origin") if k not in doc]
@@ -249,8 +243,14 @@ def read_map_yaml(path: str | Path) -> MapYaml:
         negate = bool(int(doc.get("negate", 0)))
     except (TypeError, ValueError) as exc:
         raise DataFormatError(p, None, f"bad map YAML value: {exc}") from None
-    if len(origin) != 3 or res <= 0:
-        raise DataFormatError(p, None, "origin must be [x, y, yaw] and resolution > 0")
+    if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+        raise DataFormatError(p, None, f"origin must be three finite numbers [x, y, yaw], got {doc['origin']!r}")
+    if not (math.isfinite(res) and res > 0):
+        raise DataFormatError(p, None, f"resolution must be a finite number of metres above 0, got {res!r}")
+    if not 0.0 <= free < occ <= 1.0:
+        raise DataFormatError(
+            p, None, f"need 0 <= free_thresh < occupied_thresh <= 1, got free_thresh {free:g}, occupied_thresh {occ:g}"
+        )
     image = Path(str(doc["image"]))
     image = image if image.is_absolute() else p.parent / image
     mode = str(doc.get("mode", "trinary"))

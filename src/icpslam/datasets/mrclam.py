@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.inputs import read_table, table_row_line
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -34,32 +35,52 @@ IntArray = NDArray[np.intp]
 N_ROBOTS = 5
 
 
-def _load_table(path: Path, ncols: int) -> FloatArray:
+def _load_table(path: Path, ncols: int, what: str) -> FloatArray:
     """Numeric table with ``ncols`` columns; errors name the file and the first bad line."""
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise DataNotFoundError(f"{path}: MR.CLAM file missing")
-    try:
-        with open(path) as fh:
-            a = np.loadtxt(fh, comments="#", ndmin=2)
-    except ValueError:
-        a = None
-    if a is not None and a.shape[1] == ncols and np.all(np.isfinite(a)):
-        return a
-    if a is not None and a.size == 0:
-        return np.zeros((0, ncols))
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):  # locate the bad line
-        s = line.split("#", 1)[0].split()
-        if not s:
-            continue
-        if len(s) != ncols:
-            raise DataFormatError(path, lineno, f"expected {ncols} numbers, got {len(s)}: {line.strip()!r}")
-        try:
-            vals = [float(x) for x in s]
-        except ValueError:
-            raise DataFormatError(path, lineno, f"not numbers: {line.strip()!r}") from None
-        if not all(np.isfinite(vals)):
-            raise DataFormatError(path, lineno, f"NaN or inf: {line.strip()!r}")
-    raise DataFormatError(path, None, f"cannot read as a table of {ncols} columns")
+    return read_table(path, ncols, what)
+
+
+def _fail_row(path: Path, row: int, message: str) -> DataFormatError:
+    return DataFormatError(path, table_row_line(path, row), message)
+
+
+def _check_time_order(path: Path, t: FloatArray) -> None:
+    """Stamps may repeat (several measurements in one camera frame) but never go back: a log that does was cut and
+    joined, and sorting it would hide that."""
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        k = int(back[0]) + 1
+        raise _fail_row(path, k, f"time goes back: {t[k]:.3f} s after {t[k - 1]:.3f} s")
+
+
+def _check_measurements(path: Path, m: FloatArray) -> None:
+    _check_time_order(path, m[:, 0])
+    bad = np.flatnonzero(~(m[:, 2] > 0))
+    if bad.size:
+        k = int(bad[0])
+        raise _fail_row(path, k, f"range {m[k, 2]:g} m: a measured range must be positive")
+    odd = np.flatnonzero(m[:, 1] != np.round(m[:, 1]))
+    if odd.size:
+        k = int(odd[0])
+        raise _fail_row(path, k, f"barcode {m[k, 1]:g} is not an integer")
+
+
+def _barcodes(path: Path) -> dict[int, int]:
+    bc = _load_table(path, 2, "subject barcode")
+    seen_subject: dict[int, int] = {}
+    seen_barcode: dict[int, int] = {}
+    for k, (s, b) in enumerate(bc):
+        if s != round(s) or b != round(b):
+            raise _fail_row(path, k, f"subject {s:g} and barcode {b:g} must be integers")
+        if int(s) in seen_subject:
+            raise _fail_row(path, k, f"subject {int(s)} listed twice (first in data row {seen_subject[int(s)] + 1})")
+        if int(b) in seen_barcode:
+            raise _fail_row(path, k, f"barcode {int(b)} given to two subjects ({int(bc[seen_barcode[int(b)], 0])} "
+                            f"and {int(s)}): their observations could not be told apart")  # fmt: skip
+        seen_subject[int(s)], seen_barcode[int(b)] = k, k
+    return {int(s): int(b) for s, b in bc}
 
 
 @dataclass(frozen=True)
@@ -99,9 +120,8 @@ def read_mrclam(path: str | Path, robots: list[int] | None = None) -> MrclamData
     root = Path(path)
     if not root.is_dir():
         raise DataNotFoundError(f"{root}: MR.CLAM dataset folder not found")
-    bc = _load_table(root / "Barcodes.dat", 2)
-    barcode_of_subject = {int(s): int(b) for s, b in bc}
-    lg = _load_table(root / "Landmark_Groundtruth.dat", 5)
+    barcode_of_subject = _barcodes(root / "Barcodes.dat")
+    lg = _load_table(root / "Landmark_Groundtruth.dat", 5, "subject x y sd_x sd_y")
     if lg.shape[0] == 0:
         raise DataFormatError(root / "Landmark_Groundtruth.dat", None, "no landmarks")
     subjects = lg[:, 0].astype(np.intp)
@@ -113,12 +133,14 @@ def read_mrclam(path: str | Path, robots: list[int] | None = None) -> MrclamData
     for r in wanted:
         if not 1 <= r <= N_ROBOTS:
             raise InputError(f"MR.CLAM robot must be 1..{N_ROBOTS}, got {r}")
-        out[r] = MrclamRobot(
-            r,
-            _load_table(root / f"Robot{r}_Odometry.dat", 3),
-            _load_table(root / f"Robot{r}_Measurement.dat", 4),
-            _load_table(root / f"Robot{r}_Groundtruth.dat", 4),
-        )
+        files = [root / f"Robot{r}_{kind}.dat" for kind in ("Odometry", "Measurement", "Groundtruth")]
+        odometry = _load_table(files[0], 3, "t v w")
+        measurements = _load_table(files[1], 4, "t barcode range bearing")
+        groundtruth = _load_table(files[2], 4, "t x y theta")
+        _check_time_order(files[0], odometry[:, 0])
+        _check_measurements(files[1], measurements)
+        _check_time_order(files[2], groundtruth[:, 0])
+        out[r] = MrclamRobot(r, odometry, measurements, groundtruth)
     return MrclamDataset(root, barcode_of_subject, subjects, lg[:, 1:3].copy(), lg[:, 3:5].copy(), out)
 
 
@@ -162,6 +184,8 @@ def mrclam_log(dataset: MrclamDataset, robot: int, duration_s: float | None = No
     if duration_s is not None:
         t1 = min(t1, t0 + float(duration_s))
         odo = odo[odo[:, 0] <= t1]
+        if odo.shape[0] < 2:
+            raise InputError(f"duration_s = {duration_s:g} s keeps fewer than 2 odometry samples of robot {robot}")
     meas = rd.measurements[np.argsort(rd.measurements[:, 0], kind="stable")]
     id_of_barcode = {dataset.barcode_of_subject[int(s)]: i for i, s in enumerate(dataset.landmark_subjects)}
     known = set(dataset.barcode_of_subject.values())

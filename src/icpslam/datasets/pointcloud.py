@@ -25,7 +25,8 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.datasets.kitti import write_velodyne_bin
 from icpslam.datasets.lidar import LidarScan, NanPolicy, TimeUnit, scan_from_fields
 from icpslam.datasets.registry import register_reader
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, InputError
+from icpslam.inputs import read_bytes, read_table, require_file
 from icpslam.outputs import atomic_open
 
 FloatArray = NDArray[np.float64]
@@ -49,10 +50,7 @@ _PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "V
 
 
 def _exists(path: str | Path) -> Path:
-    p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such point-cloud file")
-    return p
+    return require_file(path, "a point-cloud file")
 
 
 # ------------------------------------------------------------------------------------------------------ PCD
@@ -131,8 +129,8 @@ def _pcd_dtype(p: Path, header: dict[str, list[str]]) -> tuple[np.dtype[Any], li
 
 def read_pcd(path: str | Path) -> Fields:
     """Named per-point arrays of a PCD file (padding fields ``_`` dropped)."""
-    p = _exists(path)
-    blob = p.read_bytes()
+    p = Path(path)
+    blob = read_bytes(p, "a PCD point cloud")
     header, offset, data_line = _pcd_header(p, blob)
     dtype, names = _pcd_dtype(p, header)
     width = _pcd_int(p, header, "WIDTH")
@@ -353,7 +351,7 @@ def read_npy(path: str | Path) -> Fields:
     p = _exists(path)
     try:
         a = np.load(p, allow_pickle=False)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, EOFError) as exc:
         raise DataFormatError(p, None, f"cannot read .npy: {exc}") from None
     if a.dtype.names:
         return {name: np.asarray(a[name]).reshape(-1) for name in a.dtype.names}
@@ -370,12 +368,13 @@ def read_npy(path: str | Path) -> Fields:
 
 def read_bin(path: str | Path, columns: int = 4) -> Fields:
     """A float32 .bin scan with ``columns`` values per point (KITTI: 4 = x y z reflectance)."""
-    p = _exists(path)
+    p = Path(path)
     step = 4 * columns
-    size = p.stat().st_size
+    data = read_bytes(p, f"a float32 .bin scan ({columns} values per point)")
+    size = len(data)
     if size % step:
         raise DataFormatError(p, None, f"size {size} bytes is not a multiple of {step} ({columns} float32 per point)")
-    a = np.fromfile(p, dtype=np.float32).reshape(-1, columns)
+    a = np.frombuffer(data, dtype=np.float32).reshape(-1, columns)
     names = ["x", "y", "z", "intensity", "t"][:columns] + [f"f{k}" for k in range(5, columns)]
     return {name: a[:, k] for k, name in enumerate(names)}
 
@@ -502,15 +501,9 @@ _TEXT_SUFFIXES = (".txt", ".csv", ".xyz", ".pts")
 def read_points(path: str | Path) -> FloatArray:
     """An (N, 2) or (N, 3) cloud (``icpslam register pair``) from a text file (2 or 3+ columns; x y [z] first) or
     a PCD / PLY / NPY / BIN."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataNotFoundError(f"{path}: no such point-cloud file")
+    path = require_file(path, "a point-cloud file")
     if path.suffix.lower() in _TEXT_SUFFIXES:
-        try:
-            data = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2, comments="#")
-        except ValueError as exc:
-            raise DataFormatError(path, None, f"expected rows of numbers (x y [z] ...): {exc}") from None
-        if data.shape[1] < 2:
-            raise DataFormatError(path, None, f"expected at least 2 columns (x y), found {data.shape[1]}")
+        delimiter = "," if path.suffix.lower() == ".csv" else None
+        data = read_table(path, (2, 64), "x y [z] ... per point", delimiter=delimiter)
         return np.asarray(data[:, :3] if data.shape[1] >= 3 else data[:, :2], dtype=float)
     return read_scan_file(path).points

@@ -21,11 +21,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from icpslam.datasets.carmen import read_carmen
-from icpslam.datasets.laserscan import FloatArray, PoseSeries, iter_lines
+from icpslam.datasets.laserscan import FloatArray, PoseSeries
 from icpslam.datasets.registry import strip_compression
 from icpslam.datasets.trajectory import read_trajectory
 from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se2
+from icpslam.inputs import iter_lines
 from icpslam.outputs import atomic_open
 
 
@@ -46,7 +47,7 @@ def read_poses2d(path: str | Path) -> Poses2D:
     p = Path(path)
     rows: list[list[float]] = []
     width = None
-    for lineno, line in iter_lines(p):
+    for lineno, line in iter_lines(p, "a trajectory file (x y theta, t x y theta, TUM or KITTI per line)"):
         text = line.split("#", 1)[0].replace(",", " ").strip()
         if not text:
             continue

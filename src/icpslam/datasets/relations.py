@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from icpslam.datasets.laserscan import FloatArray, iter_lines
+from icpslam.datasets.laserscan import FloatArray
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, InputError
+from icpslam.inputs import iter_lines
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +62,7 @@ def read_relations(path: str | Path) -> Relations:
     """Read a relations file (optionally .bz2 / .gz)."""
     p = Path(path)
     rows: list[list[float]] = []
-    for lineno, line in iter_lines(p):
+    for lineno, line in iter_lines(p, "a relations file (t1 t2 x y z roll pitch yaw per line)"):
         text = line.strip()
         if not text or text.startswith("#"):
             continue

@@ -16,15 +16,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se3
+from icpslam.inputs import read_text
 from icpslam.outputs import atomic_open
 
 FloatArray = NDArray[np.float64]
 TrajectoryFormat = Literal["auto", "kitti", "tum"]
-# Largest |R^T R - I| of a KITTI pose's 3x3 block still taken as a rotation: rounding of a file written with four
-# decimals or more stays far below it; a scaled, sheared or garbled matrix does not.
-ROTATION_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -64,14 +62,7 @@ def _check_poses(poses: ArrayLike) -> FloatArray:
 
 
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
-    if not path.is_file():
-        raise DataNotFoundError(f"{path}: no such trajectory file")
-    data = path.read_bytes()
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        bad_line = data[: exc.start].count(b"\n") + 1
-        raise DataFormatError(path, bad_line, "not a text file (expected numbers, one pose per line)") from None
+    text = read_text(path, "a trajectory file (numbers, one pose per line)")
     out = []
     for i, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -98,17 +89,15 @@ def _floats(path: Path, lineno: int, vals: list[str], n: int, what: str = "") ->
 
 def read_kitti_trajectory(path: str | Path) -> Trajectory:
     """Poses from a KITTI pose file (12 numbers per line, 3x4 row-major); a 3x3 block that is not a rotation
-    (within :data:`ROTATION_TOLERANCE`) is a DataFormatError naming its line."""
+    (within :data:`icpslam.geometry.se3.RIGID_TOLERANCE`) is a DataFormatError naming its line."""
     p = Path(path)
     lines = _rows(p)
     rows = [_floats(p, i, v, 12, " (a KITTI pose: 3x4 row-major)") for i, v in lines]
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     if rows:
         T[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
-        R = T[:, :3, :3]
-        ortho = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
-        det = np.linalg.det(R)
-        bad = np.flatnonzero((ortho > ROTATION_TOLERANCE) | (det <= 0))
+        ortho, det, not_rigid = se3.rigidity_defects(T)
+        bad = np.flatnonzero(not_rigid)
         if bad.size:
             k = int(bad[0])
             raise DataFormatError(

@@ -69,4 +69,4 @@ class MrclamConfig(Config):
     sigma_w: float = field(0.05, "angular-velocity white-noise density", "rad/sqrt(s)", gt=0.0)
     sigma_range_m: float = field(0.15, "range measurement noise std", "m", gt=0.0)
     sigma_bearing_deg: float = field(3.0, "bearing measurement noise std", "deg", gt=0.0)
-    duration_s: float | None = field(None, "use only the first seconds of each robot's log (None = all)", "s")
+    duration_s: float | None = field(None, "use only the first seconds of each robot's log (None = all)", "s", gt=0.0)

@@ -274,3 +274,39 @@ def interpolate(T0: ArrayLike, T1: ArrayLike, alpha: float) -> FloatArray:
     """Pose at fraction alpha from T0 to T1, on the geodesic T0 exp(alpha log(T0^-1 T1))."""
     A = np.asarray(T0, dtype=float)
     return A @ exp(alpha * log(inverse(A) @ np.asarray(T1, dtype=float)))
+
+
+RIGID_TOLERANCE = 1e-3
+"""Largest |R^T R - I| of a rotation block still taken as a rotation: the rounding of a file written with four
+decimals or more stays far below it; a scaled, sheared, all-zero or garbled matrix does not."""
+
+
+def rigidity_defects(T: ArrayLike, tol: float = RIGID_TOLERANCE) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """(|R^T R - I| max, det R, not rigid) of every homogeneous transform in ``T`` (..., d+1, d+1), d = 2 or 3.
+
+    A transform is rigid when it is finite, its rotation block is orthonormal within ``tol`` with det +1 and its
+    last row is (0, .., 0, 1)."""
+    M = np.asarray(T, dtype=float)
+    d = M.shape[-1] - 1
+    finite = np.isfinite(M).all(axis=(-2, -1))
+    M = np.where(np.isfinite(M), M, 0.0)  # the non-finite ones are flagged by `finite`; keep the algebra quiet
+    R = M[..., :d, :d]
+    ortho = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(d)).max(axis=(-2, -1))
+    det = np.linalg.det(R)
+    bottom = np.abs(M[..., d, :] - np.eye(d + 1)[d]).max(axis=-1)
+    bad = ~finite | (ortho > tol) | (det <= 0) | (bottom > tol)
+    return ortho, det, bad
+
+
+def rigidity_problem(T: ArrayLike, tol: float = RIGID_TOLERANCE) -> str | None:
+    """Why the transform ``T`` is not rigid (a phrase for an error message), or None when it is."""
+    ortho, det, bad = rigidity_defects(T, tol)
+    if not bool(bad):
+        return None
+    M = np.asarray(T, dtype=float)
+    if not np.all(np.isfinite(M)):
+        return "it holds NaN or inf"
+    d = M.shape[-1] - 1
+    if float(np.abs(M[d, :] - np.eye(d + 1)[d]).max()) > tol:
+        return f"its last row is {M[d].tolist()}, not (0, .., 0, 1)"
+    return f"its rotation block is not a rotation (|R^T R - I| = {float(ortho):.3g}, det R = {float(det):.3g})"

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import model_validator
 
-from icpslam.config import Config, field
+from icpslam.config import Config, check_memory, field
 from icpslam.datasets.laserscan import LaserScan
 from icpslam.errors import InputError
 from icpslam.geometry import se2
@@ -41,6 +41,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 100  # nav_msgs/OccupancyGrid cell values
+_BYTES_PER_CELL = 4 + 8 + 1  # float32 log-odds, int64 scratch index, bool mark
 
 
 def logit(p: float) -> float:
@@ -98,6 +99,24 @@ class IntegrationStats:
     beams_ignored: int = 0
     cell_updates: int = 0
     seconds: float = 0.0
+
+
+def check_grid_extent(positions: ArrayLike, config: OccupancyGridConfig, where: str) -> None:
+    """The resource estimate of a map, before any work: the grid that the robot positions (N, 2) and the beams
+    around them (up to ``max_range``) would need, against the machine's memory (:func:`check_memory`); ``where``
+    names the input in the message."""
+    P = np.asarray(positions, dtype=float).reshape(-1, 2)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if P.shape[0] == 0:
+        return
+    reach = config.max_range + config.grow_margin
+    width, height = np.ptp(P, axis=0) + 2.0 * reach
+    cells = (float(width) / config.resolution + 1.0) * (float(height) / config.resolution + 1.0)
+    check_memory(
+        cells * _BYTES_PER_CELL,
+        f"{where}: the map of the poses' extent ({width:.4g} m x {height:.4g} m at {config.resolution:g} m)",
+        "is the resolution too fine, or a pose far off (a jump in the odometry or the trajectory)?",
+    )
 
 
 class OccupancyGrid:
@@ -163,6 +182,13 @@ class OccupancyGrid:
             ey = max(oy + ny, gy_max + 1 + pad) if gy_max >= oy + ny else oy + ny
         else:
             nox, noy, ex, ey = gx_min - pad, gy_min - pad, gx_max + 1 + pad, gy_max + 1 + pad
+        r = self.resolution
+        check_memory(
+            float(ey - noy) * float(ex - nox) * _BYTES_PER_CELL,
+            f"an occupancy grid of {ex - nox} x {ey - noy} cells ({(ex - nox) * r:.4g} m x {(ey - noy) * r:.4g} m at "
+            f"{r:g} m)",
+            "is the resolution too fine, or a pose far off (a jump in the odometry or the trajectory)?",
+        )
         L = np.full((ey - noy, ex - nox), self.l_prior, dtype=np.float32)
         if nx and ny:
             L[oy - noy : oy - noy + ny, ox - nox : ox - nox + nx] = self.log_odds

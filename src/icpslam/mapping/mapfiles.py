@@ -15,6 +15,8 @@ atomically.
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -29,7 +31,8 @@ from icpslam.datasets.mapfiles import (
     read_image,
     read_map_yaml,
 )
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import ConfigError, DataFormatError, InputError
+from icpslam.inputs import require_file
 from icpslam.mapping.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, OccupancyGridConfig
 from icpslam.mapping.raytrace import bresenham_cells
 from icpslam.outputs import atomic_open, write_bytes, write_text
@@ -191,14 +194,15 @@ def save_npz(grid: OccupancyGrid, path: str | Path) -> Path:
 
 def load_npz(path: str | Path) -> OccupancyGrid:
     """An :class:`OccupancyGrid` back from :func:`save_npz` (bit-identical log-odds)."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such grid file")
+    p = require_file(path, "an icpslam grid .npz (from map2d or slam2d)")
     try:
         with np.load(p, allow_pickle=False) as z:
             L = z["log_odds"]
             offset = tuple(int(v) for v in z["offset"])
             config = OccupancyGridConfig.create(**json.loads(str(z["config"])))
-    except (KeyError, ValueError, OSError) as exc:
-        raise DataFormatError(p, None, f"not an icpslam grid .npz: {exc}") from None
+    except (KeyError, ValueError, TypeError, OSError, EOFError, zlib.error, zipfile.BadZipFile, ConfigError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataFormatError(p, None, f"not an icpslam grid .npz: {reason}") from None
+    if L.ndim != 2 or len(offset) != 2 or not np.all(np.isfinite(L)):
+        raise DataFormatError(p, None, f"log_odds must be a finite 2D array and offset 2 integers, got {L.shape}")
     return OccupancyGrid(config, offset=(offset[0], offset[1]), log_odds=L)

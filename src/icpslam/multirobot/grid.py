@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.config import check_memory
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, logit
@@ -92,6 +93,9 @@ def merge_grids(grid_a: OccupancyGrid, grid_b: OccupancyGrid, T_a_b: AlignmentEs
     gx1 = max(grid_a.offset[0] + nx_a, math.ceil(cb[:, 0].max() / r))
     gy1 = max(grid_a.offset[1] + ny_a, math.ceil(cb[:, 1].max() / r))
     l_prior = np.float32(grid_a.l_prior)
+    # float32 merged grid, float64 cell-centre samples and int64 indices of B: about 40 bytes a cell
+    check_memory(float(gy1 - gy0) * float(gx1 - gx0) * 40, f"the merged grid of {gx1 - gx0} x {gy1 - gy0} cells",
+                 "is the initial T_A_B (--init) far off?")  # fmt: skip
     L = np.full((gy1 - gy0, gx1 - gx0), l_prior, dtype=np.float32)
     ra, ca = grid_a.offset[1] - gy0, grid_a.offset[0] - gx0
     L[ra : ra + ny_a, ca : ca + nx_a] = grid_a.log_odds

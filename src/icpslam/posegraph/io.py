@@ -32,17 +32,16 @@ unless ``repair="keep"`` or ``"raise"``.
 
 from __future__ import annotations
 
-import bz2
-import io
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Literal
+from typing import Literal
 
 import numpy as np
 
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se2, se3
+from icpslam.inputs import iter_lines, require_file
 from icpslam.outputs import atomic_open
 from icpslam.posegraph.graph import (
     Edge,
@@ -399,18 +398,11 @@ def _parse_isam(line: _Line, p: _Parsed) -> bool:
 _PARSERS: dict[str, Callable[[_Line, _Parsed], bool]] = {"g2o": _parse_g2o, "toro": _parse_toro, "isam": _parse_isam}
 
 
-def _open_text(path: Path) -> IO[str]:
-    if path.suffix == ".bz2":
-        return io.TextIOWrapper(bz2.open(path, "rb"), encoding="utf-8")
-    return path.open("r", encoding="utf-8")
-
-
 def _tokens(path: Path) -> Iterator[tuple[int, list[str]]]:
-    with _open_text(path) as fh:
-        for number, raw in enumerate(fh, 1):
-            tokens = raw.split()
-            if tokens and not tokens[0].startswith("#"):
-                yield number, tokens
+    for number, raw in iter_lines(path, "a pose-graph file (g2o, TORO or iSAM text)"):
+        tokens = raw.split()
+        if tokens and not tokens[0].startswith("#"):
+            yield number, tokens
 
 
 def detect_format(path: str | Path) -> str:
@@ -419,8 +411,7 @@ def detect_format(path: str | Path) -> str:
     name = p.with_suffix("") if p.suffix == ".bz2" else p
     if name.suffix in _SUFFIX_FORMAT:
         return _SUFFIX_FORMAT[name.suffix]
-    if not p.exists():
-        raise DataNotFoundError(f"pose-graph file {p} not found")
+    require_file(p, "a pose-graph file")
     for n, (_, tokens) in enumerate(_tokens(p)):
         if tokens[0] in _TAG_FORMAT:
             return _TAG_FORMAT[tokens[0]]
@@ -441,9 +432,7 @@ def read_graph(
     Returns the graph and a :class:`ReadReport`. Malformed lines raise :class:`DataFormatError` with the file,
     line and what was expected; duplicate vertex ids and edges to undefined vertices too.
     """
-    p = Path(path)
-    if not p.exists():
-        raise DataNotFoundError(f"pose-graph file {p} not found")
+    p = require_file(path, "a pose-graph file")
     fmt = format or detect_format(p)
     if fmt not in _PARSERS:
         raise InputError(f"unknown pose-graph format {fmt!r}; known: {', '.join(FORMATS)}")
@@ -522,6 +511,15 @@ def _build(path: Path, parsed: _Parsed) -> tuple[PoseGraph, ReadReport]:
             raise DataFormatError(path, number, f"FIX {k}: no such vertex")
         graph.set_fixed(k)
     if report.initialized_from_edges and graph.edges:
+        # A file of edges only (SE-Sync's) is initialized by chaining its edges from the first node; nodes that no
+        # chain of edges reaches cannot be placed, and the graph cannot be solved: an error, not a silent guess.
+        parts = graph.components()
+        if len(parts) > 1:
+            stray = sorted(k for c in parts[1:] for k in c)
+            raise DataFormatError(
+                path, None, f"no vertex lines, and the edges form {len(parts)} separate pieces ({len(stray)} nodes "
+                f"outside the largest, first {stray[:5]}): cannot initialize the graph by chaining its edges",
+            )  # fmt: skip
         for k, pose in chain_initial_guess(graph).items():
             graph.set_pose(k, pose)
     report.edges = len(graph.edges)
@@ -533,9 +531,7 @@ def _build(path: Path, parsed: _Parsed) -> tuple[PoseGraph, ReadReport]:
 def read_poses(path: str | Path, format: str | None = None) -> dict[int, FloatArray]:
     """Node poses from a pose-graph file (any format above), or from a plain ``x y theta`` table whose row
     number is the node id (e.g. ``olson3500_nodes_groundtruth.dat``)."""
-    p = Path(path)
-    if not p.exists():
-        raise DataNotFoundError(f"pose file {p} not found")
+    p = require_file(path, "a pose file (a pose graph or an x y theta table)")
     if format is None and p.suffix in (".dat", ".csv", ".xyt"):
         rows: dict[int, FloatArray] = {}
         for number, tokens in _tokens(p):

@@ -27,7 +27,7 @@ import numpy as np
 from icpslam import __version__
 from icpslam.errors import DataFormatError
 from icpslam.eval.ate import absolute_trajectory_error
-from icpslam.outputs import write_text
+from icpslam.outputs import check_output_file, write_text
 from icpslam.report.runs import (
     RunFolder,
     TrackedTrajectory,
@@ -483,4 +483,5 @@ def build_report(root: str | Path, title: str | None = None) -> str:
 def write_report(root: str | Path, out: str | Path | None = None, title: str | None = None) -> Path:
     """Build the report of ``root`` and write it atomically to ``out`` (default ``root/report.html``)."""
     target = Path(out) if out is not None else Path(root) / "report.html"
+    check_output_file(target)  # before the work: a report that cannot be written is not built
     return write_text(target, build_report(root, title))

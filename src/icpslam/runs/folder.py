@@ -33,20 +33,13 @@ import yaml
 
 from icpslam.config import Config
 from icpslam.errors import OutputError
-from icpslam.outputs import jsonable, write_text
+from icpslam.outputs import cannot_write_in, jsonable, nearest_existing, write_text
 
 Progress = Callable[[int, int], None]
 """A progress callback: ``progress(done, total)`` after each scan / frame / step."""
 
 STAGING_SUFFIX = ".incomplete"
 _REPLACED_SUFFIX = ".replaced"
-
-
-def _nearest_existing(path: Path) -> Path:
-    p = path
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    return p
 
 
 def check_output_location(out: str | Path, overwrite: bool = False) -> Path:
@@ -58,19 +51,31 @@ def check_output_location(out: str | Path, overwrite: bool = False) -> Path:
         raise OutputError(f"{out}: exists and is not a folder (--out must be a folder)")
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise OutputError(f"{out}: folder exists and is not empty (pass --overwrite to replace it whole)")
-    base = _nearest_existing(target.parent)
+    base = nearest_existing(target.parent)
     if not base.is_dir():
         raise OutputError(f"{out}: {base} is a file, so no folder can be created under it")
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise OutputError(f"{out}: cannot create the run folder: {base} is not writable")
+    reason = cannot_write_in(base)
+    if reason is not None:
+        raise OutputError(f"{out}: cannot create the run folder in {base}: {reason}")
     return target
 
 
 class RunFolder:
     """The ``--out`` folder of one run (see the module docstring): config.yaml, metrics.json, log.txt, products."""
 
-    def __init__(self, out: str | Path, overwrite: bool = False, resumable: bool = False) -> None:
+    def __init__(
+        self, out: str | Path, overwrite: bool = False, resumable: bool = False, resume_marker: str | None = None
+    ) -> None:
         self.path = check_output_location(out, overwrite or resumable)
+        if resumable and not overwrite and resume_marker is not None:
+            # A resumable run extends a finished run of its own kind only: a non-empty folder without the marker
+            # file is something else, refused like any non-empty --out.
+            for folder in (self.path, self.path.with_name(self.path.name + STAGING_SUFFIX)):
+                if folder.is_dir() and any(folder.iterdir()) and not (folder / resume_marker).is_file():
+                    raise OutputError(
+                        f"{folder}: folder exists, is not empty and holds no {resume_marker} to resume from (use "
+                        "another folder, or replace it whole)"
+                    )
         """The final folder (exists only once the run is committed)."""
         self.overwrite = overwrite
         self.resumable = resumable and not overwrite

@@ -16,7 +16,7 @@ from typing import Any
 
 from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import InputError
-from icpslam.mapping.grid import OccupancyGridConfig
+from icpslam.mapping.grid import OccupancyGridConfig, check_grid_extent
 from icpslam.mapping.map2d import MapResult, build_map, scan_poses, write_map
 from icpslam.runs.folder import Progress, RunFolder
 from icpslam.runs.slam2d import LaserInput, open_laser_log
@@ -64,6 +64,7 @@ def map2d(
     cfg = config or OccupancyGridConfig()
     log = open_laser_log(inp)
     P = scan_poses(log, poses)
+    check_grid_extent(P[:, :2], cfg, str(inp.path))  # the map's memory, before the work
     n = len(log.scans)
     tick = None if progress is None else (lambda i: progress(i, n))
     result = build_map(log, P, cfg, progress=tick)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from icpslam.errors import InputError
+from icpslam.outputs import check_output_file
 from icpslam.posegraph.graph import PoseGraph, chi2
 from icpslam.posegraph.io import ReadReport, default_suffix, read_graph, read_poses, write_graph
 from icpslam.posegraph.metrics import pose_errors
@@ -59,10 +61,23 @@ def optimize_graph(
 ) -> GraphRun:
     """Optimize the graph in ``graph_file``; ``output`` (a graph file), ``plot`` (a PNG) and ``out`` (a run folder)
     are written atomically, the run folder whole or not at all."""
+    if f_star is not None and not f_star > 0:
+        raise InputError(f"f* must be a positive objective value, got {f_star:g}")
     folder = None if out is None else RunFolder(out, overwrite)
+    for single in (output, plot):  # checked before the work, like the run folder
+        if single is not None:
+            check_output_file(single)
     graph_file = Path(graph_file)
     graph, report = read_graph(graph_file, fmt, repair=repair)
-    solve = reweight_sesync(graph) if sesync_weights else graph
+    # SE-Sync's weights (and so its objective and f*) come from the file's own information entries: a repaired
+    # (eigenvalue-clipped) matrix would change the problem, so they are taken from the graph as read, unrepaired.
+    raw = graph
+    if report.not_positive_definite and repair == "clip":
+        raw, _ = read_graph(graph_file, fmt, repair="keep")
+    try:
+        solve = reweight_sesync(raw) if sesync_weights else graph
+    except InputError as exc:
+        raise InputError(f"{graph_file}: --reweight sesync: {exc}") from None
     if incremental:
         result = IncrementalOptimizer(graph.dim, config).optimize(solve)
     else:
@@ -78,7 +93,10 @@ def optimize_graph(
     }
     if sesync_weights:
         metrics["file_information_final_chi2"] = chi2(graph, result.poses)
-    f = sesync_objective(graph, result.poses)
+    try:
+        f = sesync_objective(raw, result.poses)
+    except InputError:  # blocks that are not positive definite in the file: SE-Sync's objective is undefined
+        f = float("nan")
     metrics["sesync_objective"] = f
     if f_star is None and graph_file.name in KNOWN_FSTAR:
         f_star = PUBLISHED_OPTIMA[KNOWN_FSTAR[graph_file.name]]

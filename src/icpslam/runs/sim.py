@@ -25,9 +25,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.config import check_memory
 from icpslam.datasets.trajectory import write_tum_trajectory
-from icpslam.errors import InputError
+from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se2
+from icpslam.inputs import read_table, table_row_line
 from icpslam.runs.folder import RunFolder
 from icpslam.sim import laser2d as sim2d
 from icpslam.sim.lidar3d import SensorModel, WorldConfig, make_scenario, plot_scan, plot_world, write_kitti_sequence
@@ -59,7 +61,17 @@ def laser2d_world(world: str, rooms: list[str] | None, waypoints: str | Path | N
         w = sim2d.world_from_image(world)
         route = None
     if waypoints is not None:
-        route = np.loadtxt(waypoints, ndmin=2)[:, :2]
+        route = read_table(waypoints, (2, 16), "x y per waypoint, in metres")[:, :2]
+        if route.shape[0] < 2:
+            raise DataFormatError(waypoints, None, f"{route.shape[0]} waypoints: a route needs at least 2")
+        x0, y0, x1, y1 = w.bounds
+        outside = np.flatnonzero((route[:, 0] < x0) | (route[:, 0] > x1) | (route[:, 1] < y0) | (route[:, 1] > y1))
+        if outside.size:
+            k = int(outside[0])
+            raise DataFormatError(
+                waypoints, table_row_line(waypoints, k), f"waypoint ({route[k, 0]:g}, {route[k, 1]:g}) is outside "
+                f"the world {world!r} (x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m): the robot would scan nothing",
+            )  # fmt: skip
     if route is None:
         raise InputError(f"world {world!r} has no route: pass --waypoints FILE")
     return w, route
@@ -87,6 +99,10 @@ def sim_laser2d(
         raise InputError(f"bag storage must be one of {', '.join(BAG_STORAGES)}, got {storage!r}")
     folder = RunFolder(out, overwrite)
     w, route = laser2d_world(world, rooms, waypoints)
+    # The log is kept in memory, then written: about 48 bytes a beam (ranges, masks, the text of the CARMEN line).
+    seconds = min(robot.max_duration, float(np.hypot(*np.diff(route, axis=0).T).sum()) / robot.speed)
+    check_memory(seconds * robot.scan_rate * laser.beams * 48.0, f"a simulated log of {seconds:.0f} s",
+                 "are the waypoints far apart, or the scan rate too high?")  # fmt: skip
     rng = np.random.default_rng(seed)
     walkers = sim2d.laboratory_people() if people and w.name == "laboratory" else []
     log = sim2d.simulate_run(

@@ -36,6 +36,7 @@ from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.eval.relations_metric import RelationsResult, evaluate_relations
 from icpslam.geometry import se2
+from icpslam.mapping.grid import check_grid_extent
 from icpslam.mapping.map2d import MapResult, build_map, write_map
 from icpslam.outputs import write_text
 from icpslam.posegraph.io import write_graph
@@ -84,9 +85,11 @@ def open_laser_log(inp: LaserInput) -> Laser2DLog:
     if "range_max" in options and _is_bag(inp):
         raise InputError(f"{inp.path}: --range-max applies to CARMEN logs only (a bag's scans carry range_max)")
     log = load_laser2d(inp.path, reader=inp.reader, **options).select(inp.start, inp.count, inp.stride)
+    read = "; ".join(line.strip() for line in log.report.summary().splitlines()[1:]) or "nothing read"
     if len(log.scans) == 0:
-        raise InputError(f"{inp.path}: no usable scans (after start {inp.start}, stride {inp.stride}).\n"
-                         f"{log.report.summary()}")  # fmt: skip
+        raise InputError(f"{inp.path}: no usable scans (after start {inp.start}, stride {inp.stride}; {read})")
+    if not any(s.valid.any() for s in log.scans):
+        raise InputError(f"{inp.path}: none of the {len(log.scans)} scans has a valid range ({read})")
     return log
 
 
@@ -196,7 +199,10 @@ def slam2d(
     """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all."""
     folder = None if out is None else RunFolder(out, overwrite)  # the output location is checked before work
     rel = None if relations is None else read_relations(relations)
-    run = slam2d_run(open_laser_log(inp), config, rel, progress)
+    log = open_laser_log(inp)
+    cfg = config or Slam2DConfig()
+    check_grid_extent(log.odom_poses()[:, :2], cfg.grid, str(inp.path))  # the map's memory, before the work
+    run = slam2d_run(log, cfg, rel, progress)
     if folder is not None:
         with folder:
             write_slam2d_run(folder, run, {**inp.to_dict(), "relations": None if relations is None else str(relations)})
