@@ -116,7 +116,8 @@ def verdict(
             return f"leftovers {left}"
         if expect == "ok":
             return "failed"
-        lines = o.stderr_lines
+        # one error line; library warnings before it are one line each (``warning: ...``)
+        lines = [ln for ln in o.stderr_lines if not ln.startswith("warning:")]
         if len(lines) != 1 or not lines[0].startswith("error:"):
             return "not one line"
         if names and not any(n in lines[0] for n in names):

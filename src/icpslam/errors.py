@@ -50,3 +50,12 @@ class OptimizationError(IcpSlamError):
 
 class OutputError(IcpSlamError):
     """The output location cannot be used: a file where a folder is needed, not writable, not empty, ..."""
+
+
+def brief(exc: BaseException, limit: int = 160) -> str:
+    """A third-party exception as a short phrase for a one-line message: its first line (cut at ``limit``
+    characters), or its type's name when it says nothing (a bag reader's empty ``ReaderError()``)."""
+    text = " ".join(str(exc).split("\n", 1)[0].split())
+    if not text:
+        return type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."

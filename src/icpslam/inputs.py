@@ -22,6 +22,7 @@ import gzip
 import io
 import lzma
 import re
+import warnings
 import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -32,7 +33,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from icpslam.errors import DataFormatError, DataNotFoundError
+from icpslam.errors import DataFormatError, DataNotFoundError, brief
 
 # Control bytes that no text format read here contains (tab, newline, vertical tab, form feed, carriage return and
 # escape are allowed): one of them means the file is binary (an image, a float32 scan, a compressed stream).
@@ -136,7 +137,7 @@ def iter_lines(path: str | Path, what: str = "a text file") -> Iterator[tuple[in
                 if isinstance(exc, OSError) and p.suffix.lower() not in (".bz2", ".gz", ".xz"):
                     raise unreadable(p, exc) from None
                 raise DataFormatError(
-                    p, lineno + 1, f"compressed stream is truncated or corrupt after line {lineno} ({exc})"
+                    p, lineno + 1, f"compressed stream is truncated or corrupt after line {lineno} ({brief(exc)})"
                 ) from None
             lineno += 1
             m = _BINARY_TEXT.search(line)
@@ -175,7 +176,9 @@ def read_table(
     # Fast path (numpy's parser); any doubt goes to the line-by-line check below, which names the bad line.
     if lo == hi:
         try:
-            a = np.loadtxt(io.StringIO(text), comments=comments, delimiter=delimiter, ndmin=2, dtype=np.float64)
+            with warnings.catch_warnings():  # an empty table is answered below, not with numpy's warning
+                warnings.simplefilter("ignore", UserWarning)
+                a = np.loadtxt(io.StringIO(text), comments=comments, delimiter=delimiter, ndmin=2, dtype=np.float64)
         except ValueError:
             a = None
         if a is not None and a.size == 0:

@@ -38,7 +38,7 @@ def localize2d(
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     import numpy as np
 
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.localize2d import localize2d as run_localize2d
@@ -51,4 +51,5 @@ def localize2d(
     inp = LaserInput(input, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
     with counter("localize2d", quiet) as tick:
         run = run_localize2d(inp, map_yaml, cfg, out, initial=init, overwrite=overwrite, progress=tick)
+    warn(run.log.report.notes)
     print_table(f"icpslam localize2d: {input.name} in {map_yaml.name}", ("quantity", "value"), run.summary())

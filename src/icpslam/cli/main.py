@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import lzma
 import sys
+import warnings
 import zlib
 from collections.abc import Callable
 from pathlib import Path
@@ -165,6 +166,20 @@ def main(argv: list[str] | None = None) -> int:
         err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
         return 1
 
+    def warning(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+        # A library warning (NoPointTimeWarning, NumPy's) as one line, like the errors: not Python's two-line form.
+        text = " ".join(str(message).split())
+        err.print(f"[yellow]warning:[/] {escape(text)}", highlight=False, soft_wrap=True)
+
+    previous = warnings.showwarning
+    warnings.showwarning = warning
+    try:
+        return _run(args, debug, fail, err)
+    finally:
+        warnings.showwarning = previous
+
+
+def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console) -> int:
     try:
         # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
         code = app(args=args, standalone_mode=False, prog_name="icpslam")

@@ -43,7 +43,7 @@ def map2d(
 ) -> None:
     """Map a 2D laser log with known poses (ground truth, odometry, a corrected log or a trajectory file)."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.mapping.grid import OccupancyGridConfig
@@ -58,5 +58,6 @@ def map2d(
     inp = LaserInput(log, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
     with counter("map2d", quiet) as tick:
         run = run_map2d(inp, poses, cfg, out, mode=mode, overwrite=overwrite, progress=tick)
+    warn(run.log.report.notes)
     print_table(f"icpslam map2d: {log.name}", ("quantity", "value"), run.summary())
     print(f"map: {run.files['yaml']}  png: {run.files['png']}")

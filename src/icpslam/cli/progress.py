@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 
@@ -62,3 +63,11 @@ def messages(quiet: bool) -> Callable[[str], None]:
         return lambda _line: None
     err = Console(stderr=True)
     return lambda line: err.log(line)
+
+
+def warn(lines: Iterable[str]) -> None:
+    """Warnings on stderr, one line each, shown even with ``--quiet`` (a run's log.txt holds them too): what the
+    reader repaired or assumed (a bag read by scanning its chunks, no-returns stored as a number, ...)."""
+    err = Console(stderr=True)
+    for line in lines:
+        err.print(f"[yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True)

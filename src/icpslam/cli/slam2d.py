@@ -43,7 +43,7 @@ def slam2d(
 ) -> None:
     """Map a building from a 2D laser log: trajectory (TUM, corrected CARMEN), map (PGM/YAML/PNG), graph (g2o)."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.slam2d import LaserInput, slam2d
@@ -57,5 +57,6 @@ def slam2d(
     inp = LaserInput(input, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
     with counter("slam2d", quiet) as tick:
         run = slam2d(inp, cfg, out, relations=relations, overwrite=overwrite, progress=tick)
+    warn(run.log.report.notes)
     print_table(f"icpslam slam2d: {input.name} ({cfg.mode})", ("quantity", "value"), run.summary())
     print(f"written to {out}/ (trajectory_tum.txt, corrected.clf, map.pgm/.yaml/.png, pose_graph.g2o)")

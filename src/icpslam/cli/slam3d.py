@@ -49,7 +49,7 @@ def slam3d(
 ) -> None:
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, warn
     from icpslam.console import print_table
     from icpslam.runs.slam3d import load_config
     from icpslam.runs.slam3d import slam3d as run_slam3d
@@ -64,6 +64,7 @@ def slam3d(
             data, cfg, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
             overwrite=overwrite, progress=tick,
         )  # fmt: skip
+    warn(line.removeprefix("warning: ") for line in run.log if line.startswith("warning: "))
     title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"
     print_table(title, ("metric", "value"), run.summary())
     print(f"outputs in {out}/")

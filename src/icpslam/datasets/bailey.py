@@ -1,6 +1,6 @@
 """Landmark worlds of Tim Bailey's SLAM simulator: ``example_webmap.mat`` and its CSV export.
 
-The ``.mat`` (MATLAB 5, read with ``scipy.io.loadmat``) holds ``lm`` (2 x L landmarks) and ``wp`` (2 x W
+The ``.mat`` (MATLAB 5, read by :mod:`icpslam.datasets.matfile`) holds ``lm`` (2 x L landmarks) and ``wp`` (2 x W
 waypoints), metres. The CSV form is two files ``<name>_lm.csv`` and ``<name>_wp.csv``, one ``x,y`` row per point,
 ``#`` comment lines allowed. Either file of the pair, or a folder holding one ``.mat``, names the world.
 """
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.io import loadmat
 
+from icpslam.datasets.matfile import read_mat_matrices
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, DataNotFoundError
 from icpslam.inputs import read_text
@@ -47,14 +47,11 @@ def read_points_csv(path: str | Path) -> FloatArray:
 
 def _read_mat(p: Path) -> tuple[FloatArray, FloatArray]:
 
-    try:
-        mat = loadmat(str(p))
-    except Exception as exc:  # scipy raises several types on a corrupt file
-        raise DataFormatError(p, None, f"cannot read as a MATLAB file: {exc}") from None
+    mat = read_mat_matrices(p)
     out = []
     for key in ("lm", "wp"):
         if key not in mat:
-            raise DataFormatError(p, None, f"variable {key!r} missing (found {sorted(k for k in mat if k[0] != '_')})")
+            raise DataFormatError(p, None, f"variable {key!r} missing (numeric variables found: {sorted(mat)})")
         a = np.asarray(mat[key], dtype=float)
         if a.ndim != 2 or 2 not in a.shape:
             raise DataFormatError(p, None, f"variable {key!r} must be 2 x n, got shape {a.shape}")

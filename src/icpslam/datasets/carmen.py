@@ -272,6 +272,11 @@ def _parse_laser(ln: _Line) -> CarmenLaser:
     if remissions is not None and m != n:
         remissions = None  # a remission count that differs from the beams cannot be attached per beam
     start, fov, res, max_range = head[0], head[1], head[2], head[3]
+    if not 0.0 < fov <= 2.0 * math.pi + 1e-9 or res < 0.0 or max_range < 0.0:
+        raise ln.fail(
+            f"field of view {fov:g} rad (expected (0, 2 pi]), resolution {res:g} rad and maximum range {max_range:g} m "
+            "(expected >= 0)"
+        )
     if kind.startswith("ROBOTLASER"):
         layout = "laser pose, robot pose, tv rv, safety distances, turn axis, ipc_timestamp"
         ln.need(rem_stop + 12, layout)

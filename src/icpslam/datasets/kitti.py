@@ -136,7 +136,7 @@ def find_pose_file(seq_dir: Path) -> Path | None:
         seq_dir.parent.parent / "poses" / f"{name}.txt",
         seq_dir.parent / "poses" / f"{name}.txt",
     ):
-        if cand.is_file():
+        if cand.exists():
             return cand
     return None
 
@@ -180,11 +180,11 @@ class KittiSequence(FileSequence):
         self._ids = np.asarray([ids[i] for i in sel], dtype=np.intp)
 
         calib_path = self.dir / "calib.txt"
-        self.calib = read_calib(calib_path) if calib_path.is_file() else None
+        self.calib = read_calib(calib_path) if calib_path.exists() else None
         self.Tr: FloatArray | None = None if self.calib is None else self.calib["Tr"]
 
         times_path = self.dir / "times.txt"
-        if times_path.is_file():
+        if times_path.exists():  # a folder or an unreadable file there is an error, not a missing file
             all_times = read_times(times_path)
             self._check_cover(times_path, all_times.shape[0], "stamps")
             self._stamps = all_times[self._ids] if self._ids.size else np.zeros(0)
@@ -200,8 +200,6 @@ class KittiSequence(FileSequence):
             if pf is None and poses is True:
                 raise DataNotFoundError(f"{self.dir}: no ground-truth pose file found")
             if pf is not None:
-                if not pf.is_file():
-                    raise DataNotFoundError(f"{pf}: no such pose file")
                 P = read_kitti_poses(pf)
                 self._check_cover(pf, P.shape[0], "poses")
                 if poses_frame == "cam0":

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from icpslam.errors import DataFormatError, InputError
+from icpslam.errors import DataFormatError, InputError, brief
 from icpslam.inputs import read_bytes, read_yaml
 
 UInt8Array = NDArray[np.uint8]
@@ -152,7 +152,7 @@ def decode_png(data: bytes, path: str | Path = "<bytes>") -> UInt8Array:
     try:
         raw = zlib.decompress(b"".join(idat))
     except zlib.error as exc:
-        raise DataFormatError(path, None, f"PNG image data corrupt: {exc}") from None
+        raise DataFormatError(path, None, f"PNG image data corrupt: {brief(exc)}") from None
     stride = w * channels
     if len(raw) < h * (stride + 1):
         raise DataFormatError(path, None, "PNG image data truncated")
@@ -207,7 +207,7 @@ def read_image(path: str | Path) -> NDArray[Any]:
                 return np.asarray(im.convert("L"))
             return np.asarray(im)
     except OSError as exc:
-        raise DataFormatError(p, None, f"cannot read image: {exc}") from None
+        raise DataFormatError(p, None, f"cannot read image: {brief(exc)}") from None
 
 
 # ----------------------------------------------------------------------------------------------------- ROS map
@@ -242,7 +242,7 @@ def read_map_yaml(path: str | Path) -> MapYaml:
         free = float(doc.get("free_thresh", 0.196))
         negate = bool(int(doc.get("negate", 0)))
     except (TypeError, ValueError) as exc:
-        raise DataFormatError(p, None, f"bad map YAML value: {exc}") from None
+        raise DataFormatError(p, None, f"bad map YAML value: {brief(exc)}") from None
     if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
         raise DataFormatError(p, None, f"origin must be three finite numbers [x, y, yaw], got {doc['origin']!r}")
     if not (math.isfinite(res) and res > 0):

@@ -33,6 +33,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 N_ROBOTS = 5
+_MAX_ID = 2**31 - 1  # subjects and barcodes are small integers; a larger value is a corrupt field
 
 
 def _load_table(path: Path, ncols: int, what: str) -> FloatArray:
@@ -61,10 +62,10 @@ def _check_measurements(path: Path, m: FloatArray) -> None:
     if bad.size:
         k = int(bad[0])
         raise _fail_row(path, k, f"range {m[k, 2]:g} m: a measured range must be positive")
-    odd = np.flatnonzero(m[:, 1] != np.round(m[:, 1]))
+    odd = np.flatnonzero((m[:, 1] != np.round(m[:, 1])) | (np.abs(m[:, 1]) > _MAX_ID))
     if odd.size:
         k = int(odd[0])
-        raise _fail_row(path, k, f"barcode {m[k, 1]:g} is not an integer")
+        raise _fail_row(path, k, f"barcode {m[k, 1]:g} is not an integer id")
 
 
 def _barcodes(path: Path) -> dict[int, int]:
@@ -72,8 +73,8 @@ def _barcodes(path: Path) -> dict[int, int]:
     seen_subject: dict[int, int] = {}
     seen_barcode: dict[int, int] = {}
     for k, (s, b) in enumerate(bc):
-        if s != round(s) or b != round(b):
-            raise _fail_row(path, k, f"subject {s:g} and barcode {b:g} must be integers")
+        if s != round(s) or b != round(b) or max(abs(s), abs(b)) > _MAX_ID:
+            raise _fail_row(path, k, f"subject {s:g} and barcode {b:g} must be integer ids")
         if int(s) in seen_subject:
             raise _fail_row(path, k, f"subject {int(s)} listed twice (first in data row {seen_subject[int(s)] + 1})")
         if int(b) in seen_barcode:
@@ -124,6 +125,11 @@ def read_mrclam(path: str | Path, robots: list[int] | None = None) -> MrclamData
     lg = _load_table(root / "Landmark_Groundtruth.dat", 5, "subject x y sd_x sd_y")
     if lg.shape[0] == 0:
         raise DataFormatError(root / "Landmark_Groundtruth.dat", None, "no landmarks")
+    bad = np.flatnonzero((lg[:, 0] != np.round(lg[:, 0])) | (np.abs(lg[:, 0]) > _MAX_ID))
+    if bad.size:
+        raise _fail_row(
+            root / "Landmark_Groundtruth.dat", int(bad[0]), f"subject {lg[bad[0], 0]:g} is not an integer id"
+        )
     subjects = lg[:, 0].astype(np.intp)
     missing = [int(s) for s in subjects if int(s) not in barcode_of_subject]
     if missing:

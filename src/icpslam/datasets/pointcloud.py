@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from icpslam.datasets.kitti import write_velodyne_bin
 from icpslam.datasets.lidar import LidarScan, NanPolicy, TimeUnit, scan_from_fields
 from icpslam.datasets.registry import register_reader
-from icpslam.errors import DataFormatError, InputError
+from icpslam.errors import DataFormatError, InputError, brief
 from icpslam.inputs import read_bytes, read_table, require_file
 from icpslam.outputs import atomic_open
 
@@ -210,7 +210,7 @@ def _pcd_compressed(p: Path, body: bytes, dtype: np.dtype[Any], n: int) -> NDArr
     try:
         raw = lzf.decompress(body[8 : 8 + csize], usize)
     except ValueError as exc:
-        raise DataFormatError(p, None, f"LZF decompression failed: {exc}") from None
+        raise DataFormatError(p, None, f"LZF decompression failed: {brief(exc)}") from None
     if raw is None or len(raw) != usize:
         raise DataFormatError(p, None, f"LZF block unpacked to {0 if raw is None else len(raw)} of {usize} bytes")
     out = np.zeros(n, dtype=dtype)
@@ -329,7 +329,7 @@ def read_ply(path: str | Path) -> Fields:
     except DataFormatError:
         raise
     except Exception as exc:  # plyfile raises PlyParseError, ValueError, struct errors...
-        raise DataFormatError(p, None, f"cannot parse PLY: {exc}") from None
+        raise DataFormatError(p, None, f"cannot parse PLY: {brief(exc)}") from None
 
 
 def write_ply(path: str | Path, fields: Mapping[str, ArrayLike], binary: bool = True) -> Path:
@@ -351,8 +351,8 @@ def read_npy(path: str | Path) -> Fields:
     p = _exists(path)
     try:
         a = np.load(p, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise DataFormatError(p, None, f"cannot read .npy: {exc}") from None
+    except Exception as exc:  # numpy parses the header with ast: SyntaxError, TokenError, ValueError, EOFError...
+        raise DataFormatError(p, None, f"cannot read .npy: {brief(exc)}") from None
     if a.dtype.names:
         return {name: np.asarray(a[name]).reshape(-1) for name in a.dtype.names}
     if a.ndim != 2 or a.shape[1] < 3:

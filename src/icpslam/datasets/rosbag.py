@@ -24,6 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.datasets.bagindex import open_bag
 from icpslam.datasets.lidar import (
     FrameRange,
     LidarScan,
@@ -35,7 +36,7 @@ from icpslam.datasets.lidar import (
 )
 from icpslam.datasets.registry import register_reader
 from icpslam.datasets.trajectory import read_trajectory
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, DataNotFoundError, InputError, brief
 
 FloatArray = NDArray[np.float64]
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -73,7 +74,8 @@ def pointcloud2_fields(msg: Any, source: str) -> dict[str, NDArray[Any]]:
     try:
         dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
     except ValueError as exc:
-        raise DataFormatError(source, None, f"inconsistent PointCloud2 fields / point_step {step}: {exc}") from None
+        what = f"inconsistent PointCloud2 fields / point_step {step}"
+        raise DataFormatError(source, None, f"{what}: {brief(exc)}") from None
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     n = width * height
     if row_step < width * step:
@@ -120,7 +122,6 @@ class BagSequence(ScanSequence):
         nan_policy: NanPolicy = "drop",
         poses: str | Path | None = None,
     ) -> None:
-        from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
 
         self.path = Path(path)
@@ -130,11 +131,9 @@ class BagSequence(ScanSequence):
         self.name = self.path.stem
         self._stamp_mode = stamp
         self._opts: dict[str, Any] = {"time_field": time_field, "time_unit": time_unit, "nan_policy": nan_policy}
-        try:
-            self._reader: Any = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-            self._reader.open()
-        except Exception as exc:  # rosbags raises its own reader errors for corrupt / unknown files
-            raise DataFormatError(self.path, None, f"cannot open bag: {exc}") from None
+        self._reader: Any
+        self._reader, self.note = open_bag([self.path], get_typestore(Stores.ROS2_HUMBLE), self.path)
+        """``note``: set when the bag's index had to be rebuilt (see :mod:`icpslam.datasets.bagindex`)."""
         conns = [c for c in self._reader.connections if c.msgtype == POINTCLOUD2]
         all_topics = sorted({f"{c.topic} ({c.msgtype})" for c in self._reader.connections})
         if not conns:
@@ -205,7 +204,8 @@ class BagSequence(ScanSequence):
         try:
             msg: Any = self._reader.deserialize(raw, conn.msgtype)
         except Exception as exc:
-            raise DataFormatError(self.path, None, f"message {int(self._ids[k])} on {self.topic}: {exc}") from None
+            what = f"message {int(self._ids[k])} on {self.topic}"
+            raise DataFormatError(self.path, None, f"{what}: {brief(exc)}") from None
         stamp = _stamp_of(msg)
         if self._stamp_mode == "bag" or stamp == 0.0:
             stamp = bag_ns * 1e-9

@@ -28,6 +28,7 @@ import numpy as np
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
+from icpslam.datasets.bagindex import open_bag
 from icpslam.datasets.laserscan import (
     FloatArray,
     Laser2DLog,
@@ -37,7 +38,7 @@ from icpslam.datasets.laserscan import (
     classify_ranges,
 )
 from icpslam.datasets.registry import register_reader
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, DataNotFoundError, InputError, brief
 from icpslam.geometry import se2
 
 LASERSCAN = "sensor_msgs/msg/LaserScan"
@@ -156,7 +157,7 @@ def _messages(reader: Any, connections: list[Any], path: Path) -> Iterator[tuple
         except StopIteration:
             return
         except Exception as exc:  # rosbags / sqlite3 / mcap raise their own types for damaged files
-            raise DataFormatError(path, None, f"bag unreadable after {count} messages: {exc}") from None
+            raise DataFormatError(path, None, f"bag unreadable after {count} messages: {brief(exc)}") from None
         count += 1
         yield item
 
@@ -220,7 +221,7 @@ def _index(reader: Any, path: Path, opts: RosbagReadOptions, report: ReadReport)
         try:
             msg = reader.deserialize(raw, conn.msgtype)
         except Exception as exc:  # rosbags raises several error types for corrupt payloads
-            what = f"cannot decode a {conn.msgtype} message on {conn.topic}: {exc}"
+            what = f"cannot decode a {conn.msgtype} message on {conn.topic}: {brief(exc)}"
             raise DataFormatError(path, None, what) from None
         report.counts[conn.topic] += 1
         if conn.msgtype == ODOMETRY:
@@ -282,15 +283,11 @@ def _options(options: RosbagReadOptions | None, overrides: dict[str, Any]) -> Ro
     return base.replace(**overrides) if overrides else base
 
 
-def _open_reader(p: Path) -> Any:
-    from rosbags.highlevel import AnyReader
-
+def _open_reader(p: Path, report: ReadReport) -> Any:
     paths = _bag_paths(p)
-    try:
-        reader = AnyReader(paths, default_typestore=_typestore(paths[0].suffix == ".bag"))
-        reader.open()
-    except Exception as exc:  # rosbags raises its own error types for unreadable bags
-        raise DataFormatError(p, None, f"cannot open bag: {exc}") from None
+    reader, note = open_bag(paths, _typestore(paths[0].suffix == ".bag"), p)
+    if note is not None:
+        report.notes.append(note)
     return reader
 
 
@@ -303,7 +300,8 @@ def _scans(reader: Any, idx: _BagIndex, p: Path, opts: RosbagReadOptions, rep: R
         try:
             msg = reader.deserialize(raw, conn.msgtype)
         except Exception as exc:
-            raise DataFormatError(p, None, f"cannot decode LaserScan message {seq} on {conn.topic}: {exc}") from None
+            what = f"cannot decode LaserScan message {seq} on {conn.topic}"
+            raise DataFormatError(p, None, f"{what}: {brief(exc)}") from None
         rep.counts[conn.topic] += 1
         stamp = _stamp(msg.header)  # the header stamp, never the record time
         if stamp == 0.0:
@@ -373,7 +371,7 @@ def iter_rosbag_scans(
     p = Path(path)
     opts = _options(options, overrides)
     rep = report if report is not None else ReadReport(str(p), "rosbag")
-    reader = _open_reader(p)
+    reader = _open_reader(p, rep)
     try:
         idx = _index(reader, p, opts, rep)
         yield from _scans(reader, idx, p, opts, rep)
@@ -397,7 +395,7 @@ def read_rosbag(path: str | Path, options: RosbagReadOptions | None = None, **ov
     p = Path(path)
     opts = _options(options, overrides)
     report = ReadReport(str(p), "rosbag")
-    reader = _open_reader(p)
+    reader = _open_reader(p, report)
     try:
         idx = _index(reader, p, opts, report)
         scans = list(_scans(reader, idx, p, opts, report))
@@ -405,7 +403,8 @@ def read_rosbag(path: str | Path, options: RosbagReadOptions | None = None, **ov
         reader.close()
     report.counts["scans"] = len(scans)
     if not scans:
-        raise DataFormatError(p, None, "no usable scans:\n" + report.summary())
+        read = "; ".join(line.strip() for line in report.summary().splitlines()[1:])
+        raise DataFormatError(p, None, f"no usable scans ({read or 'nothing read'})")
     return Laser2DLog(scans, report, idx.odom, idx.truth)
 
 

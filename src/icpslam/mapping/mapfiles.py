@@ -15,8 +15,6 @@ atomically.
 from __future__ import annotations
 
 import json
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -31,7 +29,7 @@ from icpslam.datasets.mapfiles import (
     read_image,
     read_map_yaml,
 )
-from icpslam.errors import ConfigError, DataFormatError, InputError
+from icpslam.errors import DataFormatError, InputError, brief
 from icpslam.inputs import require_file
 from icpslam.mapping.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, OccupancyGridConfig
 from icpslam.mapping.raytrace import bresenham_cells
@@ -200,9 +198,8 @@ def load_npz(path: str | Path) -> OccupancyGrid:
             L = z["log_odds"]
             offset = tuple(int(v) for v in z["offset"])
             config = OccupancyGridConfig.create(**json.loads(str(z["config"])))
-    except (KeyError, ValueError, TypeError, OSError, EOFError, zlib.error, zipfile.BadZipFile, ConfigError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DataFormatError(p, None, f"not an icpslam grid .npz: {reason}") from None
+    except Exception as exc:  # numpy / zipfile raise many types on a damaged archive (BadZipFile, NotImplemented..)
+        raise DataFormatError(p, None, f"not an icpslam grid .npz: {brief(exc)}") from None
     if L.ndim != 2 or len(offset) != 2 or not np.all(np.isfinite(L)):
         raise DataFormatError(p, None, f"log_odds must be a finite 2D array and offset 2 integers, got {L.shape}")
     return OccupancyGrid(config, offset=(offset[0], offset[1]), log_odds=L)

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from icpslam.datasets.pointcloud import read_ply
 from icpslam.datasets.trajectory import Trajectory, read_trajectory
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, DataNotFoundError, InputError, brief
 from icpslam.mapping.mapfiles import load_ros_map
 
 FloatArray = NDArray[np.float64]
@@ -96,7 +96,7 @@ def read_metrics(path: Path) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise DataFormatError(path, exc.lineno, f"invalid JSON: {exc.msg}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DataFormatError(path, None, f"cannot read: {exc}") from None
+        raise DataFormatError(path, None, f"cannot read: {brief(exc)}") from None
     if not isinstance(doc, dict):
         raise DataFormatError(path, 1, "expected a JSON object of metrics")
     return doc
@@ -109,9 +109,9 @@ def read_config(path: Path) -> tuple[dict[str, Any], str]:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        raise DataFormatError(path, None if mark is None else mark.line + 1, f"invalid YAML: {exc}") from None
+        raise DataFormatError(path, None if mark is None else mark.line + 1, f"invalid YAML: {brief(exc)}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DataFormatError(path, None, f"cannot read: {exc}") from None
+        raise DataFormatError(path, None, f"cannot read: {brief(exc)}") from None
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):
@@ -228,7 +228,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         with path.open(newline="") as fh:
             return list(csv.DictReader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise DataFormatError(path, None, f"cannot read CSV: {exc}") from None
+        raise DataFormatError(path, None, f"cannot read CSV: {brief(exc)}") from None
 
 
 def loop_status(row: dict[str, str]) -> str:

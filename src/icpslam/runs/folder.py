@@ -116,7 +116,12 @@ class RunFolder:
     ) -> None:
         self._open = False
         if exc_type is None:
-            self.commit()
+            try:
+                self.commit()
+            except BaseException:  # interrupted while committing (Ctrl-C during log.txt): nothing is left either
+                if not self.resumable:
+                    self.discard()
+                raise
         elif self.resumable:
             self._remove_created()  # keep the staging folder: the next resumable run continues from it
         else:

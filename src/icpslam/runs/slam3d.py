@@ -376,6 +376,9 @@ def slam3d(
     Tr = getattr(seq, "Tr", None)
     odo = None if prior is None else load_prior(prior, prior_format, Tr)
     lines: list[str] = [f"icpslam slam3d {data}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
+    note = getattr(seq, "note", None)  # a bag read by scanning its chunks (its index was damaged)
+    if note:
+        lines.append(f"warning: {note}")
     if odo is not None:
         miss = prior_misses(odo, seq)
         if miss is not None:
