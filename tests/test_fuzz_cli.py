@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -617,3 +618,56 @@ def test_broken_bag_index_is_repaired_or_refused(inputs: dict[str, Path], tmp_pa
     check("slam2d", "bag with a broken index (refused)", ["slam2d", _write(tmp_path, "cut1.bag", raw[: len(raw) // 2]),
                                                            "-o", tmp_path / "run2"], out=tmp_path / "run2",
           names=("cut1.bag",))  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------ option values
+
+
+def _numeric_options(command: str) -> list[tuple[str, type]]:
+    """(option name, int or float) of every numeric option of ``icpslam COMMAND``, from the command's signature."""
+    import typing
+
+    import typer.main
+    from typer.models import OptionInfo
+
+    from icpslam.cli.main import app
+
+    node: Any = typer.main.get_command(app)
+    for part in command.split():
+        node = node.commands[part] if part in getattr(node, "commands", {}) else node
+    out = []
+    for name, hint in typing.get_type_hints(node.callback, include_extras=True).items():
+        if typing.get_origin(hint) is not typing.Annotated:
+            continue
+        base, *meta = typing.get_args(hint)
+        kinds = {t for t in typing.get_args(base) or (base,) if t in (int, float)}
+        info = next((m for m in meta if isinstance(m, OptionInfo)), None)
+        if not kinds or info is None:
+            continue
+        decls = [d for d in (info.param_decls or ()) if d.startswith("--")] or [f"--{name.replace('_', '-')}"]
+        out.append((decls[0], float if float in kinds else int))
+    return out
+
+
+OPTION_CASES = [
+    (cmd, option, value)
+    for cmd in COMMANDS
+    for option, kind in _numeric_options(cmd.name)
+    for value in (("-1", "nan", "inf") if kind is float else ("-1",))
+]
+
+
+@pytest.mark.parametrize(("cmd", "option", "value"), OPTION_CASES,
+                         ids=[f"{c.name} {o}={v}" for c, o, v in OPTION_CASES])  # fmt: skip
+def test_numeric_options_are_validated_before_work(
+    cmd: Command, option: str, value: str, inputs: dict[str, Path], tmp_path: Path
+) -> None:
+    """Every numeric option of every command: a negative, NaN or infinite value is one line and exit code 1 (the
+    option's bound, or the bound of the config field it sets), before any work and without a run folder."""
+    out = tmp_path / "run"
+    argv = cmd.argv(inputs, out)
+    if option in argv:  # the option is already part of the command line: replace its value
+        k = argv.index(option)
+        argv = argv[:k] + argv[k + 2 :]
+    check(cmd.name, f"option value {'-1' if value == '-1' else 'nan / inf'}", [*argv, option, value], out=out,
+          names=(option, option.lstrip("-").replace("-", "_")[:6]))  # fmt: skip

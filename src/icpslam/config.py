@@ -44,15 +44,16 @@ def _without_derived(doc: dict[str, Any]) -> dict[str, Any]:
     return {k: _without_derived(v) if isinstance(v, dict) else v for k, v in doc.items() if k != "derived"}
 
 
-def describe_validation_error(cls: type[BaseModel], exc: ValidationError) -> str:
+def describe_validation_error(cls: type[BaseModel] | None, exc: ValidationError) -> str:
     """pydantic's first validation error as one line: ``Class.field.sub: what is wrong (got VALUE)``; an unknown
-    field lists the known ones."""
+    field lists the known ones. ``cls`` None: the model named in the error (a config built without ``create``)."""
     first = exc.errors()[0]
     loc = ".".join(str(p) for p in first["loc"])
-    name = f"{cls.__name__}.{loc}" if loc else cls.__name__
+    title = cls.__name__ if cls is not None else exc.title
+    name = f"{title}.{loc}" if loc else title
     msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
-        model: Any = cls
+        model: Any = cls if cls is not None else _model_named(exc.title)
         for part in first["loc"][:-1]:  # down the nested configs to the one that has no such field
             fields = getattr(model, "model_fields", {})
             model = fields[str(part)].annotation if str(part) in fields else None
@@ -62,6 +63,16 @@ def describe_validation_error(cls: type[BaseModel], exc: ValidationError) -> str
     if loc and not isinstance(given, dict | BaseModel):
         return f"{name}: {msg} (got {given!r})"
     return f"{name}: {msg}"
+
+
+def _model_named(title: str) -> type[BaseModel] | None:
+    stack: list[type[BaseModel]] = [Config]
+    while stack:
+        c = stack.pop()
+        if c.__name__ == title:
+            return c
+        stack.extend(c.__subclasses__())
+    return None
 
 
 def field(

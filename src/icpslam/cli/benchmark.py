@@ -23,7 +23,7 @@ def lidar(
     workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0: no Dask).", min=0)] = 2,
     config: o.ConfigFile = None,
     levels: Annotated[
-        int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
+        int | None, typer.Option(min=1, max=3, help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
     ] = None,
     start: o.Start = 0,
     count: o.Count = None,

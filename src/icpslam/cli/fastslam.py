@@ -30,7 +30,7 @@ def sim_command(
     out: o.Out,
     preset_name: Annotated[str, typer.Option("--preset", help="bailey or paper.")] = "bailey",
     variant: Annotated[str | None, typer.Option(help="fastslam1 or fastslam2 (default: the preset's).")] = None,
-    particles: Annotated[int | None, typer.Option(help="Number of particles (default: the preset's).")] = None,
+    particles: Annotated[int | None, typer.Option(min=1, help="Number of particles (default: the preset's).")] = None,
     association: Annotated[str | None, typer.Option(help="known or unknown (default: the preset's).")] = None,
     world: Annotated[
         str | None, typer.Option(help="webmap (bailey default), paper (paper default), or a .mat / _lm.csv file.")
@@ -71,7 +71,7 @@ def mrclam_command(
     out: o.Out,
     robot: Annotated[list[int] | None, typer.Option(help="Robot number 1-5 (repeatable; default: all).")] = None,
     variant: Annotated[str | None, typer.Option(help="fastslam1 or fastslam2. [default: fastslam2]")] = None,
-    particles: Annotated[int | None, typer.Option(help="Number of particles. [default: 100]")] = None,
+    particles: Annotated[int | None, typer.Option(min=1, help="Number of particles. [default: 100]")] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the filter's random stream.")] = 1,
     set_: SetOpt = None,
     plots: o.Plots = True,

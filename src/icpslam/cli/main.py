@@ -211,5 +211,11 @@ def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console)
             raise
         if _is_linalg_error(exc):
             return fail(describe(exc))
+        pydantic = sys.modules.get("pydantic")
+        if pydantic is not None and isinstance(exc, pydantic.ValidationError):
+            # a config built from option values without Config.create: the same one line as create() gives
+            from icpslam.config import describe_validation_error  # lazy: start-up time of `icpslam --help`
+
+            return fail(describe_validation_error(None, exc))
         return fail(f"internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback)")
     return code if isinstance(code, int) else 0

@@ -23,7 +23,7 @@ def mrclam(
         Path, typer.Argument(help="MR.CLAM dataset folder, e.g. ../shared/data/multirobot/mrclam/Dataset6.")
     ],
     out: o.Out,
-    particles: Annotated[int, typer.Option(help="FastSLAM particles per robot.")] = 100,
+    particles: Annotated[int, typer.Option(min=1, help="FastSLAM particles per robot.")] = 100,
     duration: Annotated[
         float | None, typer.Option(callback=o.finite, help="Use only the first seconds of each log.")
     ] = None,

@@ -22,7 +22,7 @@ def slam3d(
     out: o.Out,
     config: o.ConfigFile = None,
     levels: Annotated[
-        int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
+        int | None, typer.Option(min=1, max=3, help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
     ] = None,
     planar: Annotated[
         bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion. [default: no-planar]")
