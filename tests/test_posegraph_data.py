@@ -117,3 +117,40 @@ def test_isam2_qr_handles_badly_conditioned_information(shared_data: Path) -> No
     incremental = IncrementalOptimizer(2).optimize(graph)
     batch = GtsamOptimizer(OptimizerConfig(init="file")).optimize(graph)
     assert incremental.final_chi2 == pytest.approx(batch.final_chi2, rel=1e-4)
+
+
+def test_sesync_weights_come_from_the_files_raw_information(shared_data: Path, tmp_path: Path) -> None:
+    """Issue 19, "repaired input changes the problem": SE-Sync takes tau and kappa from the file's information
+    blocks as written. A file whose matrices are indefinite (here: a translation-rotation cross term on every third
+    edge of the garage, its blocks untouched) is repaired by clipping for the plain solve, but ``--reweight sesync``
+    must weight by the raw blocks: the clipped ones would change the problem and miss its optimum."""
+    from icpslam.posegraph.sesync import sesync_weights
+    from icpslam.runs.posegraph import optimize_graph
+
+    lines = (shared_data / "posegraph/garage/parking-garage.g2o").read_text().splitlines()
+    edges = 0
+    for k, line in enumerate(lines):
+        t = line.split()
+        if t[0] == "EDGE_SE3:QUAT":
+            edges += 1
+            if edges % 3 == 0:  # I[0, 3] (upper-triangle entry 3, field 13) = 2 sqrt(I[0, 0] I[3, 3]): indefinite
+                t[13] = repr(2.0 * (float(t[10]) * float(t[25])) ** 0.5)
+                lines[k] = " ".join(t)
+    path = tmp_path / "garage_indefinite.g2o"
+    path.write_text("\n".join(lines) + "\n")
+    raw, _ = read_graph(path, repair="keep")
+    clipped, report = read_graph(path, repair="clip")
+    assert len(report.not_positive_definite) == edges // 3
+    tau_raw, kappa_raw = sesync_weights(raw)
+    tau_clip, kappa_clip = sesync_weights(clipped)
+    assert not (np.allclose(tau_raw, tau_clip) and np.allclose(kappa_raw, kappa_clip))  # clipping changes them
+
+    config = OptimizerConfig(init="chordal")
+    run = optimize_graph(path, config, sesync_weights=True)
+    on_raw = GtsamOptimizer(config).optimize(reweight_sesync(raw))
+    on_clipped = GtsamOptimizer(config).optimize(reweight_sesync(clipped))
+    for k in raw.node_ids:  # the run solved the problem of the raw weights ...
+        np.testing.assert_allclose(run.result.poses[k], on_raw.poses[k], atol=1e-9)
+    assert run.metrics["sesync_objective"] == pytest.approx(sesync_objective(raw, on_raw.poses), rel=1e-12)
+    # ... whose optimum is lower, by SE-Sync's own objective, than where the clipped weights lead
+    assert sesync_objective(raw, on_raw.poses) < sesync_objective(raw, on_clipped.poses)
