@@ -1,11 +1,15 @@
 """FastSLAM benchmark: wall time of full two-loop Bailey runs, scaling with the number of particles, accuracy
-over seeds, and MR.CLAM Dataset6 per robot. Writes benchmarks/results/fastslam.md.
+over seeds, side by side with Bailey's own FastSLAM 2.0 on identical inputs, and MR.CLAM Dataset6 per robot.
+Writes benchmarks/results/fastslam.md and the figure docs/images/fastslam_replay.png.
 
-    .venv/bin/python benchmarks/fastslam.py            # ~10 min on 2 cores (1,000 and 10,000 particles)
-    .venv/bin/python benchmarks/fastslam.py --quick    # fewer repeats, seeds and steps
+    .venv/bin/python benchmarks/fastslam.py                      # ~15 min on 2 cores (1,000 and 10,000 particles)
+    .venv/bin/python benchmarks/fastslam.py --quick              # fewer repeats, seeds and steps
+    .venv/bin/python benchmarks/fastslam.py --sections replay --out /tmp/replay.md   # one section only
 
-There is no Python peer to run side by side here; the reference is the README's measurement of Bailey's own
-MATLAB FastSLAM 2.0 under GNU Octave 7.3 on this kind of machine (690-880 s per two-loop run, seeds 1-3).
+Side by side: the reference runs of Bailey and Nieto's MATLAB FastSLAM 2.0 under GNU Octave 7.3
+(``shared/data/multirobot/bailey_reference/seedN``) record the noisy controls and observations their filter got;
+ours runs on exactly those inputs (``icpslam.fastslam.replay``) with several filter seeds, since the two filters
+draw different random numbers, and both estimates are scored by the same functions.
 """
 
 from __future__ import annotations
@@ -14,19 +18,47 @@ import argparse
 import math
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
-from _machine import cpu_model
+from _machine import cpu_model, load_average
+from icpslam.datasets.bailey_reference import read_bailey_reference
 from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import dead_reckoning_map, map_errors, path_errors, run_metrics, to_world
+from icpslam.fastslam.evaluate import (
+    dead_reckoning_map,
+    map_errors,
+    nees,
+    path_errors,
+    run_metrics,
+    to_local,
+    to_world,
+)
+from icpslam.fastslam.replay import ReplayResult, replay
 from icpslam.sim.landmarks import bailey_world, preset, simulate
 
 OUT = Path(__file__).parent / "results" / "fastslam.md"
+FIGURE = Path(__file__).parent.parent / "docs" / "images" / "fastslam_replay.png"
+FILTER_SEEDS = (1, 2, 3, 4, 5)
+NEES_HI = float(chi2.ppf(0.975, 3))  # upper bound of the two-sided 95 % band of one run's 3-dof NEES
+
+
+def commit() -> str:
+    """The commit the benchmark runs on (``+dirty`` when the worktree has uncommitted changes)."""
+    root = Path(__file__).parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        )
+    except OSError:
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else "unknown"
 
 
 def machine() -> str:
@@ -134,6 +166,147 @@ def accuracy(seeds: list[int]) -> list[str]:
     return rows
 
 
+def _nees_per_scan(rep: ReplayResult) -> np.ndarray:
+    log, res = rep.log, rep.result
+    assert log.true_poses is not None
+    return nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
+
+
+def _fmt(v: float) -> str:
+    return "-" if not math.isfinite(v) else (f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.2f}")
+
+
+def _row(name: str, m: dict[str, float | int], ne_run: np.ndarray | None, half: np.ndarray, wall: str) -> str:
+    nm = (
+        "n/a (no covariance recorded)"
+        if ne_run is None
+        else f"{_fmt(float(np.median(ne_run)))} / {_fmt(float(np.median(ne_run[half])))}"
+    )
+    return (
+        f"| {name} | {m['final_pose_error_m']:.2f} | {m['pose_rmse_m']:.2f} | {m['landmark_rmse_m']:.2f} | "
+        f"{m['landmark_rmse_aligned_m']:.2f} | {nm} | {m['n_resamples']} | {m['n_eff_min']:.2f} | {wall} |"
+    )
+
+
+def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | None) -> tuple[list[str], list[str]]:
+    """Per reference seed: ours (each filter seed, their median) against the reference, both scored the same way;
+    the NEES target (median over the filter seeds, per scan, below the 95 % band's upper bound); the figure."""
+    from icpslam.data import data_path
+    from icpslam.viz.figures import pyplot, save_figure
+
+    sim_cfg, fs_cfg = preset("bailey")
+    folders = sorted(data_path("multirobot", "bailey_reference").glob("seed*"))
+    head = (
+        "| estimator | final pose error m | pose RMSE m | landmark RMSE m | aligned landmark RMSE m | "
+        "NEES median (whole run / first half) | resamples | min N_eff | filter s |"
+    )
+    tables: list[str] = []
+    targets = [
+        "| reference seed | landmark RMSE m: ours median / reference | final pose error m: ours median / reference "
+        "| per-scan median NEES <= " + f"{NEES_HI:.2f}" + ": until (s) / share of the first half's scans |",
+        "|---|---|---|---|",
+    ]
+    plt = pyplot()
+    fig, axes = plt.subplots(2, len(folders), figsize=(5.2 * len(folders), 7.0), squeeze=False, sharex=True)
+    for col, folder in enumerate(folders):
+        ref = read_bailey_reference(folder)
+        reps = []
+        for f in filter_seeds:
+            reps.append(replay(ref, fs_cfg, sim_cfg, np.random.default_rng(f)))
+            print(f"replay {folder.name} filter seed {f}: {reps[-1].result.wall_time_s:.1f} s", flush=True)
+        log = reps[0].log
+        assert log.true_poses is not None
+        t_scan = log.t[log.scan_step]
+        half = t_scan <= 0.5 * log.t[-1]
+        ne = np.array([_nees_per_scan(r) for r in reps])
+        ne_med = np.median(ne, axis=0)
+        rows = [f"### Reference seed {ref.seed}", "", head, "|---|---|---|---|---|---|---|---|---|"]
+
+        for f, r, n in zip(filter_seeds, reps, ne, strict=True):
+            rows.append(_row(f"ours, filter seed {f}", r.metrics, n, half, f"{r.result.wall_time_s:.2f}"))
+        keys = (
+            "final_pose_error_m",
+            "pose_rmse_m",
+            "landmark_rmse_m",
+            "landmark_rmse_aligned_m",
+            "n_resamples",
+            "n_eff_min",
+        )
+        med = {k: float(np.median([r.metrics[k] for r in reps])) for k in keys}
+        rows.append(
+            f"| **ours, median of {len(reps)}** | **{med['final_pose_error_m']:.2f}** | **{med['pose_rmse_m']:.2f}** | "
+            f"**{med['landmark_rmse_m']:.2f}** | **{med['landmark_rmse_aligned_m']:.2f}** | "
+            f"{_fmt(float(np.median(ne_med)))} / {_fmt(float(np.median(ne_med[half])))} (of the per-scan median) | "
+            f"{med['n_resamples']:.0f} | {med['n_eff_min']:.2f} | |"
+        )
+        if extra_particles:
+            cfg_many = fs_cfg.model_copy(update={"n_particles": extra_particles})
+            big = replay(ref, cfg_many, sim_cfg, np.random.default_rng(filter_seeds[0]))
+            print(f"replay {folder.name} {extra_particles} particles: {big.result.wall_time_s:.1f} s", flush=True)
+            rows.append(
+                _row(
+                    f"ours, {extra_particles:,} particles, filter seed {filter_seeds[0]}",
+                    big.metrics,
+                    _nees_per_scan(big),
+                    half,
+                    f"{big.result.wall_time_s:.2f}",
+                )
+            )
+        rm = reps[0].reference_metrics
+        rows.append(
+            _row(
+                "**Bailey's FastSLAM 2.0 (Octave), max-weight particle**",
+                rm,
+                None,
+                half,
+                f"{ref.summary.get('cpu_time_s', float('nan')):.0f} (CPU)",
+            )
+        )
+        tables += rows + [""]
+        over = np.flatnonzero(ne_med > NEES_HI)
+        until = float(t_scan[over[0]]) if over.size else float(log.t[-1])
+        targets.append(
+            f"| {ref.seed} | {med['landmark_rmse_m']:.2f} / {rm['landmark_rmse_m']:.2f} "
+            f"({'met' if med['landmark_rmse_m'] <= rm['landmark_rmse_m'] else 'not met'}) | "
+            f"{med['final_pose_error_m']:.2f} / {rm['final_pose_error_m']:.2f} "
+            f"({'met' if med['final_pose_error_m'] <= rm['final_pose_error_m'] else 'not met'}) | "
+            f"{until:.1f} / {np.mean(ne_med[half] <= NEES_HI):.2f} "
+            f"({'met' if until >= 0.5 * log.t[-1] else 'not met'}) |"
+        )
+        pe = np.array([path_errors(r.result.path, log.true_poses)[0] for r in reps])
+        pr = path_errors(ref.estimate_best, ref.true_poses)[0]
+        ax = axes[0, col]
+        ax.fill_between(
+            log.t,
+            pe.min(axis=0),
+            pe.max(axis=0),
+            color="tab:blue",
+            alpha=0.2,
+            lw=0,
+            label=f"ours, range of {len(reps)} filter seeds",
+        )
+        ax.plot(log.t, np.median(pe, axis=0), color="tab:blue", lw=0.9, label="ours, median")
+        ax.plot(log.t, pr, color="tab:red", lw=0.8, label="Bailey (Octave), max-weight particle")
+        ax.set_title(f"reference seed {ref.seed}")
+        ax.set_ylabel("position error (m)")
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+        ax2 = axes[1, col]
+        ax2.semilogy(
+            t_scan, np.maximum(ne_med, 1e-3), ".", ms=1.5, color="tab:blue", label="ours: median NEES per scan"
+        )
+        ax2.axhline(NEES_HI, color="k", lw=0.7, ls="--", label="95 % band, upper bound")
+        ax2.axvline(0.5 * log.t[-1], color="gray", lw=0.7, ls=":", label="half of the run")
+        ax2.set_xlabel("time (s)")
+        ax2.set_ylabel("pose NEES (3 dof)")
+        ax2.grid(True, lw=0.3)
+        ax2.legend(fontsize=7, loc="upper left")
+    fig.suptitle("FastSLAM 2.0, 100 particles, on the identical inputs of Bailey's reference runs")
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, FIGURE, bbox_inches="tight")
+    return tables, targets
+
+
 def mrclam() -> list[str]:
     from icpslam.data import data_path
 
@@ -176,44 +349,91 @@ def mrclam() -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument(
+        "--sections",
+        default="full,scaling,accuracy,replay,mrclam",
+        help="comma-separated subset of: full, scaling, accuracy, replay, mrclam",
+    )
+    ap.add_argument("--out", type=Path, default=OUT, help="the markdown file to write")
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     repeats = 1 if args.quick else 3
     seeds = [1, 2, 3] if args.quick else list(range(1, 11))
-    cmd = "`.venv/bin/python benchmarks/fastslam.py" + (" --quick`" if args.quick else "`")
+    filter_seeds = FILTER_SEEDS[:2] if args.quick else FILTER_SEEDS
+    cmd = "`.venv/bin/python benchmarks/fastslam.py" + (" --quick" if args.quick else "")
+    cmd += ("" if args.sections == ap.get_default("sections") else f" --sections {args.sections}") + "`"
+    load0 = load_average()
     parts = [
         "# FastSLAM benchmark",
         "",
-        f"Command: {cmd}. Machine: {machine()}.",
+        f"Command: {cmd}. Commit: {commit()}. Machine: {machine()}. 1-minute load average at the start: "
+        f"{load0:.1f} (the machine is shared: wall times grow with the load).",
         "",
-        "No Python peer is timed here. Reference: Bailey's MATLAB FastSLAM 2.0 on the same configuration under GNU "
-        "Octave 7.3 on this kind of machine took 690-880 s per two-loop run (seeds 1-3), with final mean pose error "
-        "1.8-3.9 m, landmark RMSE 3.1-3.9 m, 0.7-1.7 m after rigid alignment (shared/data/README.md); its FastSLAM "
-        "1.0 produced NaN weights on 2 of 3 seeds (ours keeps log-weights and never does).",
-        "",
-        "## Full two-loop `bailey` runs (17,382 control steps, 1,931 scans, 100 particles)",
-        "",
-        *full_runs(repeats),
-        "",
-        "## Cost as the number of particles grows (bailey, known association)",
-        "",
-        "10,000 particles run on the first 6,000 control steps (2,000 with --quick) to bound the time.",
-        "",
-        *scaling(args.quick),
-        "",
-        "## Accuracy over seeds (bailey, world frame; sim seed s, filter seed s + 1)",
-        "",
-        *accuracy(seeds),
-        "",
-        "## MR.CLAM Dataset6, per robot (FastSLAM 2.0, MrclamConfig defaults, filter seed = robot number)",
-        "",
-        *mrclam(),
+        "Reference: Bailey and Nieto's MATLAB FastSLAM 2.0 on the same configuration under GNU Octave 7.3 on this kind "
+        "of machine took 313-448 s of CPU per two-loop run (seeds 1-3), with final pose error 1.8-4.1 m, landmark "
+        "RMSE 3.1-3.9 m, 0.7-1.7 m after rigid alignment (shared/data/multirobot/bailey_reference); its FastSLAM 1.0 "
+        "produced NaN weights on 2 of 3 seeds (ours keeps log-weights and never does).",
         "",
     ]
-    OUT.parent.mkdir(parents=True, exist_ok=True)
+    if "full" in sections:
+        parts += [
+            "## Full two-loop `bailey` runs (17,382 control steps, 1,931 scans, 100 particles)",
+            "",
+            "The filter's wall time inside this process (`run_fastslam` alone: no interpreter start, imports, "
+            "simulation, progress bar or output files; `icpslam fastslam sim` as a whole process is timed in "
+            "docs/fastslam.md).",
+            "",
+            *full_runs(repeats),
+            "",
+        ]
+    if "scaling" in sections:
+        parts += [
+            "## Cost as the number of particles grows (bailey, known association)",
+            "",
+            "10,000 particles run on the first 6,000 control steps (2,000 with --quick) to bound the time.",
+            "",
+            *scaling(args.quick),
+            "",
+        ]
+    if "accuracy" in sections:
+        parts += [
+            "## Accuracy over seeds (bailey, world frame; sim seed s, filter seed s + 1)",
+            "",
+            *accuracy(seeds),
+            "",
+        ]
+    if "replay" in sections:
+        tables, targets = replay_side_by_side(filter_seeds, None if args.quick else 1000)
+        parts += [
+            "## Side by side with Bailey's FastSLAM 2.0 on identical inputs (`icpslam fastslam replay`)",
+            "",
+            "Ours: FastSLAM 2.0, 100 particles, known association, the models of Bailey's configfile.m, on the noisy "
+            "controls and observations the reference filter got; filter seeds "
+            + ", ".join(map(str, filter_seeds))
+            + ". Ours is the weighted mean (eqs 5-8), the reference its max-weight particle (what its code shows; "
+            "its weighted mean scores within 0.3 m of it, summary.json); both scored by `run_metrics` / "
+            "`reference_metrics` (which reproduce the reference's own summary.json figures). The reference files "
+            "hold no covariance, so its NEES cannot be computed.",
+            "",
+            *targets,
+            "",
+            f"![pose error and NEES along the run]({Path('..') / '..' / 'docs' / 'images' / FIGURE.name})",
+            "",
+            *tables,
+        ]
+    if "mrclam" in sections:
+        parts += [
+            "## MR.CLAM Dataset6, per robot (FastSLAM 2.0, MrclamConfig defaults, filter seed = robot number)",
+            "",
+            *mrclam(),
+            "",
+        ]
+    parts.append(f"1-minute load average at the end: {load_average():.1f}.")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     from icpslam.outputs import write_text
 
-    write_text(OUT, "\n".join(parts))
-    print(f"wrote {OUT}")
+    write_text(args.out, "\n".join(parts) + "\n")
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -161,6 +161,22 @@ def test_fastslam1_weight_is_product_of_landmark_likelihoods(rng: np.random.Gene
         assert dlogw[n] == pytest.approx(want, rel=1e-9)
 
 
+def test_nees_is_positive_for_round_off_covariances_of_a_collapsed_particle_set(rng: np.random.Generator) -> None:
+    """All the weight on one particle makes eq 8 a spread of order 1e-18 whose smallest eigenvalue can be negative
+    round-off; NEES must then be very large and positive (the plain solve gave -8e20 on Bailey seed 1)."""
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    bad = Q @ np.diag([-5.0e-21, 2.5e-18, 2.3e-4]) @ Q.T  # the eigenvalues measured at t = 227.9 s
+    ok = Q @ np.diag([0.01, 0.04, 0.002]) @ Q.T
+    e = np.array([[0.5, -0.3, 0.01]])
+    covs = np.stack([bad, ok, np.zeros((3, 3))])
+    ne = nees(np.zeros((3, 3)), covs, np.repeat(e, 3, axis=0))
+    assert ne[0] > 1e9
+    assert ne[1] == pytest.approx(float(e[0] @ np.linalg.solve(ok, e[0])), rel=1e-9)
+    assert ne[2] > 1e300
+    with pytest.raises(InputError, match="NaN"):
+        nees(np.zeros((1, 3)), np.full((1, 3, 3), np.nan), e)
+
+
 def test_weighted_pose_and_map_are_mixture_moments() -> None:
     P = ParticleSet.create(3, 2)
     P.poses = np.array([[0.0, 0.0, 3.1], [1.0, 2.0, -3.1], [2.0, -1.0, 3.0]])

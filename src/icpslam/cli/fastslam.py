@@ -3,6 +3,7 @@
     icpslam fastslam sim --preset bailey --out runs/bailey
     icpslam fastslam sim --preset paper --variant fastslam1 --set n_particles=300 --out runs/paper
     icpslam fastslam mrclam ../shared/data/multirobot/mrclam/Dataset6 --robot 1 --out runs/mrclam1
+    icpslam fastslam replay ../shared/data/multirobot/bailey_reference/seed1 --out runs/replay1
     icpslam fastslam options
 
 Each run writes config.yaml, metrics.json, trajectory_tum.txt (estimate, world frame), trajectory_gt_tum.txt,
@@ -105,7 +106,16 @@ def _landmarks_csv(local_map: Any, start_pose: np.ndarray, true_landmarks: np.nd
     return "\n".join(lines) + "\n"
 
 
-def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarray | None, figures: bool) -> None:
+def _write_products(
+    run: Any,
+    suffix: str,
+    log: Any,
+    res: Any,
+    dr_path: np.ndarray | None,
+    figures: bool,
+    others: tuple[tuple[str, np.ndarray], ...] = (),
+) -> None:
+    """Trajectories, landmarks and figures; ``others`` = (label, world-frame path) of further estimators."""
     from icpslam.fastslam.evaluate import nees, path_errors, to_local, to_world
     from icpslam.fastslam.plots import plot_errors, plot_paths
     from icpslam.outputs import write_text
@@ -134,6 +144,7 @@ def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarr
         log.true_poses,
         log.true_landmarks,
         dr_world,
+        others,
     )
     if log.true_poses is not None:
         pe, _ = path_errors(est_world, log.true_poses)
@@ -142,7 +153,8 @@ def _write_products(run: Any, suffix: str, log: Any, res: Any, dr_path: np.ndarr
         if log.n_scans and dr_path is None:
             tru = to_local(log.start_pose, log.true_poses[res.scan_step])
             ne = nees(res.scan_pose, res.scan_pose_cov, tru)
-        plot_errors(run.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne)
+        other_err = tuple((label, path_errors(p, log.true_poses)[0]) for label, p in others)
+        plot_errors(run.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne, other_err)
 
 
 def _table(title: str, rows: list[tuple[str, dict[str, Any]]], columns: list[tuple[str, str, str]]) -> None:
@@ -239,6 +251,51 @@ def sim_command(
     run.save_metrics(metrics)
     run.save_log()
     _table(f"FastSLAM on the {preset_name} simulation (world frame)", rows, _COLUMNS)
+
+
+@app.command("replay")
+def replay_command(
+    reference: Annotated[Path, typer.Argument(help="A Bailey reference seed folder, e.g. .../bailey_reference/seed1.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    particles: Annotated[int | None, typer.Option(help="Number of particles (default: 100, the reference's).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the filter's random stream.")] = 1,
+    set_: SetOpt = None,
+    figures: Annotated[bool, typer.Option(help="Write paths.png and errors.png.")] = True,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """FastSLAM on exactly the controls and observations of Bailey's reference run; both scored the same way."""
+    from icpslam.datasets.bailey_reference import read_bailey_reference
+    from icpslam.fastslam.config import FastSLAMConfig
+    from icpslam.fastslam.replay import replay
+    from icpslam.outputs import RunDir
+    from icpslam.sim.landmarks import SimConfig, preset
+
+    ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
+    if particles is not None:
+        ov["fastslam"]["n_particles"] = particles
+    sim_cfg, fs_cfg = preset("bailey", ov["sim"], ov["fastslam"])
+    ref = read_bailey_reference(reference)
+    with _progress(f"replay seed {ref.seed}", quiet) as cb:
+        rep = replay(ref, fs_cfg, sim_cfg, np.random.default_rng(seed), progress=cb)
+    run = RunDir(out)
+    run.log(
+        f"reference {reference} (seed {ref.seed}): {rep.log.n_steps} steps, {rep.log.n_scans} observation steps, "
+        f"{rep.log.z.shape[0]} observations; filter seed {seed}"
+    )
+    run.log(f"ours: {rep.metrics['n_resamples']} resamples, {rep.result.wall_time_s:.2f} s")
+    _write_products(
+        run, "", rep.log, rep.result, None, figures, (("Bailey reference (max-weight particle)", ref.estimate_best),)
+    )
+    run.save_config(
+        sim_cfg, fs_cfg, extra={"run": {"command": "fastslam replay", "reference": str(reference), "seed": seed}}
+    )
+    run.save_metrics(rep.summary())
+    run.save_log()
+    _table(
+        f"FastSLAM on the inputs of Bailey's reference, seed {ref.seed} (world frame)",
+        [("ours", rep.metrics), ("reference", rep.reference_metrics)],
+        _COLUMNS,
+    )
 
 
 @app.command("mrclam")

@@ -74,15 +74,27 @@ def map_errors(
     return MapErrors(int(est.shape[0]), rmse, arm, T)
 
 
+_EIG_FLOOR = 1e-12  # eigenvalues of a covariance below this fraction of its largest are round-off (see nees)
+
+
 def nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
-    """Normalised estimation error squared e^T P^-1 e per row (3 dof) of poses in one frame."""
+    """Normalised estimation error squared e^T P^-1 e per row (3 dof) of poses in one frame.
+
+    P is taken through its eigendecomposition with every eigenvalue raised to at least 1e-12 of the largest. When
+    the filter's weight sits on one particle, eq 8 is a spread of order 1e-18 whose smallest eigenvalues are pure
+    round-off and may come out negative: a plain solve then returned NEES of -8e20 (Bailey reference seed 1, filter
+    seed 1, t = 227.9 s, N_eff = 1.03), or raised for an exactly singular P. With the floor such a covariance gives
+    a very large positive NEES, which is what its over-confidence is (all zeros: above 1e300)."""
     e = true_local - est_local
     e[:, 2] = wrap_angle(e[:, 2])
-    try:
-        sol = np.linalg.solve(cov, e[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        raise InputError("a pose covariance is singular: NEES undefined") from None
-    return np.einsum("ni,ni->n", e, sol)
+    C = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(C)):
+        raise InputError("a pose covariance has NaN or inf: NEES undefined")
+    lam, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, -1, -2)))
+    floor = np.maximum(lam[..., -1:] * _EIG_FLOOR, np.finfo(float).tiny)
+    proj = np.einsum("nij,ni->nj", V, e)
+    with np.errstate(over="ignore", divide="ignore"):
+        return np.sum(proj**2 / np.maximum(lam, floor), axis=-1)
 
 
 def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, float]:

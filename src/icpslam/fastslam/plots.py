@@ -3,6 +3,7 @@ ellipses, and the pose error (and NEES) over time. Matplotlib with the Agg backe
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from icpslam.geometry.se2 import from_xytheta, rot2, transform_points
 from icpslam.viz.figures import pyplot, save_figure
 
 FloatArray = NDArray[np.float64]
+_OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:gray")
 
 
 def _ellipse(mean: FloatArray, cov: FloatArray, k: float = 2.0, n: int = 40) -> FloatArray:
@@ -32,8 +34,10 @@ def plot_paths(
     true_world: FloatArray | None = None,
     true_landmarks: FloatArray | None = None,
     dead_reckoning_world: FloatArray | None = None,
+    others: Sequence[tuple[str, FloatArray]] = (),
 ) -> Path:
-    """Paths and landmarks in the world frame; ellipses are the 2-sigma bounds of the weighted map (eq 6)."""
+    """Paths and landmarks in the world frame; ellipses are the 2-sigma bounds of the weighted map (eq 6).
+    ``others``: further (label, world-frame path) pairs, e.g. another filter's estimate."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 7))
     if true_landmarks is not None:
@@ -49,6 +53,8 @@ def plot_paths(
             lw=0.8,
             label="dead reckoning",
         )
+    for (label, other), color in zip(others, _OTHER_COLORS, strict=False):
+        ax.plot(other[:, 0], other[:, 1], "-", color=color, lw=0.8, label=label)
     ax.plot(est_world[:, 0], est_world[:, 1], "-", color="tab:blue", lw=1.0, label="FastSLAM (weighted mean)")
     if len(local_map):
         T = from_xytheta(start_pose)
@@ -75,8 +81,10 @@ def plot_errors(
     dr_err: FloatArray | None = None,
     scan_t: FloatArray | None = None,
     nees: FloatArray | None = None,
+    others: Sequence[tuple[str, FloatArray]] = (),
 ) -> Path:
-    """Position error over time (and dead reckoning's); NEES at every scan with the 95 % band of one run."""
+    """Position error over time (and dead reckoning's, and ``others``: (label, error at every t) pairs); NEES at
+    every scan with the 95 % band of one run."""
     plt = pyplot()
     rows = 2 if nees is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(9, 3.2 * rows), squeeze=False)
@@ -84,6 +92,8 @@ def plot_errors(
     ax.plot(t, pos_err, color="tab:blue", lw=0.8, label="FastSLAM")
     if dr_err is not None:
         ax.plot(t, dr_err, color="tab:orange", lw=0.8, label="dead reckoning")
+    for (label, err), color in zip(others, _OTHER_COLORS, strict=False):
+        ax.plot(t, err, color=color, lw=0.8, label=label)
     ax.set_ylabel("position error (m)")
     ax.set_title(title)
     ax.legend(fontsize=8)

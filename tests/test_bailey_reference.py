@@ -1,0 +1,150 @@
+"""Bailey's FastSLAM 2.0 reference runs: the reader, its errors, the replay of their inputs and the CLI."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icpslam.cli.main import main
+from icpslam.datasets.bailey_reference import read_bailey_reference
+from icpslam.datasets.registry import reader_for
+from icpslam.errors import DataFormatError, DataNotFoundError
+from icpslam.fastslam.replay import reference_log, reference_metrics
+from icpslam.sim.landmarks import bailey_world, drive, preset, range_bearing
+
+
+@pytest.fixture
+def seed1(shared_data: Path) -> Path:
+    return shared_data / "multirobot" / "bailey_reference" / "seed1"
+
+
+def _truncate(src: Path, dst: Path, k_max: int) -> Path:
+    """A valid small reference folder: the first ``k_max`` steps of every per-step file."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.suffix != ".csv" or f.name == "landmarks_estimate.csv":
+            shutil.copy(f, dst / f.name)
+            continue
+        lines = f.read_text().splitlines()
+        keep = [lines[0]] + [ln for ln in lines[1:] if int(ln.split(",")[0]) <= k_max]
+        (dst / f.name).write_text("\n".join(keep) + "\n")
+    return dst
+
+
+@pytest.fixture
+def small(seed1: Path, tmp_path: Path) -> Path:
+    return _truncate(seed1, tmp_path / "small", 400)
+
+
+def test_reader_matches_the_readme_counts_and_our_simulator(seed1: Path) -> None:
+    ref = read_bailey_reference(seed1)
+    assert reader_for(seed1, "landmark_reference").name == "bailey_reference"
+    assert ref.seed == 1 and ref.n_steps == 17382 and ref.n_landmarks == 35
+    assert ref.observation_steps.size == 1931 and ref.obs_ids.size == 2050
+    assert np.array_equal(ref.observation_steps, np.arange(9, 17382, 9)[: ref.observation_steps.size])
+    assert int(ref.resampled.sum()) == ref.summary["number_of_resamples"]
+    assert np.isfinite(ref.landmarks_best).all(axis=1).sum() == ref.summary["n_landmarks_mapped"] == 30
+    # Bearings are the simulator's unwrapped ones: some lie outside [-pi, pi].
+    assert np.abs(ref.obs_z[:, 1]).max() > np.pi
+    # Our simulator drives the same true path, observes on the same steps and the same landmarks.
+    sim_cfg, _ = preset("bailey")
+    world = bailey_world()
+    poses, u, steps = drive(world.waypoints, sim_cfg)
+    np.testing.assert_allclose(poses, ref.true_poses, atol=1e-9)
+    np.testing.assert_allclose(u, ref.true_controls, atol=1e-12)
+    np.testing.assert_array_equal(steps, ref.observation_steps)
+    np.testing.assert_allclose(world.landmarks, ref.true_landmarks)
+    z = range_bearing(ref.true_poses[ref.obs_step], ref.true_landmarks)[np.arange(ref.obs_ids.size), ref.obs_ids]
+    np.testing.assert_allclose(z[:, 0], ref.obs_z_true[:, 0], atol=1e-9)
+    np.testing.assert_allclose(np.cos(z[:, 1] - ref.obs_z_true[:, 1]), 1.0, atol=1e-12)
+
+
+def test_reference_scored_by_our_metrics_reproduces_its_summary(seed1: Path) -> None:
+    ref = read_bailey_reference(seed1)
+    m = reference_metrics(ref, reference_log(ref))
+    s = ref.summary
+    assert m["final_pose_error_m"] == pytest.approx(s["final_pose_error_m"], rel=1e-9)
+    assert m["pose_rmse_m"] == pytest.approx(s["pose_rmse_m"], rel=1e-4)  # we average k = 0..K, it k = 1..K
+    assert m["landmark_rmse_m"] == pytest.approx(s["landmark_rmse_unaligned_m"], rel=1e-9)
+    assert m["landmark_rmse_aligned_m"] == pytest.approx(s["landmark_rmse_aligned_m"], rel=1e-9)
+    assert m["n_resamples"] == s["number_of_resamples"] and m["n_map_landmarks"] == s["n_landmarks_mapped"]
+
+
+def _edit(folder: Path, name: str, line: int, text: str | None) -> None:
+    lines = (folder / name).read_text().splitlines()
+    if text is None:
+        del lines[line - 1]
+    else:
+        lines[line - 1] = text
+    (folder / name).write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    ("name", "line", "text", "message"),
+    [
+        ("truth.csv", 1, "k,t,x,y,phi", "expected the header"),
+        ("controls.csv", 5, "4,3.0,0.1,3", "expected 5 comma-separated values"),
+        ("controls.csv", 5, "4,3.0,abc,3,0.1", "not numbers"),
+        ("truth.csv", 3, "2,0.05,nan,0,0", "non-finite x_m"),
+        ("estimate.csv", 4, None, "expected control step k = 3"),
+        ("observations.csv", 2, "9,0.225,36,25.9,-1.47,1,1,25.8,-1.47", "landmark_id must be an integer in [1, 35]"),
+        ("observations.csv", 2, "9,0.225,1,-25.9,-1.47,1,1,25.8,-1.47", "negative range"),
+        ("observations.csv", 2, "5,0.125,1,25.9,-1.47,1,1,25.8,-1.47", "not an observation step"),
+        ("observation_steps.csv", 2, "9,0.225,3,0,2,0", "n_visible = 3 at step 9"),
+        ("observation_steps.csv", 3, "9,0.45,2,2,0,1", "steps must be increasing"),
+        ("resampling.csv", 2, "18,0.45,99.9,2,369.5,0,2", "resampled must be an integer in [0, 1]"),
+    ],
+)
+def test_malformed_files_name_file_and_line(small: Path, name: str, line: int, text: str | None, message: str) -> None:
+    read_bailey_reference(small)  # the truncated folder itself is valid
+    _edit(small, name, line, text)
+    with pytest.raises(DataFormatError, match=re.escape(message)) as exc:
+        read_bailey_reference(small)
+    assert exc.value.path == str(small / name)
+    assert exc.value.line == line
+
+
+def test_missing_and_broken_files(small: Path, tmp_path: Path) -> None:
+    with pytest.raises(DataNotFoundError, match="not found"):
+        read_bailey_reference(tmp_path / "nowhere")
+    (small / "summary.json").write_text("{not json")
+    with pytest.raises(DataFormatError, match=r"summary\.json.*not valid JSON"):
+        read_bailey_reference(small)
+    (small / "summary.json").write_text(json.dumps({"seed": 1, "pose_rmse_m": 1.0}))
+    with pytest.raises(DataFormatError, match="final_pose_error_m"):
+        read_bailey_reference(small)
+    (small / "controls.csv").unlink()
+    with pytest.raises(DataNotFoundError, match=r"controls\.csv"):
+        read_bailey_reference(small)
+    (small / "truth.csv").write_text("")
+    with pytest.raises(DataFormatError, match=r"truth\.csv: empty file"):
+        read_bailey_reference(small)
+
+
+def test_replay_cli_writes_the_run_folder(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "replay"
+    assert main(["fastslam", "replay", str(small), "--out", str(out), "--particles", "20", "--quiet"]) == 0
+    for name in (
+        "config.yaml",
+        "metrics.json",
+        "trajectory_tum.txt",
+        "trajectory_gt_tum.txt",
+        "landmarks.csv",
+        "paths.png",
+        "errors.png",
+        "log.txt",
+    ):
+        assert (out / name).is_file(), name
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["n_control_steps"] == 400 and m["n_scans"] == 44
+    assert m["reference_seed"] == 1 and m["reference_final_pose_error_m"] > 0
+    assert m["final_pose_error_m"] > 0 and "nees_median" in m and "reference_summary_pose_rmse_m" in m
+    assert np.loadtxt(out / "trajectory_tum.txt").shape == (401, 8)
+    assert "fastslam replay" in (out / "config.yaml").read_text()
+    assert main(["fastslam", "replay", str(tmp_path / "nowhere"), "--out", str(out), "--quiet"]) == 1
+    assert main(["fastslam", "replay", str(small), "--out", str(out), "--set", "association=unknown", "--quiet"]) == 1
