@@ -253,14 +253,10 @@ def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | No
                 )
             )
         rm = reps[0].reference_metrics
+        cpu = f"{ref.summary.get('cpu_time_s', float('nan')):.0f} (CPU)"
+        rows.append(_row("**Bailey's FastSLAM 2.0 (Octave), max-weight particle**", rm, None, half, cpu))
         rows.append(
-            _row(
-                "**Bailey's FastSLAM 2.0 (Octave), max-weight particle**",
-                rm,
-                None,
-                half,
-                f"{ref.summary.get('cpu_time_s', float('nan')):.0f} (CPU)",
-            )
+            _row("Bailey's FastSLAM 2.0 (Octave), weighted mean", reps[0].reference_wmean_metrics, None, half, "")
         )
         tables += rows + [""]
         over = np.flatnonzero(ne_med > NEES_HI)
@@ -410,10 +406,13 @@ def main() -> int:
             "Ours: FastSLAM 2.0, 100 particles, known association, the models of Bailey's configfile.m, on the noisy "
             "controls and observations the reference filter got; filter seeds "
             + ", ".join(map(str, filter_seeds))
-            + ". Ours is the weighted mean (eqs 5-8), the reference its max-weight particle (what its code shows; "
-            "its weighted mean scores within 0.3 m of it, summary.json); both scored by `run_metrics` / "
-            "`reference_metrics` (which reproduce the reference's own summary.json figures). The reference files "
-            "hold no covariance, so its NEES cannot be computed.",
+            + ". Ours is the weighted mean (eqs 5-8); the reference's targets use its max-weight particle (what its "
+            "code shows and its summary.json's top-level figures); its weighted mean is listed too. Both are scored "
+            "by the same functions (`run_metrics`, `reference_metrics`; the latter reproduce the reference's own "
+            "summary.json figures). The reference files hold no covariance, so its NEES cannot be computed. "
+            "The targets are issue 22's: on every reference seed our median over the filter seeds at or below the "
+            "reference, and the per-scan median NEES below the upper bound of the 95 % band of one run "
+            f"(chi2(3) 97.5 % = {NEES_HI:.2f}) for at least the first half of the run.",
             "",
             *targets,
             "",

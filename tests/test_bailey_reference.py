@@ -36,9 +36,21 @@ def _truncate(src: Path, dst: Path, k_max: int) -> Path:
     return dst
 
 
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from conftest import skip_unless_required
+    from icpslam.data import data_root
+
+    src = data_root() / "multirobot" / "bailey_reference" / "seed1"
+    if not src.is_dir():
+        skip_unless_required(f"{src} not found (set ICPSLAM_DATA)", "it")
+    return _truncate(src, tmp_path_factory.mktemp("ref") / "small", 400)
+
+
 @pytest.fixture
-def small(seed1: Path, tmp_path: Path) -> Path:
-    return _truncate(seed1, tmp_path / "small", 400)
+def small(pristine: Path, tmp_path: Path) -> Path:
+    """A fresh copy of the first 400 steps of seed 1 (tests edit it)."""
+    return Path(shutil.copytree(pristine, tmp_path / "small"))
 
 
 def test_reader_matches_the_readme_counts_and_our_simulator(seed1: Path) -> None:
@@ -73,6 +85,11 @@ def test_reference_scored_by_our_metrics_reproduces_its_summary(seed1: Path) -> 
     assert m["landmark_rmse_m"] == pytest.approx(s["landmark_rmse_unaligned_m"], rel=1e-9)
     assert m["landmark_rmse_aligned_m"] == pytest.approx(s["landmark_rmse_aligned_m"], rel=1e-9)
     assert m["n_resamples"] == s["number_of_resamples"] and m["n_map_landmarks"] == s["n_landmarks_mapped"]
+    w, sw = reference_metrics(ref, reference_log(ref), "wmean"), s["weighted_mean_estimate"]
+    assert w["final_pose_error_m"] == pytest.approx(sw["final_pose_error_m"], rel=1e-9)
+    assert w["pose_rmse_m"] == pytest.approx(sw["pose_rmse_m"], rel=1e-4)
+    assert w["landmark_rmse_m"] == pytest.approx(sw["landmark_rmse_unaligned_m"], rel=1e-9)
+    assert w["landmark_rmse_aligned_m"] == pytest.approx(sw["landmark_rmse_aligned_m"], rel=1e-9)
 
 
 def _edit(folder: Path, name: str, line: int, text: str | None) -> None:
@@ -92,6 +109,7 @@ def _edit(folder: Path, name: str, line: int, text: str | None) -> None:
         ("controls.csv", 5, "4,3.0,abc,3,0.1", "not numbers"),
         ("truth.csv", 3, "2,0.05,nan,0,0", "non-finite x_m"),
         ("estimate.csv", 4, None, "expected control step k = 3"),
+        ("estimate.csv", 4, "", "blank line inside the table"),
         ("observations.csv", 2, "9,0.225,36,25.9,-1.47,1,1,25.8,-1.47", "landmark_id must be an integer in [1, 35]"),
         ("observations.csv", 2, "9,0.225,1,-25.9,-1.47,1,1,25.8,-1.47", "negative range"),
         ("observations.csv", 2, "5,0.125,1,25.9,-1.47,1,1,25.8,-1.47", "not an observation step"),
@@ -148,3 +166,52 @@ def test_replay_cli_writes_the_run_folder(small: Path, tmp_path: Path) -> None:
     assert "fastslam replay" in (out / "config.yaml").read_text()
     assert main(["fastslam", "replay", str(tmp_path / "nowhere"), "--out", str(out), "--quiet"]) == 1
     assert main(["fastslam", "replay", str(small), "--out", str(out), "--set", "association=unknown", "--quiet"]) == 1
+
+
+def test_unwrapped_bearings_give_the_same_estimate_as_wrapped_ones(seed1: Path, tmp_path: Path) -> None:
+    """The reference's bearings are not wrapped (atan2 - phi + noise); the filter wraps every innovation and uses
+    the bearing of a new landmark only through cos / sin, so wrapping them first changes nothing."""
+    from dataclasses import replace
+
+    from icpslam.fastslam import run_fastslam
+    from icpslam.geometry.se2 import wrap_angle
+
+    ref = read_bailey_reference(_truncate(seed1, tmp_path / "first_minute", 2400))
+    log = reference_log(ref)
+    assert np.abs(log.z[:, 1]).max() > np.pi  # from k = 2223 on, landmark 32 is seen at bearings near -5.27 rad
+    z = log.z.copy()
+    z[:, 1] = wrap_angle(z[:, 1])
+    sim_cfg, fs_cfg = preset("bailey", None, {"n_particles": 30})
+    runs = [
+        run_fastslam(lg, fs_cfg, sim_cfg.motion_model(), 0.1, sim_cfg.sigma_bearing_rad, np.random.default_rng(3))
+        for lg in (log, replace(log, z=z))
+    ]
+    np.testing.assert_allclose(runs[0].path, runs[1].path, atol=1e-9)
+    np.testing.assert_allclose(runs[0].final.map.means, runs[1].final.map.means, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_replay_of_reference_seed1_is_as_accurate_as_the_reference(seed1: Path) -> None:
+    """Our filter on the reference's own inputs against the reference's figures (read from its summary.json).
+
+    The reference is one random draw of its filter; over the benchmark's five filter seeds ours spans 1.6-11.4 m of
+    landmark RMSE on this input, and the reference's 3.05 m lies between our second and third best
+    (benchmarks/results/fastslam.md). So this asserts no systematic gap (our median of three filter seeds within 1.5 x the
+    reference on the map, the map after alignment and the final pose) and the same resampling behaviour (the number
+    of resamplings within 5 %), not an order between single draws."""
+    from icpslam.fastslam.replay import replay
+
+    ref = read_bailey_reference(seed1)
+    sim_cfg, fs_cfg = preset("bailey")
+    reps = [replay(ref, fs_cfg, sim_cfg, np.random.default_rng(f)) for f in (1, 2, 3)]
+    s = ref.summary
+
+    def median(key: str) -> float:
+        return float(np.median([r.metrics[key] for r in reps]))
+
+    assert median("landmark_rmse_m") <= 1.5 * s["landmark_rmse_unaligned_m"]
+    assert median("landmark_rmse_aligned_m") <= 1.5 * s["landmark_rmse_aligned_m"]
+    assert median("final_pose_error_m") <= 1.5 * s["final_pose_error_m"]
+    for r in reps:
+        assert abs(int(r.metrics["n_resamples"]) - s["number_of_resamples"]) <= 0.05 * s["number_of_resamples"]
+        assert r.reference_metrics["landmark_rmse_m"] == pytest.approx(s["landmark_rmse_unaligned_m"], rel=1e-9)

@@ -142,6 +142,39 @@ def test_fastslam2_weight_is_the_marginal_likelihood_and_proposal_is_the_informa
         np.testing.assert_allclose(xs[n], P.poses[n] + Sig @ H.T @ np.linalg.inv(S) @ v.ravel(), atol=1e-10)
 
 
+def test_batch_proposal_and_weight_equal_the_sequential_update_over_the_observations(
+    rng: np.random.Generator,
+) -> None:
+    """Bailey's sample_proposal.m refines the proposal one observation at a time (Sigma_i = (Sigma_{i-1}^-1 +
+    Hv_i^T S_i^-1 Hv_i)^-1); the weight of FastSLAM 2.0 is then the product of each observation's marginal
+    likelihood with the proposal covariance refined by the ones before it, N(v_i; 0, Hv_i Sigma_{i-1} Hv_i^T + S_i).
+    Linearised at one point this is exactly our batch information form and its closed-form marginal."""
+    cfg = FastSLAMConfig(n_particles=5, sample_pose=False, proposal_iterations=1)
+    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    P = fs.particles
+    P.poses = rng.normal(size=(5, 3))
+    A = rng.normal(size=(5, 3, 3))
+    P.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
+    mu = rng.normal(size=(5, 3, 2)) * 3 + 10
+    B = rng.normal(size=(5, 3, 2, 2))
+    Pc = B @ np.swapaxes(B, -1, -2) * 0.1
+    z = np.array([[12.0, 0.3], [14.0, 0.5], [9.0, -0.2]])
+    xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
+    for n in range(5):
+        zhat, Hv, Hf = observation_jacobians(P.poses[n][None], mu[n])
+        x, Sig, logw = P.poses[n].copy(), P.pose_cov[n].copy(), 0.0
+        for i in range(3):
+            S = Hf[i] @ Pc[n, i] @ Hf[i].T + fs.R
+            v = z[i] - (zhat[i] + Hv[i] @ (x - P.poses[n]))  # the innovation at the current proposal mean
+            v[1] = wrap_angle(v[1])
+            logw += multivariate_normal(np.zeros(2), Hv[i] @ Sig @ Hv[i].T + S).logpdf(v)
+            Sig_new = np.linalg.inv(np.linalg.inv(Sig) + Hv[i].T @ np.linalg.inv(S) @ Hv[i])
+            x = x + Sig_new @ Hv[i].T @ np.linalg.inv(S) @ v
+            Sig = Sig_new
+        assert dlogw[n] == pytest.approx(logw, rel=1e-9)
+        np.testing.assert_allclose(xs[n], x, atol=1e-9)
+
+
 def test_fastslam1_weight_is_product_of_landmark_likelihoods(rng: np.random.Generator) -> None:
     cfg = FastSLAMConfig(variant="fastslam1", n_particles=3)
     fs = FastSLAM(cfg, BicycleModel(), 0.2, 0.05, rng=rng, n_landmarks=2)

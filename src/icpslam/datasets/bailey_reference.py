@@ -140,7 +140,8 @@ def _is_reference_dir(path: Path) -> bool:
 
 def read_reference_csv(path: Path, columns: tuple[str, ...], nan_ok: tuple[str, ...] = ()) -> dict[str, FloatArray]:
     """A numeric CSV file with exactly the header ``columns``; every value finite except in ``nan_ok`` columns
-    (where NaN is allowed). Returns one array per column; errors name the file and line."""
+    (where NaN is allowed); no blank line inside (row r is line r + 2). Returns one array per column; errors name
+    the file and line."""
     if not path.is_file():
         raise DataNotFoundError(f"{path}: reference file missing")
     try:
@@ -153,13 +154,27 @@ def read_reference_csv(path: Path, columns: tuple[str, ...], nan_ok: tuple[str, 
     header = tuple(c.strip() for c in lines[0].split(","))
     if header != columns:
         raise DataFormatError(path, 1, f"expected the header {','.join(columns)}, got {lines[0].strip()!r}")
+    while len(lines) > 1 and not lines[-1].strip():
+        lines.pop()
+    blank = [i for i, ln in enumerate(lines[1:], start=2) if not ln.strip()]
+    if blank:  # row r of the table is line r + 2 of the file (the line numbers of every later error rely on it)
+        raise DataFormatError(path, blank[0], "blank line inside the table")
     n = len(columns)
     nan_cols = np.array([c in nan_ok for c in columns])
+    try:  # the fast path (NumPy's C parser); any problem is located line by line below
+        fast = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.zeros((0, n))
+    except ValueError:
+        fast = None
+    if (
+        fast is not None
+        and fast.shape[0]
+        and fast.shape[1] == n
+        and np.all(np.isfinite(fast) | (np.isnan(fast) & nan_cols))
+    ):
+        return {c: fast[:, i].copy() for i, c in enumerate(columns)}
     rows: list[list[float]] = []
     for lineno, line in enumerate(lines[1:], start=2):
         s = line.strip()
-        if not s:
-            continue
         parts = s.split(",")
         if len(parts) != n:
             raise DataFormatError(

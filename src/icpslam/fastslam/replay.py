@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,13 +63,18 @@ def check_configuration(ref: BaileyReference, sim: SimConfig) -> None:
         )
 
 
-def reference_metrics(ref: BaileyReference, log: LandmarkLog) -> dict[str, float | int]:
-    """The reference's estimate (max-weight particle, as its ``summary.json``) scored with our metric functions."""
-    pe, he = path_errors(ref.estimate_best, ref.true_poses)
-    seen = np.flatnonzero(np.all(np.isfinite(ref.landmarks_best), axis=1)).astype(np.intp)
-    local = LocalMap(seen, ref.landmarks_best[seen], np.zeros((seen.size, 2, 2)))
-    me = map_errors(local, log.start_pose, ref.true_landmarks)
-    pw, _ = path_errors(ref.estimate_wmean, ref.true_poses)
+def reference_metrics(
+    ref: BaileyReference, log: LandmarkLog, estimate: Literal["best", "wmean"] = "best"
+) -> dict[str, float | int]:
+    """The reference's estimate scored with our metric functions: ``best`` = its max-weight particle (the pose its
+    code shows and the top-level figures of its summary.json), ``wmean`` = the weight-normalised mean of its
+    particles (summary.json's ``weighted_mean_estimate``)."""
+    path, lms = (
+        (ref.estimate_best, ref.landmarks_best) if estimate == "best" else (ref.estimate_wmean, ref.landmarks_wmean)
+    )
+    pe, he = path_errors(path, ref.true_poses)
+    seen = np.flatnonzero(np.all(np.isfinite(lms), axis=1)).astype(np.intp)
+    me = map_errors(LocalMap(seen, lms[seen], np.zeros((seen.size, 2, 2))), log.start_pose, ref.true_landmarks)
     return {
         # Over every pose k = 0..K like ours (summary.json averages k = 1..K: the same to 3e-5 relative).
         "pose_rmse_m": float(np.sqrt(np.mean(pe**2))),
@@ -81,8 +86,6 @@ def reference_metrics(ref: BaileyReference, log: LandmarkLog) -> dict[str, float
         "n_map_landmarks": me.n,
         "n_resamples": int(ref.resampled.sum()),
         "n_eff_min": float(ref.resample_n_eff.min()),
-        "wmean_pose_rmse_m": float(np.sqrt(np.mean(pw**2))),
-        "wmean_final_pose_error_m": float(pw[-1]),
     }
 
 
@@ -94,7 +97,8 @@ class ReplayResult:
     log: LandmarkLog
     result: FastSLAMResult
     metrics: dict[str, float | int]
-    reference_metrics: dict[str, float | int]
+    reference_metrics: dict[str, float | int]  # its max-weight particle
+    reference_wmean_metrics: dict[str, float | int]  # its weighted mean
 
     def reference_path(self) -> FloatArray:
         """The reference's estimate (max-weight particle) at every step, (K+1, 3), world frame."""
@@ -102,9 +106,10 @@ class ReplayResult:
 
     def summary(self) -> dict[str, Any]:
         """Flat metrics: ours as they are, the reference's under ``reference_`` (recomputed) and
-        ``reference_summary_`` (its own summary.json numbers)."""
+        ``reference_summary_`` (its own summary.json numbers), its weighted mean under ``reference_wmean_``."""
         out: dict[str, Any] = dict(self.metrics)
         out.update({f"reference_{k}": v for k, v in self.reference_metrics.items()})
+        out.update({f"reference_wmean_{k}": v for k, v in self.reference_wmean_metrics.items()})
         out.update(
             {
                 f"reference_summary_{k}": v
@@ -133,4 +138,6 @@ def replay(
     res = run_fastslam(
         log, config, sim.motion_model(), sim.sigma_range_m, sim.sigma_bearing_rad, rng, progress=progress
     )
-    return ReplayResult(ref, log, res, run_metrics(log, res), reference_metrics(ref, log))
+    return ReplayResult(
+        ref, log, res, run_metrics(log, res), reference_metrics(ref, log), reference_metrics(ref, log, "wmean")
+    )
