@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
@@ -176,21 +177,87 @@ def _fmt(v: float) -> str:
     return "-" if not math.isfinite(v) else (f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.2f}")
 
 
-def _row(name: str, m: dict[str, float | int], ne_run: np.ndarray | None, half: np.ndarray, wall: str) -> str:
+def _row(name: str, m: dict[str, float | int], ne_run: np.ndarray | str, half: np.ndarray, wall: str) -> str:
+    """One estimator's row; ``ne_run`` is its NEES per scan, or the text to show instead."""
     nm = (
-        "n/a (no covariance recorded)"
-        if ne_run is None
+        ne_run
+        if isinstance(ne_run, str)
         else f"{_fmt(float(np.median(ne_run)))} / {_fmt(float(np.median(ne_run[half])))}"
     )
     return (
         f"| {name} | {m['final_pose_error_m']:.2f} | {m['pose_rmse_m']:.2f} | {m['landmark_rmse_m']:.2f} | "
-        f"{m['landmark_rmse_aligned_m']:.2f} | {nm} | {m['n_resamples']} | {m['n_eff_min']:.2f} | {wall} |"
+        f"{m['landmark_rmse_aligned_m']:.2f} | {nm} | {m['n_resamples']} | {_fmt(float(m['n_eff_min']))} | {wall} |"
     )
 
 
-def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | None) -> tuple[list[str], list[str]]:
+def _diagnostics(ref: Any, reps: list[ReplayResult], pe: np.ndarray, pr: np.ndarray) -> list[str]:
+    """Where the two filters could part: their weights (N_eff at every update step, collapses) and their position
+    errors along the run (30-s windows: is the reference inside the range of our filter seeds?)."""
+    upd = [np.isin(r.result.scan_step, ref.resample_step) for r in reps]
+    ne_ours = [r.result.n_eff[u] for r, u in zip(reps, upd, strict=True)]
+    t = reps[0].log.t
+    edges = np.arange(0.0, t[-1], 30.0)
+    inside = below = 0
+    for a in edges:
+        sel = (t >= a) & (t < a + 30.0)
+        mine = pe[:, sel].mean(axis=1)
+        theirs = float(pr[sel].mean())
+        inside += int(mine.min() <= theirs <= mine.max())
+        below += int(np.median(mine) <= theirs)
+    med = statistics.median
+    return [
+        "| where the filters could part | ours (median of the filter seeds) | reference |",
+        "|---|---|---|",
+        f"| update steps (scans with a re-observed landmark) | {int(upd[0].sum())} | {ref.resample_step.size} |",
+        f"| N_eff before resampling, median over the update steps | {med([float(np.median(n)) for n in ne_ours]):.1f} "
+        f"| {float(np.median(ref.resample_n_eff)):.1f} |",
+        f"| update steps with N_eff < 10 (weight on a few particles) | {med([int((n < 10).sum()) for n in ne_ours])} "
+        f"| {int((ref.resample_n_eff < 10).sum())} |",
+        f"| 30-s windows whose mean position error of the reference lies inside the range of ours | | "
+        f"{inside} of {edges.size} |",
+        f"| 30-s windows where our median is at or below the reference | {below} of {edges.size} | |",
+    ]
+
+
+def _dead_reckoning(rep: ReplayResult) -> dict[str, float | int]:
+    """The same controls integrated without any observation, and each landmark at the mean of its inverse
+    observations from those poses: what the filter must beat."""
+    from icpslam.fastslam.models import propagate
+
+    log = rep.log
+    assert log.true_poses is not None and log.true_landmarks is not None
+    path = np.vstack(
+        [np.zeros((1, 3)), propagate(preset("bailey")[0].motion_model(), np.zeros((1, 3)), log.controls, log.dt)[0]]
+    )
+    pe, _ = path_errors(path, log.true_poses)
+    me = map_errors(dead_reckoning_map(log, path), log.start_pose, log.true_landmarks)
+    nan = float("nan")
+    return {
+        "final_pose_error_m": float(pe[-1]),
+        "pose_rmse_m": float(np.sqrt(np.mean(pe**2))),
+        "landmark_rmse_m": me.rmse_m,
+        "landmark_rmse_aligned_m": me.aligned_rmse_m,
+        "n_resamples": 0,
+        "n_eff_min": nan,
+    }
+
+
+_NO_COV = "n/a (no covariance recorded)"
+_PCT_KEYS = (
+    ("landmark_rmse_m", "landmark RMSE m"),
+    ("landmark_rmse_aligned_m", "aligned landmark RMSE m"),
+    ("final_pose_error_m", "final pose error m"),
+    ("pose_rmse_m", "pose RMSE m"),
+)
+
+
+def replay_side_by_side(
+    filter_seeds: tuple[int, ...], extra_particles: int | None, n_percentile: int
+) -> tuple[list[str], list[str], list[str]]:
     """Per reference seed: ours (each filter seed, their median) against the reference, both scored the same way;
-    the NEES target (median over the filter seeds, per scan, below the 95 % band's upper bound); the figure."""
+    the NEES target (median over the filter seeds, per scan, below the 95 % band's upper bound); where the
+    reference's figures fall among ``n_percentile`` filter seeds of ours (the first ones are ``filter_seeds``);
+    the figure."""
     from icpslam.data import data_path
     from icpslam.viz.figures import pyplot, save_figure
 
@@ -205,6 +272,12 @@ def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | No
         "| reference seed | landmark RMSE m: ours median / reference | final pose error m: ours median / reference "
         "| per-scan median NEES <= " + f"{NEES_HI:.2f}" + ": until (s) / share of the first half's scans |",
         "|---|---|---|---|",
+    ]
+    pct = [
+        "| reference seed | "
+        + " | ".join(f"{label}: ours median / reference (its percentile)" for _, label in _PCT_KEYS)
+        + " |",
+        "|---|" + "---|" * len(_PCT_KEYS),
     ]
     plt = pyplot()
     fig, axes = plt.subplots(2, len(folders), figsize=(5.2 * len(folders), 7.0), squeeze=False, sharex=True)
@@ -252,13 +325,17 @@ def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | No
                     f"{big.result.wall_time_s:.2f}",
                 )
             )
+        rows.append(_row("dead reckoning (the same controls, no observation)", _dead_reckoning(reps[0]), "-", half, ""))
         rm = reps[0].reference_metrics
         cpu = f"{ref.summary.get('cpu_time_s', float('nan')):.0f} (CPU)"
-        rows.append(_row("**Bailey's FastSLAM 2.0 (Octave), max-weight particle**", rm, None, half, cpu))
+        rows.append(_row("**Bailey's FastSLAM 2.0 (Octave), max-weight particle**", rm, _NO_COV, half, cpu))
         rows.append(
-            _row("Bailey's FastSLAM 2.0 (Octave), weighted mean", reps[0].reference_wmean_metrics, None, half, "")
+            _row("Bailey's FastSLAM 2.0 (Octave), weighted mean", reps[0].reference_wmean_metrics, _NO_COV, half, "")
         )
-        tables += rows + [""]
+        pe = np.array([path_errors(r.result.path, log.true_poses)[0] for r in reps])
+        pr = path_errors(ref.estimate_best, ref.true_poses)[0]
+        rows += ["", *_diagnostics(ref, reps, pe, pr), ""]
+        tables += rows
         over = np.flatnonzero(ne_med > NEES_HI)
         until = float(t_scan[over[0]]) if over.size else float(log.t[-1])
         targets.append(
@@ -269,8 +346,16 @@ def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | No
             f"{until:.1f} / {np.mean(ne_med[half] <= NEES_HI):.2f} "
             f"({'met' if until >= 0.5 * log.t[-1] else 'not met'}) |"
         )
-        pe = np.array([path_errors(r.result.path, log.true_poses)[0] for r in reps])
-        pr = path_errors(ref.estimate_best, ref.true_poses)[0]
+        if n_percentile:
+            more = [r.metrics for r in reps]
+            for f in range(max(filter_seeds) + 1, max(filter_seeds) + 1 + n_percentile - len(reps)):
+                more.append(replay(ref, fs_cfg, sim_cfg, np.random.default_rng(f)).metrics)
+            print(f"replay {folder.name}: {len(more)} filter seeds for the percentiles", flush=True)
+            cells = []
+            for k, _ in _PCT_KEYS:
+                v = np.array([float(m[k]) for m in more])
+                cells.append(f"{np.median(v):.2f} / {rm[k]:.2f} ({100.0 * np.mean(v < rm[k]):.0f} %)")
+            pct.append(f"| {ref.seed} | " + " | ".join(cells) + " |")
         ax = axes[0, col]
         ax.fill_between(
             log.t,
@@ -300,7 +385,7 @@ def replay_side_by_side(filter_seeds: tuple[int, ...], extra_particles: int | No
     fig.suptitle("FastSLAM 2.0, 100 particles, on the identical inputs of Bailey's reference runs")
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, FIGURE, bbox_inches="tight")
-    return tables, targets
+    return tables, targets, pct if n_percentile else []
 
 
 def mrclam() -> list[str]:
@@ -399,7 +484,8 @@ def main() -> int:
             "",
         ]
     if "replay" in sections:
-        tables, targets = replay_side_by_side(filter_seeds, None if args.quick else 1000)
+        n_pct = 0 if args.quick else 20
+        tables, targets, pct = replay_side_by_side(filter_seeds, None if args.quick else 1000, n_pct)
         parts += [
             "## Side by side with Bailey's FastSLAM 2.0 on identical inputs (`icpslam fastslam replay`)",
             "",
@@ -416,6 +502,17 @@ def main() -> int:
             "",
             *targets,
             "",
+            *(
+                [
+                    f"Where the reference falls among {n_pct} filter seeds of ours (filter seeds 1-{n_pct}; the "
+                    "percentile is the share of our runs below the reference's figure):",
+                    "",
+                    *pct,
+                    "",
+                ]
+                if pct
+                else []
+            ),
             f"![pose error and NEES along the run]({Path('..') / '..' / 'docs' / 'images' / FIGURE.name})",
             "",
             *tables,

@@ -71,6 +71,14 @@ def test_reader_matches_the_readme_counts_and_our_simulator(seed1: Path) -> None
     np.testing.assert_allclose(u, ref.true_controls, atol=1e-12)
     np.testing.assert_array_equal(steps, ref.observation_steps)
     np.testing.assert_allclose(world.landmarks, ref.true_landmarks)
+    # The noise in the inputs is the noise our filter assumes (the bailey preset = configfile.m): 17,382 and 2,050
+    # samples put the std within 2 % of it.
+    du = ref.controls - ref.true_controls
+    dz = ref.obs_z - ref.obs_z_true
+    np.testing.assert_allclose(
+        du.std(axis=0), [sim_cfg.sigma_speed_mps, np.radians(sim_cfg.sigma_steer_deg)], rtol=0.02
+    )
+    np.testing.assert_allclose(dz.std(axis=0), [sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad], rtol=0.02)
     z = range_bearing(ref.true_poses[ref.obs_step], ref.true_landmarks)[np.arange(ref.obs_ids.size), ref.obs_ids]
     np.testing.assert_allclose(z[:, 0], ref.obs_z_true[:, 0], atol=1e-9)
     np.testing.assert_allclose(np.cos(z[:, 1] - ref.obs_z_true[:, 1]), 1.0, atol=1e-12)
