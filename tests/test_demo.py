@@ -65,8 +65,7 @@ def test_summary_figures_within_bounds(demo: tuple[Path, str, dict[str, float]])
     # registration core: PLICP within a centimetre, the corridor reported degenerate
     assert m["registration_room_point_to_line_trans_err_m"] < 0.01
     assert m["registration_corridor_degenerate"] == 1.0
-    # the README's promise: under 3 minutes on this 2-core machine (report included)
-    assert m["total_wall_s"] < 180.0
+    # (How long the demo takes is measured by benchmarks/demo.py, with the machine's load, not asserted here.)
 
 
 def test_summary_is_read_from_the_run_folders(demo: tuple[Path, str, dict[str, float]]) -> None:
@@ -140,3 +139,16 @@ def test_demo_report_in_chromium(chromium: None, demo: tuple[Path, str, dict[str
     assert check.tables >= 15 and check.external == [] and check.resources == []
     assert len(check.sections) == 6  # the summary and one section per system
     assert check.screenshot is not None and check.screenshot.stat().st_size > 50_000
+
+
+def test_figures_equal_the_benchmark_results_file(demo: tuple[Path, str, dict[str, float]]) -> None:
+    """docs/demo-and-reports.md quotes benchmarks/results/demo.json (tests/test_docs_figures.py); this run, on the
+    code being tested, must give the same deterministic figures, so the results file (and the docs) cannot go stale
+    unnoticed: regenerate it with `python benchmarks/demo.py` when a change moves them."""
+    results = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "demo.json").read_text())
+    _, _, m = demo
+    timings = {k for k in m if k.endswith("_wall_s")}
+    stale = {
+        k: (v, m.get(k)) for k, v in results["metrics"].items() if k not in timings and m.get(k) != pytest.approx(v)
+    }
+    assert not stale, f"benchmarks/results/demo.json is stale (file, this run): {stale}"

@@ -232,6 +232,31 @@ def ransac_prior(
     return Tb, int(score[best])
 
 
+def _update(
+    cfg: MapAlignmentConfig,
+    Pa: FloatArray,
+    Pb: FloatArray,
+    Ca: FloatArray,
+    Cb: FloatArray,
+    ib: IntArray,
+    ja: IntArray,
+    T: FloatArray,
+) -> tuple[FloatArray, IntArray, FloatArray | None]:
+    """One update of Table I's loop with the configured metric: (T_new, the A index of each pair, the normals of
+    point-to-line or None). Raises DegenerateGeometryError when the pairs do not fix the transform."""
+    if cfg.method == "point_to_line":
+        sub = np.unique(ja)
+        step = _plicp_step(Pb[ib], Pa[sub], T)
+        if step is None:
+            raise DegenerateGeometryError("point-to-line: the correspondences do not fix the transform")
+        T_new, j1, normals = step
+        return T_new, sub[j1], normals  # eq 14 pairs each p with its closest landmark of A' (usually its gated match)
+    if cfg.method == "point_to_point":
+        return rigid_align(Pb[ib], Pa[ja]), ja, None
+    T_new, _ = mahalanobis_solve(Pb[ib], Pa[ja], Cb[ib], Ca[ja], T, cfg.gauss_newton_iterations)
+    return T_new, ja, None
+
+
 def align_maps(
     map_a: LocalMap,
     map_b: LocalMap,
@@ -281,19 +306,8 @@ def align_maps(
             break
         prev_sets.add(key)
         n_corr = int(ib.size)
-        normals: FloatArray | None = None
         try:
-            if cfg.method == "point_to_line":
-                sub = np.unique(ja)
-                step = _plicp_step(Pb[ib], Pa[sub], T)
-                if step is None:
-                    raise DegenerateGeometryError("point-to-line: the correspondences do not fix the transform")
-                T_new, j1, normals = step
-                ja = sub[j1]  # eq 14 pairs each p with its closest landmark of A' (usually its gated match)
-            elif cfg.method == "point_to_point":
-                T_new = rigid_align(Pb[ib], Pa[ja])
-            else:
-                T_new, _ = mahalanobis_solve(Pb[ib], Pa[ja], Cb[ib], Ca[ja], T, cfg.gauss_newton_iterations)
+            T_new, ja, normals = _update(cfg, Pa, Pb, Ca, Cb, ib, ja, T)
         except DegenerateGeometryError:
             if not updated:
                 return keep("degenerate", iterations, n_corr, inliers)
