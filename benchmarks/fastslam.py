@@ -18,7 +18,6 @@ import argparse
 import math
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,39 +26,29 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-from _machine import cpu_model, load_average
+from _machine import cpu_model, load_average, provenance
 from icpslam.datasets.bailey_reference import read_bailey_reference
-from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
 from icpslam.fastslam.evaluate import (
+    dead_reckoning,
     dead_reckoning_map,
     map_errors,
-    nees,
     path_errors,
+    pose_nees,
     run_metrics,
     to_local,
     to_world,
 )
+from icpslam.fastslam.models import propagate
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.fastslam.replay import ReplayResult, replay
-from icpslam.sim.landmarks import bailey_world, preset, simulate
+from icpslam.sim.landmarks import bailey_world, simulate
 
 OUT = Path(__file__).parent / "results" / "fastslam.md"
 FIGURE = Path(__file__).parent.parent / "docs" / "images" / "fastslam_replay.png"
 FILTER_SEEDS = (1, 2, 3, 4, 5)
 NEES_HI = float(chi2.ppf(0.975, 3))  # upper bound of the two-sided 95 % band of one run's 3-dof NEES
-
-
-def commit() -> str:
-    """The commit the benchmark runs on (``+dirty`` when the worktree has uncommitted changes)."""
-    root = Path(__file__).parent.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
-        )
-    except OSError:
-        return "unknown"
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else "unknown"
 
 
 def machine() -> str:
@@ -88,7 +77,7 @@ def full_runs(repeats: int) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(100 + r),
@@ -117,7 +106,7 @@ def scaling(quick: bool) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(2),
@@ -150,7 +139,7 @@ def accuracy(seeds: list[int]) -> list[str]:
             res = run_fastslam(
                 log,
                 fs_cfg,
-                sim_cfg.motion_model(),
+                bicycle_model(sim_cfg),
                 sim_cfg.sigma_range_m,
                 sim_cfg.sigma_bearing_rad,
                 np.random.default_rng(s + 1),
@@ -170,7 +159,7 @@ def accuracy(seeds: list[int]) -> list[str]:
 def _nees_per_scan(rep: ReplayResult) -> np.ndarray:
     log, res = rep.log, rep.result
     assert log.true_poses is not None
-    return nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
+    return pose_nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
 
 
 def _fmt(v: float) -> str:
@@ -222,12 +211,10 @@ def _diagnostics(ref: Any, reps: list[ReplayResult], pe: np.ndarray, pr: np.ndar
 def _dead_reckoning(rep: ReplayResult) -> dict[str, float | int]:
     """The same controls integrated without any observation, and each landmark at the mean of its inverse
     observations from those poses: what the filter must beat."""
-    from icpslam.fastslam.models import propagate
-
     log = rep.log
     assert log.true_poses is not None and log.true_landmarks is not None
     path = np.vstack(
-        [np.zeros((1, 3)), propagate(preset("bailey")[0].motion_model(), np.zeros((1, 3)), log.controls, log.dt)[0]]
+        [np.zeros((1, 3)), propagate(bicycle_model(preset("bailey")[0]), np.zeros((1, 3)), log.controls, log.dt)[0]]
     )
     pe, _ = path_errors(path, log.true_poses)
     me = map_errors(dead_reckoning_map(log, path), log.start_pose, log.true_landmarks)
@@ -447,7 +434,7 @@ def main() -> int:
     parts = [
         "# FastSLAM benchmark",
         "",
-        f"Command: {cmd}. Commit: {commit()}. Machine: {machine()}. 1-minute load average at the start: "
+        f"Command: {cmd}. Commit: {provenance()['commit']}. Machine: {machine()}. 1-minute load average at the start: "
         f"{load0:.1f} (the machine is shared: wall times grow with the load).",
         "",
         "Reference: Bailey and Nieto's MATLAB FastSLAM 2.0 on the same configuration under GNU Octave 7.3 on this kind "

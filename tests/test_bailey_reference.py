@@ -14,8 +14,9 @@ from icpslam.cli.main import main
 from icpslam.datasets.bailey_reference import read_bailey_reference
 from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, DataNotFoundError
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.fastslam.replay import reference_log, reference_metrics
-from icpslam.sim.landmarks import bailey_world, drive, preset, range_bearing
+from icpslam.sim.landmarks import bailey_world, drive, range_bearing
 
 
 @pytest.fixture
@@ -159,7 +160,7 @@ def test_replay_cli_writes_the_run_folder(small: Path, tmp_path: Path) -> None:
         "config.yaml",
         "metrics.json",
         "trajectory_tum.txt",
-        "trajectory_gt_tum.txt",
+        "ground_truth_tum.txt",
         "landmarks.csv",
         "paths.png",
         "errors.png",
@@ -172,8 +173,11 @@ def test_replay_cli_writes_the_run_folder(small: Path, tmp_path: Path) -> None:
     assert m["final_pose_error_m"] > 0 and "nees_median" in m and "reference_summary_pose_rmse_m" in m
     assert np.loadtxt(out / "trajectory_tum.txt").shape == (401, 8)
     assert "fastslam replay" in (out / "config.yaml").read_text()
-    assert main(["fastslam", "replay", str(tmp_path / "nowhere"), "--out", str(out), "--quiet"]) == 1
-    assert main(["fastslam", "replay", str(small), "--out", str(out), "--set", "association=unknown", "--quiet"]) == 1
+    assert not (tmp_path / "bad1").exists() and not (tmp_path / "bad2").exists()
+    assert main(["fastslam", "replay", str(tmp_path / "nowhere"), "--out", str(tmp_path / "bad1"), "--quiet"]) == 1
+    bad = ["fastslam", "replay", str(small), "--out", str(tmp_path / "bad2"), "--set", "association=unknown", "-q"]
+    assert main(bad) == 1
+    assert not (tmp_path / "bad1").exists() and not (tmp_path / "bad2").exists()  # nothing written on an error
 
 
 def test_unwrapped_bearings_give_the_same_estimate_as_wrapped_ones(seed1: Path, tmp_path: Path) -> None:
@@ -191,7 +195,7 @@ def test_unwrapped_bearings_give_the_same_estimate_as_wrapped_ones(seed1: Path, 
     z[:, 1] = wrap_angle(z[:, 1])
     sim_cfg, fs_cfg = preset("bailey", None, {"n_particles": 30})
     runs = [
-        run_fastslam(lg, fs_cfg, sim_cfg.motion_model(), 0.1, sim_cfg.sigma_bearing_rad, np.random.default_rng(3))
+        run_fastslam(lg, fs_cfg, bicycle_model(sim_cfg), 0.1, sim_cfg.sigma_bearing_rad, np.random.default_rng(3))
         for lg in (log, replace(log, z=z))
     ]
     np.testing.assert_allclose(runs[0].path, runs[1].path, atol=1e-9)
@@ -204,9 +208,9 @@ def test_replay_of_reference_seed1_is_as_accurate_as_the_reference(seed1: Path) 
 
     The reference is one random draw of its filter; over the benchmark's five filter seeds ours spans 1.6-11.4 m of
     landmark RMSE on this input, and the reference's 3.05 m lies between our second and third best
-    (benchmarks/results/fastslam.md). So this asserts no systematic gap (our median of three filter seeds within 1.5 x the
-    reference on the map, the map after alignment and the final pose) and the same resampling behaviour (the number
-    of resamplings within 5 %), not an order between single draws."""
+    (benchmarks/results/fastslam.md). So this asserts no systematic gap (our median of three filter seeds within
+    1.5 x the reference on the map, the map after alignment and the final pose) and the same resampling behaviour
+    (the number of resamplings within 5 %), not an order between single draws."""
     from icpslam.fastslam.replay import replay
 
     ref = read_bailey_reference(seed1)

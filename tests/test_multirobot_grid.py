@@ -13,8 +13,8 @@ from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig, build_grid, logit
 from icpslam.mapping.mapfiles import load_npz, save_npz
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.grid import align_grids, merge_grids, occupied_points
-from icpslam.multirobot.rendezvous import AlignmentEstimate
 from icpslam.sim import laser2d as sim
 
 CFG = OccupancyGridConfig(resolution=0.05)
@@ -111,4 +111,6 @@ def test_cli_grid_merge(tmp_path: Path) -> None:
     merged = load_npz(out / "merged.npz")
     assert merged.occupied().sum() == m["merged_occupied_cells"]
     assert (out / "merged.yaml").is_file() and (out / "merged.pgm").is_file()
-    assert main(["multirobot", "grid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--init", "1,2"]) == 1
+    bad = ["multirobot", "grid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--init", "1,2"]
+    assert main([*bad, "--out", str(tmp_path / "bad")]) == 1
+    assert not (tmp_path / "bad").exists()

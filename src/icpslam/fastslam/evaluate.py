@@ -1,4 +1,4 @@
-"""Errors of a FastSLAM run against ground truth: pose and landmark RMSE, aligned map RMSE, NEES.
+"""Errors of a FastSLAM run against ground truth: pose and landmark RMSE, aligned map RMSE, NEES of the poses.
 
 The filter works in its local frame (the start pose); ground truth is in the world frame. Estimates are taken
 to the world with ``T_world_local = log.start_pose`` (the simulator knows it; for real data it is the first
@@ -16,9 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.errors import InputError
+from icpslam.eval.consistency import nees
 from icpslam.fastslam.estimate import LocalMap
-from icpslam.fastslam.log import LandmarkLog
+from icpslam.fastslam.models import UnicycleModel, inverse_observation, propagate
 from icpslam.geometry.alignment import rigid_align
 from icpslam.geometry.se2 import compose_poses, from_xytheta, inverse, to_xytheta, transform_points, wrap_angle
 
@@ -74,27 +76,27 @@ def map_errors(
     return MapErrors(int(est.shape[0]), rmse, arm, T)
 
 
-_EIG_FLOOR = 1e-12  # eigenvalues of a covariance below this fraction of its largest are round-off (see nees)
+_EIG_FLOOR = 1e-12  # eigenvalues of a pose covariance below this fraction of its largest are round-off
 
 
-def nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
-    """Normalised estimation error squared e^T P^-1 e per row (3 dof) of poses in one frame.
+def pose_nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
+    """NEES (:func:`icpslam.eval.consistency.nees`, 3 dof) of each pose against the true pose in the same frame.
 
-    P is taken through its eigendecomposition with every eigenvalue raised to at least 1e-12 of the largest. When
+    The covariance is taken in its eigenbasis with every eigenvalue raised to at least 1e-12 of the largest. When
     the filter's weight sits on one particle, eq 8 is a spread of order 1e-18 whose smallest eigenvalues are pure
-    round-off and may come out negative: a plain solve then returned NEES of -8e20 (Bailey reference seed 1, filter
-    seed 1, t = 227.9 s, N_eff = 1.03), or raised for an exactly singular P. With the floor such a covariance gives
-    a very large positive NEES, which is what its over-confidence is (all zeros: above 1e300)."""
+    round-off and may come out negative: a plain solve then returned a NEES of -8e20 (Bailey reference seed 1,
+    filter seed 1, t = 227.9 s, N_eff = 1.03), or raised for an exactly singular covariance. With the floor such a
+    covariance gives a very large positive NEES, which is what its over-confidence is (all zeros: above 1e300).
+    :class:`InputError` for a NaN or inf covariance."""
     e = true_local - est_local
     e[:, 2] = wrap_angle(e[:, 2])
     C = np.asarray(cov, dtype=float)
     if not np.all(np.isfinite(C)):
         raise InputError("a pose covariance has NaN or inf: NEES undefined")
     lam, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, -1, -2)))
-    floor = np.maximum(lam[..., -1:] * _EIG_FLOOR, np.finfo(float).tiny)
-    proj = np.einsum("nij,ni->nj", V, e)
+    lam = np.maximum(lam, np.maximum(lam[:, -1:] * _EIG_FLOOR, np.finfo(float).tiny))
     with np.errstate(over="ignore", divide="ignore"):
-        return np.sum(proj**2 / np.maximum(lam, floor), axis=-1)
+        return nees(np.einsum("nij,ni->nj", V, e), lam[:, :, None] * np.eye(3))
 
 
 def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -103,10 +105,15 @@ def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, f
     return float(chi2.ppf(a, dof * n_runs) / n_runs), float(chi2.ppf(1.0 - a, dof * n_runs) / n_runs)
 
 
+def dead_reckoning(log: LandmarkLog) -> FloatArray:
+    """Odometry (unicycle controls, e.g. MR.CLAM's) integrated from the local origin: (K+1, 3) poses in the local
+    frame."""
+    path = propagate(UnicycleModel(0.0, 0.0), np.zeros((1, 3)), log.controls, log.dt)[0]
+    return np.vstack([np.zeros((1, 3)), path])
+
+
 def dead_reckoning_map(log: LandmarkLog, path_local: FloatArray) -> LocalMap:
     """Landmarks placed by dead reckoning: the mean of every inverse observation of each id from ``path_local``."""
-    from icpslam.fastslam.models import inverse_observation
-
     steps = np.repeat(log.scan_step, np.diff(log.scan_offsets))
     m, _ = inverse_observation(path_local[steps], log.z)
     ids = np.unique(log.ids)
@@ -142,7 +149,7 @@ def run_metrics(log: LandmarkLog, result: FastSLAMResult) -> dict[str, float | i
         if log.n_scans:
             tru = to_local(log.start_pose, log.true_poses[result.scan_step])
             try:
-                ne = nees(result.scan_pose, result.scan_pose_cov, tru)
+                ne = pose_nees(result.scan_pose, result.scan_pose_cov, tru)
                 lo, hi = chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)
                 out.update(
                     nees_mean=float(np.mean(ne)),

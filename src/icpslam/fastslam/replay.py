@@ -2,7 +2,7 @@
 
 A reference run (:mod:`icpslam.datasets.bailey_reference`) records the noisy controls and observations that
 Bailey's ``fastslam2_sim.m`` fed its FastSLAM 2.0, with the true path and that filter's own estimate at every
-step. :func:`reference_log` turns it into a :class:`~icpslam.fastslam.log.LandmarkLog` (every observation step
+step. :func:`reference_log` turns it into a :class:`~icpslam.datasets.landmark_log.LandmarkLog` (every observation step
 a scan, also those that saw nothing; bearings as recorded, unwrapped: the filter wraps innovations), and
 :func:`replay` runs our filter on it with the models of Bailey's ``configfile.m`` (the ``bailey`` preset:
 bicycle model, control noise sigma_V = 0.3 m/s and sigma_G = 3 deg per control step, observation noise
@@ -21,11 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.datasets.bailey_reference import BaileyReference
+from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.errors import InputError
 from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.fastslam.evaluate import map_errors, path_errors, run_metrics
-from icpslam.fastslam.log import LandmarkLog
+from icpslam.fastslam.presets import bicycle_model
 from icpslam.fastslam.run import FastSLAMResult, run_fastslam
 from icpslam.sim.landmarks import SimConfig
 
@@ -130,13 +131,14 @@ def replay(
     progress: Callable[[int, int], None] | None = None,
 ) -> ReplayResult:
     """Run our filter (``config``; known association as the reference) on the reference's controls and
-    observations, with the motion and sensor noise of ``sim`` (the ``bailey`` preset = the reference's values)."""
+    observations, with the motion and sensor noise of ``sim`` (the ``bailey`` preset of
+    :func:`icpslam.fastslam.presets.preset` has the reference's values)."""
     if config.association != "known":
         raise InputError("a replay of Bailey's reference uses known association, as the reference does")
     check_configuration(ref, sim)
     log = reference_log(ref)
     res = run_fastslam(
-        log, config, sim.motion_model(), sim.sigma_range_m, sim.sigma_bearing_rad, rng, progress=progress
+        log, config, bicycle_model(sim), sim.sigma_range_m, sim.sigma_bearing_rad, rng, progress=progress
     )
     return ReplayResult(
         ref, log, res, run_metrics(log, res), reference_metrics(ref, log), reference_metrics(ref, log, "wmean")

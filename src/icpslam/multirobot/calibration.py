@@ -44,7 +44,8 @@ from icpslam.fastslam.estimate import LocalMap
 from icpslam.fastslam.filter import FastSLAM
 from icpslam.geometry import se2
 from icpslam.multirobot.alignment import MapAlignment, point_to_point_covariance
-from icpslam.multirobot.rendezvous import AlignmentEstimate, RendezvousMeasurement, rendezvous_jacobian
+from icpslam.multirobot.estimate import AlignmentEstimate
+from icpslam.multirobot.rendezvous import RendezvousMeasurement, rendezvous_jacobian
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -187,16 +188,6 @@ def calibrated_fusion(
         return prior, prior
     fused = fuse_correlated(prior.x, alignment.map_estimate.x, C)
     return fused, AlignmentEstimate(alignment.map_estimate.x, C[3:, 3:])
-
-
-def nees(error: FloatArray, cov: FloatArray | None) -> float:
-    """Normalised estimation error squared e^T C^-1 e (NaN without a usable covariance)."""
-    if cov is None or not np.all(np.isfinite(cov)):
-        return float("nan")
-    try:
-        return float(error @ np.linalg.solve(cov, error))
-    except np.linalg.LinAlgError:
-        return float("nan")
 
 
 def cross_validated_fusion(err_r: FloatArray, err_m: FloatArray, folds: int = 2) -> FloatArray:

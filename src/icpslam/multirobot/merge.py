@@ -31,7 +31,9 @@ from icpslam.config import field as cfield
 from icpslam.errors import InputError
 from icpslam.fastslam.estimate import LocalMap
 from icpslam.geometry import se2
-from icpslam.multirobot.rendezvous import AlignmentEstimate
+from icpslam.multirobot.estimate import AlignmentEstimate
+from icpslam.posegraph.graph import EdgeKind, PoseGraph
+from icpslam.posegraph.optimizer import GtsamOptimizer, OptimizerConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -205,8 +207,6 @@ def fleet_frames(
 
     ``robust`` (none, huber, cauchy, dcs) puts that kernel on the inter-robot edges (a wrong pairwise alignment
     with an optimistic covariance would otherwise bend every frame)."""
-    from icpslam.posegraph.graph import EdgeKind, PoseGraph
-    from icpslam.posegraph.optimizer import GtsamOptimizer, OptimizerConfig
 
     ids = [int(r) for r in robots]
     if not ids:

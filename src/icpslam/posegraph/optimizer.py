@@ -152,7 +152,7 @@ class OptimizationResult:
         return graph.with_poses(self.poses)
 
     def metrics(self, prefix: str = "") -> dict[str, float | int | str | bool]:
-        """Flat metrics with units in the names, for RunDir.save_metrics."""
+        """Flat metrics with units in the names, for a run's metrics.json."""
         return {
             f"{prefix}input_chi2": self.input_chi2,
             f"{prefix}initial_chi2": self.initial_chi2,

@@ -1,0 +1,37 @@
+"""Every figure in README.md and docs/ that names a results file says what that file says (see docs_figures.py);
+figures that name a quick-start run are checked by test_docs_quickstarts.py after it runs the block."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from docs_figures import Figure, figures, mismatch
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+ALL = [f for p in PAGES for f in figures(p.read_text(encoding="utf-8"), str(p.relative_to(ROOT)))]
+
+
+def test_figure_markers_are_found_and_name_known_sources() -> None:
+    assert any(f.source.startswith("benchmarks/results/") for f in ALL)
+    for f in ALL:
+        assert f.source.startswith(("benchmarks/results/", "out/")), f"{f.page}:{f.line}: unknown source {f.source}"
+        assert f.source.endswith(".json"), f"{f.page}:{f.line}: figures come from JSON files, not {f.source}"
+
+
+@pytest.mark.parametrize(
+    "fig", [f for f in ALL if f.source.startswith("benchmarks/")], ids=lambda f: f"{f.page}:{f.line}"
+)
+def test_figure_equals_its_results_file(fig: Figure) -> None:
+    assert mismatch(fig, lambda s: ROOT / s) is None, mismatch(fig, lambda s: ROOT / s)
+
+
+def test_the_checker_catches_a_stale_figure(tmp_path: Path) -> None:
+    (tmp_path / "r.json").write_text('{"a": {"b": 0.06049}, "n": 3}')
+    ok = figures("ATE 0.060<!-- fig: r.json a.b --> m, 3<!-- fig: r.json n --> loops", "p.md")
+    assert [mismatch(f, lambda s: tmp_path / s) for f in ok] == [None, None]
+    stale = figures("ATE 0.071<!-- fig: r.json a.b --> m, 4<!-- fig: r.json n --> loops", "p.md")
+    assert all(mismatch(f, lambda s: tmp_path / s) for f in stale)
+    assert "no key" in str(mismatch(figures("1<!-- fig: r.json a.c -->", "p.md")[0], lambda s: tmp_path / s))
