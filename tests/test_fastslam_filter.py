@@ -115,18 +115,24 @@ def test_observation_jacobians_and_inverse_model(rng: np.random.Generator) -> No
 
 
 # ----------------------------------------------------------------------------------------------- update math
+def _random_fastslam2(rng: np.random.Generator, n: int, m: int) -> tuple[FastSLAM, np.ndarray, np.ndarray]:
+    """A FastSLAM 2.0 filter (no sampling, one linearisation) with n random particle poses and pose covariances,
+    and random means (n, m, 2) and covariances (n, m, 2, 2) of m landmarks about 10 m away."""
+    cfg = FastSLAMConfig(n_particles=n, sample_pose=False, proposal_iterations=1)
+    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    fs.particles.poses = rng.normal(size=(n, 3))
+    A = rng.normal(size=(n, 3, 3))
+    fs.particles.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
+    mu = rng.normal(size=(n, m, 2)) * 3 + 10
+    B = rng.normal(size=(n, m, 2, 2))
+    return fs, mu, B @ np.swapaxes(B, -1, -2) * 0.1
+
+
 def test_fastslam2_weight_is_the_marginal_likelihood_and_proposal_is_the_information_form(
     rng: np.random.Generator,
 ) -> None:
-    cfg = FastSLAMConfig(n_particles=4, sample_pose=False, proposal_iterations=1)
-    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    fs, mu, Pc = _random_fastslam2(rng, 4, 2)
     P = fs.particles
-    P.poses = rng.normal(size=(4, 3))
-    A = rng.normal(size=(4, 3, 3))
-    P.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
-    mu = rng.normal(size=(4, 2, 2)) * 3 + 10
-    B = rng.normal(size=(4, 2, 2, 2))
-    Pc = B @ np.swapaxes(B, -1, -2) * 0.1
     z = np.array([[12.0, 0.3], [14.0, 0.5]])
     xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
     for n in range(4):
@@ -150,15 +156,8 @@ def test_batch_proposal_and_weight_equal_the_sequential_update_over_the_observat
     Hv_i^T S_i^-1 Hv_i)^-1); the weight of FastSLAM 2.0 is then the product of each observation's marginal
     likelihood with the proposal covariance refined by the ones before it, N(v_i; 0, Hv_i Sigma_{i-1} Hv_i^T + S_i).
     Linearised at one point this is exactly our batch information form and its closed-form marginal."""
-    cfg = FastSLAMConfig(n_particles=5, sample_pose=False, proposal_iterations=1)
-    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    fs, mu, Pc = _random_fastslam2(rng, 5, 3)
     P = fs.particles
-    P.poses = rng.normal(size=(5, 3))
-    A = rng.normal(size=(5, 3, 3))
-    P.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
-    mu = rng.normal(size=(5, 3, 2)) * 3 + 10
-    B = rng.normal(size=(5, 3, 2, 2))
-    Pc = B @ np.swapaxes(B, -1, -2) * 0.1
     z = np.array([[12.0, 0.3], [14.0, 0.5], [9.0, -0.2]])
     xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
     for n in range(5):
