@@ -1,4 +1,5 @@
-"""FastSLAM runs: Bailey's landmark simulator and MR.CLAM per robot (``icpslam fastslam sim`` / ``mrclam``).
+"""FastSLAM runs: Bailey's landmark simulator, MR.CLAM per robot and the replay of Bailey's reference runs
+(``icpslam fastslam sim`` / ``mrclam`` / ``replay``).
 
 | file | content |
 |---|---|
@@ -9,7 +10,9 @@
 | ``paths.png``, ``errors.png`` | figures (with ``plots``) |
 | ``config.yaml``, ``metrics.json``, ``log.txt`` | the options, the figures against the truth, the log |
 
-Files get a ``_<vehicle>`` suffix when a run has several vehicles or robots.
+Files get a ``_<vehicle>`` suffix when a run has several vehicles or robots. A replay draws the reference's
+estimate into both figures and adds its figures to metrics.json (``reference_*``: its max-weight particle,
+``reference_wmean_*``: its weighted mean, both scored by our functions; ``reference_summary_*``: its own summary).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.datasets.bailey_reference import read_bailey_reference
 from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.datasets.trajectory import write_tum_trajectory
@@ -40,6 +44,7 @@ from icpslam.fastslam.evaluate import (
 from icpslam.fastslam.models import UnicycleModel
 from icpslam.fastslam.plots import plot_errors, plot_paths
 from icpslam.fastslam.presets import bicycle_model
+from icpslam.fastslam.replay import replay
 from icpslam.fastslam.run import FastSLAMResult, run_fastslam
 from icpslam.geometry import se2
 from icpslam.runs.folder import Progress, RunFolder
@@ -95,9 +100,16 @@ def _landmarks_csv(local_map: Any, start_pose: FloatArray, true_landmarks: Float
 
 
 def write_products(
-    folder: RunFolder, suffix: str, log: LandmarkLog, res: FastSLAMResult, dr_path: FloatArray | None, plots: bool
+    folder: RunFolder,
+    suffix: str,
+    log: LandmarkLog,
+    res: FastSLAMResult,
+    dr_path: FloatArray | None,
+    plots: bool,
+    others: tuple[tuple[str, FloatArray], ...] = (),
 ) -> None:
-    """The files of the table above for one vehicle into the open ``folder``."""
+    """The files of the table above for one vehicle into the open ``folder``; ``others`` = (label, world-frame
+    path) of further estimators drawn into the figures."""
     est_world = to_world(log.start_pose, res.path)
     write_tum_trajectory(folder.file(f"trajectory_tum{suffix}.txt"), se2.to_se3(est_world), log.t)
     if log.true_poses is not None:
@@ -114,7 +126,7 @@ def write_products(
     title = f"{log.name}: FastSLAM {res.filter.config.variant[-1]}.0, {res.filter.config.n_particles} particles"
     plot_paths(
         folder.file(f"paths{suffix}.png"), title, log.start_pose, est_world, res.final.map, log.true_poses,
-        log.true_landmarks, dr_world,
+        log.true_landmarks, dr_world, others,
     )  # fmt: skip
     if log.true_poses is not None:
         pe, _ = path_errors(est_world, log.true_poses)
@@ -123,7 +135,8 @@ def write_products(
         if log.n_scans and dr_path is None:
             tru = to_local(log.start_pose, log.true_poses[res.scan_step])
             ne = pose_nees(res.scan_pose, res.scan_pose_cov, tru)
-        plot_errors(folder.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne)
+        other_err = tuple((label, path_errors(p, log.true_poses)[0]) for label, p in others)
+        plot_errors(folder.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne, other_err)
 
 
 # ------------------------------------------------------------------------------------------------ simulation
@@ -256,3 +269,41 @@ def _dead_reckoning_metrics(log: LandmarkLog, dr: FloatArray) -> dict[str, Any]:
         "landmark_rmse_aligned_m": dme.aligned_rmse_m,
         "n_map_landmarks": dme.n,
     }
+
+
+# ------------------------------------------------------------------------------------------- Bailey's reference
+
+
+def fastslam_replay(
+    reference: str | Path,
+    sim_cfg: SimConfig,
+    fs_cfg: FastSLAMConfig,
+    out: str | Path | None = None,
+    *,
+    seed: int = 1,
+    plots: bool = True,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> FastSLAMRun:
+    """Our filter on exactly the controls and observations of a reference run of Bailey's FastSLAM 2.0
+    (:func:`icpslam.fastslam.replay.replay`), and the reference's estimate scored the same way."""
+    folder = None if out is None else RunFolder(out, overwrite)
+    ref = read_bailey_reference(reference)
+    rep = replay(ref, fs_cfg, sim_cfg, np.random.default_rng(seed), progress=progress)
+    run = FastSLAMRun(rep.summary())
+    run.log.append(
+        f"reference {reference} (seed {ref.seed}): {rep.log.n_steps} steps, {rep.log.n_scans} observation steps, "
+        f"{rep.log.z.shape[0]} observations; filter seed {seed}"
+    )
+    run.log.append(f"ours: {rep.metrics['n_resamples']} resamples, {rep.result.wall_time_s:.2f} s")
+    run.rows.append(("ours", rep.metrics))
+    run.rows.append(("reference", rep.reference_metrics))
+    if folder is not None:
+        with folder:
+            others = (("Bailey reference (max-weight particle)", ref.estimate_best),)
+            write_products(folder, "", rep.log, rep.result, None, plots, others)
+            run_info = {"command": "fastslam replay", "reference": str(reference), "seed": seed}
+            folder.save_config(sim_cfg, fs_cfg, extra={"run": run_info})
+            folder.save_metrics(run.metrics)
+            folder.log_lines(run.log)
+    return run
