@@ -5,13 +5,14 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 LINT   := $(wildcard src tests benchmarks scripts examples)
 
-.PHONY: demo test lint typecheck browser bench clean help
+.PHONY: demo test lint typecheck browser ros bench clean help
 
 help:
 	@echo "make demo   - the three systems on built-in simulated data: summary table, run folders and report.html in $(OUT)/"
 	@echo "make test   - lint (ruff), type check (mypy) and the test suite (pytest)"
 	@echo "make lint   - ruff only"
 	@echo "make bench  - benchmarks side by side with peers (small_gicp, open3d), tables in benchmarks/results/"
+	@echo "make ros    - Debian's ROS 1 (rosmaster, rospy, message packages) for \`icpslam ros\` and its tests"
 
 $(BIN)/python:
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "icpslam needs Python 3.11+"'
@@ -40,7 +41,7 @@ lint: $(VENV)/.stamp-test
 typecheck: $(VENV)/.stamp-test
 	$(BIN)/mypy
 
-test: lint typecheck browser
+test: lint typecheck browser ros
 	$(BIN)/python -m pytest -q
 
 # The HTML report's browser test drives Debian's chromium through chromedriver: installed here only when missing.
@@ -50,6 +51,20 @@ browser:
 	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
 	  { $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver; } \
 	    || echo "warning: chromium not installed: the browser test skips (fails with ICPSLAM_REQUIRE_DATA=1)"; \
+	fi
+
+# The ROS nodes (`icpslam ros ...`) and their test against a real rosmaster use Debian's ROS 1, built for Debian's
+# Python 3.11: installed here only when missing. The venv does not see Debian's packages; the nodes append
+# /usr/lib/python3/dist-packages to their path when rospy is not importable otherwise (src/icpslam/ros/ros1.py).
+ROS_DEBS := ros-core python3-rospy python3-rosmaster python3-rosgraph python3-tf2-ros python3-tf2-msgs \
+	python3-std-msgs python3-std-srvs python3-geometry-msgs python3-sensor-msgs python3-nav-msgs \
+	python3-visualization-msgs
+ros:
+	@if [ ! -x /usr/bin/rosmaster ] || ! /usr/bin/python3 -c 'import rospy, std_srvs.srv, nav_msgs.msg, sensor_msgs.msg, tf2_msgs.msg, visualization_msgs.msg' 2>/dev/null; then \
+	  echo "installing Debian's ROS 1 packages (icpslam ros and its tests): $(ROS_DEBS)"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  { $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $(ROS_DEBS); } \
+	    || echo "warning: ROS 1 not installed: the ROS node tests skip (fail with ICPSLAM_REQUIRE_DATA=1)"; \
 	fi
 
 # Every benchmark script, one after the other; each writes its table to benchmarks/results/.

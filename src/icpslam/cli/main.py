@@ -35,6 +35,7 @@ _SUBCOMMANDS: list[tuple[str, str, str]] = [
     ),
     ("benchmark", "icpslam.cli.benchmark", "Benchmarks over many sequences at once on Dask distributed."),
     ("multirobot", "icpslam.cli.multirobot", "Multi-robot map alignment and merging: MR.CLAM pairs, grids."),
+    ("ros", "icpslam.cli.ros", "ROS 1 nodes: 2D SLAM, 2D localization, MIM_SLAM on live topics (docs/ros.md)."),
     ("config", "icpslam.cli.config", "The configuration reference (docs/configuration.md), from the models."),
     ("report", "icpslam.cli.report", "A run folder (or the demo's out/) as one self-contained HTML page."),
     (

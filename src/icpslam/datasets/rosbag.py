@@ -264,7 +264,9 @@ def read_bag(path: str | Path, **options: Any) -> BagSequence:
 BagTimeField = Literal["t", "time", "timestamp", "offset_time"]
 
 
-def _cloud_record(scan: LidarScan, time_field: BagTimeField | None) -> tuple[NDArray[Any], list[tuple[str, int, int]]]:
+def cloud_record(scan: LidarScan, time_field: BagTimeField | None) -> tuple[NDArray[Any], list[tuple[str, int, int]]]:
+    """The scan as PointCloud2 data: a structured array (x y z float32, intensity, ring, per-point time) and the
+    ``(name, offset, datatype)`` of each PointField."""
     n = len(scan)
     cols: list[tuple[str, str, NDArray[Any]]] = [
         ("x", "<f4", scan.points[:, 0]),
@@ -328,7 +330,7 @@ def write_pointcloud2_bag(
         with writer:
             conn = writer.add_connection(topic, POINTCLOUD2, typestore=store)
             for seq, scan in enumerate(scans):
-                rec, fields = _cloud_record(scan, time_field)
+                rec, fields = cloud_record(scan, time_field)
                 sec = int(np.floor(scan.stamp))
                 nsec = round((scan.stamp - sec) * 1e9)
                 if nsec >= 1_000_000_000:

@@ -102,12 +102,13 @@ def _stamp(header: Any) -> float:
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
-def _yaw(q: Any) -> float:
+def quaternion_yaw(q: Any) -> float:
+    """The heading (rad) of a ``geometry_msgs/Quaternion`` (any object with x, y, z, w), its rotation about z."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 @dataclass
-class _TfTree:
+class StaticTfTree:
     """Static transforms (parent -> child, as planar poses) for the base -> laser lookup."""
 
     edges: dict[tuple[str, str], FloatArray] = field(default_factory=dict)
@@ -142,7 +143,7 @@ class _BagIndex:
     scan_conn: Any
     odom: PoseSeries | None
     truth: PoseSeries | None
-    tree: _TfTree
+    tree: StaticTfTree
     base_frame: str
 
 
@@ -215,7 +216,7 @@ def _index(reader: Any, path: Path, opts: RosbagReadOptions, report: ReadReport)
     wanted = [c for c in (odom_conn, truth_conn) if c is not None] + tf_conns
     series: dict[str, tuple[list[float], list[FloatArray], str, str]] = {}
     dyn: dict[tuple[str, str], tuple[list[float], list[FloatArray]]] = defaultdict(lambda: ([], []))
-    tree = _TfTree()
+    tree = StaticTfTree()
     for conn, _, raw in _messages(reader, wanted, path):
         try:
             msg = reader.deserialize(raw, conn.msgtype)
@@ -228,12 +229,12 @@ def _index(reader: Any, path: Path, opts: RosbagReadOptions, report: ReadReport)
             p = msg.pose.pose
             entry = series.setdefault(conn.topic, ([], [], msg.header.frame_id, msg.child_frame_id))
             entry[0].append(t)
-            entry[1].append(np.array([p.position.x, p.position.y, _yaw(p.orientation)]))
+            entry[1].append(np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)]))
         else:
             static = conn.topic.endswith("tf_static")
             for tr in msg.transforms:
                 q = tr.transform.rotation
-                pose = np.array([tr.transform.translation.x, tr.transform.translation.y, _yaw(q)])
+                pose = np.array([tr.transform.translation.x, tr.transform.translation.y, quaternion_yaw(q)])
                 parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
                 if static:
                     tree.add(parent, child, pose)
@@ -294,6 +295,54 @@ def _open_reader(p: Path) -> Any:
     return reader
 
 
+def scan_from_message(
+    msg: Any,
+    stamp: float,
+    mount: FloatArray,
+    odom_pose: FloatArray | None,
+    true_pose: FloatArray | None,
+    seq: int,
+    frame: str,
+    bad_ranges: Literal["mask", "error"] = "mask",
+    what: str = "LaserScan",
+    source: str | Path = "<message>",
+) -> tuple[LaserScan, dict[str, int]] | None:
+    """A ``sensor_msgs/LaserScan`` message (from a bag or a live ROS subscription: the same fields) as a
+    :class:`LaserScan` stamped ``stamp`` with its beam counts per class (:func:`classify_ranges`), or None when it
+    has no beam. Bad range limits or angles are a
+    DataFormatError naming ``source`` and ``what``; NaN / negative ranges are masked (or an error with
+    ``bad_ranges="error"``)."""
+    ranges = np.asarray(msg.ranges, dtype=np.float64)
+    n = ranges.shape[0]
+    if n == 0:
+        return None
+    if not (np.isfinite(msg.range_max) and msg.range_max > msg.range_min >= 0.0):
+        raise DataFormatError(source, None, f"{what}: bad range limits [{msg.range_min}, {msg.range_max}]")
+    if not np.isfinite(msg.angle_min) or (n > 1 and not (np.isfinite(msg.angle_increment) and msg.angle_increment)):
+        raise DataFormatError(source, None, f"{what}: bad angle_min / angle_increment")
+    valid, _, counts = classify_ranges(ranges, float(msg.range_min), float(msg.range_max))
+    if bad_ranges == "error" and (counts["nan"] or counts["negative"]):
+        detail = f"{counts['nan']} NaN and {counts['negative']} negative ranges (bad_ranges='mask' masks them)"
+        raise DataFormatError(source, None, f"{what}: {detail}")
+    inten = np.asarray(msg.intensities, dtype=np.float64)
+    scan = LaserScan(
+        stamp=stamp,
+        angle_min=float(msg.angle_min),
+        angle_increment=float(msg.angle_increment) if n > 1 else 1.0,
+        ranges=ranges,
+        valid=valid,
+        range_min=float(msg.range_min),
+        range_max=float(msg.range_max),
+        odom_pose=odom_pose,
+        T_base_laser=mount,
+        intensities=inten if inten.shape == ranges.shape else None,
+        true_pose=true_pose,
+        seq=seq,
+        frame_id=frame,
+    )
+    return scan, counts
+
+
 def _scans(reader: Any, idx: _BagIndex, p: Path, opts: RosbagReadOptions, rep: ReadReport) -> Iterator[LaserScan]:
     """Pass 2: the scans, one message at a time, with odometry interpolated at each header stamp."""
     mounts: dict[str, FloatArray | None] = {}
@@ -329,39 +378,15 @@ def _scans(reader: Any, idx: _BagIndex, p: Path, opts: RosbagReadOptions, rep: R
         if idx.truth is not None:
             tp, st = idx.truth.interpolate([stamp], opts.max_odometry_gap, opts.stamp_tolerance)
             true_pose = tp[0] if st[0] == 0 else None
-        ranges = np.asarray(msg.ranges, dtype=np.float64)
-        n = ranges.shape[0]
-        if n == 0:
+        made = scan_from_message(
+            msg, stamp, mount, odom_pose, true_pose, seq, frame, opts.bad_ranges, f"LaserScan {seq} on {conn.topic}", p
+        )
+        if made is None:
             rep.dropped["empty_scan"] += 1
             continue
-        if not (np.isfinite(msg.range_max) and msg.range_max > msg.range_min >= 0.0):
-            raise DataFormatError(
-                p, None, f"LaserScan {seq} on {conn.topic}: bad range limits [{msg.range_min}, {msg.range_max}]"
-            )
-        if not np.isfinite(msg.angle_min) or (n > 1 and not (np.isfinite(msg.angle_increment) and msg.angle_increment)):
-            raise DataFormatError(p, None, f"LaserScan {seq} on {conn.topic}: bad angle_min / angle_increment")
-        valid, _, counts = classify_ranges(ranges, float(msg.range_min), float(msg.range_max))
-        if opts.bad_ranges == "error" and (counts["nan"] or counts["negative"]):
-            what = f"{counts['nan']} NaN and {counts['negative']} negative ranges (bad_ranges='mask' masks them)"
-            raise DataFormatError(p, None, f"LaserScan {seq} on {conn.topic}: {what}")
-        for key, val in counts.items():
+        for key, val in made[1].items():
             rep.beams[key] += val
-        inten = np.asarray(msg.intensities, dtype=np.float64)
-        yield LaserScan(
-            stamp=stamp,
-            angle_min=float(msg.angle_min),
-            angle_increment=float(msg.angle_increment) if n > 1 else 1.0,
-            ranges=ranges,
-            valid=valid,
-            range_min=float(msg.range_min),
-            range_max=float(msg.range_max),
-            odom_pose=odom_pose,
-            T_base_laser=mount,
-            intensities=inten if inten.shape == ranges.shape else None,
-            true_pose=true_pose,
-            seq=seq,
-            frame_id=frame,
-        )
+        yield made[0]
     if zero_stamps:
         rep.notes.append(f"{zero_stamps} scans have a zero header stamp (kept as 0: header stamps, not bag time)")
 

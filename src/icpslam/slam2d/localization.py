@@ -184,11 +184,7 @@ class Localizer:
         self.pose: FloatArray | None = None
         self._last_odom: FloatArray | None = None
         self._last_stamp: float | None = None
-        self._last_delta = np.zeros(3)
-        self._last_dt = 0.0
-        self.weak = 0
-        self.lost = False
-        self._since_try = 0
+        self.reset()
 
     def _field(self, cc: CorrelativeConfig) -> LikelihoodGrid:
         occ, _, origin = self.map.rasterize(cc.resolution)
@@ -201,6 +197,18 @@ class Localizer:
             grid = likelihood_from_occupancy(occ, origin, cc.resolution, cc.sigma, cc.levels)
             self._global = (grid, free, origin)
         return self._global
+
+    def reset(self) -> None:
+        """Forget the pose (the next :meth:`step` starts again from its ``initial`` pose, or globally): a new
+        initial pose given while running, as RViz's "2D Pose Estimate" sends it."""
+        self.pose = None
+        self._last_odom = None
+        self._last_stamp = None
+        self._last_delta = np.zeros(3)
+        self._last_dt = 0.0
+        self.weak = 0
+        self.lost = False
+        self._since_try = 0
 
     # ---------------------------------------------------------------- matching
     def _target(self, pose: FloatArray) -> FloatArray:
@@ -341,8 +349,10 @@ def run_localization(
     config: LocalizationConfig | None = None,
     initial: FloatArray | None = None,
     progress: Callable[[int], None] | None = None,
+    observer: Callable[[int, LaserScan, FloatArray, str], None] | None = None,
 ) -> LocalizationResult:
-    """Localize every scan of ``log`` in ``map_model`` (from ``initial`` (x, y, theta), or globally)."""
+    """Localize every scan of ``log`` in ``map_model`` (from ``initial`` (x, y, theta), or globally);
+    ``observer(index, scan, pose, status)`` after each scan (the ``--viz`` hook)."""
 
     if len(log.scans) == 0:
         raise InputError(f"{log.report.path}: the log has no scans")
@@ -361,6 +371,8 @@ def run_localization(
         fitness[i] = fit
         if msg:
             lines.append(msg)
+        if observer is not None:
+            observer(i, scan, pose, st)
         if progress is not None:
             progress(i + 1)
     return LocalizationResult(log.stamps, poses, status, fitness, lines, time.perf_counter() - t0)

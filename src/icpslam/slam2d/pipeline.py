@@ -451,11 +451,47 @@ class Slam2D:
             poses[has] = se2.interpolate(a[has], b, np.clip(alpha, 0.0, 1.0))
         return poses, graph
 
+    def current_pose(self, index: int) -> FloatArray:
+        """T_map_base of scan ``index`` as the map stands now (relative to its keyframe; the front end's pose
+        before the first keyframe)."""
+        if self.records[index].kf_prev < 0:
+            return self.fe_poses[index].copy()
+        return self.fe_poses_current(index)
+
+    def result(self, started: float | None = None) -> Slam2DResult:
+        """:meth:`finish` and everything the run produced; ``started`` (a ``time.perf_counter()`` value) sets the
+        ``total`` timing."""
+        poses, graph = self.finish()
+        if started is not None:
+            self.timings["total"] = time.perf_counter() - started
+        odo = None
+        if all(o is not None for o in self.odom):
+            odo = np.array(self.odom, dtype=float).reshape(-1, 3)
+        return Slam2DResult(
+            stamps=np.asarray(self.stamps, dtype=float),
+            poses=poses,
+            frontend_poses=np.array(self.fe_poses),
+            odometry=odo,
+            outcomes=self.outcomes,
+            keyframe_scans=self.kf_scans,
+            graph=graph,
+            candidates=self.candidates,
+            log=self.log,
+            timings=dict(self.timings),
+            config=self.config,
+        )
+
+
+Observer2D = Callable[["Slam2D", int, Any, FrontendStep], None]
+"""Called after every scan with the pipeline, the scan's index, the scan and the front end's step (the ``--viz``
+hook: :mod:`icpslam.slam2d.observe` turns it into viewer frames)."""
+
 
 def run_slam2d(
     log: Laser2DLog,
     config: Slam2DConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    observer: Observer2D | None = None,
 ) -> Slam2DResult:
     """Run the pipeline over a whole log (scans in file order)."""
     cfg = config or Slam2DConfig()
@@ -470,24 +506,9 @@ def run_slam2d(
     slam = Slam2D(cfg, has_odometry=has_odom)
     t0 = time.perf_counter()
     for i, scan in enumerate(log.scans):
-        slam.process(i, scan)
+        step = slam.process(i, scan)
+        if observer is not None:
+            observer(slam, i, scan, step)
         if progress is not None:
             progress(i + 1)
-    poses, graph = slam.finish()
-    slam.timings["total"] = time.perf_counter() - t0
-    odo = None
-    if all(o is not None for o in slam.odom):
-        odo = np.array(slam.odom, dtype=float).reshape(-1, 3)
-    return Slam2DResult(
-        stamps=np.asarray(slam.stamps, dtype=float),
-        poses=poses,
-        frontend_poses=np.array(slam.fe_poses),
-        odometry=odo,
-        outcomes=slam.outcomes,
-        keyframe_scans=slam.kf_scans,
-        graph=graph,
-        candidates=slam.candidates,
-        log=slam.log,
-        timings=dict(slam.timings),
-        config=cfg,
-    )
+    return slam.result(t0)

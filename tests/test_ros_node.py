@@ -1,0 +1,145 @@
+"""The ROS 1 nodes against a real rosmaster: the simulated laboratory log played as messages at 5x real time.
+
+- ``icpslam ros slam2d``: its final /map and map -> odom match the offline ``icpslam slam2d`` run of the same bag
+  (within 1 cm; the grid cell for cell) when no message was dropped: the test counts what it published, the node
+  reports what it received and dropped; its latency per scan is printed.
+- ``icpslam ros localize2d``: converges from an /initialpose sent as RViz sends it, and tracks the ground truth.
+- ``icpslam ros slam3d``: its final path matches the offline ``icpslam slam3d`` run of the same PointCloud2 bag.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import rosharness as rh
+from conftest import skip_unless_required
+from icpslam.cli.main import main
+from icpslam.datasets.trajectory import read_trajectory
+from icpslam.mapping.mapfiles import load_ros_map
+from icpslam.sim.laser2d import DiffDriveConfig, laboratory_route, laboratory_world, laser_preset, simulate_run
+
+RATE = 5.0
+
+
+@pytest.fixture(scope="module")
+def ros(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, rh.Master]]:
+    """rospy (Debian's, through the node's own import rule), a rosmaster on a free port, this process as a node."""
+    from icpslam.ros.ros1 import RosUnavailableError, import_rospy
+
+    try:
+        rospy = import_rospy()
+        import rosgraph  # noqa: F401  (the master probe)
+    except (RosUnavailableError, ImportError) as exc:
+        skip_unless_required(f"ROS 1 not installed ({exc}); `make ros` installs it", "the ROS node tests to run")
+    home = tmp_path_factory.mktemp("roshome")
+    master = rh.start_master(home)
+    rospy.init_node("icpslam_test_player", anonymous=True, disable_signals=True)
+    yield rospy, master
+    rospy.signal_shutdown("tests done")
+    master.stop()
+
+
+@pytest.fixture(scope="module")
+def lab_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The simulated laboratory: corridor, lab S1 and back (a loop), SICK LMS200 at 10 Hz, as a ROS 1 bag."""
+    out = tmp_path_factory.mktemp("labbag")
+    log = simulate_run(
+        laboratory_world(), laboratory_route(["S1"]), laser_preset("sick_lms200"), np.random.default_rng(7),
+        robot=DiffDriveConfig(scan_rate=10.0), start_stamp=1.7e9,
+    )  # fmt: skip
+    from icpslam.datasets.rosbag2d import write_rosbag
+
+    return write_rosbag(out / "lab.bag", log, storage="ros1")
+
+
+def _publishers(rospy: Any, bag: Path) -> dict[str, Any]:
+    topics = {}
+    for topic, msgtype, _, _ in rh.bag_messages(bag):
+        if topic not in topics:
+            topics[topic] = msgtype
+    return {
+        t: rospy.Publisher(t, rh.ros1_class(mt), queue_size=1000, latch=t == "/tf_static") for t, mt in topics.items()
+    }
+
+
+def _finish(rospy: Any, node: str) -> dict[str, Any]:
+    from std_srvs.srv import Trigger
+
+    rospy.wait_for_service(f"/{node}/finish", timeout=30)
+    reply = rospy.ServiceProxy(f"/{node}/finish", Trigger)()
+    assert reply.success, reply.message
+    return dict(json.loads(reply.message))
+
+
+def _report(capsys: pytest.CaptureFixture[str], what: str, status: dict[str, Any], play: rh.Playback) -> None:
+    """The node's figures in the test output (shown even when the test passes)."""
+
+    def ms(key: str) -> str:
+        return f"{status.get(key, float('nan')):.1f} ms"
+
+    scans = play.published.get("/scan", play.published.get("/points", 0))
+    with capsys.disabled():
+        print(
+            f"\n[{what}] played {scans} scans in {play.seconds:.1f} s ({RATE:g}x real time); the node received "
+            f"{status['received']}, processed {status['processed']}, dropped {status['dropped']}, at most "
+            f"{status.get('waiting_max', '?')} waiting; per scan: latency (arrival -> published) median "
+            f"{ms('latency_median_ms')}, p95 {ms('latency_p95_ms')}, max {ms('latency_max_ms')}; pipeline median "
+            f"{ms('pipeline_median_ms')}, p95 {ms('pipeline_p95_ms')}; publishing median {ms('publish_median_ms')}"
+        )
+
+
+def test_slam2d_node_matches_the_offline_run(
+    ros: tuple[Any, rh.Master], lab_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rospy, master = ros
+    from nav_msgs.msg import OccupancyGrid
+    from nav_msgs.msg import Path as PathMsg
+    from tf2_msgs.msg import TFMessage
+
+    assert main(["slam2d", str(lab_bag), "-o", str(tmp_path / "offline"), "-q"]) == 0
+    pubs = _publishers(rospy, lab_bag)
+    grids = rh.Latest(rospy, "/map", OccupancyGrid)
+    paths = rh.Latest(rospy, "/path", PathMsg)
+    tfs = rh.Latest(rospy, "/tf", TFMessage)
+    node = rh.start_node(master, ["slam2d", "_node/map_period:=1.0"], tmp_path / "node.log", "slam2d_node")
+    try:
+        play = rh.play(rospy, lab_bag, RATE, pubs, ["/scan", "/odom", "/tf_static"])
+        status = _finish(rospy, "slam2d_node")
+    finally:
+        log = node.stop()
+    _report(capsys, "ros slam2d", status, play)
+    assert status["received"] == play.published["/scan"], log
+    assert status["dropped"] == 0, status
+    assert status["processed"] == play.published["/scan"]
+
+    # the final map: same lattice (origin within 1 cm), the same class in every cell
+    offline = load_ros_map(tmp_path / "offline" / "map.yaml")
+    grid = grids.wait(lambda g: g.info.width == offline.classes.shape[1] and g.info.height == offline.classes.shape[0])
+    from icpslam.ros.messages import grid_classes
+
+    classes, origin, resolution = grid_classes(grid)
+    assert resolution == pytest.approx(offline.resolution)
+    assert np.hypot(origin[0] - offline.origin[0], origin[1] - offline.origin[1]) < 0.01
+    assert np.array_equal(classes, offline.classes)
+
+    # the final trajectory and map -> odom
+    traj = read_trajectory(tmp_path / "offline" / "trajectory_tum.txt", "tum")
+    path = paths.wait(lambda p: len(p.poses) == len(traj))
+    xy = np.array([[p.pose.position.x, p.pose.position.y] for p in path.poses])
+    assert np.abs(xy - traj.poses[:, :2, 3]).max() < 0.01
+    mo = read_trajectory(tmp_path / "offline" / "map_odom_tum.txt", "tum")
+    last = float(mo.stamps[-1])
+
+    def final_tf(msg: Any) -> bool:
+        return any(t.child_frame_id == "odom" and abs(rh.stamp(t) - last) < 1e-6 for t in msg.transforms)
+
+    tf = next(t for t in tfs.wait(final_tf).transforms if t.child_frame_id == "odom")
+    d = np.hypot(tf.transform.translation.x - mo.poses[-1, 0, 3], tf.transform.translation.y - mo.poses[-1, 1, 3])
+    yaw_off = np.arctan2(mo.poses[-1, 1, 0], mo.poses[-1, 0, 0])
+    assert d < 0.01 and abs(rh.yaw(tf.transform.rotation) - yaw_off) < 1e-3
