@@ -143,3 +143,55 @@ def test_slam2d_node_matches_the_offline_run(
     d = np.hypot(tf.transform.translation.x - mo.poses[-1, 0, 3], tf.transform.translation.y - mo.poses[-1, 1, 3])
     yaw_off = np.arctan2(mo.poses[-1, 1, 0], mo.poses[-1, 0, 0])
     assert d < 0.01 and abs(rh.yaw(tf.transform.rotation) - yaw_off) < 1e-3
+
+
+def test_localize2d_node_converges_from_an_initial_pose(
+    ros: tuple[Any, rh.Master], lab_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The map built at the true poses; /initialpose 0.36 m and 8 deg off the true start, as RViz's "2D Pose
+    Estimate" sends it (PoseWithCovarianceStamped in the map frame); the first 40 s of the log."""
+    rospy, master = ros
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from icpslam.datasets.rosbag2d import read_rosbag
+    from icpslam.geometry import se2
+
+    assert main(["map2d", str(lab_bag), "--poses", "truth", "-o", str(tmp_path / "map"), "-q"]) == 0
+    truth = read_rosbag(lab_bag).ground_truth
+    assert truth is not None
+    pubs = _publishers(rospy, lab_bag)
+    poses = rh.Latest(rospy, "/pose", PoseWithCovarianceStamped)
+    initial_pub = rospy.Publisher("/initialpose", PoseWithCovarianceStamped, queue_size=1, latch=True)
+    node = rh.start_node(master, ["localize2d", "--map", str(tmp_path / "map" / "map.yaml")], tmp_path / "node.log",
+                         "localize_node")  # fmt: skip
+    try:
+        deadline = rospy.get_time() + 30
+        while initial_pub.get_num_connections() == 0 and rospy.get_time() < deadline:
+            rospy.sleep(0.05)
+        start = se2.compose_one(truth.poses[0], np.array([0.3, -0.2, np.deg2rad(8.0)]))
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = "map"
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(start[0]), float(start[1])
+        msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = np.sin(start[2] / 2), np.cos(start[2] / 2)
+        msg.pose.covariance = [0.25, 0, 0, 0, 0, 0, 0, 0.25, 0, 0, 0, 0] + [0.0] * 23 + [0.07]
+        initial_pub.publish(msg)
+        rospy.sleep(0.5)
+        play = rh.play(rospy, lab_bag, RATE, pubs, ["/scan", "/odom", "/tf_static"], stop_after=40.0)
+        status = _finish(rospy, "localize_node")
+    finally:
+        log = node.stop()
+    _report(capsys, "ros localize2d", status, play)
+    assert status["received"] == play.published["/scan"] and status["dropped"] == 0, log
+    with poses.lock:
+        got = list(poses.messages)
+    assert len(got) == status["processed"] == play.published["/scan"]
+    t = np.array([rh.stamp(p) for p in got])
+    est = np.array([[p.pose.pose.position.x, p.pose.pose.position.y, rh.yaw(p.pose.pose.orientation)] for p in got])
+    ref, ok = truth.interpolate(t)
+    assert np.all(ok == 0)
+    err = np.hypot(*(est[:, :2] - ref[:, :2]).T)
+    head = np.degrees(np.abs(se2.wrap_angle(est[:, 2] - ref[:, 2])))
+    with capsys.disabled():
+        print(f"[ros localize2d] position error: first scan {err[0]:.3f} m, max {err.max():.3f} m; heading max "
+              f"{head.max():.2f} deg")  # fmt: skip
+    assert err[0] < 0.1 and err.max() < 0.06 and head.max() < 1.0  # converged at the first scan, then tracks
