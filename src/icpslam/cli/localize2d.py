@@ -33,12 +33,15 @@ def localize2d(
     stride: o.Stride = 1,
     overwrite: o.Overwrite = False,
     quiet: o.Quiet = False,
+    viz: o.Viz = None,
+    viz_save: o.VizSave = None,
+    viz_port: o.VizPort = 8765,
 ) -> None:
     """Track the robot in a saved map by scan-to-map matching; relocalize globally when lost or unknown."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     import numpy as np
 
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, live_view
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.localize2d import localize2d as run_localize2d
@@ -49,6 +52,8 @@ def localize2d(
     cfg = cfg.with_overrides(parse_overrides(set_, {"localization": LocalizationConfig})["localization"])
     init = None if initial is None else np.array(o.parse_pose(initial))
     inp = LaserInput(input, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
-    with counter("localize2d", quiet) as tick:
-        run = run_localize2d(inp, map_yaml, cfg, out, initial=init, overwrite=overwrite, progress=tick)
+    with counter("localize2d", quiet) as tick, live_view(viz, viz_save, viz_port) as observer:
+        run = run_localize2d(
+            inp, map_yaml, cfg, out, initial=init, overwrite=overwrite, progress=tick, observer=observer
+        )
     print_table(f"icpslam localize2d: {input.name} in {map_yaml.name}", ("quantity", "value"), run.summary())

@@ -10,6 +10,8 @@
 | ``-q/--quiet`` | no progress bar, no progress messages |
 | ``--no-plots`` | no figures |
 | ``--seed`` | the seed of every random draw |
+| ``--viz VIEWER`` | stream the run live: ``rerun`` (the Rerun viewer) or ``foxglove`` (WebSocket), repeatable |
+| ``--viz-save FILE.rrd`` | record the live view into a Rerun recording |
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ Start = Annotated[int, typer.Option("--start", help="First scan / frame of the i
 Count = Annotated[int | None, typer.Option("--count", "-n", help="Number of scans / frames (default: all).", min=1)]
 Stride = Annotated[int, typer.Option("--stride", help="Use every n-th scan / frame.", min=1)]
 Seed = Annotated[int, typer.Option("--seed", help="Seed of every random draw.")]
+Viz = Annotated[
+    list[str] | None,
+    typer.Option("--viz", help="Stream the run live: rerun (spawns the Rerun viewer) or foxglove (WebSocket server)."),
+]
+VizSave = Annotated[Path | None, typer.Option("--viz-save", help="Record the live view into a Rerun .rrd file.")]
+VizPort = Annotated[int, typer.Option("--viz-port", help="Port of the Foxglove WebSocket server (--viz foxglove).")]
 
 # 2D laser input (CARMEN logs, ROS 1 / ROS 2 bags)
 LaserReader = Annotated[str | None, typer.Option("--reader", help="Force a reader: carmen or rosbag2d.")]

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -62,3 +64,19 @@ def messages(quiet: bool) -> Callable[[str], None]:
         return lambda _line: None
     err = Console(stderr=True)
     return lambda line: err.log(line)
+
+
+@contextmanager
+def live_view(viewers: Sequence[str] | None, save: Path | None, port: int) -> Iterator[Any]:
+    """The ``--viz`` observer for the run (None when not asked for), closed when the run ends."""
+    if not viewers and save is None:
+        yield None
+        return
+    from icpslam.viz.sinks import open_viz  # the viewers' packages load only when asked for
+
+    observer = open_viz(viewers or (), save, port)
+    try:
+        yield observer
+    finally:
+        if observer is not None:
+            observer.close()

@@ -25,6 +25,8 @@ from icpslam.geometry import se2
 from icpslam.runs.folder import Progress, RunFolder
 from icpslam.runs.slam2d import LaserInput, open_laser_log
 from icpslam.slam2d.localization import LocalizationConfig, LocalizationResult, MapModel, run_localization
+from icpslam.slam2d.observe import localization_observer
+from icpslam.viz.observer import Observer
 
 FloatArray = NDArray[np.float64]
 
@@ -46,13 +48,15 @@ def localize_run(
     config: LocalizationConfig | None = None,
     initial: FloatArray | None = None,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> LocalizationRun:
     """Localize every scan of ``log`` in ``map_model`` (from ``initial``, or globally) and score it against the
-    log's ground truth when it carries one."""
+    log's ground truth when it carries one; ``observer`` gets a viewer frame after every scan (``--viz``)."""
     cfg = config or LocalizationConfig()
     n = len(log.scans)
     tick = None if progress is None else (lambda i: progress(i, n))
-    res = run_localization(log, map_model, cfg, initial, progress=tick)
+    hook = None if observer is None else localization_observer(observer, map_model)
+    res = run_localization(log, map_model, cfg, initial, progress=tick, observer=hook)
     truth = log.true_poses()
     metrics: dict[str, Any] = res.metrics(truth if np.isfinite(truth).any() else None)
     tracked = metrics.get("scans_tracking", 0) + metrics.get("scans_initialized", 0)
@@ -69,11 +73,12 @@ def localize2d(
     initial: FloatArray | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> LocalizationRun:
     """``icpslam localize2d``: open, localize, score and (with ``out``) write the run folder."""
     folder = None if out is None else RunFolder(out, overwrite)
     model = MapModel.load(map_yaml)
-    run = localize_run(open_laser_log(inp), model, config, initial, progress)
+    run = localize_run(open_laser_log(inp), model, config, initial, progress, observer)
     if folder is not None:
         info = {
             **inp.to_dict(),

@@ -40,7 +40,9 @@ from icpslam.mapping.map2d import MapResult, build_map, write_map
 from icpslam.outputs import write_text
 from icpslam.posegraph.io import write_graph
 from icpslam.runs.folder import Progress, RunFolder
+from icpslam.slam2d.observe import slam2d_observer
 from icpslam.slam2d.pipeline import Slam2DConfig, Slam2DResult, run_slam2d
+from icpslam.viz.observer import Observer
 
 FloatArray = NDArray[np.float64]
 
@@ -162,12 +164,15 @@ def slam2d_run(
     config: Slam2DConfig | None = None,
     relations: Relations | None = None,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> Slam2DRun:
     """Run the pipeline on ``log`` and score it: against the log's own ground truth (ATE) when it has one, and
-    against ``relations`` (Kuemmerle et al. 2009) when given (only those within the selected scans)."""
+    against ``relations`` (Kuemmerle et al. 2009) when given (only those within the selected scans); ``observer``
+    gets a viewer frame after every scan (``--viz``)."""
     n = len(log.scans)
     tick = None if progress is None else (lambda i: progress(i, n))
-    result = run_slam2d(log, config or Slam2DConfig(), progress=tick)
+    hook = None if observer is None else slam2d_observer(observer)
+    result = run_slam2d(log, config or Slam2DConfig(), progress=tick, observer=hook)
     metrics: dict[str, Any] = result.metrics()
     truth = log.true_poses()
     metrics.update(ground_truth_scores(truth, result.poses))
@@ -192,11 +197,12 @@ def slam2d(
     relations: str | Path | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> Slam2DRun:
     """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all."""
     folder = None if out is None else RunFolder(out, overwrite)  # the output location is checked before work
     rel = None if relations is None else read_relations(relations)
-    run = slam2d_run(open_laser_log(inp), config, rel, progress)
+    run = slam2d_run(open_laser_log(inp), config, rel, progress, observer)
     if folder is not None:
         with folder:
             write_slam2d_run(folder, run, {**inp.to_dict(), "relations": None if relations is None else str(relations)})

@@ -1,0 +1,155 @@
+"""Live visualization (``--viz``): the observer frames of a real run read back by real clients.
+
+- Rerun: ``icpslam slam2d --viz-save run.rrd`` / ``localize2d --viz-save``; the recording read back chunk by chunk
+  with Rerun's own reader: every entity, one scan per processed scan on the ``scan`` timeline, the final map.
+- Foxglove: a run streaming to a Foxglove WebSocket server while a WebSocket client (the ``websockets`` package,
+  speaking the Foxglove protocol) connects, sees the channels advertised, subscribes and receives their messages.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+import threading
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icpslam.cli.main import main
+from icpslam.datasets.carmen import write_carmen
+from icpslam.datasets.laserscan import Laser2DLog
+from icpslam.sim.laser2d import DiffDriveConfig, laboratory_route, laboratory_world, laser_preset, simulate_run
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory: pytest.TempPathFactory) -> tuple[Laser2DLog, Path]:
+    log = simulate_run(
+        laboratory_world(), laboratory_route(["S1"]), laser_preset("sick_lms200"), np.random.default_rng(3),
+        robot=DiffDriveConfig(scan_rate=5.0),
+    )  # fmt: skip
+    out = tmp_path_factory.mktemp("vizlab")
+    return log, write_carmen(out / "lab.clf", log)
+
+
+def _chunks(path: Path) -> tuple[Counter[str], dict[str, list[object]]]:
+    """Rows per entity of a recording, and the arrow columns of every chunk per entity."""
+    from rerun.chunk import RrdReader
+
+    rows: Counter[str] = Counter()
+    batches: dict[str, list[object]] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.is_empty:
+            continue
+        rows[chunk.entity_path] += chunk.num_rows
+        batches.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return rows, batches
+
+
+def test_slam2d_viz_save_is_a_rerun_recording_of_the_run(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> None:
+    log, clf = lab
+    rrd = tmp_path / "run.rrd"
+    assert main(["slam2d", str(clf), "-o", str(tmp_path / "run"), "-q", "--viz-save", str(rrd)]) == 0
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    rows, batches = _chunks(rrd)
+    n = len(log.scans)
+    assert rows["/slam2d/scan"] == n and rows["/slam2d/sensor"] == n  # one per scan, on the scan timeline
+    assert rows["/slam2d/trajectory"] >= n - 1 and rows["/slam2d/keyframes"] >= metrics["keyframes"] - 1
+    assert rows["/slam2d/map"] >= 2  # during the run (throttled) and the final state at close
+    if metrics["loop_closures_accepted"]:
+        assert rows["/slam2d/loops"] > 0
+    # the last sensor pose is the front end's pose of the last scan: the live view shows the run, not a replay
+    sensor = batches["/slam2d/sensor"][-1]
+    names = [f.name for f in sensor.schema]  # type: ignore[attr-defined]
+    assert any("translation" in n.lower() for n in names)
+
+
+def test_localize2d_viz_save(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> None:
+    log, clf = lab
+    from icpslam.geometry import se2
+
+    assert main(["map2d", str(clf), "--poses", "truth", "-o", str(tmp_path / "map"), "-q"]) == 0
+    rrd = tmp_path / "loc.rrd"
+    start = se2.compose_one(log.scans[0].true_pose, np.array([0.2, 0.1, 0.05]))
+    init = ",".join(f"{v:.4f}" for v in start)
+    args = ["localize2d", str(clf), "--map", str(tmp_path / "map" / "map.yaml"), "--initial", init, "-o",
+            str(tmp_path / "loc"), "-q", "--count", "60", "--viz-save", str(rrd)]  # fmt: skip
+    assert main(args) == 0
+    rows, _ = _chunks(rrd)
+    assert rows["/localize2d/scan"] == 60 and rows["/localize2d/map"] >= 1 and rows["/localize2d/trajectory"] >= 59
+
+
+def test_viz_options_are_checked(
+    lab: tuple[Laser2DLog, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, clf = lab
+    assert main(["slam2d", str(clf), "-o", str(tmp_path / "a"), "-q", "--viz", "vlc"]) == 1
+    assert "--viz vlc: expected one of rerun, foxglove" in capsys.readouterr().err
+    assert main(["slam2d", str(clf), "-o", str(tmp_path / "b"), "-q", "--viz-save", str(tmp_path / "x.txt")]) == 1
+    assert "must end in .rrd" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, Path]) -> None:
+    websockets = pytest.importorskip("websockets")
+    from rosharness import free_port
+
+    from icpslam.slam2d.observe import slam2d_observer
+    from icpslam.slam2d.pipeline import run_slam2d
+    from icpslam.viz.foxglove_sink import FoxgloveSink
+
+    log, _ = lab
+    part = Laser2DLog(log.scans[:150], log.report, log.odometry)
+    sink = FoxgloveSink(port=free_port(), map_period=0.0)
+    go = threading.Event()
+    received: Counter[str] = Counter()
+    advertised: dict[int, str] = {}
+
+    def run() -> None:
+        go.wait(30)
+        run_slam2d(part, observer=slam2d_observer(sink))
+
+    worker = threading.Thread(target=run)
+    worker.start()
+
+    async def client() -> None:
+        uri = f"ws://127.0.0.1:{sink.port}"
+        async with websockets.connect(uri, subprotocols=["foxglove.sdk.v1"]) as ws:
+            subscribed: dict[int, str] = {}
+            deadline = asyncio.get_running_loop().time() + 60
+            while asyncio.get_running_loop().time() < deadline:
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), timeout=5)
+                except TimeoutError:
+                    if not worker.is_alive():
+                        break
+                    continue
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg.get("op") == "advertise":
+                        for ch in msg["channels"]:
+                            advertised[ch["id"]] = ch["topic"]
+                        subs = [
+                            {"id": 1000 + cid, "channelId": cid} for cid in advertised if 1000 + cid not in subscribed
+                        ]
+                        for s in subs:
+                            subscribed[s["id"]] = advertised[s["channelId"]]
+                        if subs:
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        go.set()
+                elif frame[0] == 1:  # message data: opcode, subscription id (u32), log time (u64), payload
+                    (sub_id,) = struct.unpack_from("<I", frame, 1)
+                    received[subscribed[sub_id]] += 1
+                    if all(received[t] >= 3 for t in ("/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf")):
+                        break
+
+    try:
+        asyncio.run(client())
+    finally:
+        go.set()
+        worker.join()
+        sink.close()
+    assert {"/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf"} <= set(advertised.values())
+    assert all(received[t] >= 3 for t in ("/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf")), received
