@@ -94,11 +94,10 @@ def test_viz_options_are_checked(
 
 def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, Path]) -> None:
     websockets = pytest.importorskip("websockets")
-    from rosharness import free_port
-
     from icpslam.slam2d.observe import slam2d_observer
     from icpslam.slam2d.pipeline import run_slam2d
     from icpslam.viz.foxglove_sink import FoxgloveSink
+    from rosharness import free_port
 
     log, _ = lab
     part = Laser2DLog(log.scans[:150], log.report, log.odometry)

@@ -101,11 +101,15 @@ class FoxgloveSink:
                                 points=[self._point(p) for p in f.loops.reshape(-1, 3)],
                                 color=m.Color(r=0.17, g=0.63, b=0.17, a=1))
             )  # fmt: skip
+        upright = m.Quaternion(x=0, y=0, z=0, w=1)
         spheres = [
-            m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=m.Quaternion(x=0, y=0, z=0, w=1)),
-                              size=m.Vector3(x=0.12, y=0.12, z=0.12), color=m.Color(r=1, g=0.63, b=0, a=1))
+            m.SpherePrimitive(
+                pose=m.Pose(position=m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=upright),
+                size=m.Vector3(x=0.12, y=0.12, z=0.12),
+                color=m.Color(r=1, g=0.63, b=0, a=1),
+            )
             for p in f.keyframes
-        ]  # fmt: skip
+        ]
         entity = m.SceneEntity(timestamp=self._time(ts), frame_id="map", id=f"{base[1:]}_trajectory", lines=lines,
                                spheres=spheres)  # fmt: skip
         self._channel(f"{base}/trajectory", "SceneUpdateChannel").log(m.SceneUpdate(entities=[entity]))
