@@ -152,3 +152,16 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
         sink.close()
     assert {"/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf"} <= set(advertised.values())
     assert all(received[t] >= 3 for t in ("/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf")), received
+
+
+def test_slam3d_viz_save_on_kitti_frames(shared_data: Path, tmp_path: Path) -> None:
+    seq = shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05"
+    rrd = tmp_path / "kitti.rrd"
+    args = ["slam3d", str(seq), "-o", str(tmp_path / "run"), "-q", "--count", "12", "--no-plots", "--viz-save",
+            str(rrd)]  # fmt: skip
+    assert main(args) == 0
+    rows, _ = _chunks(rrd)
+    processed = json.loads((tmp_path / "run" / "metrics.json").read_text())["frames_processed"]
+    assert processed >= 10 and rows["/slam3d/scan"] == processed and rows["/slam3d/sensor"] == processed
+    assert rows["/slam3d/map_points"] >= 2 and rows["/slam3d/keyframes"] >= 1
+    assert rows["/slam3d/trajectory"] >= processed - 1

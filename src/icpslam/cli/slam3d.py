@@ -46,10 +46,13 @@ def slam3d(
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,
     quiet: o.Quiet = False,
+    viz: o.Viz = None,
+    viz_save: o.VizSave = None,
+    viz_port: o.VizPort = 8765,
 ) -> None:
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, live_view
     from icpslam.console import print_table
     from icpslam.runs.slam3d import load_configs
     from icpslam.runs.slam3d import slam3d as run_slam3d
@@ -59,10 +62,10 @@ def slam3d(
     for key, value in (("sequence", sequence), ("topic", cloud_topic), ("poses", ground_truth)):
         if value is not None:
             options[key] = value
-    with counter("slam3d", quiet, unit="frames") as tick:
+    with counter("slam3d", quiet, unit="frames") as tick, live_view(viz, viz_save, viz_port) as observer:
         run = run_slam3d(
             data, configs, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
-            overwrite=overwrite, progress=tick,
+            overwrite=overwrite, progress=tick, observer=observer,
         )  # fmt: skip
     title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"
     print_table(title, ("metric", "value"), run.summary())

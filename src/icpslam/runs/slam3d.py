@@ -46,6 +46,8 @@ from icpslam.slam3d.mim_slam import (
     default_optimizer_config,
     run_mim_slam,
 )
+from icpslam.slam3d.observe import slam3d_observer
+from icpslam.viz.observer import Observer
 
 FloatArray = NDArray[np.float64]
 
@@ -324,20 +326,31 @@ def slam3d_run(
     log: list[str] | None = None,
     total: int | None = None,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> tuple[MimSlamResult, list[FrameResult], float]:
     """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s). ``configs`` = (MimSlamConfig,
-    LoopClosure3DConfig, OptimizerConfig)."""
+    LoopClosure3DConfig, OptimizerConfig); ``observer`` gets a viewer frame after every frame (``--viz``)."""
     mim, loop, opt = configs
     lines = [] if log is None else log
     frames: list[FrameResult] = []
+    hook = None if observer is None else slam3d_observer(observer)
+    current: list[LidarScan] = []
+
+    def watched(items: Iterable[LidarScan]) -> Iterable[LidarScan]:
+        for scan in items:  # the scan the pipeline is processing, for the observer
+            current[:] = [scan]
+            yield scan
 
     def record(frame: FrameResult) -> None:
         frames.append(frame)
+        if hook is not None:
+            hook(current[0], frame)
         if progress is not None:
             progress(len(frames), total or 0)
 
     t0 = time.perf_counter()
-    result = run_mim_slam(scans, mim, loop, opt, log=lines.append, progress=record, prior=prior)
+    feed = scans if hook is None else watched(scans)
+    result = run_mim_slam(feed, mim, loop, opt, log=lines.append, progress=record, prior=prior)
     return result, frames, time.perf_counter() - t0
 
 
@@ -361,6 +374,7 @@ def slam3d(
     plots: bool = True,
     overwrite: bool = False,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> Slam3DRun:
     """``icpslam slam3d``: open the sequence ``data`` (``options``: start, count, stride, sequence, topic), run
     MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
@@ -380,7 +394,9 @@ def slam3d(
         if miss is not None:
             raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
-    result, frames, wall = slam3d_run(seq, configs, prior=odo, log=lines, total=len(seq), progress=progress)
+    result, frames, wall = slam3d_run(
+        seq, configs, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer
+    )
     if odo is not None:
         lines.append(_prior_used(odo, frames))
     gt = ground_truth_for(result, seq)
