@@ -114,3 +114,60 @@ def test_cli_grid_merge(tmp_path: Path) -> None:
     bad = ["multirobot", "grid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--init", "1,2"]
     assert main([*bad, "--out", str(tmp_path / "bad")]) == 1
     assert not (tmp_path / "bad").exists()
+
+
+def _write_map_saver(grid: OccupancyGrid, folder: Path, name: str, origin: tuple[float, float], occupied: float,
+                     free: float, unknown: int) -> Path:  # fmt: skip
+    """``grid`` as another tool's map_saver writes it: trinary PGM with 0 occupied, 254 free, ``unknown`` grey, at a
+    given (off-lattice) origin and with that tool's thresholds."""
+    from icpslam.mapping.mapfiles import encode_pgm
+
+    img = np.full(grid.shape, unknown, dtype=np.uint8)
+    img[grid.free()] = 254
+    img[grid.occupied()] = 0
+    (folder / f"{name}.pgm").write_bytes(encode_pgm(np.flipud(img)))
+    (folder / f"{name}.yaml").write_text(
+        f"image: {name}.pgm\nmode: trinary\nresolution: {grid.resolution}\norigin: [{origin[0]}, {origin[1]}, 0.0]\n"
+        f"negate: 0\noccupied_thresh: {occupied}\nfree_thresh: {free}\n"
+    )
+    return folder / f"{name}.yaml"
+
+
+@pytest.mark.parametrize(
+    ("tool", "occupied", "free", "unknown"),
+    # map_server's map_saver (used by slam_toolbox and cartographer_ros on ROS 1): 0.65 / 0.196, unknown = 205
+    [("slam_toolbox", 0.65, 0.196, 205), ("cartographer", 0.65, 0.196, 205)],
+)
+def test_another_tools_map_saver_map_merges_with_ours(
+    tmp_path: Path, tool: str, occupied: float, free: float, unknown: int
+) -> None:
+    """Robot a's map is ours (`map2d`-style map_server files); robot b's is written as slam_toolbox / Cartographer
+    save it (their thresholds, 205 = unknown, an origin off our 5 cm lattice). `multirobot grid` reads both YAMLs,
+    finds T_A_B between the maps' own frames, and writes the merged map."""
+    from icpslam.mapping.mapfiles import load_ros_map, save_ros_map
+
+    ga, gb, _, T_true = _robots()
+    ours = save_ros_map(ga, tmp_path / "ours.yaml")[0]
+    d = (0.0123, -0.0171) if tool == "slam_toolbox" else (-0.0217, 0.0049)
+    origin_b = (gb.origin[0] + d[0], gb.origin[1] + d[1])  # the frame of b's file is shifted by this much
+    theirs = _write_map_saver(gb, tmp_path, tool, origin_b, occupied, free, unknown)
+    m = load_ros_map(theirs)
+    assert (m.classes == -1).sum() == (~gb.free() & ~gb.occupied()).sum()  # 205 reads back as unknown
+    shift = np.array([d[0], d[1], 0.0])
+    # a point p of b's own frame is at p + shift in the file's frame: T_A_Bfile = T_A_B T_B_Bfile
+    T_file = se2.compose_one(T_true, -shift)
+    guess = ",".join(f"{v:.4f}" for v in T_file + np.array([0.25, -0.2, np.radians(2)]))
+    out = tmp_path / "merged"
+    assert main(["multirobot", "grid", str(ours), str(theirs), "--init", guess, "-o", str(out)]) == 0
+    import json
+
+    got = json.loads((out / "metrics.json").read_text())
+    err = np.array([got["t_x_m"], got["t_y_m"], got["theta_rad"]]) - T_file
+    assert np.hypot(err[0], err[1]) < 0.05 and abs(err[2]) < np.radians(0.5)
+    merged = load_ros_map(out / "merged.yaml")
+    # the merged map is on a's lattice and in a's frame: a's occupied cells are occupied in it
+    oa = load_ros_map(ours)
+    ia = np.round((np.array(oa.origin[:2]) - np.array(merged.origin[:2])) / merged.resolution).astype(int)
+    rows, cols = np.nonzero(oa.classes == 100)
+    assert (merged.classes[rows + ia[1], cols + ia[0]] == 100).mean() > 0.95
+    assert (merged.classes == 100).sum() > max(ga.occupied().sum(), gb.occupied().sum())

@@ -59,8 +59,13 @@ def mrclam(
 
 @app.command("grid")
 def grid(
-    map_a: Annotated[Path, typer.Argument(help="Robot a's grid (.npz from `icpslam map2d`).")],
-    map_b: Annotated[Path, typer.Argument(help="Robot b's grid (.npz).")],
+    map_a: Annotated[
+        Path,
+        typer.Argument(
+            help="Robot a's grid: .npz from `icpslam map2d`, or a map_server YAML (ours, slam_toolbox, Cartographer)."
+        ),
+    ],
+    map_b: Annotated[Path, typer.Argument(help="Robot b's grid (.npz or map_server YAML).")],
     init: Annotated[str, typer.Option(help="Initial T_A_B as x,y,theta (m, m, rad), e.g. from a rendezvous.")],
     out: o.Out,
     overwrite: o.Overwrite = False,

@@ -346,13 +346,15 @@ def save_ros_map(
     *,
     image_name: str | None = None,
     mode: Literal["trinary", "scale"] = "trinary",
+    origin_shift: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[Path, Path]:
-    """Write ``<name>.pgm`` and ``<name>.yaml`` (map_server format) atomically; returns (yaml, image) paths."""
+    """Write ``<name>.pgm`` and ``<name>.yaml`` (map_server format) atomically; returns (yaml, image) paths.
+    ``origin_shift`` is added to the grid's origin (the sub-cell offset of a map loaded by :func:`load_grid`)."""
     yp = Path(yaml_path)
     img_name = image_name or (yp.stem + ".pgm")
     ip = yp.parent / img_name
     c = grid.config
-    ox, oy = grid.origin
+    ox, oy = grid.origin[0] + origin_shift[0], grid.origin[1] + origin_shift[1]
     write_bytes(ip, encode_pgm(map_image(grid, mode), comment=f"CREATOR: icpslam {float(grid.resolution)!r} m/pix"))
     text = (
         f"image: {img_name}\n"
@@ -365,6 +367,52 @@ def save_ros_map(
     )
     write_text(yp, text)
     return yp, ip
+
+
+def grid_from_ros_map(
+    m: RosMap, config: OccupancyGridConfig | None = None
+) -> tuple[OccupancyGrid, tuple[float, float]]:
+    """A map_server map (ours, slam_toolbox's, Cartographer's ``map_saver`` output with 205 = unknown) as a log-odds
+    grid, and the sub-cell shift of its origin.
+
+    Every cell gets the log-odds of its pixel's probability, clamped to [p_min, p_max]; unknown cells (as
+    map_server classifies them under the file's own thresholds) get the prior, so they carry no evidence when
+    grids are merged. The grid's thresholds are the file's, so ``grid.classes()`` gives back the file's classes.
+    Our grids sit on a global lattice (origin = integer x resolution): the map's origin is rounded onto it and the
+    remainder (at most half a cell each way) is returned, so that callers can keep metric positions exact
+    (a point at p in the map's frame is at p - shift in the grid's frame)."""
+    meta = m.meta
+    if abs(meta.origin[2]) > 1e-12:
+        raise InputError(
+            f"{meta.image_path}: map origin yaw {meta.origin[2]} is not supported (only axis-aligned maps)"
+        )
+    base = config or OccupancyGridConfig()
+    try:
+        cfg = base.replace(resolution=meta.resolution, occupied_thresh=meta.occupied_thresh,
+                           free_thresh=meta.free_thresh)  # fmt: skip
+    except ValueError as exc:
+        raise DataFormatError(meta.image_path, None, f"map thresholds cannot be used: {exc}") from None
+    if not (cfg.p_min < cfg.free_thresh and cfg.occupied_thresh < cfg.p_max):
+        raise InputError(f"{meta.image_path}: thresholds {cfg.free_thresh} / {cfg.occupied_thresh} must lie inside "
+                         f"the clamp [{cfg.p_min}, {cfg.p_max}]")  # fmt: skip
+    p = np.clip(np.nan_to_num(m.probability, nan=cfg.p_prior), cfg.p_min, cfg.p_max)
+    L = np.log(p / (1.0 - p)).astype(np.float32)
+    L[m.classes == UNKNOWN] = np.float32(np.log(cfg.p_prior / (1.0 - cfg.p_prior)))
+    r = meta.resolution
+    gx, gy = round(meta.origin[0] / r), round(meta.origin[1] / r)
+    shift = (float(meta.origin[0] - gx * r), float(meta.origin[1] - gy * r))
+    return OccupancyGrid(cfg, offset=(gx, gy), log_odds=L), shift
+
+
+def load_grid(path: str | Path) -> tuple[OccupancyGrid, tuple[float, float]]:
+    """A grid from an icpslam ``.npz`` (exact log-odds) or a map_server YAML (:func:`grid_from_ros_map`), with the
+    sub-cell shift of its origin ((0, 0) for ``.npz``)."""
+    p = Path(path)
+    if p.suffix.lower() in (".yaml", ".yml"):
+        return grid_from_ros_map(load_ros_map(p))
+    if p.suffix.lower() == ".npz":
+        return load_npz(p), (0.0, 0.0)
+    raise InputError(f"{p}: expected a map_server .yaml or an icpslam .npz grid")
 
 
 # ----------------------------------------------------------------------------------------------------- PNG render

@@ -24,7 +24,7 @@ import numpy as np
 
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.geometry import se2
-from icpslam.mapping.mapfiles import load_npz, save_npz, save_png, save_ros_map
+from icpslam.mapping.mapfiles import load_grid, save_npz, save_png, save_ros_map
 from icpslam.multirobot.grid import GridAlignment, align_grids, default_grid_registration, merge_grids
 from icpslam.multirobot.mrclam import (
     MrclamAlignConfig,
@@ -132,17 +132,28 @@ class GridRun:
     metrics: dict[str, Any]
 
 
+def _shift(d: tuple[float, float]) -> np.ndarray:
+    return se2.from_xytheta([d[0], d[1], 0.0])
+
+
 def multirobot_grid(
     map_a: str | Path, map_b: str | Path, init: np.ndarray, out: str | Path | None = None, *, overwrite: bool = False
 ) -> GridRun:
-    """Align grid b to grid a by PLICP over their occupied cells from ``init`` = T_A_B (x, y, theta), merge them."""
+    """Align grid b to grid a by PLICP over their occupied cells from ``init`` = T_A_B (x, y, theta), merge them.
+
+    The grids are icpslam ``.npz`` files or map_server YAML maps (ours, slam_toolbox's, Cartographer's). A map whose
+    origin is off our cell lattice is held shifted by under half a cell (:func:`load_grid`); the transforms are
+    converted so that ``T_A_B`` is between the maps' own frames, and the merged map is written at A's origin."""
     folder = None if out is None else RunFolder(out, overwrite)
-    ga, gb = load_npz(map_a), load_npz(map_b)
+    (ga, da), (gb, db) = load_grid(map_a), load_grid(map_b)
+    # grid frames a', b' = the maps' frames shifted by -d: T_a'_b' = S(-d_a) T_A_B S(d_b)
+    S_a, S_b = _shift(da), _shift(db)
+    init_grid = se2.inverse(S_a) @ se2.from_xytheta(np.asarray(init, dtype=float)) @ S_b
     reg_cfg = default_grid_registration(min(ga.resolution, gb.resolution))
-    res = align_grids(ga, gb, AlignmentEstimate(np.asarray(init, dtype=float)), reg_cfg)
+    res = align_grids(ga, gb, AlignmentEstimate.from_matrix(init_grid), reg_cfg)
     merged = merge_grids(ga, gb, res.estimate)
     reg = res.registration
-    x = res.estimate.x
+    x = se2.to_xytheta(S_a @ res.estimate.T @ se2.inverse(S_b))
     metrics = {
         "t_x_m": x[0],
         "t_y_m": x[1],
@@ -158,9 +169,10 @@ def multirobot_grid(
     if folder is not None:
         with folder:
             save_npz(merged, folder.file("merged.npz"))
-            save_ros_map(merged, folder.file("merged.yaml"))
+            save_ros_map(merged, folder.file("merged.yaml"), origin_shift=da)
             save_png(merged, folder.file("merged.png"))
-            info = {"init": [float(v) for v in init], "map_a": str(map_a), "map_b": str(map_b)}
+            info = {"init": [float(v) for v in init], "map_a": str(map_a), "map_b": str(map_b),
+                    "origin_shift_a_m": list(da), "origin_shift_b_m": list(db)}  # fmt: skip
             folder.save_config(reg_cfg, extra=info)
             folder.save_metrics(metrics)
             folder.log(reg.message)
