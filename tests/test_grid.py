@@ -328,3 +328,34 @@ def test_people_walking_by_leave_no_trace_in_the_map() -> None:
     far = ndimage.distance_transform_edt(~truth) > 2
     assert int((grid.occupied() & far).sum()) == 0
     assert occupancy_iou(grid.occupied(), truth, grid.known()) >= 0.9
+
+
+def test_map2d_writes_the_point_map_as_pcd_and_ply_with_intensity(tmp_path: Path) -> None:
+    """A bag whose scans carry intensities: map2d's map_points.pcd / .ply have x y z intensity (the mean per cell);
+    the CARMEN log of the same run (no intensities) gives x y z only."""
+    from dataclasses import replace as dc_replace
+
+    from icpslam.cli.main import main
+    from icpslam.datasets.carmen import write_carmen
+    from icpslam.datasets.laserscan import Laser2DLog
+    from icpslam.datasets.pointcloud import read_pcd, read_ply
+    from icpslam.datasets.rosbag2d import write_rosbag
+
+    log = sim.simulate_run(sim.laboratory_world(), sim.laboratory_route(["N1"], return_to_start=False),
+                           sim.laser_preset("sick_lms200"), np.random.default_rng(5),
+                           robot=sim.DiffDriveConfig(scan_rate=2.0))  # fmt: skip
+    scans = [dc_replace(s, intensities=np.where(np.isfinite(s.ranges), 100.0 + 10 * s.ranges, 0.0)) for s in log.scans]
+    bag = write_rosbag(tmp_path / "lab_bag", Laser2DLog(scans, log.report, log.odometry, log.ground_truth))
+    assert main(["map2d", str(bag), "--poses", "truth", "-o", str(tmp_path / "bag"), "-q"]) == 0
+    pcd, ply = read_pcd(tmp_path / "bag" / "map_points.pcd"), read_ply(tmp_path / "bag" / "map_points.ply")
+    assert set(pcd) == set(ply) == {"x", "y", "z", "intensity"}
+    assert len(pcd["x"]) == len(ply["x"]) > 1000
+    assert np.allclose(pcd["x"], ply["x"]) and np.allclose(pcd["intensity"], ply["intensity"])
+    # intensity = 100 + 10 r: every point's mean lies within the laser's range of values
+    assert pcd["intensity"].min() >= 100.0 and pcd["intensity"].max() <= 100.0 + 10 * log.scans[0].range_max
+    # one point per cell: no two points closer than a cell
+    cells = np.floor(np.column_stack([pcd["x"], pcd["y"]]) / 0.05).astype(int)
+    assert len(np.unique(cells, axis=0)) == len(cells)
+    clf = write_carmen(tmp_path / "lab.clf", log)
+    assert main(["map2d", str(clf), "--poses", "truth", "-o", str(tmp_path / "clf"), "-q"]) == 0
+    assert set(read_pcd(tmp_path / "clf" / "map_points.pcd")) == {"x", "y", "z"}

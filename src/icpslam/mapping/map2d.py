@@ -16,11 +16,13 @@ from typing import Any
 import numpy as np
 
 from icpslam.datasets.laserscan import FloatArray, Laser2DLog
+from icpslam.datasets.pointcloud import write_map as write_cloud_map
 from icpslam.datasets.poses2d import poses_for_scans, read_poses2d
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig
 from icpslam.mapping.mapfiles import save_npz, save_png, save_ros_map
+from icpslam.spatial.voxel import voxel_indices
 
 POSE_SOURCES = ("odom", "truth", "logged")
 
@@ -109,3 +111,39 @@ def write_map(
     files["npz"] = save_npz(result.grid, out / f"{name}.npz")
     result.files.update(files)
     return files
+
+
+def point_map(log: Laser2DLog, poses: FloatArray, voxel: float) -> tuple[FloatArray, FloatArray | None]:
+    """Every usable return of the scans with a pose, in the map frame at z = 0, one point per ``voxel`` (the mean
+    of its returns), and the mean intensity per point when every scan carries intensities (else None)."""
+    pts, inten = [], []
+    with_intensity = all(s.intensities is not None for s in log.scans)
+    for scan, pose in zip(log.scans, poses, strict=True):
+        if not np.all(np.isfinite(pose)):
+            continue
+        pts.append(scan.points_world(pose))
+        if with_intensity:
+            assert scan.intensities is not None
+            inten.append(scan.intensities[scan.valid])
+    if not pts:
+        return np.zeros((0, 3)), None
+    P = np.vstack(pts)
+    _, inverse = voxel_indices(P, voxel)
+    n = int(inverse.max()) + 1 if inverse.size else 0
+    count = np.bincount(inverse, minlength=n)
+    mean = np.column_stack([np.bincount(inverse, P[:, k], n) / count for k in range(2)])
+    out = np.column_stack([mean, np.zeros(n)])
+    if not with_intensity:
+        return out, None
+    return out, np.bincount(inverse, np.concatenate(inten), n) / count
+
+
+def write_point_map(log: Laser2DLog, poses: FloatArray, out: str | Path, voxel: float, name: str = "map_points"
+                    ) -> dict[str, Path]:  # fmt: skip
+    """``<name>.ply`` and ``<name>.pcd``: :func:`point_map` with its intensity field when the input has one."""
+    P, intensity = point_map(log, poses, voxel)
+    o = Path(out)
+    return {
+        "points_ply": write_cloud_map(o / f"{name}.ply", P, intensity),
+        "points_pcd": write_cloud_map(o / f"{name}.pcd", P, intensity),
+    }

@@ -5,6 +5,7 @@
 |---|---|
 | ``map.pgm`` + ``map.yaml`` | the grid in ROS ``map_server`` format (trinary or scale) |
 | ``map.png`` / ``map.npz`` | a picture with the trajectory / the raw log-odds |
+| ``map_points.ply`` / ``.pcd`` | the returns at the poses, one point per cell, with intensity when the log has it |
 | ``config.yaml``, ``metrics.json``, ``log.txt`` | the grid options and the input's, the figures, the log |
 """
 
@@ -17,7 +18,7 @@ from typing import Any
 from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import InputError
 from icpslam.mapping.grid import OccupancyGridConfig
-from icpslam.mapping.map2d import MapResult, build_map, scan_poses, write_map
+from icpslam.mapping.map2d import MapResult, build_map, scan_poses, write_map, write_point_map
 from icpslam.runs.folder import Progress, RunFolder
 from icpslam.runs.slam2d import LaserInput, open_laser_log
 
@@ -72,6 +73,7 @@ def map2d(
     if folder is not None:
         with folder:
             run.files = write_map(result, folder.staging, mode=mode)
+            run.files.update(write_point_map(log, P, folder.staging, cfg.resolution))
             folder.log(log.report.summary())
             folder.log(f"integrated {result.scans_used} of {n} scans in {result.seconds:.2f} s")
             folder.log("files: " + ", ".join(p.name for p in run.files.values()))

@@ -5,7 +5,7 @@ write the run folder (``icpslam slam3d``, ``icpslam benchmark lidar``, the demo,
 |---|---|
 | ``trajectory_tum.txt`` | T_world_lidar of every processed frame |
 | ``trajectory_kitti.txt`` | the same in KITTI's format (in the cam0 frame when the sequence has a calib.txt) |
-| ``map.ply`` | the point map from the optimized keyframes |
+| ``map.ply``, ``map.pcd`` | the point map from the optimized keyframes (x y z: keyframes keep no intensity) |
 | ``pose_graph.g2o`` | the keyframe pose graph |
 | ``loop_candidates.csv`` | every loop candidate with its score and verdict |
 | ``frames.csv`` | per frame: levels' outcomes, fitness, threshold, keyframe, loops, time |
@@ -176,6 +176,7 @@ def write_outputs(
     P = result.global_map(map_voxel)
     if P.shape[0]:
         paths["map"] = write_map(run.file("map.ply"), P)
+        paths["map_pcd"] = write_map(run.file("map.pcd"), P)
     if len(result.graph):
         paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
     rows_c = [c.row() for c in result.candidates]
