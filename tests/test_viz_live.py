@@ -165,3 +165,51 @@ def test_slam3d_viz_save_on_kitti_frames(shared_data: Path, tmp_path: Path) -> N
     assert processed >= 10 and rows["/slam3d/scan"] == processed and rows["/slam3d/sensor"] == processed
     assert rows["/slam3d/map_points"] >= 2 and rows["/slam3d/keyframes"] >= 1
     assert rows["/slam3d/trajectory"] >= processed - 1
+
+
+def test_slam2d_bag_out_replays_the_run(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> None:
+    """--bag-out: a ROS 2 mcap bag read back with rosbags: every input scan at its stamp, the TF tree per scan
+    (map -> odom from the run's map_odom_tum.txt, odom -> base_link), the final map equal to map.pgm, the path,
+    the loop closures."""
+    from rosbags.highlevel import AnyReader
+
+    from icpslam.datasets.trajectory import read_trajectory
+    from icpslam.mapping.mapfiles import load_ros_map
+
+    log, clf = lab
+    bag = tmp_path / "run_bag"
+    assert main(["slam2d", str(clf), "-o", str(tmp_path / "run"), "-q", "--bag-out", str(bag)]) == 0
+    assert any(bag.glob("*.mcap")) and (bag / "metadata.yaml").is_file()
+    counts: Counter[str] = Counter()
+    scan_stamps, map_odom, grid, path, markers = [], [], None, None, None
+    with AnyReader([bag]) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+            stamp = (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec) if hasattr(msg, "header") else None
+            if conn.topic == "/scan":
+                assert abs(t * 1e-9 - stamp) < 1e-6  # recorded at the input's stamps
+                scan_stamps.append(stamp)
+            elif conn.topic == "/tf":
+                tr = {x.child_frame_id: x for x in msg.transforms}
+                assert set(tr) == {"odom", "base_link"}
+                map_odom.append([tr["odom"].transform.translation.x, tr["odom"].transform.translation.y])
+            elif conn.topic == "/map":
+                grid = msg
+            elif conn.topic == "/path":
+                path = msg
+            elif conn.topic == "/loop_closures":
+                markers = msg
+    n = len(log.scans)
+    assert counts["/scan"] == n and counts["/tf"] == n and counts["/tf_static"] == 1 and counts["/map"] == 1
+    assert np.allclose(scan_stamps, [s.stamp for s in log.scans], atol=1e-6)
+    mo = read_trajectory(tmp_path / "run" / "map_odom_tum.txt", "tum")
+    assert np.abs(np.array(map_odom) - mo.poses[:, :2, 3]).max() < 1e-6
+    offline = load_ros_map(tmp_path / "run" / "map.yaml")
+    assert grid is not None and (grid.info.height, grid.info.width) == offline.classes.shape
+    assert np.array_equal(np.asarray(grid.data, dtype=np.int8).reshape(offline.classes.shape), offline.classes)
+    assert path is not None and len(path.poses) == n
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert markers is not None
+    lines = [m for m in markers.markers if m.ns == "loop_closures"]
+    assert (len(lines[0].points) // 2 if lines else 0) == metrics["loop_closures_accepted"]

@@ -12,6 +12,7 @@
 | ``--seed`` | the seed of every random draw |
 | ``--viz VIEWER`` | stream the run live: ``rerun`` (the Rerun viewer) or ``foxglove`` (WebSocket), repeatable |
 | ``--viz-save FILE.rrd`` | record the live view into a Rerun recording |
+| ``--bag-out DIR`` | the run as a ROS 2 bag (mcap): input scans, estimated TF tree, map, path, loop closures |
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ Viz = Annotated[
     typer.Option("--viz", help="Stream the run live: rerun (spawns the Rerun viewer) or foxglove (WebSocket server)."),
 ]
 VizSave = Annotated[Path | None, typer.Option("--viz-save", help="Record the live view into a Rerun .rrd file.")]
+BagOut = Annotated[
+    Path | None,
+    typer.Option("--bag-out", help="Also write the run as a ROS 2 bag folder (mcap) for RViz / Foxglove."),
+]
 VizPort = Annotated[int, typer.Option("--viz-port", help="Port of the Foxglove WebSocket server (--viz foxglove).")]
 
 # 2D laser input (CARMEN logs, ROS 1 / ROS 2 bags)

@@ -43,6 +43,7 @@ def slam2d(
     viz: o.Viz = None,
     viz_save: o.VizSave = None,
     viz_port: o.VizPort = 8765,
+    bag_out: o.BagOut = None,
 ) -> None:
     """Map a building from a 2D laser log: trajectory (TUM, corrected CARMEN), map (PGM/YAML/PNG), graph (g2o)."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
@@ -59,6 +60,8 @@ def slam2d(
         cfg = cfg.with_overrides({"frontend": {"registration": {"method": method}}})
     inp = LaserInput(input, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
     with counter("slam2d", quiet) as tick, live_view(viz, viz_save, viz_port) as observer:
-        run = slam2d(inp, cfg, out, relations=relations, overwrite=overwrite, progress=tick, observer=observer)
+        run = slam2d(
+            inp, cfg, out, relations=relations, overwrite=overwrite, progress=tick, observer=observer, bag_out=bag_out
+        )
     print_table(f"icpslam slam2d: {input.name} ({cfg.mode})", ("quantity", "value"), run.summary())
     print(f"written to {out}/ (trajectory_tum.txt, corrected.clf, map.pgm/.yaml/.png, pose_graph.g2o)")

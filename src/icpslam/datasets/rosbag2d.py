@@ -438,7 +438,8 @@ def read_rosbag(path: str | Path, options: RosbagReadOptions | None = None, **ov
 # Writer
 
 
-def _split_stamp(t: float) -> tuple[int, int]:
+def split_stamp(t: float) -> tuple[int, int]:
+    """Seconds -> (sec, nanosec), the nanoseconds rounded and carried into the seconds."""
     sec = math.floor(t)
     nsec = round((t - sec) * 1e9)
     if nsec >= 1_000_000_000:
@@ -446,12 +447,13 @@ def _split_stamp(t: float) -> tuple[int, int]:
     return int(sec), int(nsec)
 
 
-def _ns(t: float) -> int:
-    sec, nsec = _split_stamp(t)
+def stamp_ns(t: float) -> int:
+    """Seconds -> integer nanoseconds (a bag's record time)."""
+    sec, nsec = split_stamp(t)
     return sec * 1_000_000_000 + nsec
 
 
-class _Msgs:
+class BagMessages:
     """Message builders for one typestore (ROS 1 headers carry a seq field)."""
 
     def __init__(self, ros1: bool) -> None:
@@ -460,7 +462,7 @@ class _Msgs:
         self.T = self.ts.types
 
     def header(self, t: float, frame: str) -> Any:
-        sec, nsec = _split_stamp(t)
+        sec, nsec = split_stamp(t)
         stamp = self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
         H = self.T["std_msgs/msg/Header"]
         return H(seq=0, stamp=stamp, frame_id=frame) if self.ros1 else H(stamp=stamp, frame_id=frame)
@@ -513,6 +515,23 @@ class _Msgs:
         return bytes(data)
 
 
+def latched_qos() -> Any:
+    """The QoS of a latched topic (/tf_static, /map): transient local, so a late subscriber gets the last message."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    return Qos(
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        QosTime(0, 0),
+        QosTime(0, 0),
+        QosLiveliness.AUTOMATIC,
+        QosTime(0, 0),
+        False,
+    )
+
+
 def _velocities(series: PoseSeries) -> tuple[FloatArray, FloatArray]:
     t, p = series.stamps, series.poses
     if len(t) < 2:
@@ -549,8 +568,6 @@ def write_rosbag(
     ``record_latency`` (s; a transport delay, which readers must ignore). The bag is written beside ``path`` and
     renamed into place, so a failed write leaves nothing behind.
     """
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
     p = Path(path)
     if not log.scans:
         raise InputError("write_rosbag: the log has no scans")
@@ -576,13 +593,13 @@ def write_rosbag(
             else None
         )
     ros1 = storage == "ros1"
-    M = _Msgs(ros1)
+    M = BagMessages(ros1)
     events: list[tuple[int, int, str, Any]] = []  # (ns, order, topic, message)
     k = 0
 
     def add(t: float, topic: str, msg: Any) -> None:
         nonlocal k
-        events.append((_ns(t + record_latency), k, topic, msg))
+        events.append((stamp_ns(t + record_latency), k, topic, msg))
         k += 1
 
     if odom is not None:
@@ -625,24 +642,14 @@ def write_rosbag(
                     for topic in types
                     if topic in used
                 }
-                writer1.write(conns["/tf_static"], _ns(t0), M.serialize(static, TFMESSAGE))
+                writer1.write(conns["/tf_static"], stamp_ns(t0), M.serialize(static, TFMESSAGE))
                 for ns, _, topic, msg in events:
                     writer1.write(conns[topic], ns, M.serialize(msg, types[topic]))
         else:
             from rosbags.rosbag2 import StoragePlugin
             from rosbags.rosbag2 import Writer as Writer2
 
-            latched = Qos(
-                QosHistory.KEEP_LAST,
-                1,
-                QosReliability.RELIABLE,
-                QosDurability.TRANSIENT_LOCAL,
-                QosTime(0, 0),
-                QosTime(0, 0),
-                QosLiveliness.AUTOMATIC,
-                QosTime(0, 0),
-                False,
-            )
+            latched = latched_qos()
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
             with Writer2(tmp, version=9, storage_plugin=plugin) as writer2:
                 conns = {
@@ -655,7 +662,7 @@ def write_rosbag(
                     for topic in types
                     if topic in used
                 }
-                writer2.write(conns["/tf_static"], _ns(t0), M.serialize(static, TFMESSAGE))
+                writer2.write(conns["/tf_static"], stamp_ns(t0), M.serialize(static, TFMESSAGE))
                 for ns, _, topic, msg in events:
                     writer2.write(conns[topic], ns, M.serialize(msg, types[topic]))
         if p.exists():

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from icpslam.datasets.laserscan import LaserScan
 from icpslam.datasets.lidar import LidarScan, scan_from_fields
 from icpslam.datasets.rosbag import cloud_record, pointcloud2_fields
-from icpslam.datasets.rosbag2d import quaternion_yaw, scan_from_message
+from icpslam.datasets.rosbag2d import quaternion_yaw, scan_from_message, split_stamp
 from icpslam.geometry import se3
 from icpslam.viz.observer import GridPicture
 
@@ -61,11 +61,8 @@ def stamp_seconds(stamp: Any) -> float:
 
 def ros_time(T: SimpleNamespace, t: float) -> Any:
     """Seconds -> a ROS 1 time (nanoseconds rounded, carried into the seconds)."""
-    sec = math.floor(t)
-    nsec = round((t - sec) * 1e9)
-    if nsec >= 1_000_000_000:
-        sec, nsec = sec + 1, nsec - 1_000_000_000
-    return T.Time(int(sec), int(nsec))
+    sec, nsec = split_stamp(t)
+    return T.Time(sec, nsec)
 
 
 def header(T: SimpleNamespace, t: float, frame: str) -> Any:

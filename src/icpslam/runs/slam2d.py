@@ -31,6 +31,7 @@ from icpslam.datasets.carmen import write_carmen
 from icpslam.datasets.laserscan import Laser2DLog, load_laser2d
 from icpslam.datasets.registry import reader_for
 from icpslam.datasets.relations import Relations, read_relations
+from icpslam.datasets.runbag import GridData, RunTrack, write_run_bag
 from icpslam.datasets.trajectory import write_tum_trajectory
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error
@@ -198,15 +199,39 @@ def slam2d(
     overwrite: bool = False,
     progress: Progress | None = None,
     observer: Observer | None = None,
+    bag_out: str | Path | None = None,
 ) -> Slam2DRun:
-    """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all."""
+    """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all; with
+    ``bag_out`` also the run as a ROS 2 mcap bag (:func:`write_slam2d_bag`)."""
     folder = None if out is None else RunFolder(out, overwrite)  # the output location is checked before work
+    if bag_out is not None and Path(bag_out).exists() and not overwrite:
+        raise InputError(f"--bag-out {bag_out}: exists (pass --overwrite to replace it)")
     rel = None if relations is None else read_relations(relations)
     run = slam2d_run(open_laser_log(inp), config, rel, progress, observer)
     if folder is not None:
         with folder:
             write_slam2d_run(folder, run, {**inp.to_dict(), "relations": None if relations is None else str(relations)})
+    if bag_out is not None:
+        write_slam2d_bag(bag_out, run, overwrite=overwrite)
     return run
+
+
+def write_slam2d_bag(path: str | Path, run: Slam2DRun, overwrite: bool = False) -> Path:
+    """The run as a ROS 2 mcap bag for RViz / Foxglove: the input scans, map -> odom -> base_link per scan, the
+    final grid, path, keyframes and loop closures (:mod:`icpslam.datasets.runbag`)."""
+    res = run.result
+    grid = map_from_result(res, run.log).grid
+    ox, oy = grid.origin
+    kf = res.keyframe_poses
+    pairs = np.array([(c.candidate, c.current) for c in res.candidates if c.accepted], dtype=np.int64).reshape(-1, 2)
+    z = np.zeros((len(kf), 1))
+    kf3 = np.hstack([kf[:, :2], z])
+    loops = np.stack([kf3[pairs[:, 0]], kf3[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2, 3))
+    track = RunTrack(res.stamps, res.poses, res.odometry)
+    return write_run_bag(
+        path, track, scans=run.log.scans, grid=GridData(grid.classes(), (float(ox), float(oy)), grid.resolution),
+        loops=loops, keyframes=kf3, overwrite=overwrite,
+    )  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------------ the folder
