@@ -77,7 +77,9 @@ def _finish(rospy: Any, node: str) -> dict[str, Any]:
     return dict(json.loads(reply.message))
 
 
-def _report(capsys: pytest.CaptureFixture[str], what: str, status: dict[str, Any], play: rh.Playback) -> None:
+def _report(
+    capsys: pytest.CaptureFixture[str], what: str, status: dict[str, Any], play: rh.Playback, rate: float = RATE
+) -> None:
     """The node's figures in the test output (shown even when the test passes)."""
 
     def ms(key: str) -> str:
@@ -86,7 +88,7 @@ def _report(capsys: pytest.CaptureFixture[str], what: str, status: dict[str, Any
     scans = play.published.get("/scan", play.published.get("/points", 0))
     with capsys.disabled():
         print(
-            f"\n[{what}] played {scans} scans in {play.seconds:.1f} s ({RATE:g}x real time); the node received "
+            f"\n[{what}] played {scans} scans in {play.seconds:.1f} s ({rate:g}x real time); the node received "
             f"{status['received']}, processed {status['processed']}, dropped {status['dropped']}, at most "
             f"{status.get('waiting_max', '?')} waiting; per scan: latency (arrival -> published) median "
             f"{ms('latency_median_ms')}, p95 {ms('latency_p95_ms')}, max {ms('latency_max_ms')}; pipeline median "
@@ -195,3 +197,33 @@ def test_localize2d_node_converges_from_an_initial_pose(
         print(f"[ros localize2d] position error: first scan {err[0]:.3f} m, max {err.max():.3f} m; heading max "
               f"{head.max():.2f} deg")  # fmt: skip
     assert err[0] < 0.1 and err.max() < 0.06 and head.max() < 1.0  # converged at the first scan, then tracks
+
+
+def test_slam3d_node_matches_the_offline_run(
+    ros: tuple[Any, rh.Master], shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Real LiDAR (kitti_mini/05) as PointCloud2 messages: the node's final path equals the offline
+    ``icpslam slam3d`` run of the same bag within 1 cm."""
+    rospy, master = ros
+    from nav_msgs.msg import Path as PathMsg
+
+    from icpslam.datasets.lidar import open_lidar
+    from icpslam.datasets.rosbag import write_pointcloud2_bag
+
+    seq = open_lidar(shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05")
+    bag = write_pointcloud2_bag(tmp_path / "kitti.bag", list(seq), version=1, time_field=None)
+    assert main(["slam3d", str(bag), "-o", str(tmp_path / "offline"), "-q", "--no-plots"]) == 0
+    traj = read_trajectory(tmp_path / "offline" / "trajectory_tum.txt", "tum")
+    pubs = _publishers(rospy, bag)
+    paths = rh.Latest(rospy, "/path", PathMsg)
+    node = rh.start_node(master, ["slam3d"], tmp_path / "node.log", "slam3d_node")
+    try:
+        play = rh.play(rospy, bag, 1.0, pubs, ["/points"])
+        status = _finish(rospy, "slam3d_node")
+    finally:
+        log = node.stop()
+    _report(capsys, "ros slam3d", status, play, rate=1.0)
+    assert status["received"] == play.published["/points"] == len(traj) and status["dropped"] == 0, log
+    path = paths.wait(lambda p: len(p.poses) == len(traj))
+    xyz = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses])
+    assert np.abs(xyz - traj.poses[:, :3, 3]).max() < 0.01

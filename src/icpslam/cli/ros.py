@@ -83,7 +83,7 @@ def slam3d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) 
     ov = parse_overrides(set_, classes)
     mim, loop, opt = load_configs(config)
     bases = {
-        "node": RosNodeConfig(base_frame="").with_overrides(ov["node"]),
+        "node": RosNodeConfig(base_frame="", odom_source="none").with_overrides(ov["node"]),
         "mim": mim.with_overrides(ov["mim"]),
         "loop": loop.with_overrides(ov["loop"]),
         "optimizer": opt.with_overrides(ov["optimizer"]),

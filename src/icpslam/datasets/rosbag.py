@@ -74,7 +74,9 @@ def pointcloud2_fields(msg: Any, source: str) -> dict[str, NDArray[Any]]:
         dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
     except ValueError as exc:
         raise DataFormatError(source, None, f"inconsistent PointCloud2 fields / point_step {step}: {exc}") from None
-    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    raw = msg.data  # a NumPy array from rosbags, bytes from rospy
+    data = np.frombuffer(raw, dtype=np.uint8) if isinstance(raw, (bytes, bytearray)) else np.asarray(raw, np.uint8)
+    data = data.reshape(-1)
     n = width * height
     if row_step < width * step:
         raise DataFormatError(source, None, f"row_step {row_step} < width {width} x point_step {step}")

@@ -27,6 +27,7 @@ from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan, PoseSeries, ReadReport
 from icpslam.datasets.lidar import LidarScan
+from icpslam.errors import IcpSlamError
 from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid
 from icpslam.mapping.live import LiveGrid
@@ -98,6 +99,8 @@ class ScanSync:
         self.queue: deque[PendingScan] = deque()
         self.drops = Drops()
         self.received = 0
+        self.errors: list[str] = []
+        """Why messages were dropped as bad (the last ones)."""
         self.waiting_max = 0
         """The longest the queue has been (the node's backlog)."""
         self._last_seq: int | None = None
@@ -132,12 +135,12 @@ class ScanSync:
         while self.queue:
             p = self.queue[0]
             if series is None:
-                out.append((self.queue.popleft(), p.make(None)))
+                self._made(p, None, out)
                 continue
             poses, status = series.interpolate([p.stamp], self.cfg.max_odometry_gap, self.cfg.stamp_tolerance)
             st = int(status[0])
             if st == 0:
-                out.append((self.queue.popleft(), p.make(poses[0])))
+                self._made(p, poses[0], out)
             elif (st == 1 or not self.odom_t) and not flush and now - p.received < self.cfg.odom_wait:
                 break  # odometry for this stamp may still come (none at all yet: the first may be in flight)
             else:
@@ -146,6 +149,18 @@ class ScanSync:
                 self.queue.popleft()
         self._trim()
         return out
+
+    def _made(self, p: PendingScan, odom: FloatArray | None, out: list[tuple[PendingScan, Any]]) -> None:
+        """Build the scan at the head of the queue; a message that cannot be used is dropped and counted (its error
+        kept in ``errors``), the node goes on."""
+        try:
+            item = p.make(odom)
+        except IcpSlamError as exc:
+            self.queue.popleft()
+            self.drops.counts["bad_message"] += 1
+            self.errors.append(str(exc))
+            return
+        out.append((self.queue.popleft(), item))
 
     def _trim(self) -> None:
         """Odometry older than every waiting scan (minus one sample to interpolate from) is no longer needed."""

@@ -13,8 +13,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-from pydantic import ValidationError
-
 from icpslam.config import Config
 from icpslam.errors import ConfigError
 
@@ -56,10 +54,8 @@ def config_from_params(base: C, doc: Mapping[str, Any] | None, where: str) -> C:
     _known(type(base), doc, where)
     try:
         return base.with_overrides(dict(doc))
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = "/".join(str(p) for p in first["loc"])
-        raise ConfigError(f"ROS parameter {where}/{loc}: {first['msg']}") from None
+    except ConfigError as exc:  # the config names the field (Slam2DConfig.grid.resolution: ...)
+        raise ConfigError(f"ROS parameters under {where}: {exc}") from None
 
 
 def configs_from_params(bases: Mapping[str, Config], params: Mapping[str, Any], namespace: str = "~") -> dict[str, Any]:

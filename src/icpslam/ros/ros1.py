@@ -339,6 +339,7 @@ class Ros1Node:
             waiting = len(self.sync.queue)
             waiting_max = self.sync.waiting_max
             received = self.sync.received
+            errors = self.sync.errors[-3:]
         return {
             "node": self.kind,
             "received": received,
@@ -348,6 +349,7 @@ class Ros1Node:
             "dropped": sum(drops.values()),
             "drops": drops,
             "finished": self.finished,
+            "errors": errors,
             **self.latency.summary(),
         }
 
