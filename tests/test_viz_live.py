@@ -213,3 +213,17 @@ def test_slam2d_bag_out_replays_the_run(lab: tuple[Laser2DLog, Path], tmp_path: 
     assert markers is not None
     lines = [m for m in markers.markers if m.ns == "loop_closures"]
     assert (len(lines[0].points) // 2 if lines else 0) == metrics["loop_closures_accepted"]
+
+
+def test_multirobot_mrclam_viz_save(shared_data: Path, tmp_path: Path) -> None:
+    """MR.CLAM (real robots, 60 s): each robot's filter path and landmarks, then the merged maps, in the recording."""
+    dataset = shared_data / "multirobot" / "mrclam" / "Dataset6"
+    rrd = tmp_path / "mrclam.rrd"
+    args = ["multirobot", "mrclam", str(dataset), "--out", str(tmp_path / "run"), "--duration", "60", "--particles",
+            "10", "--no-plots", "-q", "--viz-save", str(rrd)]  # fmt: skip
+    assert main(args) == 0
+    rows, _ = _chunks(rrd)
+    robots = {e.split("/")[1] for e in rows if e.startswith("/multirobot_robot")}
+    assert len(robots) == 5 and all(rows[f"/{r}/trajectory"] > 10 for r in robots)
+    assert all(rows[f"/{r}/map_points"] >= 1 for r in robots)
+    assert any(e.startswith("/multirobot_merged_") and e.endswith("/map_points") for e in rows)

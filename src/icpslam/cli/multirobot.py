@@ -37,12 +37,15 @@ def mrclam(
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,
     quiet: o.Quiet = False,
+    viz: o.Viz = None,
+    viz_save: o.VizSave = None,
+    viz_port: o.VizPort = 8765,
 ) -> None:
     """Every robot pair of an MR.CLAM dataset aligned by rendezvous and by PLICP, the pose graph, the merged map."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from rich.console import Console
 
-    from icpslam.cli.progress import messages
+    from icpslam.cli.progress import live_view, messages
     from icpslam.config import parse_overrides
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
     from icpslam.multirobot.mrclam import MrclamAlignConfig
@@ -52,7 +55,10 @@ def mrclam(
     cfg = MrclamAlignConfig(n_particles=particles, seed=seed).with_overrides(ov["align"])
     noise = MrclamConfig.create(**{"duration_s": duration, **ov["mrclam"]})
     fs_cfg = FastSLAMConfig.create(**ov["fastslam"])
-    run = multirobot_mrclam(dataset, cfg, noise, fs_cfg, out, plots=plots, overwrite=overwrite, say=messages(quiet))
+    with live_view(viz, viz_save, viz_port) as observer:
+        run = multirobot_mrclam(
+            dataset, cfg, noise, fs_cfg, out, plots=plots, overwrite=overwrite, say=messages(quiet), observer=observer
+        )
     Console().print(run.pairs, highlight=False)
     Console().print(f"errors are (translation m, rotation deg) against the ground-truth start poses; written to {out}")
 

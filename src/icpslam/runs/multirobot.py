@@ -36,6 +36,7 @@ from icpslam.multirobot.mrclam import (
 from icpslam.multirobot.rendezvous import AlignmentEstimate
 from icpslam.outputs import write_with
 from icpslam.runs.folder import RunFolder
+from icpslam.viz.observer import MapPicture, Observer, VizFrame, fixed_map, lift
 
 
 @dataclass
@@ -56,9 +57,11 @@ def multirobot_mrclam(
     plots: bool = True,
     overwrite: bool = False,
     say: Callable[[str], None] | None = None,
+    observer: Observer | None = None,
 ) -> MrclamRun:
     """Every robot pair of the MR.CLAM ``dataset`` aligned by rendezvous and by PLICP, the robots' pose graph, the
-    merged maps; scored against the ground-truth start frames and landmarks."""
+    merged maps; scored against the ground-truth start frames and landmarks. ``observer`` (``--viz``) gets each
+    robot's filter path and landmarks, then the merged map (:func:`mrclam_frames`)."""
     folder = None if out is None else RunFolder(out, overwrite)
     lines: list[str] = []
 
@@ -68,6 +71,9 @@ def multirobot_mrclam(
             say(line)
 
     res = run_mrclam_alignment(dataset, config, noise, fastslam, progress=log)
+    if observer is not None:
+        for frame in mrclam_frames(res):
+            observer.frame(frame)
     run = MrclamRun(res, result_metrics(res), pairs_markdown(res))
     if folder is not None:
         with folder:
@@ -75,6 +81,53 @@ def multirobot_mrclam(
             folder.save_config(config, noise, fastslam)
             write_alignment_products(folder, res, run.metrics, plots)
     return run
+
+
+def mrclam_frames(res: MrclamAlignResult, max_steps: int = 400) -> list[VizFrame]:
+    """The run as viewer frames: per robot (in robot 1's frame when the fleet's frames place it, else its own), its
+    FastSLAM path step by step (at most ``max_steps`` frames) with its landmarks; then the merged landmark map.
+
+    The filters take no observer (they run inside :mod:`icpslam.multirobot.mrclam` before anything is aligned), so
+    the frames are sent once they have run: a replay of each robot's estimate, then the fleet's result."""
+    out: list[VizFrame] = []
+    fleet = next(iter(res.frames.values()), None)
+    for r in res.robots:
+        rr = res.runs[r]
+        est = fleet.frames.get(r) if fleet is not None else None
+        T = est.T if est is not None else np.eye(3)
+        path = se2.compose_poses(np.repeat(se2.to_xytheta(T)[None], len(rr.queries.path), 0), rr.queries.path)
+        L = se2.transform_points(T, rr.final_map.means) if len(rr.final_map) else np.zeros((0, 2))
+        pic = fixed_map(MapPicture(points=lift(L)))
+        steps = np.unique(np.linspace(0, len(path) - 1, min(max_steps, len(path))).astype(int))
+        for k in steps:
+            out.append(
+                VizFrame(
+                    system="multirobot",
+                    index=int(k),
+                    stamp=float(rr.log_t[k]),
+                    T_map_sensor=se2.to_se3(path[k])[0],
+                    scan=np.zeros((0, 3)),
+                    trajectory=lift(path[: k + 1, :2]),
+                    map=pic,
+                    robot=f"robot{r}",
+                )
+            )
+    t_end = max(float(res.runs[r].log_t[-1]) for r in res.robots)
+    for method, merged in res.merged.items():
+        if method.endswith("_mahalanobis_association"):
+            continue
+        frame = VizFrame(
+            system="multirobot",
+            index=len(out),
+            stamp=t_end,
+            T_map_sensor=np.eye(4),
+            scan=np.zeros((0, 3)),
+            trajectory=np.zeros((0, 3)),
+            map=fixed_map(MapPicture(points=lift(merged.means))),
+            robot=f"merged_{method}",
+        )
+        out.append(frame)
+    return out
 
 
 def write_alignment_products(folder: RunFolder, res: MrclamAlignResult, metrics: dict[str, Any], plots: bool) -> str:

@@ -21,7 +21,7 @@ from icpslam.mapping.live import LiveGrid
 from icpslam.slam2d.frontend import FrontendStep
 from icpslam.slam2d.localization import MapModel
 from icpslam.slam2d.pipeline import Observer2D, Slam2D
-from icpslam.viz.observer import GridPicture, MapPicture, Observer, VizFrame, lift
+from icpslam.viz.observer import GridPicture, MapPicture, Observer, VizFrame, fixed_map, lift
 
 FloatArray = NDArray[np.float64]
 
@@ -106,7 +106,7 @@ unknown), status."""
 def localization_observer(observer: Observer, model: MapModel) -> LocalizationHook:
     """The localization's observer hook: each scan at its pose, the trajectory so far, the saved map."""
     track: list[FloatArray] = []
-    picture = MapPicture(grid=map_model_picture(model))
+    picture = fixed_map(MapPicture(grid=map_model_picture(model)))
 
     def hook(index: int, scan: LaserScan, pose: FloatArray, status: str) -> None:
         known = bool(np.all(np.isfinite(pose)))
@@ -121,7 +121,7 @@ def localization_observer(observer: Observer, model: MapModel) -> LocalizationHo
                 T_map_sensor=T,
                 scan=lift(scan.points_world(pose)) if known else np.zeros((0, 3)),
                 trajectory=lift(np.asarray(track).reshape(-1, 2)),
-                map=lambda: picture,
+                map=picture,
                 status=status,
             )
         )

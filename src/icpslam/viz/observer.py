@@ -127,6 +127,11 @@ class Fanout:
             o.close()
 
 
+def fixed_map(picture: MapPicture) -> Callable[[], MapPicture]:
+    """A frame's map that does not change (a loaded map, a finished robot's landmarks)."""
+    return lambda: picture
+
+
 def lift(points: FloatArray) -> FloatArray:
     """(N, 2) planar points -> (N, 3) at z = 0 (an (N, 3) array passes through)."""
     P = np.asarray(points, dtype=float).reshape(-1, points.shape[-1] if points.ndim > 1 else 2)
