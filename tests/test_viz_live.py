@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import struct
 import threading
 from collections import Counter
@@ -56,14 +57,15 @@ def test_slam2d_viz_save_is_a_rerun_recording_of_the_run(lab: tuple[Laser2DLog, 
     rows, batches = _chunks(rrd)
     n = len(log.scans)
     assert rows["/slam2d/scan"] == n and rows["/slam2d/sensor"] == n  # one per scan, on the scan timeline
-    assert rows["/slam2d/trajectory"] >= n - 1 and rows["/slam2d/keyframes"] >= metrics["keyframes"] - 1
-    assert rows["/slam2d/map"] >= 2  # during the run (throttled) and the final state at close
+    # the trajectory, keyframes, loops and map as they grow (throttled), and their final state at close
+    assert rows["/slam2d/trajectory"] >= 2 and rows["/slam2d/keyframes"] >= 2 and rows["/slam2d/map"] >= 2
+    last = batches["/slam2d/keyframes"][-1]
+    positions = last.column(last.schema.names.index("Points3D:positions")).to_pylist()[-1]  # type: ignore[attr-defined]
+    assert len(positions) == metrics["keyframes"]  # every keyframe, at its final front-end pose
     if metrics["loop_closures_accepted"]:
-        assert rows["/slam2d/loops"] > 0
-    # the last sensor pose is the front end's pose of the last scan: the live view shows the run, not a replay
-    sensor = batches["/slam2d/sensor"][-1]
-    names = [f.name for f in sensor.schema]  # type: ignore[attr-defined]
-    assert any("translation" in n.lower() for n in names)
+        loops = batches["/slam2d/loops"][-1]
+        strips = loops.column(loops.schema.names.index("LineStrips3D:strips")).to_pylist()[-1]  # type: ignore[attr-defined]
+        assert len(strips) == metrics["loop_closures_accepted"]
 
 
 def test_localize2d_viz_save(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> None:
@@ -78,7 +80,7 @@ def test_localize2d_viz_save(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> No
             str(tmp_path / "loc"), "-q", "--count", "60", "--viz-save", str(rrd)]  # fmt: skip
     assert main(args) == 0
     rows, _ = _chunks(rrd)
-    assert rows["/localize2d/scan"] == 60 and rows["/localize2d/map"] >= 1 and rows["/localize2d/trajectory"] >= 59
+    assert rows["/localize2d/scan"] == 60 and rows["/localize2d/map"] >= 1 and rows["/localize2d/trajectory"] >= 2
 
 
 def test_viz_options_are_checked(
@@ -92,6 +94,10 @@ def test_viz_options_are_checked(
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
+# messages the client must receive per channel (the map is throttled to one every 0.3 s of a run of about 2 s)
+NEEDED = {"/slam2d/scan": 10, "/tf": 10, "/slam2d/trajectory": 3, "/slam2d/map": 1}
+
+
 def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, Path]) -> None:
     websockets = pytest.importorskip("websockets")
     from icpslam.slam2d.observe import slam2d_observer
@@ -101,10 +107,11 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
 
     log, _ = lab
     part = Laser2DLog(log.scans[:150], log.report, log.odometry)
-    sink = FoxgloveSink(port=free_port(), map_period=0.0)
+    sink = FoxgloveSink(port=free_port(), map_period=0.3, track_period=0.1)
     go = threading.Event()
     received: Counter[str] = Counter()
     advertised: dict[int, str] = {}
+    log: list[str] = []
 
     def run() -> None:
         go.wait(30)
@@ -127,6 +134,18 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
                     continue
                 if isinstance(frame, str):
                     msg = json.loads(frame)
+                    chans = [(c["id"], c["topic"]) for c in msg.get("channels", [])]
+                    log.append(f"{msg.get('op')} {chans or msg.get('message', '')}")
+                    unknown = re.fullmatch(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
+                    if msg.get("op") == "status" and unknown:
+                        # foxglove-sdk 0.30 can advertise a channel a moment before it accepts subscriptions to it
+                        # (a race in the server): subscribe again, as a viewer would on the next advertise
+                        cid = int(unknown.group(1))
+                        await asyncio.sleep(0.05)
+                        await ws.send(
+                            json.dumps({"op": "subscribe", "subscriptions": [{"id": 1000 + cid, "channelId": cid}]})
+                        )
+                        log.append(f"subscribed again to {cid}")
                     if msg.get("op") == "advertise":
                         for ch in msg["channels"]:
                             advertised[ch["id"]] = ch["topic"]
@@ -137,11 +156,12 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
                             subscribed[s["id"]] = advertised[s["channelId"]]
                         if subs:
                             await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                            log.append(f"subscribed {subs}")
                         go.set()
                 elif frame[0] == 1:  # message data: opcode, subscription id (u32), log time (u64), payload
                     (sub_id,) = struct.unpack_from("<I", frame, 1)
                     received[subscribed[sub_id]] += 1
-                    if all(received[t] >= 3 for t in ("/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf")):
+                    if all(received[t] >= k for t, k in NEEDED.items()):
                         break
 
     try:
@@ -151,7 +171,7 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
         worker.join()
         sink.close()
     assert {"/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf"} <= set(advertised.values())
-    assert all(received[t] >= 3 for t in ("/slam2d/scan", "/slam2d/trajectory", "/slam2d/map", "/tf")), received
+    assert all(received[t] >= k for t, k in NEEDED.items()), (received, log)
 
 
 def test_slam3d_viz_save_on_kitti_frames(shared_data: Path, tmp_path: Path) -> None:
@@ -163,8 +183,7 @@ def test_slam3d_viz_save_on_kitti_frames(shared_data: Path, tmp_path: Path) -> N
     rows, _ = _chunks(rrd)
     processed = json.loads((tmp_path / "run" / "metrics.json").read_text())["frames_processed"]
     assert processed >= 10 and rows["/slam3d/scan"] == processed and rows["/slam3d/sensor"] == processed
-    assert rows["/slam3d/map_points"] >= 2 and rows["/slam3d/keyframes"] >= 1
-    assert rows["/slam3d/trajectory"] >= processed - 1
+    assert rows["/slam3d/map_points"] >= 2 and rows["/slam3d/keyframes"] >= 1 and rows["/slam3d/trajectory"] >= 2
 
 
 def test_slam2d_bag_out_replays_the_run(lab: tuple[Laser2DLog, Path], tmp_path: Path) -> None:
@@ -224,6 +243,6 @@ def test_multirobot_mrclam_viz_save(shared_data: Path, tmp_path: Path) -> None:
     assert main(args) == 0
     rows, _ = _chunks(rrd)
     robots = {e.split("/")[1] for e in rows if e.startswith("/multirobot_robot")}
-    assert len(robots) == 5 and all(rows[f"/{r}/trajectory"] > 10 for r in robots)
+    assert len(robots) == 5 and all(rows[f"/{r}/scan"] == 0 and rows[f"/{r}/sensor"] > 10 for r in robots)
     assert all(rows[f"/{r}/map_points"] >= 1 for r in robots)
     assert any(e.startswith("/multirobot_merged_") and e.endswith("/map_points") for e in rows)

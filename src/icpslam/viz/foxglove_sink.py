@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from icpslam.errors import IcpSlamError
 from icpslam.geometry import se3
-from icpslam.viz.observer import MapThrottle, VizFrame
+from icpslam.viz.observer import MapThrottle, Throttle, VizFrame
 
 INSTALL_HINT = "pip install 'icpslam[viz]' (or: pip install foxglove-sdk)"
 
@@ -39,9 +39,12 @@ def _foxglove() -> Any:
 class FoxgloveSink:
     """A Foxglove WebSocket server on ``host:port`` for the run's frames; :meth:`close` stops it."""
 
-    def __init__(self, port: int = 8765, host: str = "127.0.0.1", map_period: float = 1.0) -> None:
+    def __init__(self, port: int = 8765, host: str = "127.0.0.1", map_period: float = 1.0,
+                 track_period: float = 0.2) -> None:  # fmt: skip
         self.fg = fg = _foxglove()
         self.map_period = map_period
+        self.track_period = track_period
+        self._track: dict[str, Throttle] = {}
         self.server = fg.start_server(name="icpslam", host=host, port=port)
         self.port = int(self.server.port)
         self.m = fg.messages
@@ -88,6 +91,17 @@ class FoxgloveSink:
                 ]
             )
         )  # fmt: skip
+        track = self._track.setdefault(base, Throttle(self.track_period))
+        if track.due():
+            self._log_track(base, f)
+        throttle = self._throttle.setdefault(base, MapThrottle(self.map_period))
+        if throttle.due_for(f):
+            self._log_map(base, f)
+        self._last[base] = f
+
+    def _log_track(self, base: str, f: VizFrame) -> None:
+        """The trajectory, keyframes and loop closures (a SceneUpdate; at most every ``track_period`` s)."""
+        m, ts = self.m, f.stamp
         lines = []
         if f.trajectory.shape[0] > 1:
             lines.append(
@@ -113,10 +127,6 @@ class FoxgloveSink:
         entity = m.SceneEntity(timestamp=self._time(ts), frame_id="map", id=f"{base[1:]}_trajectory", lines=lines,
                                spheres=spheres)  # fmt: skip
         self._channel(f"{base}/trajectory", "SceneUpdateChannel").log(m.SceneUpdate(entities=[entity]))
-        throttle = self._throttle.setdefault(base, MapThrottle(self.map_period))
-        if throttle.due(f):
-            self._log_map(base, f)
-        self._last[base] = f
 
     def _log_map(self, base: str, f: VizFrame) -> None:
         assert f.map is not None
@@ -127,6 +137,7 @@ class FoxgloveSink:
 
     def close(self) -> None:
         for base, f in self._last.items():
+            self._log_track(base, f)
             if f.map is not None:
                 self._log_map(base, f)
         self.server.stop()

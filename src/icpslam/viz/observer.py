@@ -93,22 +93,27 @@ class Observer(Protocol):
     def close(self) -> None: ...
 
 
-class MapThrottle:
-    """Decides when a sink rebuilds the map: the first frame with a map, then every ``period`` seconds, and the
-    last frame (``force``)."""
+class Throttle:
+    """Decides when a sink sends something that grows with the run (the map, the trajectory): the first time, then
+    every ``period`` seconds of wall time, and whenever ``force``."""
 
     def __init__(self, period: float) -> None:
         self.period = period
         self._last = -np.inf
 
-    def due(self, f: VizFrame, force: bool = False) -> bool:
-        if f.map is None:
-            return False
+    def due(self, force: bool = False) -> bool:
         now = time.perf_counter()
         if force or now - self._last >= self.period:
             self._last = now
             return True
         return False
+
+
+class MapThrottle(Throttle):
+    """A :class:`Throttle` for frames' maps: never due for a frame without one."""
+
+    def due_for(self, f: VizFrame, force: bool = False) -> bool:
+        return f.map is not None and self.due(force)
 
 
 class Fanout:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from icpslam.errors import IcpSlamError
-from icpslam.viz.observer import MapThrottle, VizFrame
+from icpslam.viz.observer import MapThrottle, Throttle, VizFrame
 
 INSTALL_HINT = "pip install 'icpslam[viz]' (or: pip install rerun-sdk)"
 
@@ -32,7 +32,8 @@ class RerunSink:
     """Frames to a spawned Rerun viewer (``save`` None) or into the recording ``save``, written beside it and
     renamed into place by :meth:`close` (a failed run leaves no half file)."""
 
-    def __init__(self, save: str | Path | None = None, map_period: float = 1.0, application: str = "icpslam") -> None:
+    def __init__(self, save: str | Path | None = None, map_period: float = 1.0, track_period: float = 0.2,
+                 application: str = "icpslam") -> None:  # fmt: skip
         self.rr = rr = _rerun()
         self.map_period = map_period
         self.save = None if save is None else Path(save)
@@ -43,7 +44,10 @@ class RerunSink:
             self.rec.save(self._tmp)
         else:
             self.rec.spawn(connect=True)
+        self.track_period = track_period
         self._throttle: dict[str, MapThrottle] = {}
+        self._track: dict[str, Throttle] = {}
+        self._loops: dict[str, int] = {}
         self._last: dict[str, VizFrame] = {}
         self.frames = 0
 
@@ -55,19 +59,28 @@ class RerunSink:
         if f.scan.shape[0]:
             rec.log(f"{base}/scan", rr.Points3D(f.scan, radii=0.03, colors=[(220, 60, 40)]))
         rec.log(f"{base}/sensor", rr.Transform3D(translation=f.T_map_sensor[:3, 3], mat3x3=f.T_map_sensor[:3, :3]))
+        if f.status:
+            rec.log(f"{base}/status", rr.TextLog(f.status))
+        # The trajectory, keyframes and loops grow with the run: logged whole at most every track_period (and at
+        # close), not at every scan, which would make the recording grow with the square of the run's length.
+        track = self._track.setdefault(base, Throttle(self.track_period))
+        if track.due(force=f.loops.shape[0] != self._loops.get(base, 0)):
+            self._log_track(base, f)
+        throttle = self._throttle.setdefault(base, MapThrottle(self.map_period))
+        if throttle.due_for(f):
+            self._log_map(base, f)
+        self._last[base] = f
+        self.frames += 1
+
+    def _log_track(self, base: str, f: VizFrame) -> None:
+        rr, rec = self.rr, self.rec
         if f.trajectory.shape[0] > 1:
             rec.log(f"{base}/trajectory", rr.LineStrips3D([f.trajectory], colors=[(31, 119, 180)]))
         if f.keyframes.shape[0]:
             rec.log(f"{base}/keyframes", rr.Points3D(f.keyframes, radii=0.06, colors=[(255, 160, 0)]))
         if f.loops.shape[0]:
             rec.log(f"{base}/loops", rr.LineStrips3D(list(f.loops), colors=[(44, 160, 44)]))
-        if f.status:
-            rec.log(f"{base}/status", rr.TextLog(f.status))
-        throttle = self._throttle.setdefault(base, MapThrottle(self.map_period))
-        if throttle.due(f):
-            self._log_map(base, f)
-        self._last[base] = f
-        self.frames += 1
+        self._loops[base] = int(f.loops.shape[0])
 
     def _log_map(self, base: str, f: VizFrame) -> None:
         assert f.map is not None
@@ -81,9 +94,10 @@ class RerunSink:
     def close(self) -> None:
         """The last frame's map (the run's final state), then the recording file moved into place."""
         for base, f in self._last.items():
+            self.rec.set_time("scan", sequence=f.index)
+            self.rec.set_time("stamp", timestamp=f.stamp)
+            self._log_track(base, f)
             if f.map is not None:
-                self.rec.set_time("scan", sequence=f.index)
-                self.rec.set_time("stamp", timestamp=f.stamp)
                 self._log_map(base, f)
         self.rec.flush()
         self.rec.disconnect()
