@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.datasets.laserscan import LaserScan
 from icpslam.errors import InputError
+from icpslam.geometry import se2
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig
 
 FloatArray = NDArray[np.float64]
@@ -23,10 +24,15 @@ FloatArray = NDArray[np.float64]
 class LiveGrid:
     """A grid kept in step with a growing list of keyframe scans and their (changing) poses."""
 
-    def __init__(self, config: OccupancyGridConfig | None = None, tolerance: float = 1e-6) -> None:
+    def __init__(
+        self, config: OccupancyGridConfig | None = None, tolerance: float | None = None, reach: float = 10.0
+    ) -> None:
         self.config = config or OccupancyGridConfig()
-        self.tolerance = tolerance
-        """A keyframe that moved by more than this (m or rad) since it was integrated triggers a rebuild."""
+        self.tolerance = self.config.resolution / 2 if tolerance is None else tolerance
+        """A keyframe whose pose moved, since it was integrated, by more than this at ``reach`` metres from it (its
+        translation plus ``reach`` times its rotation) triggers a rebuild; default half a cell. Every graph update
+        moves old keyframes a little: rebuilding for sub-cell moves would rebuild at every call."""
+        self.reach = reach
         self.grid = OccupancyGrid(self.config)
         self._poses = np.zeros((0, 3))
         self.rebuilds = 0
@@ -39,12 +45,18 @@ class LiveGrid:
         if P.shape[0] != len(scans):
             raise InputError(f"{len(scans)} keyframe scans but {P.shape[0]} poses")
         k = self._poses.shape[0]
-        if P.shape[0] < k or (k and np.abs(P[:k] - self._poses).max() > self.tolerance):
+        if k and P.shape[0] >= k:
+            d = P[:k] - self._poses
+            moved = float((np.hypot(d[:, 0], d[:, 1]) + self.reach * np.abs(se2.wrap_angle(d[:, 2]))).max())
+        else:
+            moved = 0.0
+        if P.shape[0] < k or moved > self.tolerance:
             self.grid = OccupancyGrid(self.config)
             self._poses = np.zeros((0, 3))
             self.rebuilds += 1
             k = 0
         for scan, pose in zip(scans[k:], P[k:], strict=True):
             self.grid.integrate(scan, pose)
-        self._poses = P.copy()
+        if k == 0 or P.shape[0] > k:
+            self._poses = np.vstack([self._poses[:k], P[k:]]) if k else P.copy()
         return self.grid
