@@ -91,6 +91,21 @@ class RerunSink:
         if pic.points is not None and pic.points.shape[0]:
             self.rec.log(f"{base}/map_points", self.rr.Points3D(np.asarray(pic.points), radii=0.05))
 
+    def _send_view(self) -> None:
+        """A 3D view looking down on everything the run covered (for 2D runs: the map from above)."""
+        tracks = [f.trajectory for f in self._last.values() if f.trajectory.shape[0]]
+        if not tracks:
+            return
+        import rerun.blueprint as rrb
+
+        P = np.vstack(tracks)
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        centre = (lo + hi) / 2
+        span = float(max(hi[0] - lo[0], hi[1] - lo[1], 1.0))
+        eye = rrb.EyeControls3D(position=[centre[0], centre[1] - 0.05 * span, centre[2] + 1.3 * span],
+                                look_target=centre.tolist(), eye_up=[0.0, 0.0, 1.0])  # fmt: skip
+        self.rec.send_blueprint(rrb.Blueprint(rrb.Spatial3DView(origin="/", eye_controls=eye), collapse_panels=True))
+
     def close(self) -> None:
         """The last frame's map (the run's final state), then the recording file moved into place."""
         for base, f in self._last.items():
@@ -99,6 +114,7 @@ class RerunSink:
             self._log_track(base, f)
             if f.map is not None:
                 self._log_map(base, f)
+        self._send_view()
         self.rec.flush()
         self.rec.disconnect()
         if self.save is not None:
