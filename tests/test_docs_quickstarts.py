@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+from docs_figures import figures, mismatch
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("quickstart-*.md"))]
 MARKER = re.compile(
@@ -126,3 +128,8 @@ def test_quickstart_block_runs_as_written(block: Block, repo_like: Path) -> None
             assert path.stat().st_size > 0, f"{where}: {rel} is empty"
             if path.suffix == ".json":
                 assert isinstance(json.loads(path.read_text()), dict), f"{where}: {rel} is not a JSON object"
+    # The page's figures that name this block's run (``<!-- fig: out/... key -->``) say what the run says.
+    page = next(p for p in PAGES if p.name == block.page)
+    mine = [f for f in figures(page.read_text(encoding="utf-8"), block.page) if f.source in block.creates]
+    wrong = [m for m in (mismatch(f, lambda s: repo_like / s) for f in mine) if m is not None]
+    assert not wrong, "\n".join(wrong)

@@ -12,20 +12,11 @@ import pytest
 
 from icpslam.cli.main import main
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan
+from icpslam.datasets.mapfiles import decode_pgm, decode_png, encode_pgm, encode_png, read_image
 from icpslam.datasets.poses2d import write_poses2d
 from icpslam.errors import ConfigError, DataFormatError, InputError
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig, logit, occupancy_iou
-from icpslam.mapping.mapfiles import (
-    decode_pgm,
-    decode_png,
-    encode_pgm,
-    encode_png,
-    load_npz,
-    load_ros_map,
-    read_image,
-    save_npz,
-    save_ros_map,
-)
+from icpslam.mapping.mapfiles import load_npz, load_ros_map, save_npz, save_ros_map
 from icpslam.mapping.raytrace import bresenham_cells
 from icpslam.sim import laser2d as sim
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from icpslam.datasets.mapfiles import encode_pgm
 from icpslam.errors import ConfigError, InputError
 from icpslam.geometry import se2
-from icpslam.mapping.mapfiles import encode_pgm
 from icpslam.outputs import write_bytes, write_text
 from icpslam.sim import laser2d as sim
 

@@ -33,16 +33,12 @@ from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.datasets.lidar import LidarScan
 from icpslam.datasets.trajectory import write_tum_trajectory
-from icpslam.experiments.multirobot import StudyConfig
+from icpslam.experiments.multirobot import StudyConfig, setting_configs
 from icpslam.experiments.table1 import Table1Config, run_table1, table1_markdown, table1_metrics
-from icpslam.fastslam.config import MrclamConfig
-from icpslam.fastslam.run import run_fastslam
 from icpslam.geometry import se2
-from icpslam.multirobot.alignment import MapAlignmentConfig
-from icpslam.multirobot.merge import MergeConfig
-from icpslam.multirobot.mrclam import MrclamAlignConfig, RobotRun, result_metrics, run_mrclam_alignment
-from icpslam.multirobot.rendezvous import Sighting, simulate_measurement
-from icpslam.multirobot.scenario import scenario
+from icpslam.multirobot.pipeline import MultiRobotConfig, run_pipeline
+from icpslam.multirobot.report import result_metrics
+from icpslam.multirobot.scenario import rendezvous_steps, robot_inputs, scenario, simulate_rendezvous
 from icpslam.outputs import write_text
 from icpslam.registration import RegistrationConfig, register
 from icpslam.report.html import write_report
@@ -51,7 +47,7 @@ from icpslam.runs.localize2d import localize_run, write_localization_run
 from icpslam.runs.multirobot import write_alignment_products
 from icpslam.runs.slam2d import slam2d_run, write_slam2d_run
 from icpslam.runs.slam3d import Slam3DRun, scores, slam3d_run, write_slam3d_run
-from icpslam.sim.landmarks import preset, simulate_fleet
+from icpslam.sim.landmarks import simulate_fleet
 from icpslam.sim.laser2d import (
     DiffDriveConfig,
     LaserModel,
@@ -67,8 +63,7 @@ from icpslam.sim.laser2d import (
 from icpslam.sim.lidar3d import WorldConfig, WorldPreset, make_scenario, sensor_preset
 from icpslam.slam2d.localization import LocalizationConfig, MapModel
 from icpslam.slam2d.pipeline import Slam2DConfig
-from icpslam.slam3d.loop_closure import LoopClosure3DConfig
-from icpslam.slam3d.mim_slam import MimSlamConfig, default_optimizer_config
+from icpslam.slam3d.mim_slam import MimSlamConfig
 from icpslam.viz.registration import covariance_ellipse, plot_alignment_2d
 
 
@@ -221,68 +216,36 @@ def demo_localize2d(cfg: DemoConfig, out: Path, map_yaml: Path, map_name: Path |
 # ------------------------------------------------------------------------------------------------ two robots
 
 
-def simulated_fleet_runs(cfg: DemoConfig) -> tuple[dict[int, Any], Any, Any]:
+def simulated_fleet(cfg: DemoConfig) -> tuple[list[Any], Any, Any]:
     """Two FastSLAM 2.0 robots in the multi-robot study's world (:class:`~icpslam.experiments.multirobot.StudyConfig`
     defaults: scenario, noise, particles, rendezvous rate) that measure each other once, at the last rendezvous
     step while both drive (the paper's final estimate: one mutual measurement, eqs 9-12, then PLICP), as the
-    MR.CLAM pipeline's per-robot runs (:class:`~icpslam.multirobot.mrclam.RobotRun`). Fusing every rendezvous
-    step's measurement instead would average the measurement noise down to where the maps' own errors, not the
-    initial guess, limit PLICP. Returns (runs, simulator config, FastSLAM config)."""
+    pipeline's input (:class:`~icpslam.multirobot.pipeline.RobotInput`). Fusing every rendezvous step's
+    measurement instead would average the measurement noise down to where the maps' own errors, not the initial
+    guess, limit PLICP. Returns (robots, simulator config, FastSLAM config)."""
 
     study = StudyConfig()
-    sim_cfg, fs_cfg = preset("paper", {"sigma_steer_deg": study.sigma_steer_deg}, {"n_particles": study.n_particles})
+    sim_cfg, fs_cfg = setting_configs(study, "paper")
     world, vehicles = scenario(study.scenario, np.random.default_rng([cfg.seed, 3]), n_landmarks=study.n_landmarks)
     sim_rng, meas_rng, *filter_rngs = np.random.default_rng([cfg.seed, 4]).spawn(4)
-    logs = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
-    dt = sim_cfg.dt_control_s
-    K = min(lg.n_steps for lg in logs)  # the robots meet only while both drive
-    rate = study.rendezvous_rate_hz
-    steps = [min(K, round(math.floor(K * dt * rate + 1e-9) / rate / dt))]  # the last step of the rendezvous grid
-    sightings: dict[int, dict[int, list[Sighting]]] = {1: {2: []}, 2: {1: []}}
-    for s in steps:
-        pa, pb = (lg.true_poses[s] for lg in logs if lg.true_poses is not None)
-        m = simulate_measurement(pa, pb, sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad, meas_rng, s * dt)
-        sightings[1][2].append(Sighting(m.t, m.r_ab, m.phi_ab))
-        sightings[2][1].append(Sighting(m.t, m.r_ba, m.phi_ba))
-    motion = sim_cfg.motion_model(fs_cfg.noise_inflation)
-    runs: dict[int, Any] = {}
-    for r, (lg, rng) in enumerate(zip(logs, filter_rngs, strict=True), start=1):
-        q = run_fastslam(
-            lg,
-            fs_cfg,
-            motion,
-            sim_cfg.sigma_range_m,
-            sim_cfg.sigma_bearing_rad,
-            rng,
-            query_steps=steps,
-            query_map=False,
-        )
-        assert lg.true_poses is not None
-        true_local = se2.to_xytheta(se2.inverse(se2.from_xytheta(lg.start_pose)) @ se2.from_xytheta(lg.true_poses))
-        runs[r] = RobotRun(
-            r, 0.0, lg.t, lg.start_pose, q, q.final.map, sightings[r], int(lg.z.shape[0]), world.landmarks, true_local
-        )
-    return runs, sim_cfg, fs_cfg
+    la, lb = simulate_fleet(world, vehicles, sim_cfg, sim_rng)
+    K = min(la.n_steps, lb.n_steps)  # the robots meet only while both drive
+    last = rendezvous_steps(K, sim_cfg.dt_control_s, study.rendezvous_rate_hz)[-1:]
+    meas, _ = simulate_rendezvous(la, lb, last, sim_cfg, meas_rng)
+    robots = robot_inputs((la, lb), meas, sim_cfg, fs_cfg.noise_inflation, (filter_rngs[0], filter_rngs[1]))
+    return robots, sim_cfg, fs_cfg
 
 
 def demo_multirobot(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     """Rendezvous + PLICP alignment and merge of two simulated robots' maps; the run folder of ``icpslam
     multirobot mrclam`` plus each robot's estimated path at the rendezvous steps and its ground truth."""
-
     t0 = time.perf_counter()
-    runs, sim_cfg, fs_cfg = simulated_fleet_runs(cfg)
-    # The paper's Table I options and a 2 m merge gate: this world's landmarks stand at least 5 m apart.
-    align_cfg = MrclamAlignConfig(
-        robots=(1, 2),
-        n_particles=fs_cfg.n_particles,
-        seed=cfg.seed,
-        alignment=MapAlignmentConfig(),
-        merge=MergeConfig(),
-        pose_graph_methods=("rendezvous", "plicp"),
-    )
-    noise = MrclamConfig(sigma_range_m=sim_cfg.sigma_range_m, sigma_bearing_deg=sim_cfg.sigma_bearing_deg)
+    robots, sim_cfg, fs_cfg = simulated_fleet(cfg)
+    # The paper's Table I options and a 2 m merge gate (the defaults): this world's landmarks stand at least 5 m
+    # apart.
+    align_cfg = MultiRobotConfig(pose_graph_methods=("rendezvous", "plicp"))
     lines: list[str] = []
-    res = run_mrclam_alignment("simulation", align_cfg, noise, fs_cfg, progress=lines.append, runs=runs)
+    res = run_pipeline(robots, align_cfg, fs_cfg, record_path=True, progress=lines.append)
     metrics = result_metrics(res)
     for method in ("rendezvous", "plicp"):
         e = res.pairs[0].error(method)
@@ -322,7 +285,6 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     world_cfg = WorldConfig.create(preset=cfg.lidar_world, length=cfg.lidar_length, laps=1, extent=100.0)
     sim = make_scenario(world_cfg, sensor, seed=cfg.seed).simulator()
     lines: list[str] = [f"simulated {cfg.lidar_world} lap of {cfg.lidar_length:.0f} m, every {cfg.lidar_stride} sweeps"]
-    configs = (cfg.mim, LoopClosure3DConfig(), default_optimizer_config())
     truth, stamps = [], []
     t_sim = [0.0]
 
@@ -335,7 +297,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
             stamps.append(scan.stamp)
             yield scan
 
-    result, frames, _ = slam3d_run(scans(), configs, log=lines)
+    result, frames, _ = slam3d_run(scans(), cfg.mim, log=lines)
     G = np.asarray(truth)
     gt = np.linalg.inv(G[0]) @ G  # the estimate's world frame is the first frame's
     metrics: dict[str, Any] = {"input": f"simulated {cfg.lidar_world}", "simulation_s": t_sim[0]}
@@ -344,7 +306,7 @@ def demo_slam3d(cfg: DemoConfig, out: Path, plots: bool) -> SystemResult:
     run = Slam3DRun(result, frames, metrics, lines)
     info = {"simulated": world_cfg.to_dict(), "sensor": sensor.to_dict()}
     with RunFolder(out) as folder:
-        write_slam3d_run(folder, run, configs, info, gt=gt, plots=plots)
+        write_slam3d_run(folder, run, cfg.mim, info, gt=gt, plots=plots)
         write_tum_trajectory(folder.file("ground_truth_tum.txt"), gt, np.asarray(stamps))
     spec = [
         ("ATE after loop closure", "m", "ate_rmse_m"),

@@ -66,26 +66,15 @@ def localize2d(
 @app.command("slam3d", context_settings=_ROS_ARGS)
 def slam3d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) -> None:
     """MIM_SLAM on /points (PointCloud2): map -> LiDAR on /tf, /path, /pose, /map_points; service ~finish."""
-    from icpslam.config import Config, parse_overrides
-    from icpslam.posegraph.optimizer import OptimizerConfig
+    from icpslam.config import parse_overrides
     from icpslam.ros.core import RosNodeConfig
     from icpslam.ros.ros1 import run_node
-    from icpslam.runs.slam3d import load_configs
-    from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+    from icpslam.runs.slam3d import load_config
     from icpslam.slam3d.mim_slam import MimSlamConfig
 
-    classes: dict[str, type[Config]] = {
-        "mim": MimSlamConfig,
-        "loop": LoopClosure3DConfig,
-        "optimizer": OptimizerConfig,
-        "node": RosNodeConfig,
-    }
-    ov = parse_overrides(set_, classes)
-    mim, loop, opt = load_configs(config)
+    ov = parse_overrides(set_, {"mim": MimSlamConfig, "node": RosNodeConfig})
     bases = {
         "node": RosNodeConfig(base_frame="", odom_source="none").with_overrides(ov["node"]),
-        "mim": mim.with_overrides(ov["mim"]),
-        "loop": loop.with_overrides(ov["loop"]),
-        "optimizer": opt.with_overrides(ov["optimizer"]),
+        "mim": load_config(config).with_overrides(ov["mim"]),
     }
     _print_status(run_node("slam3d", bases, ctx.args))

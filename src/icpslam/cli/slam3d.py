@@ -54,17 +54,17 @@ def slam3d(
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.cli.progress import counter, live_view
     from icpslam.console import print_table
-    from icpslam.runs.slam3d import load_configs
+    from icpslam.runs.slam3d import load_config
     from icpslam.runs.slam3d import slam3d as run_slam3d
 
-    configs = load_configs(config, levels=levels, planar=planar)
+    cfg = load_config(config, levels=levels, planar=planar)
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
     for key, value in (("sequence", sequence), ("topic", cloud_topic), ("poses", ground_truth)):
         if value is not None:
             options[key] = value
     with counter("slam3d", quiet, unit="frames") as tick, live_view(viz, viz_save, viz_port) as observer:
         run = run_slam3d(
-            data, configs, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
+            data, cfg, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
             overwrite=overwrite, progress=tick, observer=observer,
         )  # fmt: skip
     title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"

@@ -34,7 +34,7 @@ from icpslam.mapping.live import LiveGrid
 from icpslam.runs.slam2d import map_from_result
 from icpslam.slam2d.localization import LocalizationConfig, Localizer, MapModel
 from icpslam.slam2d.pipeline import Slam2D, Slam2DConfig, Slam2DResult
-from icpslam.slam3d.mim_slam import FrameResult, MimSlam, MimSlamResult
+from icpslam.slam3d.mim_slam import FrameResult, MimSlam, MimSlamConfig, MimSlamResult
 
 FloatArray = NDArray[np.float64]
 
@@ -287,9 +287,8 @@ class Localize2DCore:
 class Slam3DCore:
     """``MimSlam`` fed cloud by cloud (its public ``process`` / ``result`` only)."""
 
-    def __init__(self, configs: tuple[Any, Any, Any]) -> None:
-        mim, loop, opt = configs
-        self.slam = MimSlam(mim, loop, opt)
+    def __init__(self, config: MimSlamConfig) -> None:
+        self.slam = MimSlam(config)
         self.frames: list[FrameResult] = []
         self.keyframe_clouds: list[FloatArray] = []
         """Keyframe clouds in the world frame at the front end's pose (the live point map)."""

@@ -134,7 +134,7 @@ class Ros1Node:
             ros_map = load_ros_map(map_yaml)
             self._loaded = GridPicture(ros_map.classes, ros_map.origin[:2], ros_map.resolution)
         else:
-            self.core = Slam3DCore((cfgs["mim"], cfgs["loop"], cfgs["optimizer"]))
+            self.core = Slam3DCore(cfgs["mim"])
         if kind == "slam3d":
             rospy.Subscriber(self.cfg.cloud_topic, T.PointCloud2, self._on_cloud, queue_size=None)
         else:

@@ -23,21 +23,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+from icpslam.datasets.landmark_log import LandmarkLog
+from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.datasets.trajectory import write_tum_trajectory
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.fastslam.evaluate import (
+    dead_reckoning,
     dead_reckoning_map,
     map_errors,
-    nees,
     path_errors,
+    pose_nees,
     run_metrics,
     to_local,
     to_world,
 )
-from icpslam.fastslam.log import LandmarkLog
 from icpslam.fastslam.models import UnicycleModel
 from icpslam.fastslam.plots import plot_errors, plot_paths
+from icpslam.fastslam.presets import bicycle_model
 from icpslam.fastslam.run import FastSLAMResult, run_fastslam
 from icpslam.geometry import se2
 from icpslam.runs.folder import Progress, RunFolder
@@ -120,7 +122,7 @@ def write_products(
         ne = None
         if log.n_scans and dr_path is None:
             tru = to_local(log.start_pose, log.true_poses[res.scan_step])
-            ne = nees(res.scan_pose, res.scan_pose_cov, tru)
+            ne = pose_nees(res.scan_pose, res.scan_pose_cov, tru)
         plot_errors(folder.file(f"errors{suffix}.png"), title, log.t, pe, dre, log.t[res.scan_step], ne)
 
 
@@ -159,7 +161,7 @@ def fastslam_sim(
     run = FastSLAMRun({"simulation_wall_time_s": sim_time})
     run.log.append(f"world {world} ({w.landmarks.shape[0]} landmarks), seed {seed}")
     run.log.append(f"simulated {len(logs)} vehicle(s) in {sim_time:.3f} s")
-    motion = sim_cfg.motion_model()
+    motion = bicycle_model(sim_cfg)
     results = []
     for log, frng in zip(logs, filt_rng.spawn(len(logs)), strict=True):
         res = run_fastslam(

@@ -25,15 +25,11 @@ import numpy as np
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.geometry import se2
 from icpslam.mapping.mapfiles import load_grid, save_npz, save_png, save_ros_map
+from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.grid import GridAlignment, align_grids, default_grid_registration, merge_grids
-from icpslam.multirobot.mrclam import (
-    MrclamAlignConfig,
-    MrclamAlignResult,
-    pairs_markdown,
-    result_metrics,
-    run_mrclam_alignment,
-)
-from icpslam.multirobot.rendezvous import AlignmentEstimate
+from icpslam.multirobot.mrclam import MrclamAlignConfig, run_mrclam_alignment
+from icpslam.multirobot.pipeline import FleetResult
+from icpslam.multirobot.report import pairs_markdown, result_metrics
 from icpslam.outputs import write_with
 from icpslam.runs.folder import RunFolder
 from icpslam.viz.observer import MapPicture, Observer, VizFrame, fixed_map, lift
@@ -41,7 +37,7 @@ from icpslam.viz.observer import MapPicture, Observer, VizFrame, fixed_map, lift
 
 @dataclass
 class MrclamRun:
-    result: MrclamAlignResult
+    result: FleetResult
     metrics: dict[str, Any]
     pairs: str
     """The pairs table (markdown)."""
@@ -83,11 +79,11 @@ def multirobot_mrclam(
     return run
 
 
-def mrclam_frames(res: MrclamAlignResult, max_steps: int = 400) -> list[VizFrame]:
+def mrclam_frames(res: FleetResult, max_steps: int = 400) -> list[VizFrame]:
     """The run as viewer frames: per robot (in robot 1's frame when the fleet's frames place it, else its own), its
     FastSLAM path step by step (at most ``max_steps`` frames) with its landmarks; then the merged landmark map.
 
-    The filters take no observer (they run inside :mod:`icpslam.multirobot.mrclam` before anything is aligned), so
+    The filters take no observer (they run inside :mod:`icpslam.multirobot.pipeline` before anything is aligned), so
     the frames are sent once they have run: a replay of each robot's estimate, then the fleet's result."""
     out: list[VizFrame] = []
     fleet = next(iter(res.frames.values()), None)
@@ -130,7 +126,7 @@ def mrclam_frames(res: MrclamAlignResult, max_steps: int = 400) -> list[VizFrame
     return out
 
 
-def write_alignment_products(folder: RunFolder, res: MrclamAlignResult, metrics: dict[str, Any], plots: bool) -> str:
+def write_alignment_products(folder: RunFolder, res: FleetResult, metrics: dict[str, Any], plots: bool) -> str:
     """pairs.md, metrics.json (``metrics``), merged_map.csv and, with ``plots``, merged_map.png into the open
     ``folder``; returns the pairs markdown."""
     md = pairs_markdown(res)
@@ -147,7 +143,7 @@ def write_alignment_products(folder: RunFolder, res: MrclamAlignResult, metrics:
     return md
 
 
-def plot_merged(res: MrclamAlignResult, path: Path) -> None:
+def plot_merged(res: FleetResult, path: Path) -> None:
     """The merged map of every choice of frames against the true landmarks, side by side."""
     import matplotlib  # lazy: matplotlib is the plot extra, and slow to import
 

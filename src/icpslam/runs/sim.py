@@ -9,10 +9,15 @@
 | ``ground_truth_tum.txt`` | T_world_base at every odometry sample (TUM) |
 | ``odometry_tum.txt`` | T_odom_base at every odometry sample (TUM) |
 | ``config.yaml``, ``metrics.json``, ``log.txt`` | the laser, robot and odometry-error models; scans, path, drift |
+
+3D LiDAR (``sim lidar3d``): ``sequences/<seq>/`` in KITTI's layout (``velodyne/``, ``velodyne_times/``,
+``velodyne_rings/``, ``labels/``, ``calib.txt``, ``times.txt``; the ground truth as ``poses.txt``, KITTI cam0, and
+``poses_lidar_tum.txt``, TUM), ``world.png`` and ``scan.png``, ``config.yaml``, ``metrics.json``, ``log.txt``.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +30,7 @@ from icpslam.errors import InputError
 from icpslam.geometry import se2
 from icpslam.runs.folder import RunFolder
 from icpslam.sim import laser2d as sim2d
+from icpslam.sim.lidar3d import SensorModel, WorldConfig, make_scenario, plot_scan, plot_world, write_kitti_sequence
 
 FloatArray = NDArray[np.float64]
 BAG_STORAGES = ("sqlite3", "mcap", "ros1")
@@ -111,3 +117,89 @@ def sim_laser2d(
         folder.log(log.report.summary())
         folder.log("files: " + ", ".join(p.name for p in files))
     return SimRun(metrics, [folder.final(p.name) for p in files])
+
+
+def sim_lidar3d(
+    out: str | Path,
+    config: WorldConfig,
+    sensor: SensorModel,
+    seed: int = 0,
+    frames: int | None = None,
+    stride: int = 1,
+    sequence: str = "00",
+    plot: bool = True,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """``icpslam sim lidar3d``: build the scenario, write the KITTI-layout sequence (table above) and the run files
+    (config.yaml, metrics.json, log.txt, world.png and scan.png of the first frame) into ``out``, whole or not at
+    all; returns the metrics."""
+    if stride < 1:
+        raise InputError(f"stride must be >= 1, got {stride}")
+    with RunFolder(out, overwrite) as run:
+        return _sim_lidar3d(run, config, sensor, seed, frames, stride, sequence, plot)
+
+
+def _sim_lidar3d(
+    run: RunFolder,
+    config: WorldConfig,
+    sensor: SensorModel,
+    seed: int,
+    frames: int | None,
+    stride: int,
+    sequence: str,
+    plot: bool,
+) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    sc = make_scenario(config, sensor, seed)
+    sim = sc.simulator()
+    t_world = time.perf_counter() - t0
+    ks = range(0, sim.n_frames, stride)
+    if frames is not None:
+        ks = ks[:frames]
+    run.log(
+        f"world {sc.world.name}: {sc.world.counts()} in {t_world:.2f} s; trajectory {sc.trajectory.length:.1f} m, "
+        f"{sc.trajectory.duration:.1f} s; {len(ks)} frames of {sim.n_frames}"
+    )
+    lines: list[str] = []
+
+    def log(line: str) -> None:
+        lines.append(line)
+
+    t1 = time.perf_counter()
+    stats = write_kitti_sequence(run.staging, sim, ks, sequence, log=log)
+    wall = time.perf_counter() - t1
+    for k, line in enumerate(lines):
+        if k % 100 == 0 or k == len(lines) - 1:
+            run.log(line)
+    if plot and len(ks):
+        first = sim.frame(ks[0])
+        plot_world(sc, run.file("world.png"), first)
+        plot_scan(first, run.file("scan.png"))
+    metrics = {
+        "frames": stats["frames"],
+        "points_per_frame_mean": stats["points_per_frame_mean"],
+        "sim_ms_per_frame_median": stats["sim_ms_per_frame_median"],
+        "wall_s_per_frame_mean": wall / max(stats["frames"], 1),
+        "path_length_m": stats["path_length_m"],
+        "duration_s": float(len(ks) * stride * sensor.period),
+        "revisit_frames": stats["revisit_frames"],
+        "world_width_m": float(sc.world.bounds[1] - sc.world.bounds[0]),
+        "world_boxes": len(sc.world.boxes),
+        "world_cylinders": len(sc.world.cylinders),
+        "world_ellipsoids": len(sc.world.ellipsoids),
+        "seed": seed,
+    }
+    run.save_config(
+        config,
+        sensor,
+        extra={
+            "seed": seed,
+            "stride": stride,
+            "sequence": sequence,
+            "T_world_lidar0": stats["T_world_lidar0"],
+            "layout": f"sequences/{sequence}/ (velodyne, velodyne_times, velodyne_rings, labels, calib.txt, "
+            "times.txt, poses.txt, poses_lidar_tum.txt)",
+        },
+    )
+    run.save_metrics(metrics)
+    return metrics

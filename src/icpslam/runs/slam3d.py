@@ -35,15 +35,13 @@ from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.eval.kitti_metric import kitti_metric
 from icpslam.outputs import write_text, write_with
 from icpslam.posegraph.io import write_graph
-from icpslam.posegraph.optimizer import OptimizerConfig
 from icpslam.runs.folder import Progress, RunFolder
-from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS, LoopClosure3DConfig
+from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS
 from icpslam.slam3d.mim_slam import (
     FrameResult,
     MimSlamConfig,
     MimSlamResult,
     OdometryPrior,
-    default_optimizer_config,
     run_mim_slam,
 )
 from icpslam.slam3d.observe import slam3d_observer
@@ -52,25 +50,30 @@ from icpslam.viz.observer import Observer
 FloatArray = NDArray[np.float64]
 
 
-def load_configs(path: str | Path | None, **overrides: Any) -> tuple[Any, Any, Any]:
-    """(MimSlamConfig, LoopClosure3DConfig, OptimizerConfig) from a config.yaml written by a previous run (sections
-    named after the classes), with ``overrides`` applied to the MimSlamConfig."""
+OLD_SECTIONS = ("LoopClosure3DConfig", "OptimizerConfig")
 
+
+def load_config(path: str | Path | None, **overrides: Any) -> MimSlamConfig:
+    """The MimSlamConfig of a config.yaml written by a previous run (its ``MimSlamConfig`` section, with the loop
+    closure and the optimizer nested in it as ``loop`` and ``optimizer``), with ``overrides`` (those not None)
+    applied. A file in the old layout (separate LoopClosure3DConfig / OptimizerConfig sections) is a ConfigError
+    that says how to convert it."""
     doc: dict[str, Any] = {}
     if path is not None:
-        doc = read_yaml_mapping(path, "a mapping with MimSlamConfig / LoopClosure3DConfig / OptimizerConfig")
-        unknown = set(doc) - {"MimSlamConfig", "LoopClosure3DConfig", "OptimizerConfig", "run"}
+        doc = read_yaml_mapping(path, "a mapping with a MimSlamConfig section")
+        old = [name for name in OLD_SECTIONS if name in doc]
+        if old:
+            raise ConfigError(
+                f"{path}: {' and '.join(old)} sections are the old layout: the loop closure and the optimizer are "
+                "now nested in MimSlamConfig; move the fields of LoopClosure3DConfig under MimSlamConfig.loop and "
+                "those of OptimizerConfig under MimSlamConfig.optimizer (indented one level more), or start from "
+                "the config.yaml of a new run"
+            )
+        unknown = set(doc) - {"MimSlamConfig", "run"}
         if unknown:
-            raise ConfigError(f"{path}: unknown sections {sorted(unknown)}")
-
-    def section(name: str) -> dict[str, Any]:
-        return dict(doc.get(name) or {})
-
-    mim = MimSlamConfig.create(**{**section("MimSlamConfig"), **{k: v for k, v in overrides.items() if v is not None}})
-    loop = LoopClosure3DConfig.create(**section("LoopClosure3DConfig"))
-    opt_values = section("OptimizerConfig")
-    opt = OptimizerConfig.create(**opt_values) if opt_values else default_optimizer_config()
-    return mim, loop, opt
+            raise ConfigError(f"{path}: unknown sections {sorted(unknown)} (expected MimSlamConfig, run)")
+    values = dict(doc.get("MimSlamConfig") or {})
+    return MimSlamConfig.create(**{**values, **{k: v for k, v in overrides.items() if v is not None}})
 
 
 def ground_truth_for(result: Any, sequence: Any) -> FloatArray | None:
@@ -321,7 +324,7 @@ class Slam3DRun:
 
 def slam3d_run(
     scans: Iterable[LidarScan],
-    configs: tuple[Any, Any, Any],
+    config: MimSlamConfig,
     *,
     prior: OdometryPrior | None = None,
     log: list[str] | None = None,
@@ -329,9 +332,8 @@ def slam3d_run(
     progress: Progress | None = None,
     observer: Observer | None = None,
 ) -> tuple[MimSlamResult, list[FrameResult], float]:
-    """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s). ``configs`` = (MimSlamConfig,
-    LoopClosure3DConfig, OptimizerConfig); ``observer`` gets a viewer frame after every frame (``--viz``)."""
-    mim, loop, opt = configs
+    """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s); ``observer`` gets a viewer frame
+    after every frame (``--viz``)."""
     lines = [] if log is None else log
     frames: list[FrameResult] = []
     hook = None if observer is None else slam3d_observer(observer)
@@ -351,7 +353,7 @@ def slam3d_run(
 
     t0 = time.perf_counter()
     feed = scans if hook is None else watched(scans)
-    result = run_mim_slam(feed, mim, loop, opt, log=lines.append, progress=record, prior=prior)
+    result = run_mim_slam(feed, config, log=lines.append, progress=record, prior=prior)
     return result, frames, time.perf_counter() - t0
 
 
@@ -365,7 +367,7 @@ def scores(result: MimSlamResult, gt: FloatArray | None, Tr: FloatArray | None =
 
 def slam3d(
     data: str | Path,
-    configs: tuple[Any, Any, Any],
+    config: MimSlamConfig,
     out: str | Path | None = None,
     *,
     options: dict[str, Any] | None = None,
@@ -379,7 +381,7 @@ def slam3d(
 ) -> Slam3DRun:
     """``icpslam slam3d``: open the sequence ``data`` (``options``: start, count, stride, sequence, topic), run
     MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
-    at all. ``configs`` = (MimSlamConfig, LoopClosure3DConfig, OptimizerConfig)."""
+    at all."""
     folder = None if out is None else RunFolder(out, overwrite)
     if prior_format not in ("auto", "kitti", "tum"):
         raise ConfigError(f"prior format must be auto, kitti or tum, got {prior_format!r}")
@@ -396,7 +398,7 @@ def slam3d(
             raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
     result, frames, wall = slam3d_run(
-        seq, configs, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer
+        seq, config, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer
     )
     if odo is not None:
         lines.append(_prior_used(odo, frames))
@@ -410,14 +412,14 @@ def slam3d(
     if folder is not None:
         extra = {**opts, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
         with folder:
-            write_slam3d_run(folder, run, configs, {"data": str(data), **extra}, Tr=Tr, gt=gt, plots=plots)
+            write_slam3d_run(folder, run, config, {"data": str(data), **extra}, Tr=Tr, gt=gt, plots=plots)
     return run
 
 
 def write_slam3d_run(
     folder: RunFolder,
     run: Slam3DRun,
-    configs: tuple[Any, Any, Any],
+    config: MimSlamConfig,
     input_info: dict[str, Any],
     *,
     Tr: FloatArray | None = None,
@@ -427,7 +429,7 @@ def write_slam3d_run(
     """Every product of ``run`` (the files of the table above) into the open ``folder``."""
     folder.log_lines(run.log)
     paths = write_outputs(folder, run.result, run.frames, Tr=Tr, gt=gt, plots=plots)
-    folder.save_config(*configs, extra={"run": input_info})
+    folder.save_config(config, extra={"run": input_info})
     folder.save_metrics(run.metrics)
     return paths
 

@@ -22,14 +22,14 @@ def open_viz(viewers: Sequence[str] = (), save: str | Path | None = None, port: 
         raise InputError(f"--viz-save {save}: a Rerun recording must end in .rrd")
     sinks: list[Observer] = []
     if save is not None or "rerun" in viewers:
-        from icpslam.viz.rerun_sink import RerunSink
+        from icpslam.viz.rerun_sink import RerunSink  # lazy: rerun-sdk loads only when asked for
 
         if save is not None:
             sinks.append(RerunSink(save, map_period))
         if "rerun" in viewers:
             sinks.append(RerunSink(None, map_period))
     if "foxglove" in viewers:
-        from icpslam.viz.foxglove_sink import FoxgloveSink
+        from icpslam.viz.foxglove_sink import FoxgloveSink  # lazy: foxglove-sdk loads only when asked for
 
         sinks.append(FoxgloveSink(port, map_period=map_period))
     if not sinks:
