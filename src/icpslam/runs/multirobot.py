@@ -24,7 +24,7 @@ import numpy as np
 
 from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
 from icpslam.geometry import se2
-from icpslam.mapping.mapfiles import load_npz, save_npz, save_png, save_ros_map
+from icpslam.mapping.mapfiles import load_grid, save_npz, save_png, save_ros_map
 from icpslam.multirobot.estimate import AlignmentEstimate
 from icpslam.multirobot.grid import GridAlignment, align_grids, default_grid_registration, merge_grids
 from icpslam.multirobot.mrclam import MrclamAlignConfig, run_mrclam_alignment
@@ -32,6 +32,7 @@ from icpslam.multirobot.pipeline import FleetResult
 from icpslam.multirobot.report import pairs_markdown, result_metrics
 from icpslam.outputs import write_with
 from icpslam.runs.folder import RunFolder
+from icpslam.viz.observer import MapPicture, Observer, VizFrame, fixed_map, lift
 
 
 @dataclass
@@ -52,9 +53,11 @@ def multirobot_mrclam(
     plots: bool = True,
     overwrite: bool = False,
     say: Callable[[str], None] | None = None,
+    observer: Observer | None = None,
 ) -> MrclamRun:
     """Every robot pair of the MR.CLAM ``dataset`` aligned by rendezvous and by PLICP, the robots' pose graph, the
-    merged maps; scored against the ground-truth start frames and landmarks."""
+    merged maps; scored against the ground-truth start frames and landmarks. ``observer`` (``--viz``) gets each
+    robot's filter path and landmarks, then the merged map (:func:`mrclam_frames`)."""
     folder = None if out is None else RunFolder(out, overwrite)
     lines: list[str] = []
 
@@ -64,6 +67,9 @@ def multirobot_mrclam(
             say(line)
 
     res = run_mrclam_alignment(dataset, config, noise, fastslam, progress=log)
+    if observer is not None:
+        for frame in mrclam_frames(res):
+            observer.frame(frame)
     run = MrclamRun(res, result_metrics(res), pairs_markdown(res))
     if folder is not None:
         with folder:
@@ -71,6 +77,53 @@ def multirobot_mrclam(
             folder.save_config(config, noise, fastslam)
             write_alignment_products(folder, res, run.metrics, plots)
     return run
+
+
+def mrclam_frames(res: FleetResult, max_steps: int = 400) -> list[VizFrame]:
+    """The run as viewer frames: per robot (in robot 1's frame when the fleet's frames place it, else its own), its
+    FastSLAM path step by step (at most ``max_steps`` frames) with its landmarks; then the merged landmark map.
+
+    The filters take no observer (they run inside :mod:`icpslam.multirobot.pipeline` before anything is aligned), so
+    the frames are sent once they have run: a replay of each robot's estimate, then the fleet's result."""
+    out: list[VizFrame] = []
+    fleet = next(iter(res.frames.values()), None)
+    for r in res.robots:
+        rr = res.runs[r]
+        est = fleet.frames.get(r) if fleet is not None else None
+        T = est.T if est is not None else np.eye(3)
+        path = se2.compose_poses(np.repeat(se2.to_xytheta(T)[None], len(rr.queries.path), 0), rr.queries.path)
+        L = se2.transform_points(T, rr.final_map.means) if len(rr.final_map) else np.zeros((0, 2))
+        pic = fixed_map(MapPicture(points=lift(L)))
+        steps = np.unique(np.linspace(0, len(path) - 1, min(max_steps, len(path))).astype(int))
+        for k in steps:
+            out.append(
+                VizFrame(
+                    system="multirobot",
+                    index=int(k),
+                    stamp=float(rr.log_t[k]),
+                    T_map_sensor=se2.to_se3(path[k])[0],
+                    scan=np.zeros((0, 3)),
+                    trajectory=lift(path[: k + 1, :2]),
+                    map=pic,
+                    robot=f"robot{r}",
+                )
+            )
+    t_end = max(float(res.runs[r].log_t[-1]) for r in res.robots)
+    for method, merged in res.merged.items():
+        if method.endswith("_mahalanobis_association"):
+            continue
+        frame = VizFrame(
+            system="multirobot",
+            index=len(out),
+            stamp=t_end,
+            T_map_sensor=np.eye(4),
+            scan=np.zeros((0, 3)),
+            trajectory=np.zeros((0, 3)),
+            map=fixed_map(MapPicture(points=lift(merged.means))),
+            robot=f"merged_{method}",
+        )
+        out.append(frame)
+    return out
 
 
 def write_alignment_products(folder: RunFolder, res: FleetResult, metrics: dict[str, Any], plots: bool) -> str:
@@ -128,17 +181,28 @@ class GridRun:
     metrics: dict[str, Any]
 
 
+def _shift(d: tuple[float, float]) -> np.ndarray:
+    return se2.from_xytheta([d[0], d[1], 0.0])
+
+
 def multirobot_grid(
     map_a: str | Path, map_b: str | Path, init: np.ndarray, out: str | Path | None = None, *, overwrite: bool = False
 ) -> GridRun:
-    """Align grid b to grid a by PLICP over their occupied cells from ``init`` = T_A_B (x, y, theta), merge them."""
+    """Align grid b to grid a by PLICP over their occupied cells from ``init`` = T_A_B (x, y, theta), merge them.
+
+    The grids are icpslam ``.npz`` files or map_server YAML maps (ours, slam_toolbox's, Cartographer's). A map whose
+    origin is off our cell lattice is held shifted by under half a cell (:func:`load_grid`); the transforms are
+    converted so that ``T_A_B`` is between the maps' own frames, and the merged map is written at A's origin."""
     folder = None if out is None else RunFolder(out, overwrite)
-    ga, gb = load_npz(map_a), load_npz(map_b)
+    (ga, da), (gb, db) = load_grid(map_a), load_grid(map_b)
+    # grid frames a', b' = the maps' frames shifted by -d: T_a'_b' = S(-d_a) T_A_B S(d_b)
+    S_a, S_b = _shift(da), _shift(db)
+    init_grid = se2.inverse(S_a) @ se2.from_xytheta(np.asarray(init, dtype=float)) @ S_b
     reg_cfg = default_grid_registration(min(ga.resolution, gb.resolution))
-    res = align_grids(ga, gb, AlignmentEstimate(np.asarray(init, dtype=float)), reg_cfg)
+    res = align_grids(ga, gb, AlignmentEstimate.from_matrix(init_grid), reg_cfg)
     merged = merge_grids(ga, gb, res.estimate)
     reg = res.registration
-    x = res.estimate.x
+    x = se2.to_xytheta(S_a @ res.estimate.T @ se2.inverse(S_b))
     metrics = {
         "t_x_m": x[0],
         "t_y_m": x[1],
@@ -154,9 +218,10 @@ def multirobot_grid(
     if folder is not None:
         with folder:
             save_npz(merged, folder.file("merged.npz"))
-            save_ros_map(merged, folder.file("merged.yaml"))
+            save_ros_map(merged, folder.file("merged.yaml"), origin_shift=da)
             save_png(merged, folder.file("merged.png"))
-            info = {"init": [float(v) for v in init], "map_a": str(map_a), "map_b": str(map_b)}
+            info = {"init": [float(v) for v in init], "map_a": str(map_a), "map_b": str(map_b),
+                    "origin_shift_a_m": list(da), "origin_shift_b_m": list(db)}  # fmt: skip
             folder.save_config(reg_cfg, extra=info)
             folder.save_metrics(metrics)
             folder.log(reg.message)
