@@ -3,6 +3,7 @@
     icpslam fastslam sim --preset bailey -o runs/bailey
     icpslam fastslam sim --preset paper --variant fastslam1 --set n_particles=300 -o runs/paper
     icpslam fastslam mrclam ../shared/data/multirobot/mrclam/Dataset6 --robot 1 -o runs/mrclam1
+    icpslam fastslam replay ../shared/data/multirobot/bailey_reference/seed1 -o runs/replay1
     icpslam fastslam options
 
 The run folder is described in :mod:`icpslam.runs.fastslam`.
@@ -98,6 +99,35 @@ def mrclam_command(
     columns = [c for c in COLUMNS if c[0] != "nees_median"]
     title = f"FastSLAM on MR.CLAM {Path(dataset).name} (world frame, start aligned to ground truth)"
     print_table(title, *run.table(columns))
+
+
+@app.command("replay")
+def replay_command(
+    reference: Annotated[Path, typer.Argument(help="A Bailey reference seed folder, e.g. .../bailey_reference/seed1.")],
+    out: o.Out,
+    particles: Annotated[int | None, typer.Option(help="Number of particles. [default: 100, the reference's]")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the filter's random stream.")] = 1,
+    set_: SetOpt = None,
+    plots: o.Plots = True,
+    overwrite: o.Overwrite = False,
+    quiet: o.Quiet = False,
+) -> None:
+    """FastSLAM on exactly the controls and observations of Bailey's reference run; both scored the same way."""
+    from icpslam.cli.progress import fraction
+    from icpslam.config import parse_overrides
+    from icpslam.console import print_table
+    from icpslam.fastslam.config import FastSLAMConfig
+    from icpslam.fastslam.presets import preset
+    from icpslam.runs.fastslam import fastslam_replay
+    from icpslam.sim.landmarks import SimConfig
+
+    ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
+    if particles is not None:
+        ov["fastslam"]["n_particles"] = particles
+    sim_cfg, fs_cfg = preset("bailey", ov["sim"], ov["fastslam"])
+    with fraction("FastSLAM on Bailey's inputs", quiet) as cb:
+        run = fastslam_replay(reference, sim_cfg, fs_cfg, out, seed=seed, plots=plots, overwrite=overwrite, progress=cb)
+    print_table("FastSLAM on the inputs of Bailey's reference run (world frame)", *run.table())
 
 
 @app.command("options")

@@ -39,12 +39,15 @@ def mrclam(
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,
     quiet: o.Quiet = False,
+    viz: o.Viz = None,
+    viz_save: o.VizSave = None,
+    viz_port: o.VizPort = 8765,
 ) -> None:
     """Every robot pair of an MR.CLAM dataset aligned by rendezvous and by PLICP, the pose graph, the merged map."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from rich.console import Console
 
-    from icpslam.cli.progress import messages
+    from icpslam.cli.progress import live_view, messages
     from icpslam.config import parse_overrides
     from icpslam.fastslam.config import FastSLAMConfig, MrclamConfig
     from icpslam.multirobot.mrclam import MrclamAlignConfig
@@ -54,15 +57,23 @@ def mrclam(
     cfg = MrclamAlignConfig(n_particles=particles, seed=seed).with_overrides(ov["align"])
     noise = MrclamConfig.create(**{"duration_s": duration, **ov["mrclam"]})
     fs_cfg = FastSLAMConfig.create(**ov["fastslam"])
-    run = multirobot_mrclam(dataset, cfg, noise, fs_cfg, out, plots=plots, overwrite=overwrite, say=messages(quiet))
+    with live_view(viz, viz_save, viz_port) as observer:
+        run = multirobot_mrclam(
+            dataset, cfg, noise, fs_cfg, out, plots=plots, overwrite=overwrite, say=messages(quiet), observer=observer
+        )
     Console().print(run.pairs, highlight=False)
     Console().print(f"errors are (translation m, rotation deg) against the ground-truth start poses; written to {out}")
 
 
 @app.command("grid")
 def grid(
-    map_a: Annotated[Path, typer.Argument(help="Robot a's grid (.npz from `icpslam map2d`).")],
-    map_b: Annotated[Path, typer.Argument(help="Robot b's grid (.npz).")],
+    map_a: Annotated[
+        Path,
+        typer.Argument(
+            help="Robot a's grid: .npz from `icpslam map2d`, or a map_server YAML (ours, slam_toolbox, Cartographer)."
+        ),
+    ],
+    map_b: Annotated[Path, typer.Argument(help="Robot b's grid (.npz or map_server YAML).")],
     init: Annotated[str, typer.Option(help="Initial T_A_B as x,y,theta (m, m, rad), e.g. from a rendezvous.")],
     out: o.Out,
     overwrite: o.Overwrite = False,

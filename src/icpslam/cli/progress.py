@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.markup import escape
@@ -71,3 +73,19 @@ def warn(lines: Iterable[str]) -> None:
     err = Console(stderr=True)
     for line in lines:
         err.print(f"[yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True)
+
+
+@contextmanager
+def live_view(viewers: Sequence[str] | None, save: Path | None, port: int) -> Iterator[Any]:
+    """The ``--viz`` observer for the run (None when not asked for), closed when the run ends."""
+    if not viewers and save is None:
+        yield None
+        return
+    from icpslam.viz.sinks import open_viz  # the viewers' packages load only when asked for
+
+    observer = open_viz(viewers or (), save, port)
+    try:
+        yield observer
+    finally:
+        if observer is not None:
+            observer.close()

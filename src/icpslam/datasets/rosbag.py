@@ -76,7 +76,9 @@ def pointcloud2_fields(msg: Any, source: str) -> dict[str, NDArray[Any]]:
     except ValueError as exc:
         what = f"inconsistent PointCloud2 fields / point_step {step}"
         raise DataFormatError(source, None, f"{what}: {brief(exc)}") from None
-    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    raw = msg.data  # a NumPy array from rosbags, bytes from rospy
+    data = np.frombuffer(raw, dtype=np.uint8) if isinstance(raw, (bytes, bytearray)) else np.asarray(raw, np.uint8)
+    data = data.reshape(-1)
     n = width * height
     if row_step < width * step:
         raise DataFormatError(source, None, f"row_step {row_step} < width {width} x point_step {step}")
@@ -264,7 +266,9 @@ def read_bag(path: str | Path, **options: Any) -> BagSequence:
 BagTimeField = Literal["t", "time", "timestamp", "offset_time"]
 
 
-def _cloud_record(scan: LidarScan, time_field: BagTimeField | None) -> tuple[NDArray[Any], list[tuple[str, int, int]]]:
+def cloud_record(scan: LidarScan, time_field: BagTimeField | None) -> tuple[NDArray[Any], list[tuple[str, int, int]]]:
+    """The scan as PointCloud2 data: a structured array (x y z float32, intensity, ring, per-point time) and the
+    ``(name, offset, datatype)`` of each PointField."""
     n = len(scan)
     cols: list[tuple[str, str, NDArray[Any]]] = [
         ("x", "<f4", scan.points[:, 0]),
@@ -328,7 +332,7 @@ def write_pointcloud2_bag(
         with writer:
             conn = writer.add_connection(topic, POINTCLOUD2, typestore=store)
             for seq, scan in enumerate(scans):
-                rec, fields = _cloud_record(scan, time_field)
+                rec, fields = cloud_record(scan, time_field)
                 sec = int(np.floor(scan.stamp))
                 nsec = round((scan.stamp - sec) * 1e9)
                 if nsec >= 1_000_000_000:

@@ -5,7 +5,7 @@ write the run folder (``icpslam slam3d``, ``icpslam benchmark lidar``, the demo,
 |---|---|
 | ``trajectory_tum.txt`` | T_world_lidar of every processed frame |
 | ``trajectory_kitti.txt`` | the same in KITTI's format (in the cam0 frame when the sequence has a calib.txt) |
-| ``map.ply`` | the point map from the optimized keyframes |
+| ``map.ply``, ``map.pcd`` | the point map from the optimized keyframes (x y z: keyframes keep no intensity) |
 | ``pose_graph.g2o`` | the keyframe pose graph |
 | ``loop_candidates.csv`` | every loop candidate with its score and verdict |
 | ``frames.csv`` | per frame: levels' outcomes, fitness, threshold, keyframe, loops, time |
@@ -44,6 +44,8 @@ from icpslam.slam3d.mim_slam import (
     OdometryPrior,
     run_mim_slam,
 )
+from icpslam.slam3d.observe import slam3d_observer
+from icpslam.viz.observer import Observer
 
 FloatArray = NDArray[np.float64]
 
@@ -177,6 +179,7 @@ def write_outputs(
     P = result.global_map(map_voxel)
     if P.shape[0]:
         paths["map"] = write_map(run.file("map.ply"), P)
+        paths["map_pcd"] = write_map(run.file("map.pcd"), P)
     if len(result.graph):
         paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
     rows_c = [c.row() for c in result.candidates]
@@ -327,18 +330,30 @@ def slam3d_run(
     log: list[str] | None = None,
     total: int | None = None,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> tuple[MimSlamResult, list[FrameResult], float]:
-    """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s)."""
+    """MIM_SLAM over ``scans``: (result, every frame's record, wall time in s); ``observer`` gets a viewer frame
+    after every frame (``--viz``)."""
     lines = [] if log is None else log
     frames: list[FrameResult] = []
+    hook = None if observer is None else slam3d_observer(observer)
+    current: list[LidarScan] = []
+
+    def watched(items: Iterable[LidarScan]) -> Iterable[LidarScan]:
+        for scan in items:  # the scan the pipeline is processing, for the observer
+            current[:] = [scan]
+            yield scan
 
     def record(frame: FrameResult) -> None:
         frames.append(frame)
+        if hook is not None:
+            hook(current[0], frame)
         if progress is not None:
             progress(len(frames), total or 0)
 
     t0 = time.perf_counter()
-    result = run_mim_slam(scans, config, log=lines.append, progress=record, prior=prior)
+    feed = scans if hook is None else watched(scans)
+    result = run_mim_slam(feed, config, log=lines.append, progress=record, prior=prior)
     return result, frames, time.perf_counter() - t0
 
 
@@ -362,6 +377,7 @@ def slam3d(
     plots: bool = True,
     overwrite: bool = False,
     progress: Progress | None = None,
+    observer: Observer | None = None,
 ) -> Slam3DRun:
     """``icpslam slam3d``: open the sequence ``data`` (``options``: start, count, stride, sequence, topic), run
     MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
@@ -384,7 +400,9 @@ def slam3d(
         if miss is not None:
             raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
-    result, frames, wall = slam3d_run(seq, config, prior=odo, log=lines, total=len(seq), progress=progress)
+    result, frames, wall = slam3d_run(
+        seq, config, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer
+    )
     if odo is not None:
         lines.append(_prior_used(odo, frames))
     gt = ground_truth_for(result, seq)
