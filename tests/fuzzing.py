@@ -10,6 +10,7 @@ and the summary count the same thing.
 from __future__ import annotations
 
 import io
+import re
 import sys
 import traceback
 import warnings
@@ -210,11 +211,16 @@ class Tally:
 
     cases: Counter[tuple[str, str]] = field(default_factory=Counter)
     failures: list[str] = field(default_factory=list)
+    messages: dict[str, str] = field(default_factory=dict)
+    """Every error and warning line a case produced (without ``error: ``), with the first case that met it: the
+    summary checks each against docs/troubleshooting.md."""
 
-    def add(self, command: str, kind: str, failure: str | None = None) -> None:
+    def add(self, command: str, kind: str, failure: str | None = None, lines: Sequence[str] = ()) -> None:
         self.cases[(command, kind)] += 1
         if failure is not None:
             self.failures.append(f"{command} / {kind}: {failure}")
+        for line in lines:
+            self.messages.setdefault(line.removeprefix("error: ").removeprefix("warning: "), f"{command} / {kind}")
 
     def table(self) -> str:
         commands = sorted({c for c, _ in self.cases})
@@ -237,3 +243,48 @@ TALLY = Tally()
 
 def python_is_root() -> bool:
     return hasattr(sys, "getrefcount") and (getattr(__import__("os"), "geteuid", lambda: 1)() == 0)
+
+
+# ------------------------------------------------------------------------------------ the documented messages
+
+_PLACEHOLDERS = (
+    "PATH OUT FILE LINE N M X Y A B C D K S R I J V NN WHAT REASON HINT ADDRESS TOPIC OPTION COMMAND VALUE TAG TYPE "
+    "SOLVER Class field section"
+).split()
+_TOKEN = re.compile(r"(\.\.\.|'[xX]'|0xNN|min_X|max_X|\b(?:" + "|".join(_PLACEHOLDERS) + r")\b)")
+
+
+def _placeholder(token: str) -> str:
+    if token.lower() == "'x'":
+        return "'[^']*'"
+    if token == "Class":
+        return r"[A-Z]\w*"
+    if token in ("field", "section"):
+        return r"[\w.]+"
+    for literal in ("min_", "max_", "0x"):  # min_X, max_X, 0xNN: a literal prefix, then the value
+        if token.startswith(literal):
+            return re.escape(literal) + ".+?"
+    return ".+?"
+
+
+def documented_messages(doc: str) -> list[tuple[str, re.Pattern[str]]]:
+    """The messages quoted in the first column of the tables under ``## Errors`` of docs/troubleshooting.md, each
+    as (template, pattern): a placeholder (``PATH``, ``N``, ``REASON``, ``Class.field``, ...) or ``...`` stands for
+    any text, the rest is literal."""
+    section = doc.split("\n## Errors\n", 1)[1].split("\n## ", 1)[0]
+    found = []
+    for row in section.splitlines():
+        if not row.startswith("| `"):
+            continue
+        first = row.split(" | ", 1)[0]
+        for template in re.findall(r"`([^`]+)`", first):
+            parts = _TOKEN.split(template)
+            pattern = "".join(_placeholder(p) if k % 2 else re.escape(p) for k, p in enumerate(parts))
+            found.append((template, re.compile(pattern)))
+    return found
+
+
+def undocumented(messages: Sequence[str], doc: str) -> list[str]:
+    """The ``messages`` that no message quoted in ``doc`` (docs/troubleshooting.md) matches."""
+    patterns = [p for _, p in documented_messages(doc)]
+    return [m for m in messages if not any(p.search(m) for p in patterns)]

@@ -83,6 +83,16 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     f["waypoints"] = d / "wp.txt"
     f["waypoints"].write_text("1 1\n2 1\n")
     f["g2o"] = root / "posegraph/ring/ring.g2o"
+    # Bailey's reference run (seed 1): its first 2000 steps (50 s)
+    ref = d / "bailey_ref"
+    ref.mkdir()
+    for p in (root / "multirobot/bailey_reference/seed1").iterdir():
+        if p.suffix == ".csv":
+            lines = p.read_text().splitlines(keepends=True)
+            (ref / p.name).write_text(lines[0] + "".join(ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= 2000))
+        else:
+            shutil.copy(p, ref / p.name)
+    f["bailey_ref"] = ref
     return f
 
 
@@ -139,6 +149,10 @@ COMMANDS = [
             "--particles",
             "5",
         ],
+    ),
+    Command(
+        "fastslam replay",
+        lambda f, o: ["fastslam", "replay", f["bailey_ref"], "-o", o, "-q", "--no-plots", "--particles", "5"],
     ),
     Command(
         "multirobot mrclam",
@@ -216,7 +230,8 @@ def check(command: str, kind: str, argv: list[object], expect: str = "error", ou
     """Run ``icpslam argv``, judge it (:func:`fuzzing.verdict`), count it and fail with the whole outcome."""
     o = run_cli(argv)  # type: ignore[arg-type]
     failure = verdict(o, expect, out, before, names)
-    TALLY.add(command, kind, failure)
+    said = [ln for ln in o.stderr_lines if ln.startswith(("error: ", "warning: "))] if failure is None else []
+    TALLY.add(command, kind, failure, said)
     assert failure is None, f"{command} / {kind}: {failure}\n{o.describe()}"
 
 
@@ -671,3 +686,54 @@ def test_numeric_options_are_validated_before_work(
         argv = argv[:k] + argv[k + 2 :]
     check(cmd.name, f"option value {'-1' if value == '-1' else 'nan / inf'}", [*argv, option, value], out=out,
           names=(option, option.lstrip("-").replace("-", "_")[:6]))  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------ ROS nodes, --bag-out
+
+ROS_CASES: list[Case] = [
+    ("ros slam2d", "binary content", lambda f, d, o: ["ros", "slam2d", "--config", _write(d, "c.yaml", BINARY)],
+     "error", ("c.yaml",)),
+    ("ros slam2d", "unknown config field", lambda f, d, o: ["ros", "slam2d", "--set", "bogus=1"], "error",
+     ("bogus",)),
+    ("ros slam2d", "option value nan / inf", lambda f, d, o: ["ros", "slam2d", "--set", "node.queue_size=-1"],
+     "error", ("queue_size",)),
+    ("ros localize2d", "missing file", lambda f, d, o: ["ros", "localize2d", "--map", d / "nope.yaml"], "error",
+     ("nope.yaml",)),
+    ("ros localize2d", "binary content", lambda f, d, o: ["ros", "localize2d", "--map", _write(d, "m.yaml", BINARY)],
+     "error", ("m.yaml",)),
+    ("ros localize2d", "degenerate values", lambda f, d, o: [
+        "ros", "localize2d", "--map", _map_with(f, d, origin="[.nan, .nan, 0.0]")], "error", ("map.yaml",)),
+    ("ros slam3d", "unknown config field", lambda f, d, o: ["ros", "slam3d", "--set", "mim.bogus=1"], "error",
+     ("bogus",)),
+    ("ros slam3d", "silently accepted", lambda f, d, o: ["ros", "slam3d", "--config",
+                                                         _write(d, "u.yaml", "bogus_section:\n  a: 1\n")], "error",
+     ("bogus_section",)),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", ROS_CASES, ids=[f"{c[0]}: {c[1]} {k}" for k, c in enumerate(ROS_CASES)])
+def test_ros_nodes_refuse_bad_input_before_they_start(
+    case: Case, inputs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``icpslam ros ...``: a bad config, --set or map is one line before the node starts (a node waits for a ROS
+    master: an error found only then would reach the user once roscore runs). Starting the node fails the case."""
+    import icpslam.ros.ros1 as ros1
+
+    def started(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the node was started: the bad input was not refused before")
+
+    monkeypatch.setattr(ros1, "run_node", started)
+    command, kind, argv, expect, names = case
+    check(command, kind, argv(inputs, tmp_path / "work", None), expect, None, names)  # type: ignore[arg-type]
+
+
+def test_bag_out_location_is_checked_before_work(inputs: dict[str, Path], tmp_path: Path) -> None:
+    """``slam2d --bag-out``: a bag folder that cannot be created is an error before the run (no --out either)."""
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = tmp_path / "run"
+    base = ["slam2d", inputs["clf"], "-o", out, "-q", "--bag-out"]
+    check("slam2d", "bag-out: under a file", [*base, afile / "bag"], out=out, names=("afile",))
+    check("slam2d", "bag-out: cannot be created (/proc)", [*base, "/proc/icpslam_bag"], out=out, names=("/proc",))
+    check("slam2d", "bag-out: exists", [*base, afile], out=out, names=("afile",))
+    assert afile.read_text() == "x"

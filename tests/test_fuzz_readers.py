@@ -319,7 +319,7 @@ def judge(case: ReaderCase, path: Path, corrupted: Path, kind: str, expect_error
             failure = f"message of {len(msg.splitlines())} lines: {msg!r}"
         elif not any(n and n in msg for n in names):
             failure = f"message names no file: {msg!r}"
-        TALLY.add(command, kind, failure)
+        TALLY.add(command, kind, failure, [msg] if failure is None else ())
         assert failure is None, f"{case.name} / {kind}: {failure}"
         return
     except Exception as exc:  # what the suite is here to find: an error that is not the package's own

@@ -59,7 +59,9 @@ BagOut = Annotated[
     Path | None,
     typer.Option("--bag-out", help="Also write the run as a ROS 2 bag folder (mcap) for RViz / Foxglove."),
 ]
-VizPort = Annotated[int, typer.Option("--viz-port", help="Port of the Foxglove WebSocket server (--viz foxglove).")]
+VizPort = Annotated[
+    int, typer.Option("--viz-port", min=1, max=65535, help="Port of the Foxglove WebSocket server (--viz foxglove).")
+]
 
 # 2D laser input (CARMEN logs, ROS 1 / ROS 2 bags)
 LaserReader = Annotated[str | None, typer.Option("--reader", help="Force a reader: carmen or rosbag2d.")]

@@ -51,10 +51,12 @@ def localize2d(
 ) -> None:
     """Localization in a saved map on /scan + /odom, started by /initialpose (RViz) or globally: /pose, map -> odom."""
     from icpslam.config import parse_overrides
+    from icpslam.mapping.mapfiles import load_ros_map
     from icpslam.ros.core import RosNodeConfig
     from icpslam.ros.ros1 import run_node
     from icpslam.slam2d.localization import LocalizationConfig
 
+    load_ros_map(map_yaml)  # a bad map is an error now, not once a ROS master answers (the node waits for one)
     ov = parse_overrides(set_, {"localization": LocalizationConfig, "node": RosNodeConfig})
     bases = {
         "node": RosNodeConfig().with_overrides(ov["node"]),
