@@ -249,7 +249,7 @@ def python_is_root() -> bool:
 
 _PLACEHOLDERS = (
     "PATH OUT FILE LINE N M X Y A B C D K S R I J V NN WHAT REASON HINT ADDRESS TOPIC OPTION COMMAND VALUE TAG TYPE "
-    "SOLVER Class field section"
+    "SOLVER KEY UNIT FORMAT Class field section"
 ).split()
 _TOKEN = re.compile(r"(\.\.\.|'[xX]'|0xNN|min_X|max_X|\b(?:" + "|".join(_PLACEHOLDERS) + r")\b)")
 
@@ -258,7 +258,7 @@ def _placeholder(token: str) -> str:
     if token.lower() == "'x'":
         return "'[^']*'"
     if token == "Class":
-        return r"[A-Z]\w*"
+        return r"[A-Z][\w.]*"
     if token in ("field", "section"):
         return r"[\w.]+"
     for literal in ("min_", "max_", "0x"):  # min_X, max_X, 0xNN: a literal prefix, then the value

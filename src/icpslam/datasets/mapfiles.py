@@ -207,7 +207,9 @@ def read_image(path: str | Path) -> NDArray[Any]:
                 return np.asarray(im.convert("L"))
             return np.asarray(im)
     except OSError as exc:
-        raise DataFormatError(p, None, f"cannot read image: {brief(exc)}") from None
+        # Pillow's "cannot identify image file <_io.BytesIO object at 0x...>" names an object, not the file
+        reason = "not an image format Pillow can read" if "cannot identify image" in str(exc) else brief(exc)
+        raise DataFormatError(p, None, f"cannot read image: {reason}") from None
 
 
 # ----------------------------------------------------------------------------------------------------- ROS map
@@ -235,6 +237,10 @@ def read_map_yaml(path: str | Path) -> MapYaml:
     missing = [k for k in ("image", "resolution", "origin") if k not in doc]
     if missing:
         raise DataFormatError(p, None, f"map YAML lacks {', '.join(missing)}")
+    empty = [k for k in ("image", "resolution", "origin", "occupied_thresh", "free_thresh", "negate")
+             if k in doc and doc[k] is None]  # fmt: skip
+    if empty:
+        raise DataFormatError(p, None, f"map YAML gives no value for {', '.join(empty)}")
     try:
         origin = tuple(float(v) for v in doc["origin"])
         res = float(doc["resolution"])

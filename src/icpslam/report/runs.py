@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from icpslam.datasets.pointcloud import read_ply
 from icpslam.datasets.trajectory import Trajectory, read_trajectory
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError, brief
+from icpslam.inputs import read_text
 from icpslam.mapping.mapfiles import load_ros_map
 
 FloatArray = NDArray[np.float64]
@@ -91,12 +92,11 @@ class TrackedTrajectory:
 
 
 def read_metrics(path: Path) -> dict[str, Any]:
+    text = read_text(path, "a run's metrics.json")  # unreadable or binary: named with the path (and line)
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataFormatError(path, exc.lineno, f"invalid JSON: {exc.msg}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFormatError(path, None, f"cannot read: {brief(exc)}") from None
     if not isinstance(doc, dict):
         raise DataFormatError(path, 1, "expected a JSON object of metrics")
     return doc
@@ -104,14 +104,12 @@ def read_metrics(path: Path) -> dict[str, Any]:
 
 def read_config(path: Path) -> tuple[dict[str, Any], str]:
 
+    text = read_text(path, "a run's config.yaml")
     try:
-        text = path.read_text()
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         raise DataFormatError(path, None if mark is None else mark.line + 1, f"invalid YAML: {brief(exc)}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFormatError(path, None, f"cannot read: {brief(exc)}") from None
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

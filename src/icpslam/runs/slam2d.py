@@ -84,7 +84,8 @@ def open_laser_log(inp: LaserInput) -> Laser2DLog:
     options = inp.reader_options()
     bag_only = {k for k in options if k != "range_max"}
     if bag_only and not _is_bag(inp):
-        raise InputError(f"{inp.path}: {', '.join(sorted(bag_only))} apply to ROS bags only")
+        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(bag_only))  # as the user typed them
+        raise InputError(f"{inp.path}: {flags} {'applies' if len(bag_only) == 1 else 'apply'} to ROS bags only")
     if "range_max" in options and _is_bag(inp):
         raise InputError(f"{inp.path}: --range-max applies to CARMEN logs only (a bag's scans carry range_max)")
     log = load_laser2d(inp.path, reader=inp.reader, **options).select(inp.start, inp.count, inp.stride)
