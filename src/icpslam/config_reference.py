@@ -76,6 +76,11 @@ def _type_name(tp: Any) -> str:
     """A short readable name of a field annotation (configs become links to their section)."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if origin is typing.Annotated:  # an element bound, tuple[Annotated[float, Gt(0)], ...]: "float > 0"
+        marks = [m for a in args[1:] for m in getattr(a, "metadata", None) or [a]]
+        ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+        bounds = [f"{op} {getattr(m, k)}" for m in marks for k, op in ops.items() if hasattr(m, k)]
+        return " ".join([_type_name(args[0]), ", ".join(bounds)]).strip()
     if origin is typing.Literal:
         return " \\| ".join(f"`{a.value if isinstance(a, enum.Enum) else a}`" for a in args)
     if origin in (typing.Union, types.UnionType):

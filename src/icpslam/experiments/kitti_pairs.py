@@ -20,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import PositiveFloat
 
 from icpslam.config import Config, field
 from icpslam.data import data_path
@@ -95,7 +96,7 @@ class KittiPairsConfig(Config):
     frames: int = field(10, "Frames per sequence (frames - 1 pairs)", "frames", ge=2, le=10)
     voxel_size: float = field(1.0, "Voxel size of the downsampling of both clouds", "m", gt=0)
     methods: tuple[Method, ...] = field(("point_to_point", "point_to_plane", "gicp"), "ICP variants")
-    pyramid_voxel_sizes: tuple[float, ...] = field(
+    pyramid_voxel_sizes: tuple[PositiveFloat, ...] = field(
         (2.0,), "Coarse levels of the multi-level rows (each method is also run with this pyramid); empty = none", "m"
     )
     point_to_point: RegistrationConfig = field(_registration("point_to_point"), "Point-to-point settings")

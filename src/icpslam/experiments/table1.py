@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field, NonNegativeFloat
 
 from icpslam.config import Config, field
 from icpslam.geometry import se2
@@ -30,13 +32,17 @@ METHODS = ("point_to_point", "point_to_line", "point_to_plane", "gicp")
 class Table1Config(Config):
     """Settings of the Table I reproduction."""
 
-    point_counts: tuple[int, ...] = field((500, 1000), "Numbers of random points (the paper's 500 and 1000)", "points")
-    noise_levels: tuple[float, ...] = field((0.0, 0.01), "Gaussian noise added to each coordinate of data(t)", "m")
+    point_counts: tuple[Annotated[int, Field(ge=3)], ...] = field(
+        (500, 1000), "Numbers of random points (the paper's 500 and 1000)", "points"
+    )
+    noise_levels: tuple[NonNegativeFloat, ...] = field(
+        (0.0, 0.01), "Gaussian noise added to each coordinate of data(t)", "m"
+    )
     rotation_deg: float = field(10.0, "Rotation between data(t-1) and data(t)", "deg")
     translation_x: float = field(0.5, "Translation along x between data(t-1) and data(t)", "m")
     side_m: float = field(5.0, "Side of the square the random points are drawn in", "m", gt=0)
     trials: int = field(20, "Random clouds per cell of the table", "trials", ge=1)
-    seed: int = field(0, "Seed of the random clouds (numpy Generator)", "-")
+    seed: int = field(0, "Seed of the random clouds (numpy Generator)", "-", ge=0)
     methods: tuple[str, ...] = field(METHODS, "Registration methods compared")
 
 

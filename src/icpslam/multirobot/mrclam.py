@@ -23,8 +23,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from icpslam.config import field as cfield
 from icpslam.datasets.mrclam import MrclamDataset, mrclam_log, read_mrclam
@@ -40,7 +42,7 @@ from icpslam.multirobot.rendezvous import Sighting
 class MrclamAlignConfig(MultiRobotConfig):
     """Options of the MR.CLAM multi-robot alignment (FastSLAM noise models: :class:`MrclamConfig`)."""
 
-    robots: tuple[int, ...] = cfield((1, 2, 3, 4, 5), "robots to use (1-5)")
+    robots: tuple[Annotated[int, Field(ge=1, le=5)], ...] = cfield((1, 2, 3, 4, 5), "robots to use (1-5)")
     n_particles: int = cfield(100, "FastSLAM particles per robot", "particles", ge=1)
     seed: int = cfield(1, "seed: robot r's filter uses the Generator seeded with (seed, r)", ge=0)
     alignment: MapAlignmentConfig = cfield(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
+from pydantic import PositiveFloat
+
 from icpslam.config import Config, field
 
 Method = Literal["point_to_point", "point_to_line", "point_to_plane", "gicp"]
@@ -81,7 +83,7 @@ class RegistrationConfig(Config):
         gt=0,
         lt=1,
     )
-    pyramid_voxel_sizes: tuple[float, ...] = field(
+    pyramid_voxel_sizes: tuple[PositiveFloat, ...] = field(
         (),
         "Coarse-to-fine voxel sizes run before the full-resolution level (the multi-level idea); empty = one level",
         "m",

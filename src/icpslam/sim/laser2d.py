@@ -47,7 +47,7 @@ BoolArray = NDArray[np.bool_]
 class LaserModel(Config):
     """A 2D laser scanner: beams from ``angle_min`` in steps of ``angle_increment``."""
 
-    angle_min: float = cfield(-np.pi / 2, "Bearing of the first beam in the sensor frame", "rad")
+    angle_min: float = cfield(-np.pi / 2, "Bearing of the first beam in the sensor frame", "rad", ge=-np.pi, le=np.pi)
     angle_increment: float = cfield(np.deg2rad(0.5), "Angle between consecutive beams", "rad", gt=0)
     beams: int = cfield(361, "Number of beams", "beams", ge=1)
     range_min: float = cfield(0.02, "Readings below this are invalid", "m", ge=0)
@@ -655,8 +655,10 @@ class DiffDriveConfig(Config):
 class OdometryErrorConfig(Config):
     """Wheel-odometry errors: systematic (wheel scale, wheelbase) and random (per wheel, grows with distance)."""
 
-    left_scale_error: float = cfield(0.0003, "Left wheel distance scale error (measured = (1 + e) true)", "-")
-    right_scale_error: float = cfield(-0.0003, "Right wheel distance scale error", "-")
+    left_scale_error: float = cfield(
+        0.0003, "Left wheel distance scale error (measured = (1 + e) true)", "-", gt=-1, lt=1
+    )
+    right_scale_error: float = cfield(-0.0003, "Right wheel distance scale error", "-", gt=-1, lt=1)
     wheelbase_error: float = cfield(0.005, "Relative error of the wheelbase used to integrate odometry", "-", gt=-1)
     wheel_noise: float = cfield(
         0.001, "Random wheel-distance error: standard deviation per square root of distance", "m/sqrt(m)", ge=0

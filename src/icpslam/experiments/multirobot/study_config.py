@@ -86,7 +86,9 @@ class StudyConfig(Config):
         "robot is inside the other's max range and field of view",
     )
     n_particles: int = field(100, "FastSLAM particles per robot (the paper: 100)", "particles", ge=1)
-    max_time_s: float | None = field(None, "stop every run after this much simulated time (None = full routes)", "s")
+    max_time_s: float | None = field(
+        None, "stop every run after this much simulated time (None = full routes)", "s", gt=0
+    )
     alignment: MapAlignmentConfig = field(
         MapAlignmentConfig(), "Table I options (a = max_iterations, b = max_distance_m, c = min_correspondences)"
     )

@@ -28,8 +28,9 @@ class SensorModel(Config):
     elevation_min_deg: float = cfield(-24.8, "Elevation of the lowest beam", "deg", ge=-90, le=90)
     elevation_max_deg: float = cfield(2.0, "Elevation of the highest beam", "deg", ge=-90, le=90)
     elevation_split_deg: float | None = cfield(
-        None, "Two beam blocks: the lower half of the rings spans min..split, the upper half split..max", "deg"
-    )
+        None, "Two beam blocks: the lower half of the rings spans min..split, the upper half split..max", "deg",
+        ge=-90, le=90,
+    )  # fmt: skip
     columns: int = cfield(2083, "Azimuth columns per revolution (360 deg / azimuth step)", "columns", ge=8)
     rate_hz: float = cfield(10.0, "Revolutions per second (one sweep = one frame)", "Hz", gt=0, le=100)
     range_min: float = cfield(0.9, "Returns closer than this are discarded", "m", ge=0)
@@ -43,7 +44,9 @@ class SensorModel(Config):
     intensity_noise_std: float = cfield(0.02, "Standard deviation of the intensity noise", "-", ge=0)
     mount_height: float = cfield(1.73, "Sensor height above the ground along the vehicle's z axis", "m", ge=0)
     clockwise: bool = cfield(True, "Spin direction seen from above (Velodyne and Ouster spin clockwise)")
-    start_azimuth_deg: float = cfield(180.0, "Azimuth of the first column of a sweep (180 = behind)", "deg")
+    start_azimuth_deg: float = cfield(
+        180.0, "Azimuth of the first column of a sweep (180 = behind)", "deg", ge=-360, le=360
+    )
     stamp_at: Literal["start", "middle", "end"] = cfield(
         "start", "Which instant of the sweep the frame stamp (and its ground-truth pose) refers to"
     )
@@ -70,6 +73,8 @@ class SensorModel(Config):
             return np.deg2rad(np.linspace(lo, hi, self.rings))
         k = self.rings // 2
         split = self.elevation_split_deg
+        if not lo <= split <= hi:
+            raise ConfigError(f"SensorModel {self.name}: elevation_split_deg {split} outside [{lo}, {hi}]")
         # Two blocks like the HDL-64E: a coarser lower block ending just below the split, a finer upper block.
         lower = np.linspace(lo, split, k, endpoint=False)
         upper = np.linspace(split, hi, self.rings - k)
