@@ -520,6 +520,10 @@ BAD_INPUTS: list[Case] = [
      ("f*", "f-star")),
     ("fastslam sim", "degenerate values", lambda f, d, o: ["fastslam", "sim", "-o", o, "--seed", "-1"], "error",
      ("--seed",)),
+    ("sim lidar3d", "degenerate values", lambda f, d, o: ["sim", "lidar3d", "-o", o, "--frames", "1", "--extent",
+                                                          "1e7"], "error", ("--extent",)),
+    ("sim lidar3d", "degenerate values", lambda f, d, o: ["sim", "lidar3d", "-o", o, "--frames", "1", "--length",
+                                                          "1e9"], "error", ("--length",)),
     # truncated compressed input
     ("slam2d", "truncated compressed input", lambda f, d, o: [
         "slam2d", _write(d, "cut.clf.bz2", bz2.compress(f["clf"].read_bytes())[:3000]), "-o", o], "error",

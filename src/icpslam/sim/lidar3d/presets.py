@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from icpslam.config import Config
+from icpslam.config import Config, check_memory
 from icpslam.config import field as cfield
 from icpslam.sim.lidar3d.labels import (
     LABEL_BUILDING,
@@ -78,6 +78,15 @@ def make_scenario(config: WorldConfig, sensor: SensorModel, seed: int = 0) -> Sc
     laps = config.laps
     lap_len = config.length / laps
     speed = config.speed or _PRESET_SPEED[preset]
+    # The resource guard, before the route is sampled and the world built: about 1.5 bytes per m^2 of world (urban,
+    # the densest) and 0.75 kB per m of route (tracemalloc peaks of make_scenario for 2-4 km worlds and 2-8 km
+    # routes; 2x margin). The world's half width is at most that of the lemniscate (a lap / 5.24) plus the margin.
+    side = 2 * max(config.extent / 2, lap_len / 5 + 3 * _CORNER_RADIUS + sensor.range_max + 30.0)
+    check_memory(
+        3.0 * side**2 + 1500.0 * config.length,
+        f"a simulated world of {side:.0f} m x {side:.0f} m with a {config.length:.0f} m route",
+        "--extent or --length far too large",
+    )
     if preset in ("urban", "campus"):
         # Each 90-degree fillet shortens a lap by (2 - pi/2) r; an eight has six corners.
         W = (lap_len + 6 * (2 - np.pi / 2) * _CORNER_RADIUS) / 8.0
