@@ -9,6 +9,7 @@ from numpy.typing import NDArray
 
 from icpslam.registration.config import RegistrationConfig
 from icpslam.registration.correspondences import Matches, TargetModel, nearest
+from icpslam.spatial.fastkd import resolve_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -26,6 +27,13 @@ class IcpMethod:
 
     def __init__(self, config: RegistrationConfig) -> None:
         self.config = config
+        # The numba kernels (compiled) on ``threads`` threads, or the NumPy reference path.
+        self.compiled = config.backend == "numba"
+        self.threads = resolve_threads(config.n_threads) if self.compiled else config.workers
+
+    def target_model(self, cloud: FloatArray) -> TargetModel:
+        """A target model for this method's backend and threads."""
+        return TargetModel(cloud, self.config.normal_neighbors, self.threads, compiled=self.compiled)
 
     def prepare(self, model: TargetModel, source: FloatArray) -> None:
         """Per-registration precomputation (normals, covariances)."""

@@ -10,6 +10,7 @@ Method = Literal["point_to_point", "point_to_line", "point_to_plane", "gicp"]
 Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "tukey"]
 CovarianceModel = Literal["hessian", "censi", "none"]
 NoiseModel = Literal["isotropic", "range"]
+Backend = Literal["numba", "numpy"]
 
 
 class RegistrationConfig(Config):
@@ -113,7 +114,22 @@ class RegistrationConfig(Config):
         gt=0,
         lt=1,
     )
-    workers: int = field(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
+    backend: Backend = field(
+        "numba",
+        "numba: compiled kernels (K-D tree, normals, correspondences, linear systems; compiled once, cached on disk); "
+        "numpy: the NumPy / SciPy reference implementation (same results to rounding)",
+    )
+    n_threads: int = field(
+        0,
+        "numba backend: threads for normals, correspondence search and linear-system accumulation on large clouds "
+        "(0 = all cores); the result does not depend on it",
+        "threads",
+        ge=0,
+        le=1024,
+    )
+    workers: int = field(
+        1, "numpy backend: threads for SciPy's nearest-neighbour queries (-1 = all cores)", "threads", ge=-1
+    )
     blas_threads: int = field(
         1,
         "BLAS threads inside the iterations (tall N x 3 products are slower with more on small machines)",

@@ -8,6 +8,9 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from icpslam.errors import InputError
+from icpslam.registration import compiled as nb
+from icpslam.spatial.fastkd import FastKDTree, unknown_rows
 from icpslam.spatial.kdtree import KDTree
 from icpslam.spatial.normals import estimate_covariances
 
@@ -17,19 +20,24 @@ IntArray = NDArray[np.intp]
 
 @dataclass
 class TargetModel:
-    """The target cloud with what the methods need of it, each computed once and reused every iteration."""
+    """The target cloud with what the methods need of it, each computed once and reused every iteration.
+
+    ``compiled``: the numba kernels (``FastKDTree``, ``compiled.NearestCache``) on ``workers`` threads; otherwise
+    the NumPy / SciPy reference (cKDTree queries on ``workers`` threads)."""
 
     points: FloatArray
     normal_neighbors: int = 10
     workers: int = 1
-    tree: KDTree = field(init=False)
+    compiled: bool = False
+    tree: KDTree | FastKDTree = field(init=False)
     _nn: _NearestCache | None = field(default=None, init=False, repr=False)
+    _nn_compiled: nb.NearestCache | None = field(default=None, init=False, repr=False)
     # normals_at's rows computed so far (a partial copy of ``normals``).
     _some_normals: FloatArray | None = field(default=None, init=False, repr=False)
     _known: NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.tree = KDTree(self.points)
+        self.tree = FastKDTree(self.points) if self.compiled else KDTree(self.points)
 
     def query_nearest(self, queries: FloatArray, max_dist: float) -> tuple[FloatArray, IntArray]:
         """Exact nearest target point of each query row within ``max_dist`` (strictly closer), as
@@ -42,6 +50,12 @@ class TargetModel:
         does not depend on which source the rows come from, only on their coordinates.
         """
         Q = np.ascontiguousarray(queries, dtype=float)
+        if isinstance(self.tree, FastKDTree):
+            cc = self._nn_compiled
+            fresh = cc is None or cc.anchor.shape != Q.shape or cc.max_dist != max_dist
+            if cc is None or fresh:
+                cc = self._nn_compiled = nb.NearestCache.empty(self.tree, Q, max_dist, _SEARCH_SLACK)
+            return cc.query(self.tree, Q, fresh, self.workers)
         c = self._nn
         if c is None or c.anchor.shape != Q.shape or c.max_dist != max_dist:
             c = self._nn = _NearestCache.search(self, Q, max_dist)
@@ -51,6 +65,7 @@ class TargetModel:
     def forget_queries(self) -> None:
         """Drop the nearest-neighbour answers of the last query rows (before the model serves another source)."""
         self._nn = None
+        self._nn_compiled = None
 
     @property
     def dim(self) -> int:
@@ -83,6 +98,8 @@ class TargetModel:
     @cached_property
     def normals(self) -> FloatArray:
         # The smallest-eigenvalue eigenvector, as normals_from_covariances returns it.
+        if self.compiled:
+            return self.normals_at(np.arange(self.points.shape[0]))
         return self.eigen[1][..., :, 0]
 
     def normals_at(self, idx: IntArray) -> FloatArray:
@@ -92,6 +109,8 @@ class TargetModel:
         ``normals`` does, when the target cannot have normals (even for an empty ``idx``)."""
         if "eigen" in self.__dict__:
             return self.normals[idx]
+        if isinstance(self.tree, FastKDTree):
+            return self._compiled_normals_at(self.tree, idx)
         if self._some_normals is None or self._known is None:
             estimate_covariances(self.points, k=self.normal_neighbors, tree=self.tree, rows=idx[:0])
             self._some_normals = np.zeros_like(self.points)
@@ -104,6 +123,21 @@ class TargetModel:
             )
             self._some_normals[new] = np.linalg.eigh(cov)[1][..., :, 0]
             self._known[new] = True
+        return self._some_normals[idx]
+
+    def _compiled_normals_at(self, tree: FastKDTree, idx: IntArray) -> FloatArray:
+        n, D = self.points.shape
+        if self._some_normals is None or self._known is None:
+            # The checks of estimate_covariances (the reference), with the same neighbour count min(k, n).
+            if n < D:
+                raise InputError(f"normal estimation needs at least {D} points, got {n}")
+            if min(self.normal_neighbors, n) < D:
+                raise InputError(f"normal estimation needs k >= {D}, got {self.normal_neighbors}")
+            self._some_normals = np.zeros_like(self.points)
+            self._known = np.zeros(n, dtype=bool)
+        new = unknown_rows(idx, self._known)
+        if new.size:
+            self._some_normals[new] = tree.normals(new, min(self.normal_neighbors, n), self.workers)
         return self._some_normals[idx]
 
 

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from icpslam.registration import compiled as nb
 from icpslam.registration.base import FloatArray, IcpMethod
-from icpslam.registration.correspondences import Matches, TargetModel
+from icpslam.registration.correspondences import Matches, TargetModel, nearest
+from icpslam.spatial.fastkd import FastKDTree
 from icpslam.registration.linearize import apply_increment, point_jacobians, solve_normal_equations
 from icpslam.spatial.normals import estimate_covariances
 
@@ -71,6 +73,15 @@ class Gicp(IcpMethod):
     name = "gicp"
 
     def prepare(self, model: TargetModel, source: FloatArray) -> None:
+        if self.compiled:
+            # Plane-regularized covariances I - (1 - eps) n n^T from the PCA normals: the source's all at once, the
+            # target's where pairs need them (TargetModel.normals_at); built inside the compiled system.
+            model.normals_at(np.empty(0, dtype=np.intp))
+            k = min(self.config.normal_neighbors, source.shape[0])
+            if source.shape[0] < source.shape[1] or k < source.shape[1]:
+                estimate_covariances(source, k=self.config.normal_neighbors)  # raises the reference's InputError
+            self._n_src = FastKDTree(source).normals(np.arange(source.shape[0]), k, self.threads)
+            return
         eps = self.config.gicp_epsilon
         # The target's eigen-decomposition is shared with its normals (degeneracy analysis).
         self._C_tgt = regularize_plane(model.covariances, eps, model.eigen[1])
@@ -84,8 +95,20 @@ class Gicp(IcpMethod):
         CRt = (self._C_src[m.src].reshape(-1, D) @ R.T).reshape(-1, D, D)
         return _inv_sym(self._C_tgt[m.tgt] + R @ CRt)
 
+    def associate(self, model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
+        m = nearest(model, src_w, max_dist)
+        if self.compiled:
+            m.n = model.normals_at(m.tgt)
+        return m
+
     def residuals(self, m: Matches, src_w: FloatArray) -> FloatArray:
         return m.dist
+
+    def _compiled_system(self, source: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> tuple[
+        FloatArray, FloatArray, FloatArray
+    ]:  # fmt: skip
+        assert m.n is not None
+        return nb.gicp_system(source, T, m.src, m.q, self._n_src, m.n, w, self.config.gicp_epsilon, self.threads)
 
     def _linear(
         self, source: FloatArray, src_w: FloatArray, m: Matches, T: FloatArray
@@ -95,6 +118,9 @@ class Gicp(IcpMethod):
         return point_jacobians(rotated), m.q - src_w[m.src], self._mahalanobis(m, T)
 
     def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:
+        if self.compiled:
+            H, b, _ = self._compiled_system(source, m, w, T)
+            return apply_increment(T, solve_normal_equations(H, b))
         J, d, M = self._linear(source, src_w, m, T)
         H, b = _gauss_newton_system(J, M @ J, d, w)
         return apply_increment(T, solve_normal_equations(H, b))
@@ -102,6 +128,9 @@ class Gicp(IcpMethod):
     def information(
         self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
+        if self.compiled:
+            H, _, r_c = self._compiled_system(source, m, w, T)
+            return H, r_c * np.sqrt(w)
         J, d, M = self._linear(source, src_w, m, T)
         H, _ = _gauss_newton_system(J, M @ J, d, w)
         # Whitened residual norms sqrt(d^T M d), one per pair.

@@ -194,12 +194,12 @@ class TargetCache:
 
     copy_target: bool = True  # False only for a cache that dies with its one registration
     _points: FloatArray | None = field(default=None, repr=False)
-    _key: tuple[int, int, tuple[float, ...]] | None = None
+    _key: tuple[int, int, str, int, tuple[float, ...]] | None = None
     _levels: dict[float | None, tuple[FloatArray, TargetModel | None]] = field(default_factory=dict, repr=False)
 
     def bind(self, tgt: FloatArray, cfg: RegistrationConfig) -> FloatArray:
         """Start a registration onto ``tgt``; returns the cloud to use as the target (the cached copy)."""
-        key = (cfg.normal_neighbors, cfg.workers, tuple(cfg.pyramid_voxel_sizes))
+        key = (cfg.normal_neighbors, cfg.workers, cfg.backend, cfg.n_threads, tuple(cfg.pyramid_voxel_sizes))
         if self._points is None or self._key != key or not np.array_equal(self._points, tgt):
             # A copy: the caller may change its array in place after the call.
             self._points = np.array(tgt, dtype=float, copy=True) if self.copy_target else tgt
@@ -216,11 +216,11 @@ class TargetCache:
             self._levels[voxel] = (tgt if voxel is None else voxel_downsample(tgt, voxel, "closest"), None)
         return self._levels[voxel][0]
 
-    def model(self, tgt: FloatArray, voxel: float | None, cfg: RegistrationConfig) -> TargetModel:
+    def model(self, tgt: FloatArray, voxel: float | None, impl: IcpMethod) -> TargetModel:
         cloud = self.cloud(tgt, voxel)
         model = self._levels[voxel][1]
         if model is None:
-            model = TargetModel(cloud, cfg.normal_neighbors, cfg.workers)
+            model = impl.target_model(cloud)
             self._levels[voxel] = (cloud, model)
         return model
 
@@ -235,14 +235,14 @@ def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, 
         if min(s_l.shape[0], t_l.shape[0]) < cfg.min_correspondences:
             level_iters.append(0)
             continue
-        model_l = cache.model(tgt, voxel, cfg)
+        model_l = cache.model(tgt, voxel, impl)
         impl.prepare(model_l, s_l)
         dist = max(cfg.max_correspondence_distance, cfg.pyramid_distance_factor * voxel)
         res_l = _iterate(impl, s_l, model_l, T, dist)
         level_iters.append(res_l.iterations)
         if res_l.status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             T = res_l.T
-    model = cache.model(tgt, None, cfg)
+    model = cache.model(tgt, None, impl)
     try:
         impl.prepare(model, src)
     except InputError as exc:

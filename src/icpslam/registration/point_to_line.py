@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from icpslam.registration import compiled as nb
 from icpslam.registration.base import FloatArray, IcpMethod
 from icpslam.registration.correspondences import Matches, TargetModel
 from icpslam.registration.linearize import normal_jacobians
@@ -168,6 +169,13 @@ class PointToLine(IcpMethod):
     def associate(self, model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
         P = model.points
         n_t = P.shape[0]
+        if self.config.ordered_target and self.compiled:
+            d, j = model.query_nearest(src_w, max_dist)
+            fwd_normal, fwd_length = model.forward_segments
+            src, j1, j2, dist, q, normals = nb.plicp_associate(
+                P, fwd_normal, fwd_length, src_w, d, j, self.config.max_segment_length
+            )
+            return Matches(src=src, tgt=j1, dist=dist, q=q, n=normals, tgt2=j2)
         if self.config.ordered_target:
             # Every row at once (rows without a nearest point, j = -1, are dropped at the end): fewer, larger
             # NumPy operations than selecting the matched rows first.
@@ -214,6 +222,9 @@ class PointToLine(IcpMethod):
 
     def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:
         assert m.n is not None
+        if self.compiled:
+            T_c, _ = nb.solve_point_to_line(source, m.src, m.q, m.n, w)
+            return T_c
         T_new, _ = solve_point_to_line(source[m.src], m.q, m.n, w)
         return T_new
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from icpslam.registration import compiled as nb
 from icpslam.registration.base import FloatArray, IcpMethod
 from icpslam.registration.correspondences import Matches, TargetModel, nearest
 from icpslam.registration.linearize import apply_increment, normal_jacobians, solve_normal_equations
@@ -38,6 +39,10 @@ class PointToPlane(IcpMethod):
         return normal_jacobians(rotated, m.n), self.residuals(m, src_w)
 
     def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:
+        if self.compiled:
+            assert m.n is not None
+            H, g = nb.plane_system(source, T, m.src, m.q, m.n, w, self.threads)
+            return apply_increment(T, solve_normal_equations(H, g))
         J, r = self._linear(source, src_w, m, T)
         Jw = J * w[:, None]
         delta = solve_normal_equations(Jw.T @ J, -(Jw.T @ r))

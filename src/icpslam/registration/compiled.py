@@ -1,0 +1,505 @@
+"""Compiled kernels of the ICP iteration (numba, cached to disk): what the profile of the NumPy path named.
+
+The NumPy implementation in the method modules stays the reference (``RegistrationConfig.backend = "numpy"``);
+these kernels compute the same quantities in loops over the pairs, without the temporaries and library calls:
+
+* ``NearestCache``: the exact nearest-neighbour cache of ``correspondences._NearestCache`` (a row keeps its nearest
+  target point while it moved less than half the gap to its second-nearest; the others are searched again in the
+  compiled tree), update and answer fused per row;
+* ``plicp_associate``: PLICP's ordered-scan pairing (the closer neighbouring beam, the segment checks);
+* ``solve_point_to_line``: Censi's exact PLICP step (moments, elimination of t, the Lagrange quartic, Newton polish);
+* ``plane_system`` / ``gicp_system``: the Gauss-Newton normal equations H, b of point-to-plane and GICP (with
+  GICP's per-pair combined covariance and its inverse) accumulated pair by pair.
+
+Sums over pairs are taken in fixed blocks of ``BLOCK`` pairs, each block summed in order and the block sums added in
+order: the parallel driver (one block per task) and the serial one give the same bits whatever the thread count.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+from numpy.typing import NDArray
+
+from icpslam.spatial.fastkd import MIN_PARALLEL_ROWS, FastKDTree, knn_into, parallel_rows, query_scratch
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+BLOCK = 256  # pairs per partial sum of a linear system
+
+
+# ------------------------------------------------------------------------------------------ nearest-neighbour cache
+
+
+@njit(cache=True, inline="always")
+def _nearest_row(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, r: int,
+    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    D = Q.shape[1]
+    moved2 = 0.0
+    for d in range(D):
+        e = Q[r, d] - anchor[r, d]
+        moved2 += e * e
+    # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
+    if fresh or 4.0 * moved2 >= lim2[r]:
+        stack, stack_lb, stack_off, d2, j = work
+        knn_into(pts, nodes, cut, Q[r], 2, bound * bound, stack, stack_lb, stack_off, d2, j)
+        if j[0] >= 0:
+            limit = min(math.sqrt(d2[1]), bound) - math.sqrt(d2[0])
+            idx[r] = perm[j[0]]
+        else:
+            limit = 2.0 * (bound - max_dist)
+            idx[r] = -1
+        limit -= 2.0 * margin
+        lim2[r] = limit * limit if limit > 0.0 else -1.0
+        for d in range(D):
+            anchor[r, d] = Q[r, d]
+    i = idx[r]
+    out_d[r] = np.inf
+    out_i[r] = -1
+    if i >= 0:
+        s = 0.0
+        for d in range(D):
+            e = Q[r, d] - points[i, d]
+            s += e * e
+        if s < max_dist * max_dist:
+            out_d[r] = math.sqrt(s)
+            out_i[r] = i
+
+
+@njit(cache=True)
+def _nearest_serial(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
+    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    work = query_scratch(2)
+    for r in range(Q.shape[0]):
+        _nearest_row(pts, perm, nodes, cut, points, Q, r, anchor, idx, lim2, max_dist, bound, margin, fresh, work,
+                     out_d, out_i)  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _nearest_parallel(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
+    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    for r in prange(Q.shape[0]):
+        _nearest_row(pts, perm, nodes, cut, points, Q, r, anchor, idx, lim2, max_dist, bound, margin, fresh,
+                     query_scratch(2), out_d, out_i)  # fmt: skip
+
+
+@dataclass
+class NearestCache:
+    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the nearest
+    target point ``idx`` (-1: none within the bound) and ``lim2``, the square of how far (times two) the row may
+    move with that answer still exact (see ``correspondences._NearestCache``, the same rule)."""
+
+    max_dist: float
+    bound: float
+    margin: float
+    anchor: FloatArray
+    idx: IntArray
+    lim2: FloatArray
+
+    @classmethod
+    def empty(cls, tree: FastKDTree, Q: FloatArray, max_dist: float, slack: float) -> NearestCache:
+        # Far above the rounding error of the distances (~1e-16 * scale), far below any useful distance.
+        scale = max(float(np.abs(tree.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
+        n = Q.shape[0]
+        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q), np.empty(n, np.intp), np.empty(n))
+
+    def query(self, tree: FastKDTree, Q: FloatArray, fresh: bool, n_threads: int) -> tuple[FloatArray, IntArray]:
+        """Distances (inf = none) and indices (-1 = none) of the nearest target point within ``max_dist``."""
+        out_d = np.empty(Q.shape[0])
+        out_i = np.empty(Q.shape[0], dtype=np.intp)
+        run = _nearest_parallel if parallel_rows(Q.shape[0], n_threads) else _nearest_serial
+        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.lim2, self.max_dist, self.bound, self.margin,
+            fresh, out_d, out_i)  # fmt: skip
+        return out_d, out_i
+
+
+# ----------------------------------------------------------------------------------------------------------- PLICP
+
+
+@njit(cache=True)
+def plicp_associate(
+    P: FloatArray, fwd_normal: FloatArray, fwd_length: FloatArray, src_w: FloatArray, d: FloatArray, j: IntArray,
+    max_segment: float,
+) -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray, FloatArray]:  # fmt: skip
+    """Ordered-scan PLICP pairs from each row's nearest target beam j (-1: none): the second point is the closer of
+    the neighbouring beams j +- 1 (at either end the only one), the pair is kept when that segment has a length in
+    (0, max_segment]; its normal is the forward segment's of min(j, j2), negated when j2 < j.
+    Returns (src, j1, j2, dist, q, normals) as ``PointToLine.associate`` does."""
+    n, n_t = src_w.shape[0], P.shape[0]
+    src, j1, j2 = np.empty(n, np.intp), np.empty(n, np.intp), np.empty(n, np.intp)
+    dist, q, nrm = np.empty(n), np.empty((n, 2)), np.empty((n, 2))
+    K = 0
+    for r in range(n):
+        a = j[r]
+        if a < 0:
+            continue
+        lo, hi = max(a - 1, 0), min(a + 1, n_t - 1)
+        x, y = src_w[r, 0], src_w[r, 1]
+        d_lo = math.sqrt((P[lo, 0] - x) ** 2 + (P[lo, 1] - y) ** 2)
+        d_hi = math.sqrt((P[hi, 0] - x) ** 2 + (P[hi, 1] - y) ** 2)
+        b = lo if (lo != a) and ((d_lo <= d_hi) or (hi == a)) else hi
+        if b == a:
+            continue
+        first = min(a, b)
+        length = fwd_length[first]
+        if not (length > 0.0 and length <= max_segment):
+            continue
+        sign = -1.0 if b < a else 1.0
+        src[K], j1[K], j2[K], dist[K] = r, a, b, d[r]
+        q[K, 0], q[K, 1] = P[a, 0], P[a, 1]
+        nrm[K, 0], nrm[K, 1] = sign * fwd_normal[first, 0], sign * fwd_normal[first, 1]
+        K += 1
+    return src[:K], j1[:K], j2[:K], dist[:K], q[:K], nrm[:K]
+
+
+@njit(cache=True, inline="always")
+def _sym2_eig(a: float, b: float, c: float) -> tuple[float, float, float, float]:
+    """Eigen-decomposition of [[a, b], [b, c]]: (s0 <= s1, unit eigenvector of s0), as point_to_line._sym2_eig."""
+    mid = 0.5 * (a + c)
+    rad = math.hypot(0.5 * (a - c), b)
+    phi = 0.5 * math.atan2(2.0 * b, a - c)
+    return mid - rad, mid + rad, -math.sin(phi), math.cos(phi)
+
+
+@njit(cache=True, inline="always")
+def _circle_cost(a: float, b: float, c: float, h0: float, h1: float, theta: float) -> float:
+    x, y = math.cos(theta), math.sin(theta)
+    return a * x * x + 2.0 * b * x * y + c * y * y - 2.0 * (h0 * x + h1 * y)
+
+
+@njit(cache=True)
+def _minimize_on_circle(a: float, b: float, c: float, h0: float, h1: float) -> float:
+    """argmin over theta of r^T S r - 2 h^T r on the unit circle (point_to_line._minimize_on_circle, compiled)."""
+    s0, s1, v0x, v0y = _sym2_eig(a, b, c)
+    hp0 = v0x * h0 + v0y * h1
+    hp1 = v0y * h0 - v0x * h1
+    e0, e1 = hp0 * hp0, hp1 * hp1
+    p1 = -2.0 * (s0 + s1)
+    p2 = s0 * s0 + s1 * s1 + 4.0 * s0 * s1 - e0 - e1
+    p3 = -2.0 * s0 * s1 * (s0 + s1) + 2.0 * (e0 * s1 + e1 * s0)
+    p4 = s0 * s0 * s1 * s1 - e0 * s1 * s1 - e1 * s0 * s0
+    scale = max(abs(s1), abs(s0), abs(hp0), abs(hp1), 1e-300)
+    best = math.atan2(v0y, v0x)
+    best_cost = _circle_cost(a, b, c, h0, h1, best)
+    other = math.atan2(-v0y, -v0x)
+    cost = _circle_cost(a, b, c, h0, h1, other)
+    if cost < best_cost:
+        best, best_cost = other, cost
+    if math.isfinite(p1) and math.isfinite(p2) and math.isfinite(p3) and math.isfinite(p4):
+        comp = np.zeros((4, 4))
+        comp[0, 0], comp[0, 1], comp[0, 2], comp[0, 3] = -p1, -p2, -p3, -p4
+        comp[1, 0] = comp[2, 1] = comp[3, 2] = 1.0
+        for lam in np.linalg.eigvals(comp.astype(np.complex128)):
+            if abs(lam.imag) > 1e-6 * scale:
+                continue
+            lr = lam.real
+            d0, d1 = s0 - lr, s1 - lr
+            if abs(d0) < 1e-14 * scale or abs(d1) < 1e-14 * scale:
+                continue
+            rp0, rp1 = hp0 / d0, hp1 / d1
+            rx, ry = v0x * rp0 + v0y * rp1, v0y * rp0 - v0x * rp1
+            if rx != 0.0 or ry != 0.0:
+                th = math.atan2(ry, rx)
+                cost = _circle_cost(a, b, c, h0, h1, th)
+                if cost < best_cost:
+                    best, best_cost = th, cost
+    # Newton steps on f(theta) = r^T S r - 2 h^T r.
+    ha = 0.5 * (a - c)
+    theta = best
+    for _ in range(3):
+        c1, sn1 = math.cos(theta), math.sin(theta)
+        c2, sn2 = math.cos(2 * theta), math.sin(2 * theta)
+        g1 = -2 * ha * sn2 + 2 * b * c2 + 2 * h0 * sn1 - 2 * h1 * c1
+        g2 = -4 * ha * c2 - 4 * b * sn2 + 2 * h0 * c1 + 2 * h1 * sn1
+        if g2 <= 0:
+            break
+        step = g1 / g2
+        theta -= step
+        if abs(step) < 1e-15:
+            break
+    return theta
+
+
+@njit(cache=True)
+def solve_point_to_line(
+    source: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray
+) -> tuple[FloatArray, bool]:
+    """Exact minimiser of sum w (n^T (R p + t - q))^2 over (t, theta) with p = source[src]: the compiled
+    ``point_to_line.solve_point_to_line`` (same derivation, moments summed pair by pair)."""
+    m00 = m01 = m02 = m03 = m11 = m12 = m13 = m22 = m23 = m33 = 0.0
+    g0 = g1 = g2 = g3 = 0.0
+    for k in range(src.size):
+        px, py = source[src[k], 0], source[src[k], 1]
+        nx, ny = n[k, 0], n[k, 1]
+        a0, a1, a2, a3 = nx, ny, nx * px + ny * py, ny * px - nx * py
+        bk = nx * q[k, 0] + ny * q[k, 1]
+        wk = w[k]
+        m00 += wk * a0 * a0
+        m01 += wk * a0 * a1
+        m02 += wk * a0 * a2
+        m03 += wk * a0 * a3
+        m11 += wk * a1 * a1
+        m12 += wk * a1 * a2
+        m13 += wk * a1 * a3
+        m22 += wk * a2 * a2
+        m23 += wk * a2 * a3
+        m33 += wk * a3 * a3
+        g0 += wk * a0 * bk
+        g1 += wk * a1 * bk
+        g2 += wk * a2 * bk
+        g3 += wk * a3 * bk
+    s0, s1, v0x, v0y = _sym2_eig(m00, m01, m11)
+    cutoff = 1e-12 * max(abs(s0), abs(s1), 1e-300)
+    i0 = 1.0 / s0 if abs(s0) > cutoff else 0.0
+    i1 = 1.0 / s1 if abs(s1) > cutoff else 0.0
+    i00 = i0 * v0x * v0x + i1 * v0y * v0y
+    i01 = (i0 - i1) * v0x * v0y
+    i11 = i0 * v0y * v0y + i1 * v0x * v0x
+    determined = s0 > 1e-10 * max(s1, 1e-300)
+    k00, k01 = i00 * m02 + i01 * m12, i00 * m03 + i01 * m13
+    k10, k11 = i01 * m02 + i11 * m12, i01 * m03 + i11 * m13
+    kg0, kg1 = i00 * g0 + i01 * g1, i01 * g0 + i11 * g1
+    Sa = m22 - (m02 * k00 + m12 * k10)
+    Sb = m23 - (m02 * k01 + m12 * k11)
+    Sc = m33 - (m03 * k01 + m13 * k11)
+    h0 = g2 - (m02 * kg0 + m12 * kg1)
+    h1 = g3 - (m03 * kg0 + m13 * kg1)
+    theta = _minimize_on_circle(Sa, Sb, Sc, h0, h1)
+    cr, sr = math.cos(theta), math.sin(theta)
+    u0, u1 = g0 - (m02 * cr + m03 * sr), g1 - (m12 * cr + m13 * sr)
+    T = np.eye(3)
+    T[0, 0], T[0, 1], T[0, 2] = cr, -sr, i00 * u0 + i01 * u1
+    T[1, 0], T[1, 1], T[1, 2] = sr, cr, i01 * u0 + i11 * u1
+    return T, determined
+
+
+# ------------------------------------------------------------------------------------------------- linear systems
+
+
+@njit(cache=True, inline="always")
+def _plane_block(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray,
+    start: int, stop: int, out: FloatArray,
+) -> None:  # fmt: skip
+    """out[:, :dof] += sum w J^T J and out[:, dof] -= sum w J^T r over pairs start..stop, J = [n, (R p) x n]
+    (2D: [n, perp(R p) . n]) and r = n . (R p + t - q)."""
+    D = source.shape[1]
+    dof = out.shape[0]
+    J = np.empty(6)
+    for k in range(start, stop):
+        i = src[k]
+        if D == 3:
+            p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
+            y0 = T[0, 0] * p0 + T[0, 1] * p1 + T[0, 2] * p2
+            y1 = T[1, 0] * p0 + T[1, 1] * p1 + T[1, 2] * p2
+            y2 = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2
+            n0, n1, n2 = n[k, 0], n[k, 1], n[k, 2]
+            r = n0 * (y0 + T[0, 3] - q[k, 0]) + n1 * (y1 + T[1, 3] - q[k, 1]) + n2 * (y2 + T[2, 3] - q[k, 2])
+            J[0], J[1], J[2] = n0, n1, n2
+            J[3], J[4], J[5] = y1 * n2 - y2 * n1, y2 * n0 - y0 * n2, y0 * n1 - y1 * n0
+        else:
+            p0, p1 = source[i, 0], source[i, 1]
+            y0 = T[0, 0] * p0 + T[0, 1] * p1
+            y1 = T[1, 0] * p0 + T[1, 1] * p1
+            n0, n1 = n[k, 0], n[k, 1]
+            r = n0 * (y0 + T[0, 2] - q[k, 0]) + n1 * (y1 + T[1, 2] - q[k, 1])
+            J[0], J[1], J[2] = n0, n1, y0 * n1 - y1 * n0
+        wk = w[k]
+        for a in range(dof):
+            wa = wk * J[a]
+            for b in range(a, dof):
+                out[a, b] += wa * J[b]
+            out[a, dof] -= wa * r
+
+
+@njit(cache=True, inline="always")
+def _gicp_block(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n_src: FloatArray, n_tgt: FloatArray,
+    w: FloatArray, eps: float, start: int, stop: int, out: FloatArray, r_out: FloatArray,
+) -> None:  # fmt: skip
+    """GICP (Segal eq 2): out[:, :dof] += sum w J^T M J, out[:, dof] += sum w J^T M d over pairs start..stop, with
+    d = q - (R p + t), J = d(R p + t)/d(dt, dtheta) and M = (C_q + R C_p R^T)^-1, each C the plane-regularized
+    covariance I - (1 - eps) n n^T of its point (eigenvalues (eps, 1, 1) about the PCA normal n, as
+    gicp.regularize_plane); r_out[k] = sqrt(d^T M d)."""
+    D = source.shape[1]
+    dof = out.shape[0]
+    J = np.zeros((3, 6))
+    MJ = np.empty((3, 6))
+    M = np.empty((3, 3))
+    y = np.empty(3)
+    dv = np.empty(3)
+    rn = np.empty(3)
+    f = 1.0 - eps
+    for k in range(start, stop):
+        i = src[k]
+        for a in range(D):
+            s = 0.0
+            t = 0.0
+            for b in range(D):
+                s += T[a, b] * source[i, b]
+                t += T[a, b] * n_src[i, b]
+            y[a] = s
+            rn[a] = t
+            dv[a] = q[k, a] - (s + T[a, D])
+        nt = n_tgt[k]
+        if D == 3:
+            # C = C_q + R C_p R^T = 2 I - f (n_q n_q^T + (R n_p)(R n_p)^T); M = C^-1 by cofactors (SPD, eig >= 2 eps).
+            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
+            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
+            c02 = -f * (nt[0] * nt[2] + rn[0] * rn[2])
+            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
+            c12 = -f * (nt[1] * nt[2] + rn[1] * rn[2])
+            c22 = 2.0 - f * (nt[2] * nt[2] + rn[2] * rn[2])
+            A_ = c11 * c22 - c12 * c12
+            B_ = c02 * c12 - c01 * c22
+            C_ = c01 * c12 - c02 * c11
+            det = c00 * A_ + c01 * B_ + c02 * C_
+            M[0, 0], M[0, 1], M[0, 2] = A_ / det, B_ / det, C_ / det
+            M[1, 1], M[1, 2] = (c00 * c22 - c02 * c02) / det, (c01 * c02 - c00 * c12) / det
+            M[2, 2] = (c00 * c11 - c01 * c01) / det
+            M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
+            # J = [I, -hat(R p)]
+            J[0, 0] = J[1, 1] = J[2, 2] = 1.0
+            J[0, 4], J[0, 5] = y[2], -y[1]
+            J[1, 3], J[1, 5] = -y[2], y[0]
+            J[2, 3], J[2, 4] = y[1], -y[0]
+        else:
+            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
+            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
+            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
+            det = c00 * c11 - c01 * c01
+            M[0, 0], M[1, 1], M[0, 1], M[1, 0] = c11 / det, c00 / det, -c01 / det, -c01 / det
+            J[0, 0] = J[1, 1] = 1.0
+            J[0, 2], J[1, 2] = -y[1], y[0]
+        m2 = 0.0
+        for a in range(D):
+            for b in range(dof):
+                s = 0.0
+                for c in range(D):
+                    s += M[a, c] * J[c, b]
+                MJ[a, b] = s
+            for c in range(D):
+                m2 += dv[a] * M[a, c] * dv[c]
+        r_out[k] = math.sqrt(max(m2, 0.0))
+        wk = w[k]
+        for a in range(dof):
+            for b in range(a, dof):
+                s = 0.0
+                for c in range(D):
+                    s += J[c, a] * MJ[c, b]
+                out[a, b] += wk * s
+            s = 0.0
+            for c in range(D):
+                s += MJ[c, a] * dv[c]
+            out[a, dof] += wk * s
+
+
+@njit(cache=True)
+def _plane_serial(source, T, src, q, n, w, parts):  # type: ignore[no-untyped-def]
+    for blk in range(parts.shape[0]):
+        _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
+
+
+@njit(cache=True, parallel=True)
+def _plane_parallel(source, T, src, q, n, w, parts):  # type: ignore[no-untyped-def]
+    for blk in prange(parts.shape[0]):
+        _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
+
+
+@njit(cache=True)
+def _gicp_serial(source, T, src, q, n_src, n_tgt, w, eps, parts, r_out):  # type: ignore[no-untyped-def]
+    for blk in range(parts.shape[0]):
+        stop = min((blk + 1) * BLOCK, src.size)
+        _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+
+
+@njit(cache=True, parallel=True)
+def _gicp_parallel(source, T, src, q, n_src, n_tgt, w, eps, parts, r_out):  # type: ignore[no-untyped-def]
+    for blk in prange(parts.shape[0]):
+        stop = min((blk + 1) * BLOCK, src.size)
+        _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+
+
+@njit(cache=True)
+def _sum_blocks(parts: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """H (symmetric, from the upper triangles) and b from the block sums, added in block order."""
+    dof = parts.shape[1]
+    acc = np.zeros((dof, dof + 1))
+    for blk in range(parts.shape[0]):
+        for a in range(dof):
+            for b in range(a, dof + 1):
+                acc[a, b] += parts[blk, a, b]
+    H = np.empty((dof, dof))
+    for a in range(dof):
+        for b in range(a, dof):
+            H[a, b] = H[b, a] = acc[a, b]
+    return H, acc[:, dof].copy()
+
+
+def _parts(K: int, D: int) -> FloatArray:
+    dof = 3 if D == 2 else 6
+    return np.zeros((max((K + BLOCK - 1) // BLOCK, 1), dof, dof + 1))
+
+
+def plane_system(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray, n_threads: int
+) -> tuple[FloatArray, FloatArray]:
+    """Point-to-plane normal equations (H, g) = (sum w J^T J, -sum w J^T r): the step solves H delta = g."""
+    parts = _parts(src.size, source.shape[1])
+    run = _plane_parallel if parallel_rows(src.size, n_threads) else _plane_serial
+    run(source, T, src, q, n, w, parts)
+    return _sum_blocks(parts)
+
+
+def gicp_system(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n_src: FloatArray, n_tgt: FloatArray,
+    w: FloatArray, eps: float, n_threads: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
+    """GICP normal equations (H, b) = (sum w J^T M J, sum w J^T M d) and each pair's sqrt(d^T M d);
+    ``n_src`` is indexed by source row, ``n_tgt`` by pair."""
+    parts = _parts(src.size, source.shape[1])
+    r = np.empty(src.size)
+    run = _gicp_parallel if parallel_rows(src.size, n_threads) else _gicp_serial
+    run(source, T, src, q, n_src, n_tgt, w, eps, parts, r)
+    H, b = _sum_blocks(parts)
+    return H, b, r
+
+
+def warm_up(n_threads: int = 2) -> None:
+    """Compile (or load from the cache) every kernel here and in ``spatial.fastkd``, 2D and 3D, serial and
+    parallel, so that the first registration does not pay it."""
+    from icpslam.spatial import fastkd  # lazy: only to warm its kernels too
+
+    fastkd.warm_up(n_threads)
+    rng = np.random.default_rng(0)
+    threads = (1, max(2, n_threads))
+    for D in (2, 3):
+        K = MIN_PARALLEL_ROWS
+        P = rng.normal(size=(K, D))
+        tree = FastKDTree(P)
+        cache = NearestCache.empty(tree, P, 1.0, 1.1)
+        src = np.arange(K)
+        nrm = np.tile(np.eye(D)[-1], (K, 1))
+        for t in threads:
+            cache.query(tree, P, True, t)
+            plane_system(P, np.eye(D + 1), src, P, nrm, np.ones(K), t)
+            gicp_system(P, np.eye(D + 1), src, P, nrm, nrm, np.ones(K), 1e-3, t)
+    P2 = np.column_stack([np.cos(np.linspace(0, 3, 50)), np.sin(np.linspace(0, 3, 50))])
+    seg = P2[1:] - P2[:-1]
+    length = np.sqrt((seg**2).sum(1))
+    m = plicp_associate(P2, np.column_stack([-seg[:, 1], seg[:, 0]]) / length[:, None], length, P2,
+                        np.zeros(50), np.arange(50), 1.0)  # fmt: skip
+    solve_point_to_line(P2, m[0], m[4], m[5], np.ones(m[0].size))

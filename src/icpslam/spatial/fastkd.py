@@ -1,0 +1,459 @@
+"""A compiled K-D tree and the neighbourhood PCA built on it (numba, cached to disk on first use).
+
+What the registration core asks of a tree, in compiled loops instead of SciPy calls and NumPy batches:
+
+* ``FastKDTree(points)``: a median-split tree (as ``spatial.kdtree.KDTree`` builds with SciPy), leaves of at most ``LEAF_SIZE`` points, the points stored in tree order for locality;
+* ``query(Q, k, distance_upper_bound)``: the exact k nearest neighbours of each row, the same answer as
+  ``KDTree.query`` (strictly closer than the bound, misses as index -1 and distance inf), except that ties between
+  equidistant points may break differently;
+* ``normals_at(rows, k)``: the PCA normal of each asked row's k-neighbourhood (the eigenvector of the smallest
+  eigenvalue of its sample covariance, by cyclic Jacobi rotations: accurate to rounding, like LAPACK's ``eigh``,
+  but per point without a library call).
+
+Every per-row loop has a serial and a ``prange`` driver over one row function: rows are independent, so the
+parallel answer is the serial one bit for bit, whatever the thread count. The parallel driver runs only when the
+caller asks for more than one thread and there are at least ``MIN_PARALLEL_ROWS`` rows (a parallel region costs
+more than a small batch of queries). Compiled functions are cached in ``__pycache__`` (``cache=True``): the first
+call in a fresh install compiles them (seconds), later processes load them (milliseconds); ``warm_up`` compiles
+them all ahead of use.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+from numpy.typing import ArrayLike, NDArray
+
+from icpslam.errors import InputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+LEAF_SIZE = 16
+# Below this many rows a batch runs serially even when threads are allowed: waking a second thread costs more
+# than a few hundred tree queries (measured: a numba/OpenMP parallel region ~10 us on an idle core, ~1 ms when the
+# cores are shared).
+MIN_PARALLEL_ROWS = 1024
+_STACK = 128  # depth-first stack of a query: the tree depth is at most log2(n) + 1 < 64 levels, two entries each
+
+
+def resolve_threads(n_threads: int) -> int:
+    """The thread count for ``n_threads`` (0 or -1 = all the cores numba may use), capped at what numba allows."""
+    top = int(numba.config.NUMBA_NUM_THREADS)
+    return top if n_threads <= 0 else min(int(n_threads), top)
+
+
+def parallel_rows(rows: int, threads: int) -> bool:
+    """Whether a batch of ``rows`` runs on the parallel driver with ``threads`` allowed (0 / -1: all cores)."""
+    return (threads > 1 or threads <= 0) and rows >= MIN_PARALLEL_ROWS and resolve_threads(threads) > 1
+
+
+# --------------------------------------------------------------------------------------------------------- build
+
+
+@njit(cache=True)
+def _select(perm: IntArray, pts: FloatArray, lo: int, hi: int, kth: int, dim: int) -> None:
+    """Reorder perm[lo:hi] so that perm[kth] holds the point of rank kth along ``dim`` (Hoare's selection)."""
+    while hi - lo > 1:
+        pivot = pts[perm[(lo + hi) // 2], dim]
+        i, j = lo, hi - 1
+        while i <= j:
+            while pts[perm[i], dim] < pivot:
+                i += 1
+            while pts[perm[j], dim] > pivot:
+                j -= 1
+            if i <= j:
+                perm[i], perm[j] = perm[j], perm[i]
+                i += 1
+                j -= 1
+        if kth <= j:
+            hi = j + 1
+        elif kth >= i:
+            lo = i
+        else:
+            return
+
+
+@njit(cache=True)
+def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """Tree arrays: the points in tree order, their original rows, per node (lo, hi, left, right, split axis) with
+    left = right = -1 for a leaf (its points are pts[lo:hi]), and per node the cut (largest coordinate of the left
+    child, smallest of the right child) along the split axis.
+
+    Each node splits at the median along the longest side of its points' bounding box."""
+    n, D = points.shape
+    perm = np.arange(n)
+    half = max((leaf_size + 1) // 2, 1)
+    max_nodes = 2 * (n // half + 1) + 1
+    nodes = np.empty((max_nodes, 5), dtype=np.intp)
+    cut = np.zeros((max_nodes, 2))
+    lo_box = np.empty(D)
+    hi_box = np.empty(D)
+    nodes[0, 0], nodes[0, 1] = 0, n
+    count = 1
+    stack = np.empty(_STACK, dtype=np.intp)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        lo, hi = nodes[node, 0], nodes[node, 1]
+        lo_box[:] = np.inf
+        hi_box[:] = -np.inf
+        for i in range(lo, hi):
+            for d in range(D):
+                v = points[perm[i], d]
+                lo_box[d] = min(lo_box[d], v)
+                hi_box[d] = max(hi_box[d], v)
+        dim = 0
+        for d in range(1, D):
+            if hi_box[d] - lo_box[d] > hi_box[dim] - lo_box[dim]:
+                dim = d
+        if hi - lo <= leaf_size or hi_box[dim] - lo_box[dim] <= 0.0:
+            nodes[node, 2] = nodes[node, 3] = nodes[node, 4] = -1
+            continue
+        mid = lo + (hi - lo) // 2
+        _select(perm, points, lo, hi, mid, dim)
+        left_max = -np.inf
+        for i in range(lo, mid):
+            left_max = max(left_max, points[perm[i], dim])
+        right_min = np.inf
+        for i in range(mid, hi):
+            right_min = min(right_min, points[perm[i], dim])
+        left, right = count, count + 1
+        count += 2
+        nodes[left, 0], nodes[left, 1] = lo, mid
+        nodes[right, 0], nodes[right, 1] = mid, hi
+        nodes[node, 2], nodes[node, 3], nodes[node, 4] = left, right, dim
+        cut[node, 0], cut[node, 1] = left_max, right_min
+        stack[top] = right
+        stack[top + 1] = left
+        top += 2
+    ordered = np.empty((n, D))
+    for i in range(n):
+        for d in range(D):
+            ordered[i, d] = points[perm[i], d]
+    return ordered, perm, nodes[:count].copy(), cut[:count].copy()
+
+
+@njit(cache=True, inline="always")
+def query_scratch(k: int) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray]:
+    """Work arrays of one query: the pending-subtree stack (node, bound, per-axis offsets) and the k best."""
+    return (
+        np.empty(_STACK, dtype=np.intp), np.empty(_STACK), np.empty((_STACK, 3)), np.empty(k),
+        np.empty(k, dtype=np.intp),
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------- query
+
+
+@njit(cache=True, inline="always")
+def knn_into(
+    pts: FloatArray, nodes: IntArray, cut: FloatArray, q: FloatArray, k: int, bound2: float,
+    stack: IntArray, stack_lb: FloatArray, stack_off: FloatArray, out_d2: FloatArray, out_j: IntArray,
+) -> None:  # fmt: skip
+    """The k nearest tree-order points strictly closer than sqrt(bound2): squared distances ascending in
+    ``out_d2`` (inf where fewer were found) and tree-order indices in ``out_j`` (-1).
+
+    Depth first, nearer child first, with nanoflann's incremental bound (Arya & Mount 1993): each pending subtree
+    carries the squared per-axis offsets of q from its region, and their sum, a lower bound on any distance in it.
+    """
+    D = pts.shape[1]
+    for m in range(k):
+        out_d2[m] = np.inf
+        out_j[m] = -1
+    worst = bound2
+    stack[0] = 0
+    stack_lb[0] = 0.0
+    for d in range(D):
+        stack_off[0, d] = 0.0
+    top = 1
+    q0, q1 = q[0], q[1]
+    q2 = q[2] if D == 3 else 0.0
+    while top > 0:
+        top -= 1
+        node, lb = stack[top], stack_lb[top]
+        if lb >= worst:
+            continue
+        off0, off1, off2 = stack_off[top, 0], stack_off[top, 1], stack_off[top, 2] if D == 3 else 0.0
+        while nodes[node, 2] >= 0:
+            dim = nodes[node, 4]
+            v = q0 if dim == 0 else (q1 if dim == 1 else q2)
+            # cut[node] = (largest coordinate of the left child, smallest of the right child) along dim.
+            g_lo, g_hi = v - cut[node, 0], v - cut[node, 1]
+            if g_lo + g_hi < 0.0:
+                near, far, c = nodes[node, 2], nodes[node, 3], g_hi * g_hi
+            else:
+                near, far, c = nodes[node, 3], nodes[node, 2], g_lo * g_lo
+            old = off0 if dim == 0 else (off1 if dim == 1 else off2)
+            far_lb = lb - old + c
+            if far_lb < worst:
+                stack[top] = far
+                stack_lb[top] = far_lb
+                stack_off[top, 0], stack_off[top, 1] = off0, off1
+                if D == 3:
+                    stack_off[top, 2] = off2
+                stack_off[top, dim] = c
+                top += 1
+            node = near
+        for i in range(nodes[node, 0], nodes[node, 1]):
+            e0, e1 = q0 - pts[i, 0], q1 - pts[i, 1]
+            d2 = e0 * e0 + e1 * e1
+            if D == 3:
+                e2 = q2 - pts[i, 2]
+                d2 += e2 * e2
+            if d2 < worst:
+                # Insert, keeping the list sorted; the last one falls off.
+                m = k - 1
+                while m > 0 and out_d2[m - 1] > d2:
+                    out_d2[m] = out_d2[m - 1]
+                    out_j[m] = out_j[m - 1]
+                    m -= 1
+                out_d2[m] = d2
+                out_j[m] = i
+                if out_j[k - 1] >= 0:
+                    worst = out_d2[k - 1]
+
+
+@njit(cache=True, inline="always")
+def _knn_row(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, q: FloatArray, k: int, bound2: float,
+    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    stack, stack_lb, stack_off, d2, j = work
+    knn_into(pts, nodes, cut, q, k, bound2, stack, stack_lb, stack_off, d2, j)
+    for m in range(k):
+        out_d[m] = math.sqrt(d2[m])
+        out_i[m] = perm[j[m]] if j[m] >= 0 else -1
+
+
+@njit(cache=True)
+def _knn_rows_serial(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray,
+    Q: FloatArray, k: int, bound2: float, out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    work = query_scratch(k)
+    for r in range(Q.shape[0]):
+        _knn_row(pts, perm, nodes, cut, Q[r], k, bound2, work, out_d[r], out_i[r])
+
+
+@njit(cache=True, parallel=True)
+def _knn_rows_parallel(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray,
+    Q: FloatArray, k: int, bound2: float, out_d: FloatArray, out_i: IntArray,
+) -> None:  # fmt: skip
+    for r in prange(Q.shape[0]):
+        _knn_row(pts, perm, nodes, cut, Q[r], k, bound2, query_scratch(k), out_d[r], out_i[r])
+
+
+# ------------------------------------------------------------------------------------------------------- normals
+
+
+@njit(cache=True, inline="always")
+def _rotate(A: FloatArray, V: FloatArray, p: int, q: int) -> bool:
+    """One Jacobi rotation zeroing A[p, q] of the symmetric 3x3 A (Golub & Van Loan, Alg. 8.4.2); V collects the
+    rotations (its columns converge to the eigenvectors). An entry below rounding of its diagonal pair
+    (|a_pq| <= eps sqrt|a_pp a_qq|, the criterion of Demmel & Veselic's relatively accurate Jacobi) is set to zero
+    instead; returns whether a rotation was applied."""
+    apq = A[p, q]
+    if abs(apq) <= 2.220446049250313e-16 * math.sqrt(abs(A[p, p] * A[q, q])):
+        A[p, q] = A[q, p] = 0.0
+        return False
+    theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+    if theta < 0.0:
+        t = -t
+    c = 1.0 / math.sqrt(t * t + 1.0)
+    s = t * c
+    for r in range(3):
+        arp, arq = A[r, p], A[r, q]
+        A[r, p] = c * arp - s * arq
+        A[r, q] = s * arp + c * arq
+    for r in range(3):
+        apr, aqr = A[p, r], A[q, r]
+        A[p, r] = c * apr - s * aqr
+        A[q, r] = s * apr + c * aqr
+    A[p, q] = A[q, p] = 0.0
+    for r in range(3):
+        vrp, vrq = V[r, p], V[r, q]
+        V[r, p] = c * vrp - s * vrq
+        V[r, q] = s * vrp + c * vrq
+    return True
+
+
+@njit(cache=True, inline="always")
+def smallest_eigenvector(C: FloatArray, A: FloatArray, V: FloatArray, out: FloatArray) -> None:
+    """Unit eigenvector of the smallest eigenvalue of the symmetric 2x2 or 3x3 ``C`` into ``out`` (``A``, ``V``:
+    3x3 scratch). 2D in closed form (the angle of the eigenvectors), 3D by cyclic Jacobi sweeps until a sweep
+    finds every off-diagonal entry below rounding (quadratic convergence: 3-5 sweeps)."""
+    D = C.shape[0]
+    if D == 2:
+        phi = 0.5 * math.atan2(2.0 * C[0, 1], C[0, 0] - C[1, 1])
+        out[0], out[1] = -math.sin(phi), math.cos(phi)
+        return
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = C[i, j]
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(32):
+        r01 = _rotate(A, V, 0, 1)
+        r02 = _rotate(A, V, 0, 2)
+        r12 = _rotate(A, V, 1, 2)
+        if not (r01 or r02 or r12):
+            break
+    m = 0
+    if A[1, 1] < A[m, m]:
+        m = 1
+    if A[2, 2] < A[m, m]:
+        m = 2
+    for i in range(3):
+        out[i] = V[i, m]
+
+
+@njit(cache=True, inline="always")
+def _normal_one(
+    points: FloatArray, pts: FloatArray, nodes: IntArray, cut: FloatArray, row: int, k: int,
+    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], C: FloatArray, A: FloatArray, V: FloatArray,
+    out: FloatArray,
+) -> None:  # fmt: skip
+    """PCA normal of ``points[row]``'s k nearest neighbours (itself included), the sample covariance over k."""
+    D = points.shape[1]
+    stack, stack_lb, stack_off, d2, j = work
+    knn_into(pts, nodes, cut, points[row], k, np.inf, stack, stack_lb, stack_off, d2, j)
+    m0 = m1 = m2 = 0.0
+    for m in range(k):
+        m0 += pts[j[m], 0]
+        m1 += pts[j[m], 1]
+        if D == 3:
+            m2 += pts[j[m], 2]
+    m0, m1, m2 = m0 / k, m1 / k, m2 / k
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for m in range(k):
+        e0, e1 = pts[j[m], 0] - m0, pts[j[m], 1] - m1
+        c00 += e0 * e0
+        c01 += e0 * e1
+        c11 += e1 * e1
+        if D == 3:
+            e2 = pts[j[m], 2] - m2
+            c02 += e0 * e2
+            c12 += e1 * e2
+            c22 += e2 * e2
+    C[0, 0], C[0, 1], C[1, 0], C[1, 1] = c00 / k, c01 / k, c01 / k, c11 / k
+    if D == 3:
+        C[0, 2] = C[2, 0] = c02 / k
+        C[1, 2] = C[2, 1] = c12 / k
+        C[2, 2] = c22 / k
+    smallest_eigenvector(C, A, V, out)
+
+
+@njit(cache=True)
+def _normals_serial(
+    points: FloatArray, pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int,
+    out: FloatArray,
+) -> None:  # fmt: skip
+    D = points.shape[1]
+    work = query_scratch(k)
+    C, A, V = np.empty((D, D)), np.empty((3, 3)), np.empty((3, 3))
+    for r in range(rows.size):
+        _normal_one(points, pts, nodes, cut, rows[r], k, work, C, A, V, out[r])
+
+
+@njit(cache=True, parallel=True)
+def _normals_parallel(
+    points: FloatArray, pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int,
+    out: FloatArray,
+) -> None:  # fmt: skip
+    D = points.shape[1]
+    for r in prange(rows.size):
+        C, A, V = np.empty((D, D)), np.empty((3, 3)), np.empty((3, 3))
+        _normal_one(points, pts, nodes, cut, rows[r], k, query_scratch(k), C, A, V, out[r])
+
+
+@njit(cache=True)
+def _unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
+    """The distinct rows not yet ``known`` (marked known on the way), in order of first appearance."""
+    out = np.empty(rows.size, dtype=np.intp)
+    n = 0
+    for r in rows:
+        if not known[r]:
+            known[r] = True
+            out[n] = r
+            n += 1
+    return out[:n]
+
+
+# ------------------------------------------------------------------------------------------------------- the tree
+
+
+class FastKDTree:
+    """Compiled K-D tree on an (N, D) point set (D = 2 or 3), with a lazily filled normal per point."""
+
+    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE) -> None:
+        P = np.ascontiguousarray(points, dtype=float)
+        if P.ndim != 2 or P.shape[0] == 0 or P.shape[1] not in (2, 3):
+            raise InputError(f"FastKDTree needs a non-empty (N, 2) or (N, 3) array, got shape {P.shape}")
+        if not np.all(np.isfinite(P)):
+            raise InputError("FastKDTree: points contain NaN or inf")
+        self.points = P
+        self.pts, self.perm, self.nodes, self.cut = _build(P, leaf_size)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.points.shape[1])
+
+    @property
+    def arrays(self) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+        """(tree-order points, their original rows, nodes, cuts) for compiled callers."""
+        return self.pts, self.perm, self.nodes, self.cut
+
+    def query(
+        self, queries: ArrayLike, k: int = 1, distance_upper_bound: float = np.inf, workers: int = 1
+    ) -> tuple[FloatArray, IntArray]:
+        """Nearest ``k`` neighbours of each query: (distances, indices), shapes (M,) for k=1 else (M, k); as
+        ``KDTree.query``, on ``workers`` threads (-1 or 0: all cores)."""
+        Q = np.ascontiguousarray(queries, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.dim:
+            raise InputError(f"query points must be (M, {self.dim}), got shape {Q.shape}")
+        if k < 1:
+            raise InputError(f"k must be >= 1, got {k}")
+        d = np.empty((Q.shape[0], k))
+        i = np.empty((Q.shape[0], k), dtype=np.intp)
+        bound2 = distance_upper_bound * distance_upper_bound
+        run = _knn_rows_parallel if parallel_rows(Q.shape[0], workers) else _knn_rows_serial
+        run(*self.arrays, Q, k, bound2, d, i)
+        return (d[:, 0], i[:, 0]) if k == 1 else (d, i)
+
+    def normals(self, rows: IntArray, k: int, workers: int = 1) -> FloatArray:
+        """PCA normals (len(rows), D) of ``points[rows]`` over their k nearest neighbours (D <= k <= N), on
+        ``workers`` threads."""
+        if k < self.dim or k > len(self):
+            raise InputError(f"normals need {self.dim} <= k <= {len(self)} neighbours, got {k}")
+        rows = np.ascontiguousarray(rows, dtype=np.intp)
+        out = np.empty((rows.size, self.dim))
+        run = _normals_parallel if parallel_rows(rows.size, workers) else _normals_serial
+        run(self.points, *self.arrays, rows, k, out)
+        return out
+
+
+def unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
+    """The distinct entries of ``rows`` whose ``known`` flag is False, flagged True on the way (first-seen order)."""
+    return _unknown_rows(np.ascontiguousarray(rows, dtype=np.intp), known)
+
+
+def warm_up(n_threads: int = 2) -> None:
+    """Compile (or load from the cache) every kernel of this module for 2D and 3D, serial and parallel."""
+    rng = np.random.default_rng(0)
+    for D in (2, 3):
+        P = rng.normal(size=(MIN_PARALLEL_ROWS, D))
+        tree = FastKDTree(P)
+        for threads in (1, max(2, n_threads)):
+            tree.query(P, k=2, distance_upper_bound=1.0, workers=threads)
+            tree.normals(np.arange(len(P)), 10, workers=threads)
+        unknown_rows(np.arange(4), np.zeros(4, dtype=bool))
