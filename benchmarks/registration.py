@@ -79,7 +79,7 @@ def best_of(fn: Callable[[], tuple[FloatArray, int]], repeats: int) -> tuple[flo
 
 
 def ours(method: str, workers: int) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]:
-    cfg = kp.KittiPairsConfig().registration(method).replace(workers=workers)
+    cfg = kp.KittiPairsConfig().registration(method).replace(n_threads=workers)
     assert cfg.max_correspondence_distance == MAX_DIST and cfg.max_iterations == MAX_ITER
     assert cfg.normal_neighbors == NEIGHBORS
 

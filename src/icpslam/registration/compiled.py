@@ -24,7 +24,15 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
-from icpslam.spatial.fastkd import MIN_PARALLEL_ROWS, FastKDTree, knn_into, parallel_rows, query_scratch
+from icpslam.spatial.fastkd import (
+    MIN_PARALLEL_ROWS,
+    ROW_BLOCK,
+    FastKDTree,
+    knn_into,
+    n_blocks,
+    parallel_rows,
+    query_scratch,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -35,42 +43,47 @@ BLOCK = 256  # pairs per partial sum of a linear system
 # ------------------------------------------------------------------------------------------ nearest-neighbour cache
 
 
-@njit(cache=True, inline="always")
-def _nearest_row(
-    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, r: int,
+@njit(cache=True)
+def _nearest_block(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, blk: int,
     anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
-    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], out_d: FloatArray, out_i: IntArray,
+    out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
+    """The rows of block blk (fastkd.ROW_BLOCK rows): search again where the cached answer may have changed (the
+    last two answers offered first), then answer from the cache. ``idx`` holds (nearest, second nearest) per row
+    in tree order, -1 for none."""
     D = Q.shape[1]
-    moved2 = 0.0
-    for d in range(D):
-        e = Q[r, d] - anchor[r, d]
-        moved2 += e * e
-    # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
-    if fresh or 4.0 * moved2 >= lim2[r]:
-        stack, stack_lb, stack_off, d2, j = work
-        knn_into(pts, nodes, cut, Q[r], 2, bound * bound, stack, stack_lb, stack_off, d2, j)
-        if j[0] >= 0:
-            limit = min(math.sqrt(d2[1]), bound) - math.sqrt(d2[0])
-            idx[r] = perm[j[0]]
-        else:
-            limit = 2.0 * (bound - max_dist)
-            idx[r] = -1
-        limit -= 2.0 * margin
-        lim2[r] = limit * limit if limit > 0.0 else -1.0
+    stack, stack_lb, stack_off, d2, j = query_scratch(2)
+    for r in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, Q.shape[0])):
+        moved2 = 0.0
         for d in range(D):
-            anchor[r, d] = Q[r, d]
-    i = idx[r]
-    out_d[r] = np.inf
-    out_i[r] = -1
-    if i >= 0:
-        s = 0.0
-        for d in range(D):
-            e = Q[r, d] - points[i, d]
-            s += e * e
-        if s < max_dist * max_dist:
-            out_d[r] = math.sqrt(s)
-            out_i[r] = i
+            e = Q[r, d] - anchor[r, d]
+            moved2 += e * e
+        # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
+        if fresh or 4.0 * moved2 >= lim2[r]:
+            s0, s1 = (-1, -1) if fresh else (idx[r, 0], idx[r, 1])
+            knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, 2, bound * bound, stack,
+                     stack_lb, stack_off, d2, j, s0, s1)  # fmt: skip
+            idx[r, 0], idx[r, 1] = j[0], j[1]
+            if j[0] >= 0:
+                limit = min(math.sqrt(d2[1]), bound) - math.sqrt(d2[0])
+            else:
+                limit = 2.0 * (bound - max_dist)
+            limit -= 2.0 * margin
+            lim2[r] = limit * limit if limit > 0.0 else -1.0
+            for d in range(D):
+                anchor[r, d] = Q[r, d]
+        i = idx[r, 0]
+        out_d[r] = np.inf
+        out_i[r] = -1
+        if i >= 0:
+            s = 0.0
+            for d in range(D):
+                e = Q[r, d] - pts[i, d]
+                s += e * e
+            if s < max_dist * max_dist:
+                out_d[r] = math.sqrt(s)
+                out_i[r] = perm[i]
 
 
 @njit(cache=True)
@@ -79,10 +92,9 @@ def _nearest_serial(
     anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    work = query_scratch(2)
-    for r in range(Q.shape[0]):
-        _nearest_row(pts, perm, nodes, cut, points, Q, r, anchor, idx, lim2, max_dist, bound, margin, fresh, work,
-                     out_d, out_i)  # fmt: skip
+    for blk in range(n_blocks(Q.shape[0])):
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+                       out_d, out_i)  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
@@ -91,16 +103,17 @@ def _nearest_parallel(
     anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    for r in prange(Q.shape[0]):
-        _nearest_row(pts, perm, nodes, cut, points, Q, r, anchor, idx, lim2, max_dist, bound, margin, fresh,
-                     query_scratch(2), out_d, out_i)  # fmt: skip
+    for blk in prange(n_blocks(Q.shape[0])):
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+                       out_d, out_i)  # fmt: skip
 
 
 @dataclass
 class NearestCache:
-    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the nearest
-    target point ``idx`` (-1: none within the bound) and ``lim2``, the square of how far (times two) the row may
-    move with that answer still exact (see ``correspondences._NearestCache``, the same rule)."""
+    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the two
+    nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``lim2``, the square of how
+    far (times two) the row may move with that answer still exact (see ``correspondences._NearestCache``, the
+    same rule)."""
 
     max_dist: float
     bound: float
@@ -114,7 +127,7 @@ class NearestCache:
         # Far above the rounding error of the distances (~1e-16 * scale), far below any useful distance.
         scale = max(float(np.abs(tree.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
         n = Q.shape[0]
-        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q), np.empty(n, np.intp), np.empty(n))
+        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q), np.empty((n, 2), np.intp), np.empty(n))
 
     def query(self, tree: FastKDTree, Q: FloatArray, fresh: bool, n_threads: int) -> tuple[FloatArray, IntArray]:
         """Distances (inf = none) and indices (-1 = none) of the nearest target point within ``max_dist``."""
@@ -124,6 +137,41 @@ class NearestCache:
         run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.lim2, self.max_dist, self.bound, self.margin,
             fresh, out_d, out_i)  # fmt: skip
         return out_d, out_i
+
+
+@njit(cache=True)
+def pairs_from_nearest(
+    points: FloatArray, d: FloatArray, i: IntArray
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:  # fmt: skip
+    """The rows with a nearest target point (i >= 0): (source rows, target rows, distances, target points)."""
+    n, D = i.size, points.shape[1]
+    K = 0
+    for r in range(n):
+        if i[r] >= 0:
+            K += 1
+    src, tgt, dist, q = np.empty(K, np.intp), np.empty(K, np.intp), np.empty(K), np.empty((K, D))
+    K = 0
+    for r in range(n):
+        j = i[r]
+        if j >= 0:
+            src[K], tgt[K], dist[K] = r, j, d[r]
+            for c in range(D):
+                q[K, c] = points[j, c]
+            K += 1
+    return src, tgt, dist, q
+
+
+@njit(cache=True)
+def plane_residuals(src_w: FloatArray, src: IntArray, q: FloatArray, n: FloatArray) -> FloatArray:
+    """n_k . (src_w[src_k] - q_k) per pair: the point-to-line / point-to-plane residual."""
+    r = np.empty(src.size)
+    D = q.shape[1]
+    for k in range(src.size):
+        s = 0.0
+        for c in range(D):
+            s += n[k, c] * (src_w[src[k], c] - q[k, c])
+        r[k] = s
+    return r
 
 
 # ----------------------------------------------------------------------------------------------------------- PLICP
@@ -408,26 +456,52 @@ def _gicp_block(
 
 
 @njit(cache=True)
-def _plane_serial(source, T, src, q, n, w, parts):  # type: ignore[no-untyped-def]
+def _plane_serial(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray, parts: FloatArray
+) -> None:
     for blk in range(parts.shape[0]):
         _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
 
 
 @njit(cache=True, parallel=True)
-def _plane_parallel(source, T, src, q, n, w, parts):  # type: ignore[no-untyped-def]
+def _plane_parallel(
+    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray, parts: FloatArray
+) -> None:
     for blk in prange(parts.shape[0]):
         _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
 
 
 @njit(cache=True)
-def _gicp_serial(source, T, src, q, n_src, n_tgt, w, eps, parts, r_out):  # type: ignore[no-untyped-def]
+def _gicp_serial(
+    source: FloatArray,
+    T: FloatArray,
+    src: IntArray,
+    q: FloatArray,
+    n_src: FloatArray,
+    n_tgt: FloatArray,
+    w: FloatArray,
+    eps: float,
+    parts: FloatArray,
+    r_out: FloatArray,
+) -> None:
     for blk in range(parts.shape[0]):
         stop = min((blk + 1) * BLOCK, src.size)
         _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)
 
 
 @njit(cache=True, parallel=True)
-def _gicp_parallel(source, T, src, q, n_src, n_tgt, w, eps, parts, r_out):  # type: ignore[no-untyped-def]
+def _gicp_parallel(
+    source: FloatArray,
+    T: FloatArray,
+    src: IntArray,
+    q: FloatArray,
+    n_src: FloatArray,
+    n_tgt: FloatArray,
+    w: FloatArray,
+    eps: float,
+    parts: FloatArray,
+    r_out: FloatArray,
+) -> None:
     for blk in prange(parts.shape[0]):
         stop = min((blk + 1) * BLOCK, src.size)
         _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)

@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from icpslam.errors import InputError
 from icpslam.registration import compiled as nb
-from icpslam.spatial.fastkd import FastKDTree, unknown_rows
+from icpslam.spatial import fastkd
+from icpslam.spatial.fastkd import FastKDTree
 from icpslam.spatial.kdtree import KDTree
 from icpslam.spatial.normals import estimate_covariances
 
@@ -74,7 +75,8 @@ class TargetModel:
     @cached_property
     def covariances(self) -> FloatArray:
         """Neighbourhood covariances (N, D, D) by PCA over ``normal_neighbors`` points."""
-        cov, _ = estimate_covariances(self.points, k=self.normal_neighbors, tree=self.tree, workers=self.workers)
+        tree = self.tree if isinstance(self.tree, KDTree) else None
+        cov, _ = estimate_covariances(self.points, k=self.normal_neighbors, tree=tree, workers=self.workers)
         return cov
 
     @cached_property
@@ -135,10 +137,9 @@ class TargetModel:
                 raise InputError(f"normal estimation needs k >= {D}, got {self.normal_neighbors}")
             self._some_normals = np.zeros_like(self.points)
             self._known = np.zeros(n, dtype=bool)
-        new = unknown_rows(idx, self._known)
-        if new.size:
-            self._some_normals[new] = tree.normals(new, min(self.normal_neighbors, n), self.workers)
-        return self._some_normals[idx]
+        return fastkd.normals_at(
+            tree, idx, min(self.normal_neighbors, n), self._known, self._some_normals, self.workers
+        )
 
 
 @dataclass
@@ -243,6 +244,9 @@ class _NearestCache:
 def nearest(model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
     """Closest target point of each transformed source point within ``max_dist``."""
     d, i = model.query_nearest(src_w, max_dist)
+    if model.compiled:
+        src, tgt, dist, q = nb.pairs_from_nearest(model.points, d, i)
+        return Matches(src=src, tgt=tgt, dist=dist, q=q)
     ok = i >= 0
     src = np.flatnonzero(ok)
     tgt = i[ok]

@@ -13,8 +13,8 @@ import numpy as np
 from icpslam.registration import compiled as nb
 from icpslam.registration.base import FloatArray, IcpMethod
 from icpslam.registration.correspondences import Matches, TargetModel, nearest
-from icpslam.spatial.fastkd import FastKDTree
 from icpslam.registration.linearize import apply_increment, point_jacobians, solve_normal_equations
+from icpslam.spatial.fastkd import FastKDTree
 from icpslam.spatial.normals import estimate_covariances
 
 

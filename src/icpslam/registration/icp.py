@@ -112,7 +112,7 @@ def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: Float
                 return _LevelResult(T, it - 1, Status.CONVERGED, f"correspondence set {what}")
             seen[key] = it
         w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
-        if not np.any(w > 0):
+        if cfg.kernel != "none" and not np.any(w > 0):
             return _LevelResult(T, it - 1, Status.TOO_FEW_CORRESPONDENCES, "robust kernel gave every pair weight 0")
         try:
             T_new = method.solve(source, src_w, m, w, T)

@@ -10,9 +10,9 @@ from icpslam.errors import ConfigError
 
 def kernel_weights(name: str, residuals: NDArray[np.float64], k: float) -> NDArray[np.float64]:
     """Weights of each residual under the named kernel (none, huber, cauchy, geman_mcclure, tukey)."""
-    r = np.abs(residuals)
     if name == "none":
-        return np.ones_like(r)
+        return np.ones(residuals.shape)
+    r = np.abs(residuals)
     if name == "huber":
         return np.where(r <= k, 1.0, k / np.maximum(r, 1e-300))
     if name == "cauchy":

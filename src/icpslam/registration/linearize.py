@@ -7,6 +7,8 @@ dy = dt + dtheta x (R p) in 3D and dy = dt + dtheta * perp(R p) in 2D, with perp
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -65,6 +67,12 @@ def solve_normal_equations(H: FloatArray, b: FloatArray, rcond: float = 1e-12) -
 def pose_delta(T_new: FloatArray, T_old: FloatArray) -> tuple[float, float]:
     """Translation (m) and rotation (rad) change between two transforms."""
     D = T_new.shape[0] - 1
+    if D == 2:
+        # Scalar arithmetic: called every iteration, where NumPy's per-call cost would dominate a 2D match.
+        (a00, a01, ax), (a10, a11, ay), _ = T_new.tolist()
+        (b00, b01, bx), _, _ = T_old.tolist()
+        # R_new R_old^T = Rot(dtheta): its first column (cos, sin) from the first row of R_old.
+        return math.hypot(ax - bx, ay - T_old[1, 2]), abs(math.atan2(a10 * b00 + a11 * b01, a00 * b00 + a01 * b01))
     dt = float(np.linalg.norm(T_new[:D, D] - T_old[:D, D]))
     R = T_new[:D, :D] @ T_old[:D, :D].T
     if D == 2:

@@ -218,6 +218,8 @@ class PointToLine(IcpMethod):
 
     def residuals(self, m: Matches, src_w: FloatArray) -> FloatArray:
         assert m.n is not None
+        if self.compiled:
+            return nb.plane_residuals(src_w, m.src, m.q, m.n)
         return np.einsum("kd,kd->k", m.n, src_w[m.src] - m.q)
 
     def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:

@@ -28,6 +28,8 @@ class PointToPlane(IcpMethod):
 
     def residuals(self, m: Matches, src_w: FloatArray) -> FloatArray:
         assert m.n is not None
+        if self.compiled:
+            return nb.plane_residuals(src_w, m.src, m.q, m.n)
         return np.einsum("kd,kd->k", m.n, src_w[m.src] - m.q)
 
     def _linear(

@@ -2,7 +2,8 @@
 
 What the registration core asks of a tree, in compiled loops instead of SciPy calls and NumPy batches:
 
-* ``FastKDTree(points)``: a median-split tree (as ``spatial.kdtree.KDTree`` builds with SciPy), leaves of at most ``LEAF_SIZE`` points, the points stored in tree order for locality;
+* ``FastKDTree(points)``: a median-split tree (as ``spatial.kdtree.KDTree`` builds with SciPy), leaves of at
+  most ``LEAF_SIZE`` points, the points stored in tree order for locality;
 * ``query(Q, k, distance_upper_bound)``: the exact k nearest neighbours of each row, the same answer as
   ``KDTree.query`` (strictly closer than the bound, misses as index -1 and distance inf), except that ties between
   equidistant points may break differently;
@@ -37,18 +38,25 @@ LEAF_SIZE = 16
 # than a few hundred tree queries (measured: a numba/OpenMP parallel region ~10 us on an idle core, ~1 ms when the
 # cores are shared).
 MIN_PARALLEL_ROWS = 1024
+ROW_BLOCK = 64  # rows per task of a batch (serial and parallel drivers alike)
 _STACK = 128  # depth-first stack of a query: the tree depth is at most log2(n) + 1 < 64 levels, two entries each
 
 
 def resolve_threads(n_threads: int) -> int:
     """The thread count for ``n_threads`` (0 or -1 = all the cores numba may use), capped at what numba allows."""
-    top = int(numba.config.NUMBA_NUM_THREADS)
+    top = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
     return top if n_threads <= 0 else min(int(n_threads), top)
 
 
 def parallel_rows(rows: int, threads: int) -> bool:
     """Whether a batch of ``rows`` runs on the parallel driver with ``threads`` allowed (0 / -1: all cores)."""
     return (threads > 1 or threads <= 0) and rows >= MIN_PARALLEL_ROWS and resolve_threads(threads) > 1
+
+
+@njit(cache=True, inline="always")
+def n_blocks(rows: int) -> int:
+    """Blocks of ROW_BLOCK rows covering ``rows``."""
+    return (rows + ROW_BLOCK - 1) // ROW_BLOCK
 
 
 # --------------------------------------------------------------------------------------------------------- build
@@ -152,28 +160,64 @@ def query_scratch(k: int) -> tuple[IntArray, FloatArray, FloatArray, FloatArray,
 
 
 @njit(cache=True, inline="always")
+def _dist2(pts: FloatArray, i: int, q0: float, q1: float, q2: float) -> float:
+    e0, e1 = q0 - pts[i, 0], q1 - pts[i, 1]
+    d2 = e0 * e0 + e1 * e1
+    if pts.shape[1] == 3:
+        e2 = q2 - pts[i, 2]
+        d2 += e2 * e2
+    return d2
+
+
+@njit(cache=True, inline="always")
+def _insert(d2: float, i: int, k: int, out_d2: FloatArray, out_j: IntArray) -> None:
+    """Insert (d2, i) into the ascending list of the k best; the last one falls off."""
+    m = k - 1
+    while m > 0 and out_d2[m - 1] > d2:
+        out_d2[m] = out_d2[m - 1]
+        out_j[m] = out_j[m - 1]
+        m -= 1
+    out_d2[m] = d2
+    out_j[m] = i
+
+
+@njit(cache=True, inline="always")
 def knn_into(
-    pts: FloatArray, nodes: IntArray, cut: FloatArray, q: FloatArray, k: int, bound2: float,
+    pts: FloatArray, nodes: IntArray, cut: FloatArray, q0: float, q1: float, q2: float, k: int, bound2: float,
     stack: IntArray, stack_lb: FloatArray, stack_off: FloatArray, out_d2: FloatArray, out_j: IntArray,
+    seed0: int = -1, seed1: int = -1,
 ) -> None:  # fmt: skip
-    """The k nearest tree-order points strictly closer than sqrt(bound2): squared distances ascending in
-    ``out_d2`` (inf where fewer were found) and tree-order indices in ``out_j`` (-1).
+    """The k nearest tree-order points to (q0, q1[, q2]) strictly closer than sqrt(bound2): squared distances
+    ascending in ``out_d2`` (inf where fewer were found) and tree-order indices in ``out_j`` (-1).
 
     Depth first, nearer child first, with nanoflann's incremental bound (Arya & Mount 1993): each pending subtree
     carries the squared per-axis offsets of q from its region, and their sum, a lower bound on any distance in it.
+    ``seed0``, ``seed1`` (tree-order indices, -1: none; distinct) are candidates offered first, e.g. the last
+    answer of a query that moved a little: they tighten the bound from the start, the answer is the same.
     """
     D = pts.shape[1]
     for m in range(k):
         out_d2[m] = np.inf
         out_j[m] = -1
     worst = bound2
+    seeded = seed0 >= 0 or seed1 >= 0
+    if seed0 >= 0:
+        d2 = _dist2(pts, seed0, q0, q1, q2)
+        if d2 < worst:
+            _insert(d2, seed0, k, out_d2, out_j)
+            if out_j[k - 1] >= 0:
+                worst = out_d2[k - 1]
+    if seed1 >= 0:
+        d2 = _dist2(pts, seed1, q0, q1, q2)
+        if d2 < worst:
+            _insert(d2, seed1, k, out_d2, out_j)
+            if out_j[k - 1] >= 0:
+                worst = out_d2[k - 1]
     stack[0] = 0
     stack_lb[0] = 0.0
     for d in range(D):
         stack_off[0, d] = 0.0
     top = 1
-    q0, q1 = q[0], q[1]
-    q2 = q[2] if D == 3 else 0.0
     while top > 0:
         top -= 1
         node, lb = stack[top], stack_lb[top]
@@ -207,28 +251,28 @@ def knn_into(
                 e2 = q2 - pts[i, 2]
                 d2 += e2 * e2
             if d2 < worst:
-                # Insert, keeping the list sorted; the last one falls off.
-                m = k - 1
-                while m > 0 and out_d2[m - 1] > d2:
-                    out_d2[m] = out_d2[m - 1]
-                    out_j[m] = out_j[m - 1]
-                    m -= 1
-                out_d2[m] = d2
-                out_j[m] = i
+                if seeded and (i == seed0 or i == seed1):
+                    continue
+                _insert(d2, i, k, out_d2, out_j)
                 if out_j[k - 1] >= 0:
                     worst = out_d2[k - 1]
 
 
-@njit(cache=True, inline="always")
-def _knn_row(
-    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, q: FloatArray, k: int, bound2: float,
-    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], out_d: FloatArray, out_i: IntArray,
+@njit(cache=True)
+def _knn_block(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, Q: FloatArray, k: int, bound2: float,
+    blk: int, out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    stack, stack_lb, stack_off, d2, j = work
-    knn_into(pts, nodes, cut, q, k, bound2, stack, stack_lb, stack_off, d2, j)
-    for m in range(k):
-        out_d[m] = math.sqrt(d2[m])
-        out_i[m] = perm[j[m]] if j[m] >= 0 else -1
+    """Rows blk * ROW_BLOCK .. of a batch of queries. (Per-row calls would cost more than the query: numba counts
+    references of every array argument at each call.)"""
+    stack, stack_lb, stack_off, d2, j = query_scratch(k)
+    three = Q.shape[1] == 3
+    for r in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, Q.shape[0])):
+        knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if three else 0.0, k, bound2, stack, stack_lb,
+                 stack_off, d2, j)  # fmt: skip
+        for m in range(k):
+            out_d[r, m] = math.sqrt(d2[m])
+            out_i[r, m] = perm[j[m]] if j[m] >= 0 else -1
 
 
 @njit(cache=True)
@@ -236,9 +280,8 @@ def _knn_rows_serial(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray,
     Q: FloatArray, k: int, bound2: float, out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    work = query_scratch(k)
-    for r in range(Q.shape[0]):
-        _knn_row(pts, perm, nodes, cut, Q[r], k, bound2, work, out_d[r], out_i[r])
+    for blk in range(n_blocks(Q.shape[0])):
+        _knn_block(pts, perm, nodes, cut, Q, k, bound2, blk, out_d, out_i)
 
 
 @njit(cache=True, parallel=True)
@@ -246,8 +289,8 @@ def _knn_rows_parallel(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray,
     Q: FloatArray, k: int, bound2: float, out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    for r in prange(Q.shape[0]):
-        _knn_row(pts, perm, nodes, cut, Q[r], k, bound2, query_scratch(k), out_d[r], out_i[r])
+    for blk in prange(n_blocks(Q.shape[0])):
+        _knn_block(pts, perm, nodes, cut, Q, k, bound2, blk, out_d, out_i)
 
 
 # ------------------------------------------------------------------------------------------------------- normals
@@ -314,40 +357,44 @@ def smallest_eigenvector(C: FloatArray, A: FloatArray, V: FloatArray, out: Float
         out[i] = V[i, m]
 
 
-@njit(cache=True, inline="always")
-def _normal_one(
-    points: FloatArray, pts: FloatArray, nodes: IntArray, cut: FloatArray, row: int, k: int,
-    work: tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray], C: FloatArray, A: FloatArray, V: FloatArray,
+@njit(cache=True)
+def _normals_block(
+    points: FloatArray, pts: FloatArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int, blk: int,
     out: FloatArray,
 ) -> None:  # fmt: skip
-    """PCA normal of ``points[row]``'s k nearest neighbours (itself included), the sample covariance over k."""
+    """PCA normals of points[rows[r]] for the rows r of block blk: the k nearest neighbours (the point itself
+    included), their sample covariance over k, its smallest eigenvector."""
     D = points.shape[1]
-    stack, stack_lb, stack_off, d2, j = work
-    knn_into(pts, nodes, cut, points[row], k, np.inf, stack, stack_lb, stack_off, d2, j)
-    m0 = m1 = m2 = 0.0
-    for m in range(k):
-        m0 += pts[j[m], 0]
-        m1 += pts[j[m], 1]
+    stack, stack_lb, stack_off, d2, j = query_scratch(k)
+    C, A, V = np.empty((D, D)), np.empty((3, 3)), np.empty((3, 3))
+    for r in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, rows.size)):
+        row = rows[r]
+        knn_into(pts, nodes, cut, points[row, 0], points[row, 1], points[row, 2] if D == 3 else 0.0, k, np.inf,
+                 stack, stack_lb, stack_off, d2, j)  # fmt: skip
+        m0 = m1 = m2 = 0.0
+        for m in range(k):
+            m0 += pts[j[m], 0]
+            m1 += pts[j[m], 1]
+            if D == 3:
+                m2 += pts[j[m], 2]
+        m0, m1, m2 = m0 / k, m1 / k, m2 / k
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        for m in range(k):
+            e0, e1 = pts[j[m], 0] - m0, pts[j[m], 1] - m1
+            c00 += e0 * e0
+            c01 += e0 * e1
+            c11 += e1 * e1
+            if D == 3:
+                e2 = pts[j[m], 2] - m2
+                c02 += e0 * e2
+                c12 += e1 * e2
+                c22 += e2 * e2
+        C[0, 0], C[0, 1], C[1, 0], C[1, 1] = c00 / k, c01 / k, c01 / k, c11 / k
         if D == 3:
-            m2 += pts[j[m], 2]
-    m0, m1, m2 = m0 / k, m1 / k, m2 / k
-    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-    for m in range(k):
-        e0, e1 = pts[j[m], 0] - m0, pts[j[m], 1] - m1
-        c00 += e0 * e0
-        c01 += e0 * e1
-        c11 += e1 * e1
-        if D == 3:
-            e2 = pts[j[m], 2] - m2
-            c02 += e0 * e2
-            c12 += e1 * e2
-            c22 += e2 * e2
-    C[0, 0], C[0, 1], C[1, 0], C[1, 1] = c00 / k, c01 / k, c01 / k, c11 / k
-    if D == 3:
-        C[0, 2] = C[2, 0] = c02 / k
-        C[1, 2] = C[2, 1] = c12 / k
-        C[2, 2] = c22 / k
-    smallest_eigenvector(C, A, V, out)
+            C[0, 2] = C[2, 0] = c02 / k
+            C[1, 2] = C[2, 1] = c12 / k
+            C[2, 2] = c22 / k
+        smallest_eigenvector(C, A, V, out[r])
 
 
 @njit(cache=True)
@@ -355,11 +402,8 @@ def _normals_serial(
     points: FloatArray, pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int,
     out: FloatArray,
 ) -> None:  # fmt: skip
-    D = points.shape[1]
-    work = query_scratch(k)
-    C, A, V = np.empty((D, D)), np.empty((3, 3)), np.empty((3, 3))
-    for r in range(rows.size):
-        _normal_one(points, pts, nodes, cut, rows[r], k, work, C, A, V, out[r])
+    for blk in range(n_blocks(rows.size)):
+        _normals_block(points, pts, nodes, cut, rows, k, blk, out)
 
 
 @njit(cache=True, parallel=True)
@@ -367,10 +411,26 @@ def _normals_parallel(
     points: FloatArray, pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int,
     out: FloatArray,
 ) -> None:  # fmt: skip
-    D = points.shape[1]
-    for r in prange(rows.size):
-        C, A, V = np.empty((D, D)), np.empty((3, 3)), np.empty((3, 3))
-        _normal_one(points, pts, nodes, cut, rows[r], k, query_scratch(k), C, A, V, out[r])
+    for blk in prange(n_blocks(rows.size)):
+        _normals_block(points, pts, nodes, cut, rows, k, blk, out)
+
+
+@njit(cache=True)
+def _normals_at(
+    points: FloatArray, pts: FloatArray, nodes: IntArray, cut: FloatArray, rows: IntArray, k: int,
+    known: NDArray[np.bool_], store: FloatArray,
+) -> FloatArray:  # fmt: skip
+    """store[rows], computing (serially) the rows not yet ``known`` first."""
+    new = _unknown_rows(rows, known)
+    out = np.empty((new.size, points.shape[1]))
+    for blk in range(n_blocks(new.size)):
+        _normals_block(points, pts, nodes, cut, new, k, blk, out)
+    for r in range(new.size):
+        store[new[r]] = out[r]
+    res = np.empty((rows.size, points.shape[1]))
+    for r in range(rows.size):
+        res[r] = store[rows[r]]
+    return res
 
 
 @njit(cache=True)
@@ -447,6 +507,19 @@ def unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
     return _unknown_rows(np.ascontiguousarray(rows, dtype=np.intp), known)
 
 
+def normals_at(
+    tree: FastKDTree, rows: IntArray, k: int, known: NDArray[np.bool_], store: FloatArray, workers: int = 1
+) -> FloatArray:
+    """``store[rows]`` (N, D) of PCA normals over k neighbours, filling first the rows whose ``known`` flag is False
+    (flagged on the way): a lazily computed ``tree.normals(arange(N), k)``. Parallel when many rows are new."""
+    rows = np.ascontiguousarray(rows, dtype=np.intp)
+    if parallel_rows(rows.size, workers):
+        new = _unknown_rows(rows, known)
+        if new.size:
+            store[new] = tree.normals(new, k, workers)
+    return _normals_at(tree.points, tree.pts, tree.nodes, tree.cut, rows, k, known, store)
+
+
 def warm_up(n_threads: int = 2) -> None:
     """Compile (or load from the cache) every kernel of this module for 2D and 3D, serial and parallel."""
     rng = np.random.default_rng(0)
@@ -456,4 +529,4 @@ def warm_up(n_threads: int = 2) -> None:
         for threads in (1, max(2, n_threads)):
             tree.query(P, k=2, distance_upper_bound=1.0, workers=threads)
             tree.normals(np.arange(len(P)), 10, workers=threads)
-        unknown_rows(np.arange(4), np.zeros(4, dtype=bool))
+        normals_at(tree, np.arange(8), 10, np.zeros(len(P), dtype=bool), np.zeros_like(P))
