@@ -1,4 +1,4 @@
-"""Registration speed and accuracy side by side with small_gicp and Open3D, in one run (``make bench``).
+"""Registration speed and accuracy side by side with small_gicp, Open3D and CSM, in one run (``make bench``).
 
 KITTI: the 27 consecutive frame pairs of kitti_mini (sequences 01, 03, 05), both clouds voxel-downsampled once
 (icpslam's voxel_downsample, 1 m) and handed to every library as the same float64 arrays, from the identity, with
@@ -8,24 +8,38 @@ covariances, and the iterations. Each pair is timed ``--repeats`` times and the 
 share this machine); the table gives the median over the pairs. Errors are against KITTI's ground truth moved into
 the LiDAR frame (T = Tr^-1 P Tr).
 
-Threads: small_gicp at 1 and 2 threads (its ``num_threads``), ours at ``workers`` 1 and 2 (K-D tree queries; the
-NumPy work is single-threaded, ``blas_threads`` 1), Open3D at 1 OpenMP thread (OMP_NUM_THREADS=1 is set before it
-is imported: it has no per-call thread setting).
+Threads: small_gicp at 1 and 2 threads (its ``num_threads``), ours (the compiled backend) at ``n_threads`` 1 and 2
+(normals, correspondence search and linear systems of large clouds), Open3D at 1 OpenMP thread (OMP_NUM_THREADS=1
+is set before it is imported: it has no per-call thread setting). The two backends are timed too: ``numpy`` (the
+reference path, what the core was before the compiled kernels) beside ``numba``.
 
 PLICP: every laserazos pair (778 x 2 sets, 361 beams) matched with the PLICP settings of ``icpslam experiment
 laserazos`` (no restarts: tuning found they do not help PLICP); the fastest of ``--repeats`` runs per pair, median
-over pairs. CSM's figures are the ones in shared/data/README.md, measured on this
-kind of machine but not in this run (CSM is a C library we do not build here).
+over pairs. CSM (Censi's C library) would be built and run here on the same pairs when its source and a C compiler
+are present; its source is on none of the package registries this machine reaches, so the section says why it is
+skipped and repeats the figures of shared/data/README.md (measured on this kind of machine, not in this run).
+
+Start-up: ``icpslam --version`` and a first registration in fresh processes (the compiled kernels loaded from
+numba's cache, and once compiled from an empty cache), with ``--old-src`` the same beside another checkout's
+``src`` (e.g. a worktree of the commit before the compiled kernels). ``--pipelines`` runs the three systems end to
+end with that checkout and with this one, interleaved: the 2D pipeline on a prefix of the Intel log (relations
+error), MIM_SLAM on a prefix of the benchmark's simulated 2 km urban sequence (ATE) and the multi-robot study on a
+few trials.
 
     .venv/bin/python benchmarks/registration.py [--repeats 5] [--out benchmarks/results/registration.md]
+        [--old-src /path/to/old/src [--pipelines]]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,7 +49,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # Open3D: one OpenMP thread (read
 
 import numpy as np
 
-from _machine import cpu_model
+from _machine import cpu_model, provenance
 from icpslam.datasets.laserazos import read_laserazos_pairs
 from icpslam.experiments import kitti_pairs as kp
 from icpslam.experiments import laserazos as lz
@@ -78,8 +92,10 @@ def best_of(fn: Callable[[], tuple[FloatArray, int]], repeats: int) -> tuple[flo
     return best * 1e3, best_cpu * 1e3, T, it
 
 
-def ours(method: str, workers: int) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]:
-    cfg = kp.KittiPairsConfig().registration(method).replace(n_threads=workers)
+def ours(
+    method: str, threads: int, backend: str = "numba"
+) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]:
+    cfg = kp.KittiPairsConfig().registration(method).replace(n_threads=threads, backend=backend)
     assert cfg.max_correspondence_distance == MAX_DIST and cfg.max_iterations == MAX_ITER
     assert cfg.normal_neighbors == NEIGHBORS
 
@@ -139,7 +155,7 @@ def machine_info() -> list[str]:
 
     cpu = cpu_model()
     versions = [f"python {platform.python_version()}", f"numpy {np.__version__}", f"scipy {scipy.__version__}"]
-    for mod in ("small_gicp", "open3d"):
+    for mod in ("numba", "small_gicp", "open3d"):
         try:
             from importlib.metadata import version
 
@@ -180,6 +196,8 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
         ("icpslam", "point_to_plane", 1, ours("point_to_plane", 1)),
         ("open3d", "point_to_plane", 1, open3d_runner("point_to_plane")),
     ]
+    for method in ("point_to_plane", "gicp", "point_to_point"):
+        engines.append(("icpslam numpy", method, 1, ours(method, 1, "numpy")))
     rows: dict[tuple[str, str, int], Row] = {}
     for engine, method, threads, fn in engines:
         key = (engine, method, threads)
@@ -217,6 +235,9 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
         ("gicp", 2, "small_gicp"),
         ("point_to_point", 1, "open3d"),
         ("point_to_plane", 1, "open3d"),
+        ("point_to_plane", 1, "icpslam numpy"),
+        ("gicp", 1, "icpslam numpy"),
+        ("point_to_point", 1, "icpslam numpy"),
     ]
     for method, threads, peer in order:
         mine, theirs = rows[("icpslam", method, threads)], rows[(peer, method, threads)]
@@ -234,50 +255,169 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
         '"ours / peer" is the median over pairs of the per-pair time ratio (below 1: we are faster). CPU ms is '
         "the process CPU time of the fastest run (all threads summed): on a shared machine it is closer to the "
         "unloaded wall time of a single-threaded run than the wall time is; for 2 threads it also counts OpenMP's "
-        "spin-waiting.",
+        'spin-waiting. "icpslam" is the compiled backend (the default), "icpslam numpy" the NumPy / SciPy '
+        "reference path; the engines run one after the other over all pairs, in the order of the first table.",
     ]
     return lines
+
+
+def csm_skip_reason() -> str:
+    """Why CSM is not built and run in this invocation (it needs its C source and a C compiler)."""
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    return (
+        "CSM not run in this invocation: its C source is not on this machine and is on none of the package "
+        "registries it reaches (no Debian package or source package, no PyPI sdist and no npm package carries "
+        f"it); C compiler: {compiler or 'none'}"
+    )
 
 
 def plicp_section(repeats: int, log: Callable[[str], None]) -> list[str]:
     reg: RegistrationConfig = lz.LaserazosConfig().point_to_line
     lines = [
         "Every pair of both sets, the PLICP settings of `icpslam experiment laserazos` (ordered target, 1 m, no "
-        f"trimming, stop below 1e-4 m / 1e-4 rad, no restarts). Time: median over pairs of the best of {repeats} runs; "
-        "CSM's figures are from shared/data/README.md (same pairs, this kind of machine, not this run).",
+        f"trimming, stop below 1e-4 m / 1e-4 rad, no restarts). Time: median over pairs of the best of {repeats} runs "
+        "(the two backends alternate pair by pair); success = error below 1 cm and 0.1 deg. "
+        f"{csm_skip_reason()}: its figures are from shared/data/README.md (same pairs, this kind of machine, not "
+        "this run), so the ours / CSM ratio compares runs at different loads.",
         "",
-        "| pairs | rays | median ms (ours) | p90 ms (ours) | median CPU ms (ours) | mean iterations (ours) "
-        "| success (ours) | median ms (CSM, with restarts) | ours / CSM | target < 2 ms |",
+        "| pairs | backend | rays | median ms (ours) | p90 ms (ours) | median CPU ms (ours) | mean iterations (ours) "
+        "| success (ours) | median ms (CSM, README) | ours / CSM |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     cfg = lz.LaserazosConfig()
+    backends = ("numba", "numpy")
     for name in lz.PAIR_FILES:
         pairs = read_laserazos_pairs(lz.pair_file(name))
-        ms, cpu, its, ok = [], [], [], []
+        ms: dict[str, list[float]] = {b: [] for b in backends}
+        cpu: dict[str, list[float]] = {b: [] for b in backends}
+        its: dict[str, list[int]] = {b: [] for b in backends}
+        ok: dict[str, list[bool]] = {b: [] for b in backends}
         for p in pairs:
             src, tgt, T0 = p.sens_points(), p.ref_points(), p.T_ref_sens_guess
-            best = best_cpu = np.inf
-            for _ in range(repeats):
-                c0, t0 = time.process_time(), time.perf_counter()
-                res = register(src, tgt, init=T0, config=reg)
-                best = min(best, time.perf_counter() - t0)
-                best_cpu = min(best_cpu, time.process_time() - c0)
-            ms.append(best * 1e3)
-            cpu.append(best_cpu * 1e3)
-            its.append(res.iterations)
-            e = res.T_target_source
-            ok.append(
-                np.hypot(e[0, 2], e[1, 2]) < cfg.success_translation
-                and abs(np.degrees(np.arctan2(e[1, 0], e[0, 0]))) < cfg.success_rotation_deg
-            )
+            for b in backends:
+                c_b = reg.replace(backend=b)
+                best = best_cpu = np.inf
+                for _ in range(repeats):
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    res = register(src, tgt, init=T0, config=c_b)
+                    best = min(best, time.perf_counter() - t0)
+                    best_cpu = min(best_cpu, time.process_time() - c0)
+                ms[b].append(best * 1e3)
+                cpu[b].append(best_cpu * 1e3)
+                its[b].append(res.iterations)
+                e = res.T_target_source
+                ok[b].append(
+                    bool(np.hypot(e[0, 2], e[1, 2]) < cfg.success_translation)
+                    and bool(abs(np.degrees(np.arctan2(e[1, 0], e[0, 0]))) < cfg.success_rotation_deg)
+                )
         csm = lz.CSM_REFERENCE[(name, "point_to_line")][0]
-        med = float(np.median(ms))
-        log(f"plicp {name}: median {med:.3f} ms")
-        lines.append(
-            f"| {name} | {pairs.theta.size} | {med:.2f} | {np.percentile(ms, 90):.2f} | {np.median(cpu):.2f} "
-            f"| {np.mean(its):.1f} | {100 * np.mean(ok):.1f} % | {csm:.2f} | {med / csm:.2f}x "
-            f"| {'met' if med < 2 else 'not met'} (wall) |"
-        )
+        for b in backends:
+            med = float(np.median(ms[b]))
+            log(f"plicp {name} {b}: median {med:.3f} ms, success {100 * np.mean(ok[b]):.1f} %")
+            lines.append(
+                f"| {name} | {b} | {pairs.theta.size} | {med:.2f} | {np.percentile(ms[b], 90):.2f} "
+                f"| {np.median(cpu[b]):.2f} | {np.mean(its[b]):.1f} | {100 * np.mean(ok[b]):.1f} % | {csm:.2f} "
+                f"| {med / csm:.2f}x |"
+            )
+    return lines
+
+
+def _python(src: Path | None, code: str, env: dict[str, str] | None = None) -> tuple[float, str]:
+    """Wall time (s) and stdout of ``python -c code`` in a fresh process, on ``src`` (None: this checkout)."""
+    full = dict(os.environ, **(env or {}))
+    if src is not None:
+        full["PYTHONPATH"] = str(src)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True, check=True)
+    return time.perf_counter() - t0, out.stdout
+
+
+def startup_section(old_src: Path | None, repeats: int, log: Callable[[str], None]) -> list[str]:
+    """``icpslam --version`` and a first PLICP registration in fresh processes (median of ``repeats``)."""
+    version = "import sys; sys.argv = ['icpslam', '--version']; from icpslam.cli.main import main; main()"
+    first = (
+        "import time; t0 = time.perf_counter(); import numpy as np; from icpslam.registration import register; "
+        "t1 = time.perf_counter(); a = np.random.default_rng(0).normal(size=(360, 2)); "
+        "register(a, a, method='point_to_line'); print(t1 - t0, time.perf_counter() - t1)"
+    )
+    checkouts = [("this checkout", None)] + ([("--old-src", old_src)] if old_src is not None else [])
+    times: dict[str, list[float]] = {}
+    for _ in range(repeats):  # interleaved
+        for label, src in checkouts:
+            wall, _ = _python(src, version)
+            times.setdefault(f"{label}: icpslam --version", []).append(wall)
+            wall, out = _python(src, first)
+            imp, reg = (float(x) for x in out.split())
+            times.setdefault(f"{label}: import icpslam.registration", []).append(imp)
+            times.setdefault(f"{label}: first register(point_to_line) after the import", []).append(reg)
+            times.setdefault(f"{label}: whole process (import, one registration)", []).append(wall)
+    with tempfile.TemporaryDirectory() as cache:
+        _, out = _python(None, first, {"NUMBA_CACHE_DIR": cache})
+        times["this checkout, empty numba cache: first register(point_to_line) (compiles its kernels)"] = [
+            float(out.split()[1])
+        ]
+    lines = [
+        f"Fresh processes, median of {repeats} (interleaved); load average at the start "
+        f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}.",
+        "",
+        "| what | median s | min s |",
+        "|---|---|---|",
+    ]
+    for what, v in times.items():
+        log(f"start-up {what}: {np.median(v):.3f} s")
+        lines.append(f"| {what} | {np.median(v):.3f} | {min(v):.3f} |")
+    return lines
+
+
+def _cli(src: Path | None, args: list[str]) -> float:
+    code = f"import sys; sys.argv = ['icpslam', *{args!r}]; from icpslam.cli.main import main; main()"
+    wall, _ = _python(src, code)
+    return wall
+
+
+PIPELINES: dict[str, tuple[str, list[str], tuple[str, ...]]] = {
+    # name -> (what, CLI arguments before --out, metrics to report)
+    "intel": (
+        "2D pipeline (full), Intel log, first 2000 scans; relations error",
+        ["slam2d", "{data}/laser2d/intel/intel.clf.bz2", "--relations", "{data}/laser2d/intel/intel.relations",
+         "--count", "2000", "-q"],
+        ("relations_abs_trans_m_mean", "relations_abs_rot_deg_mean"),
+    ),
+    "mimslam": (
+        "MIM_SLAM, simulated 2 km urban sequence of benchmarks/slam3d.py, first 300 frames; ATE",
+        ["slam3d", "/tmp/icpslam-bench/urban_2000m_seed1/sequences/00", "--count", "300", "--no-plots", "-q"],
+        ("ate_rmse_m",),
+    ),
+    "multirobot": (
+        "multi-robot study, paper setting, 4 trials in this process",
+        ["experiment", "multirobot", "--trials", "4", "--workers", "0", "--no-plots", "-q"],
+        (),
+    ),
+}  # fmt: skip
+
+
+def pipelines_section(old_src: Path, log: Callable[[str], None]) -> list[str]:
+    """Each pipeline with the old checkout and this one, one after the other, in fresh processes."""
+    from icpslam.data import data_root
+
+    data = str(data_root())
+    lines = [
+        f"Old: `{old_src}`; new: this checkout. Wall time of the whole command (reading, running, scoring, writing) "
+        "in a fresh process; the two run one after the other.",
+        "",
+        "| pipeline | checkout | wall s | load (1 min) | metrics |",
+        "|---|---|---|---|---|",
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (what, args, keys) in PIPELINES.items():
+            for label, src in (("old", old_src), ("new", None)):
+                out = Path(tmp) / f"{name}_{label}"
+                load = os.getloadavg()[0]
+                wall = _cli(src, [a.format(data=data) for a in args] + ["--out", str(out)])
+                metrics = json.loads((out / "metrics.json").read_text())
+                shown = ", ".join(f"{k} {metrics[k]:.5g}" for k in keys if metrics.get(k) is not None)
+                log(f"pipeline {name} {label}: {wall:.1f} s {shown}")
+                lines.append(f"| {what} | {label} | {wall:.1f} | {load:.2f} | {shown or '-'} |")
     return lines
 
 
@@ -288,7 +428,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "registration.md")
     ap.add_argument("--skip-kitti", action="store_true")
     ap.add_argument("--skip-plicp", action="store_true")
+    ap.add_argument("--old-src", type=Path, default=None, help="src/ of another checkout for the start-up timings")
+    ap.add_argument("--pipelines", action="store_true", help="also the three pipelines, old (--old-src) and new")
     args = ap.parse_args(argv)
+    from icpslam.registration.compiled import warm_up
+
+    warm_up()  # compile (once per install) or load the kernels before anything is timed
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
@@ -297,8 +442,9 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Registration benchmark: icpslam beside small_gicp, Open3D and CSM",
         "",
-        f"Command: `.venv/bin/python benchmarks/registration.py --repeats {args.repeats} --voxel {args.voxel:g}` "
-        "(`make bench`).",
+        f"Command: `.venv/bin/python benchmarks/registration.py --repeats {args.repeats} --voxel {args.voxel:g}"
+        f"{' --old-src OLD' if args.old_src else ''}{' --pipelines' if args.pipelines else ''}` (`make bench`); "
+        f"commit {provenance()['commit']}.",
         "",
         *machine_info(),
         "",
@@ -307,6 +453,9 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["## KITTI consecutive pairs (3D)", "", *kitti_section(args.repeats, args.voxel, log), ""]
     if not args.skip_plicp:
         lines += ["## PLICP on laserazos pairs (2D, 361 beams)", "", *plicp_section(args.repeats, log), ""]
+    lines += ["## Start-up", "", *startup_section(args.old_src, 5, log), ""]
+    if args.pipelines and args.old_src is not None:
+        lines += ["## The pipelines end to end, old and new", "", *pipelines_section(args.old_src, log), ""]
     lines.append(f"Total benchmark time {time.perf_counter() - t0:.0f} s.")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from icpslam.outputs import write_text
