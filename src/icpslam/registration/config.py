@@ -120,9 +120,10 @@ class RegistrationConfig(Config):
         "numpy: the NumPy / SciPy reference implementation (same results to rounding)",
     )
     n_threads: int = field(
-        0,
+        1,
         "numba backend: threads for normals, correspondence search and linear-system accumulation on large clouds "
-        "(0 = all cores); the result does not depend on it",
+        "(0 = all cores; 1 by default: on a shared 2-core machine more threads were measured slower, see "
+        "docs/registration.md); the result does not depend on it",
         "threads",
         ge=0,
         le=1024,
