@@ -94,8 +94,11 @@ def main() -> None:
     ]
     out.mkdir(exist_ok=True)
     (out / "registration_threads.md").write_text("\n".join(lines))
-    (out / "registration_threads.json").write_text(json.dumps(
-        {"provenance": prov, "count": args.count, "walls_s": walls, "loads": loads, "ate_rmse_m": ate}, indent=2))
+    (out / "registration_threads.json").write_text(
+        json.dumps(
+            {"provenance": prov, "count": args.count, "walls_s": walls, "loads": loads, "ate_rmse_m": ate}, indent=2
+        )
+    )
     print("\n".join(lines))
 
 
