@@ -24,11 +24,11 @@ from pathlib import Path
 
 from _machine import load_average, provenance
 
-SETTINGS = {  # name -> (backend, n_threads, extra environment)
-    "numpy reference": ("numpy", 1, {}),
-    "numba, n_threads=1 (default)": ("numba", 1, {}),
-    "numba, n_threads=0 (all cores)": ("numba", 0, {}),
-    "numba, n_threads=0, OMP_WAIT_POLICY=PASSIVE": ("numba", 0, {"OMP_WAIT_POLICY": "PASSIVE"}),
+SETTINGS = {  # key -> (label, backend, n_threads, extra environment)
+    "numpy": ("numpy reference", "numpy", 1, {}),
+    "numba_1": ("numba, n_threads=1 (default)", "numba", 1, {}),
+    "numba_0": ("numba, n_threads=0 (all cores)", "numba", 0, {}),
+    "numba_0_passive": ("numba, n_threads=0, OMP_WAIT_POLICY=PASSIVE", "numba", 0, {"OMP_WAIT_POLICY": "PASSIVE"}),
 }
 
 CHILD = """
@@ -59,23 +59,20 @@ def main() -> None:
     prov = provenance()
     walls: dict[str, list[float]] = {name: [] for name in SETTINGS}
     loads: dict[str, list[float]] = {name: [] for name in SETTINGS}
-    ate: dict[str, str] = {}
     for _ in range(args.repeats):
-        for name, (backend, n_threads, env) in SETTINGS.items():
-            run = args.work / name.split(",")[0].replace(" ", "_")
+        for name, (label, backend, n_threads, env) in SETTINGS.items():
+            run = args.work / name
             cmd = [sys.executable, "-c", CHILD, backend, str(n_threads), "slam3d", str(args.sequence),
                    "--count", str(args.count), "--no-plots", "-q", "-o", str(run), "--overwrite"]  # fmt: skip
             loads[name].append(load_average())
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, env={**os.environ, **env})
             walls[name].append(time.perf_counter() - t0)
-            metrics = json.loads((run / "metrics.json").read_text())
-            ate[name] = f"{metrics.get('ate_rmse_m', float('nan')):.6f}"
-            print(f"{name}: {walls[name][-1]:.1f} s (load {loads[name][-1]:.2f})", flush=True)
-    base = statistics.median(walls["numba, n_threads=1 (default)"])
+            print(f"{label}: {walls[name][-1]:.1f} s (load {loads[name][-1]:.2f})", flush=True)
+    median = {name: statistics.median(walls[name]) for name in SETTINGS}
     rows = [
-        f"| {name} | {statistics.median(walls[name]):.1f} | {statistics.median(walls[name]) / base:.2f}x | "
-        f"{statistics.median(loads[name]):.2f} | {ate[name]} |"
+        f"| {SETTINGS[name][0]} | {median[name]:.1f} | {median[name] / median['numba_1']:.2f}x | "
+        f"{statistics.median(loads[name]):.2f} |"
         for name in SETTINGS
     ]
     lines = [
@@ -87,8 +84,8 @@ def main() -> None:
         f"MIM_SLAM on the first {args.count} frames of `{args.sequence}`, a fresh process per run (import, "
         "cached kernels, run, write), settings interleaved; wall time median of the repeats.",
         "",
-        "| setting | wall s | / n_threads=1 | load (1 min) | ATE RMSE m |",
-        "|---|---|---|---|---|",
+        "| setting | wall s | / n_threads=1 | load (1 min) |",
+        "|---|---|---|---|",
         *rows,
         "",
     ]
@@ -96,7 +93,8 @@ def main() -> None:
     (out / "registration_threads.md").write_text("\n".join(lines))
     (out / "registration_threads.json").write_text(
         json.dumps(
-            {"provenance": prov, "count": args.count, "walls_s": walls, "loads": loads, "ate_rmse_m": ate}, indent=2
+            {"provenance": prov, "count": args.count, "median_wall_s": median, "walls_s": walls, "loads": loads},
+            indent=2,
         )
     )
     print("\n".join(lines))
