@@ -105,7 +105,9 @@ def mrclam_command(
 def replay_command(
     reference: Annotated[Path, typer.Argument(help="A Bailey reference seed folder, e.g. .../bailey_reference/seed1.")],
     out: o.Out,
-    particles: Annotated[int | None, typer.Option(help="Number of particles. [default: 100, the reference's]")] = None,
+    particles: Annotated[
+        int | None, typer.Option(help="Number of particles (default: the bailey preset's, as in the reference runs).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the filter's random stream.")] = 1,
     set_: SetOpt = None,
     plots: o.Plots = True,
