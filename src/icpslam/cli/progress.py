@@ -81,8 +81,11 @@ def live_view(viewers: Sequence[str] | None, save: Path | None, port: int) -> It
     if not viewers and save is None:
         yield None
         return
+    from icpslam.outputs import check_output_file
     from icpslam.viz.sinks import open_viz  # the viewers' packages load only when asked for
 
+    if save is not None:
+        check_output_file(save)  # like every single-file output: a folder, under a file, /proc are errors now
     observer = open_viz(viewers or (), save, port)
     try:
         yield observer
