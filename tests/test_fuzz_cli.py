@@ -746,3 +746,27 @@ def test_bag_out_and_viz_save_locations_are_checked_before_work(inputs: dict[str
     check("slam2d", "viz-save: under a file", [*base, afile / "x.rrd"], out=out, names=("afile",))
     check("slam2d", "viz-save: cannot be created (/proc)", [*base, "/proc/icpslam.rrd"], out=out, names=("/proc",))
     check("slam2d", "viz-save: is a folder", [*base, tmp_path], out=out, names=(str(tmp_path),))
+
+
+def test_ros_node_stopped_before_a_master_answers(tmp_path: Path) -> None:
+    """``icpslam ros slam2d`` with no ROS master, stopped by Ctrl-C while it waits for one: one error line saying
+    so, exit code 1 and no traceback (rospy's ROSInitException was an 'internal error')."""
+    from conftest import skip_unless_required
+    from icpslam.ros.ros1 import RosUnavailableError, import_rospy
+    from rosharness import free_port
+
+    try:
+        import_rospy()
+    except (RosUnavailableError, ImportError) as exc:
+        skip_unless_required(f"ROS 1 not installed ({exc}); `make ros` installs it", "the ROS node tests to run")
+    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{free_port()}", "ROS_HOME": str(tmp_path),
+           "ROS_LOG_DIR": str(tmp_path / "log"), "PYTHONUNBUFFERED": "1"}  # fmt: skip
+    argv = [sys.executable, "-m", "icpslam.cli", "ros", "slam2d"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(4.0)  # imported, and waiting for the master
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    ours = [ln for ln in err.splitlines() if ln.startswith("error:")]  # rospy logs its retries itself
+    ok = proc.returncode == 1 and "Traceback" not in err and len(ours) == 1 and "roscore" in ours[0]
+    TALLY.add("ros slam2d", "SIGINT (real signal)", None if ok else f"exit {proc.returncode}", ours)
+    assert ok, err

@@ -8,7 +8,7 @@ configuration that the ROS parameters then override, field by field.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -19,9 +19,21 @@ app = typer.Typer(no_args_is_help=True)
 _ROS_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 
-def _print_status(status: dict[str, object]) -> None:
+def _node(kind: str, bases: dict[str, Any], args: list[str], map_yaml: Path | None = None) -> None:
+    """Run the node until shutdown and print its last status (JSON)."""
     import json
+    import os
 
+    from icpslam.errors import IcpSlamError, brief
+    from icpslam.ros.ros1 import run_node
+
+    try:
+        status = run_node(kind, bases, args, map_yaml=map_yaml)  # type: ignore[arg-type]
+    except Exception as exc:
+        if type(exc).__name__ != "ROSInitException":  # rospy's: stopped (Ctrl-C) before a ROS master answered
+            raise
+        uri = os.environ.get("ROS_MASTER_URI", "http://localhost:11311")
+        raise IcpSlamError(f"the node did not start: {brief(exc)} (is roscore running at {uri}?)") from None
     print(json.dumps(status, sort_keys=True))
 
 
@@ -31,7 +43,6 @@ def slam2d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) 
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.config import parse_overrides
     from icpslam.ros.core import RosNodeConfig
-    from icpslam.ros.ros1 import run_node
     from icpslam.slam2d.pipeline import Slam2DConfig
 
     ov = parse_overrides(set_, {"slam2d": Slam2DConfig, "node": RosNodeConfig})
@@ -39,7 +50,7 @@ def slam2d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) 
         "node": RosNodeConfig().with_overrides(ov["node"]),
         "slam2d": Slam2DConfig.from_file(config).with_overrides(ov["slam2d"]),
     }
-    _print_status(run_node("slam2d", bases, ctx.args))
+    _node("slam2d", bases, ctx.args)
 
 
 @app.command("localize2d", context_settings=_ROS_ARGS)
@@ -53,7 +64,6 @@ def localize2d(
     from icpslam.config import parse_overrides
     from icpslam.mapping.mapfiles import load_ros_map
     from icpslam.ros.core import RosNodeConfig
-    from icpslam.ros.ros1 import run_node
     from icpslam.slam2d.localization import LocalizationConfig
 
     load_ros_map(map_yaml)  # a bad map is an error now, not once a ROS master answers (the node waits for one)
@@ -62,7 +72,7 @@ def localize2d(
         "node": RosNodeConfig().with_overrides(ov["node"]),
         "localization": LocalizationConfig.from_file(config).with_overrides(ov["localization"]),
     }
-    _print_status(run_node("localize2d", bases, ctx.args, map_yaml=map_yaml))
+    _node("localize2d", bases, ctx.args, map_yaml)
 
 
 @app.command("slam3d", context_settings=_ROS_ARGS)
@@ -70,7 +80,6 @@ def slam3d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) 
     """MIM_SLAM on /points (PointCloud2): map -> LiDAR on /tf, /path, /pose, /map_points; service ~finish."""
     from icpslam.config import parse_overrides
     from icpslam.ros.core import RosNodeConfig
-    from icpslam.ros.ros1 import run_node
     from icpslam.runs.slam3d import load_config
     from icpslam.slam3d.mim_slam import MimSlamConfig
 
@@ -79,4 +88,4 @@ def slam3d(ctx: typer.Context, config: o.ConfigFile = None, set_: o.Set = None) 
         "node": RosNodeConfig(base_frame="", odom_source="none").with_overrides(ov["node"]),
         "mim": load_config(config).with_overrides(ov["mim"]),
     }
-    _print_status(run_node("slam3d", bases, ctx.args))
+    _node("slam3d", bases, ctx.args)
