@@ -19,12 +19,18 @@ def skip_unless_required(why: str, what: str) -> None:
     pytest.skip(why)
 
 
-@pytest.fixture
-def shared_data() -> Path:
+def require_shared_data() -> Path:
+    """../shared/data (ICPSLAM_DATA), or skip (fail in CI); for module-scoped fixtures, which cannot take
+    :func:`shared_data`."""
     root = data_root()
     if not root.is_dir():
         skip_unless_required(f"real datasets not found at {root} (set ICPSLAM_DATA)", "them")
     return root
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    return require_shared_data()
 
 
 @pytest.fixture

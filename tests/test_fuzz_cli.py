@@ -34,13 +34,11 @@ from fuzzing import TALLY, leftovers, run_cli, snapshot, verdict
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Small inputs cut from ../shared/data (and a few files icpslam writes from them)."""
-    from icpslam.data import data_root
+    from conftest import require_shared_data
     from icpslam.datasets.kitti import read_velodyne_bin
     from icpslam.datasets.trajectory import read_tum_trajectory
 
-    root = data_root()
-    if not root.is_dir():
-        pytest.skip(f"real datasets not found at {root} (set ICPSLAM_DATA)")
+    root = require_shared_data()
     d = tmp_path_factory.mktemp("inputs")
     f: dict[str, Path] = {"root": d}
     intel = bz2.decompress((root / "laser2d/intel/intel.clf.bz2").read_bytes()).decode().splitlines(keepends=True)

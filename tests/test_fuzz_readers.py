@@ -56,7 +56,7 @@ def _sim_log() -> Any:
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """One sample per reader: real data (excerpts of ../shared/data) and files icpslam writes."""
-    from icpslam.data import data_root
+    from conftest import require_shared_data
     from icpslam.datasets.carmen import write_carmen
     from icpslam.datasets.kitti import read_velodyne_bin, write_velodyne_bin
     from icpslam.datasets.lidar import LidarScan
@@ -67,9 +67,7 @@ def samples(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig
     from icpslam.mapping.mapfiles import save_npz, save_ros_map
 
-    root = data_root()
-    if not root.is_dir():
-        pytest.skip(f"real datasets not found at {root} (set ICPSLAM_DATA)")
+    root = require_shared_data()
     d = tmp_path_factory.mktemp("samples")
     out: dict[str, Path] = {}
 

@@ -201,7 +201,7 @@ def read_table(
         try:
             vals = [float(x) for x in parts]
         except ValueError:
-            bad = next(x for x in parts if not _is_float(x))
+            bad = next(x for x in parts if not is_float(x))
             raise DataFormatError(p, lineno, f"expected numbers ({what}), found {bad!r}") from None
         if not all(np.isfinite(vals)):
             col = next(k for k, v in enumerate(vals, 1) if not np.isfinite(v))
@@ -210,7 +210,8 @@ def read_table(
     return np.asarray(rows, dtype=np.float64).reshape(-1, width or hi)
 
 
-def _is_float(token: str) -> bool:
+def is_float(token: str) -> bool:
+    """Whether ``token`` parses as a float (to name the first bad token of a line)."""
     try:
         float(token)
     except ValueError:

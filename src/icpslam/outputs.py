@@ -49,13 +49,19 @@ def check_output_file(path: str | Path) -> Path:
     target = Path(path).expanduser().absolute()
     if target.is_dir():
         raise OutputError(f"{path}: is a folder, expected the name of a file to write")
+    check_parent(path, target, "file")
+    return target
+
+
+def check_parent(name: str | Path, target: Path, what: str) -> None:
+    """The nearest existing ancestor of ``target`` is a folder in which ``what`` (a file, the run folder) can be
+    created; otherwise an :class:`OutputError` naming ``name`` (the path as the user gave it)."""
     base = nearest_existing(target.parent)
     if not base.is_dir():
-        raise OutputError(f"{path}: {base} is a file, so nothing can be created under it")
+        raise OutputError(f"{name}: {base} is a file, so no {what} can be created under it")
     reason = cannot_write_in(base)
     if reason is not None:
-        raise OutputError(f"{path}: cannot write in {base}: {reason}")
-    return target
+        raise OutputError(f"{name}: cannot create the {what} in {base}: {reason}")
 
 
 def _write_error(target: Path, exc: OSError) -> OutputError:

@@ -45,7 +45,7 @@ from icpslam.datasets.laserscan import (
 from icpslam.datasets.registry import register_reader
 from icpslam.errors import DataFormatError, InputError
 from icpslam.geometry import se2
-from icpslam.inputs import iter_lines
+from icpslam.inputs import is_float, iter_lines
 from icpslam.outputs import atomic_open
 
 CARMEN_DEFAULT_RANGE_MAX = 80.0  # SICK LMS 2xx maximum range (m); Intel logs no-returns as 81.83
@@ -180,7 +180,7 @@ class _Line:
         try:
             return np.array(self.tokens[start:stop], dtype=np.float64)
         except ValueError:
-            bad = next(t for t in self.tokens[start:stop] if not _is_float(t))
+            bad = next(t for t in self.tokens[start:stop] if not is_float(t))
             raise self.fail(f"expected numbers for {what}, found {bad!r}") from None
 
     def finite(self, start: int, stop: int, what: str, bound: float = math.inf) -> FloatArray:
@@ -240,14 +240,6 @@ def _check_param(ln: _Line) -> None:
     value = float(ln.finite(2, 3, f"PARAM {name}")[0])
     if not lo < value <= hi:
         raise ln.fail(f"{name} = {value:g}: expected {what}")
-
-
-def _is_float(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
 
 
 def _parse_laser(ln: _Line) -> CarmenLaser:

@@ -33,7 +33,7 @@ import yaml
 
 from icpslam.config import Config
 from icpslam.errors import OutputError
-from icpslam.outputs import cannot_write_in, jsonable, nearest_existing, write_text
+from icpslam.outputs import check_parent, jsonable, write_text
 
 Progress = Callable[[int, int], None]
 """A progress callback: ``progress(done, total)`` after each scan / frame / step."""
@@ -51,12 +51,7 @@ def check_output_location(out: str | Path, overwrite: bool = False) -> Path:
         raise OutputError(f"{out}: exists and is not a folder (--out must be a folder)")
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise OutputError(f"{out}: folder exists and is not empty (pass --overwrite to replace it whole)")
-    base = nearest_existing(target.parent)
-    if not base.is_dir():
-        raise OutputError(f"{out}: {base} is a file, so no folder can be created under it")
-    reason = cannot_write_in(base)
-    if reason is not None:
-        raise OutputError(f"{out}: cannot create the run folder in {base}: {reason}")
+    check_parent(out, target, "run folder")
     return target
 
 
