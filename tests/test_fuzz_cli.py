@@ -514,6 +514,8 @@ BAD_INPUTS: list[Case] = [
                                                             "-1"], "error", ("--voxel",)),
     ("register pair", "degenerate values", lambda f, d, o: ["register", "pair", f["bin0"], f["bin1"], "--voxel",
                                                             "nan"], "error", ("--voxel",)),
+    ("register pair", "degenerate values", lambda f, d, o: ["register", "pair", f["bin0"], f["bin1"], "--init",
+                                                            "nan,0,0,0,0,0"], "error", ("--init",)),
     ("graph optimize", "degenerate values", lambda f, d, o: ["graph", "optimize", f["g2o"], "--f-star", "0"], "error",
      ("f*", "f-star")),
     ("fastslam sim", "degenerate values", lambda f, d, o: ["fastslam", "sim", "-o", o, "--seed", "-1"], "error",

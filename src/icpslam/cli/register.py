@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -84,6 +85,8 @@ def pair(
             vals = [float(v) for v in init.replace(",", " ").split()]
         except ValueError:
             raise InputError(f"--init must be numbers, got {init!r}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise InputError(f"--init must be finite numbers, got {init!r}")
         if len(vals) == 3:
             T0 = se2.from_xytheta(vals)
         elif len(vals) == 6:
