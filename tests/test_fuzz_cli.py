@@ -524,6 +524,9 @@ BAD_INPUTS: list[Case] = [
                                                           "1e7"], "error", ("--extent",)),
     ("sim lidar3d", "degenerate values", lambda f, d, o: ["sim", "lidar3d", "-o", o, "--frames", "1", "--length",
                                                           "1e9"], "error", ("--length",)),
+    ("experiment multirobot", "degenerate values", lambda f, d, o: ["experiment", "multirobot", "-o", o, "--settings",
+                                                                    "obs_x0", "--workers", "0"], "error",
+     ("obs_x0",)),
     # truncated compressed input
     ("slam2d", "truncated compressed input", lambda f, d, o: [
         "slam2d", _write(d, "cut.clf.bz2", bz2.compress(f["clf"].read_bytes())[:3000]), "-o", o], "error",

@@ -49,11 +49,10 @@ def setting_multipliers(name: str) -> tuple[float, float]:
     m = _SETTING.match(name)
     if not m:
         raise ConfigError(f"unknown setting {name!r}: use paper, obs_xN or ctrl_xN (e.g. obs_x2, ctrl_x8)")
-    if m.group(2):
-        return float(m.group(2)), 1.0
-    if m.group(3):
-        return 1.0, float(m.group(3))
-    return 1.0, 1.0
+    multiple = float(m.group(2) or m.group(3) or 1.0)
+    if not multiple > 0:  # zero noise: a singular covariance in every filter update
+        raise ConfigError(f"setting {name!r}: the noise multiple N of obs_xN / ctrl_xN must be above 0")
+    return (multiple, 1.0) if m.group(2) else (1.0, multiple)
 
 
 class StudyConfig(Config):
