@@ -234,6 +234,47 @@ def test_slam2d_bag_out_replays_the_run(lab: tuple[Laser2DLog, Path], tmp_path: 
     assert (len(lines[0].points) // 2 if lines else 0) == metrics["loop_closures_accepted"]
 
 
+def test_slam3d_bag_out_replays_the_run(shared_data: Path, tmp_path: Path) -> None:
+    """slam3d --bag-out on real KITTI frames: every processed cloud at its stamp (as many points as the input
+    frame), map -> lidar per frame equal to trajectory_tum.txt, the point map equal to map.ply, the path."""
+    from rosbags.highlevel import AnyReader
+
+    from icpslam.datasets.lidar import open_lidar
+    from icpslam.datasets.pointcloud import read_ply
+    from icpslam.datasets.trajectory import read_trajectory
+
+    seq = shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05"
+    bag, run = tmp_path / "bag", tmp_path / "run"
+    assert main(["slam3d", str(seq), "-o", str(run), "-q", "--count", "6", "--no-plots", "--bag-out", str(bag)]) == 0
+    counts: Counter[str] = Counter()
+    sizes, stamps, tf, map_points, path = [], [], [], None, None
+    with AnyReader([bag]) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+            if conn.topic == "/points":
+                sizes.append(msg.width)
+                stamps.append(t * 1e-9)
+            elif conn.topic == "/tf":
+                (x,) = msg.transforms
+                assert (x.header.frame_id, x.child_frame_id) == ("map", "lidar")
+                tr = x.transform.translation
+                tf.append([tr.x, tr.y, tr.z])
+            elif conn.topic == "/map_points":
+                map_points = msg.width
+            elif conn.topic == "/path":
+                path = msg
+    traj = read_trajectory(run / "trajectory_tum.txt", "tum")
+    n = len(traj.stamps)
+    assert n == 6 and counts["/points"] == n and counts["/tf"] == n
+    frames = open_lidar(seq, count=6)
+    assert sizes == [frames[i].points.shape[0] for i in range(n)]
+    assert np.allclose(stamps, traj.stamps, atol=1e-6)
+    assert np.abs(np.array(tf) - traj.poses[:, :3, 3]).max() < 1e-6
+    assert map_points == len(read_ply(run / "map.ply")["x"])
+    assert path is not None and len(path.poses) == n
+
+
 def test_multirobot_mrclam_viz_save(shared_data: Path, tmp_path: Path) -> None:
     """MR.CLAM (real robots, 60 s): each robot's filter path and landmarks, then the merged maps, in the recording."""
     dataset = shared_data / "multirobot" / "mrclam" / "Dataset6"

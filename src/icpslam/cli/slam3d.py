@@ -49,6 +49,7 @@ def slam3d(
     viz: o.Viz = None,
     viz_save: o.VizSave = None,
     viz_port: o.VizPort = 8765,
+    bag_out: o.BagOut = None,
 ) -> None:
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
@@ -65,7 +66,7 @@ def slam3d(
     with counter("slam3d", quiet, unit="frames") as tick, live_view(viz, viz_save, viz_port) as observer:
         run = run_slam3d(
             data, cfg, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
-            overwrite=overwrite, progress=tick, observer=observer,
+            overwrite=overwrite, progress=tick, observer=observer, bag_out=bag_out,
         )  # fmt: skip
     title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"
     print_table(title, ("metric", "value"), run.summary())

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from icpslam.config import read_yaml_mapping
 from icpslam.datasets.lidar import FileSequence, LidarScan, open_lidar
 from icpslam.datasets.pointcloud import write_map
+from icpslam.datasets.runbag import RunTrack, write_run_bag
 from icpslam.datasets.trajectory import read_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import ConfigError, InputError
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
@@ -378,11 +379,14 @@ def slam3d(
     overwrite: bool = False,
     progress: Progress | None = None,
     observer: Observer | None = None,
+    bag_out: str | Path | None = None,
 ) -> Slam3DRun:
     """``icpslam slam3d``: open the sequence ``data`` (``options``: start, count, stride, sequence, topic), run
     MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
-    at all."""
+    at all; ``bag_out`` also the run as a ROS 2 mcap bag (:func:`write_slam3d_bag`)."""
     folder = None if out is None else RunFolder(out, overwrite)
+    if bag_out is not None and Path(bag_out).exists() and not overwrite:
+        raise InputError(f"--bag-out {bag_out}: exists (pass --overwrite to replace it)")
     if prior_format not in ("auto", "kitti", "tum"):
         raise ConfigError(f"prior format must be auto, kitti or tum, got {prior_format!r}")
     opts = dict(options or {})
@@ -413,7 +417,25 @@ def slam3d(
         extra = {**opts, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
         with folder:
             write_slam3d_run(folder, run, config, {"data": str(data), **extra}, Tr=Tr, gt=gt, plots=plots)
+    if bag_out is not None:
+        write_slam3d_bag(bag_out, run, seq, overwrite=overwrite)
     return run
+
+
+def write_slam3d_bag(path: str | Path, run: Slam3DRun, sequence: Any, overwrite: bool = False) -> Path:
+    """The run as a ROS 2 mcap bag for RViz / Foxglove (:mod:`icpslam.datasets.runbag`): every processed input
+    cloud at its stamp in the LiDAR frame, map -> lidar per frame, the final keyframe point map (``map.ply``'s
+    points), the path, keyframes and accepted loop closures. The clouds are read again from ``sequence``."""
+    res = run.result
+    T_world_kf = np.array([kf.T_world_kf for kf in res.keyframes.keyframes]).reshape(-1, 4, 4)
+    kf_xyz = T_world_kf[:, :3, 3]
+    pairs = np.array([(c.query, c.candidate) for c in res.candidates if c.accepted], dtype=np.int64).reshape(-1, 2)
+    loops = np.stack([kf_xyz[pairs[:, 0]], kf_xyz[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2, 3))
+    clouds = [sequence[int(i)] for i in res.frame_indices]
+    return write_run_bag(
+        path, RunTrack(res.stamps, res.poses), clouds=clouds, map_points=res.global_map(), loops=loops,
+        keyframes=kf_xyz, sensor_frame="lidar", overwrite=overwrite,
+    )  # fmt: skip
 
 
 def write_slam3d_run(
