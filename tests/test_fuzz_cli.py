@@ -734,21 +734,27 @@ def test_ros_nodes_refuse_bad_input_before_they_start(
     check(command, kind, argv(inputs, tmp_path / "work", None), expect, None, names)  # type: ignore[arg-type]
 
 
-def test_bag_out_and_viz_save_locations_are_checked_before_work(inputs: dict[str, Path], tmp_path: Path) -> None:
-    """``slam2d --bag-out`` (a bag folder) and ``--viz-save`` (a Rerun recording): a location that cannot be
-    written is an error before the run (and no --out)."""
+LIVE = [c for c in COMMANDS if c.name in ("slam2d", "slam3d")]
+
+
+@pytest.mark.parametrize("cmd", LIVE, ids=[c.name for c in LIVE])
+def test_bag_out_and_viz_save_locations_are_checked_before_work(
+    cmd: Command, inputs: dict[str, Path], tmp_path: Path
+) -> None:
+    """``--bag-out`` (a bag folder) and ``--viz-save`` (a Rerun recording) of slam2d and slam3d: a location that
+    cannot be written is an error before the run (and no --out)."""
     afile = tmp_path / "afile"
     afile.write_text("x")
     out = tmp_path / "run"
-    base = ["slam2d", inputs["clf"], "-o", out, "-q", "--bag-out"]
-    check("slam2d", "bag-out: under a file", [*base, afile / "bag"], out=out, names=("afile",))
-    check("slam2d", "bag-out: cannot be created (/proc)", [*base, "/proc/icpslam_bag"], out=out, names=("/proc",))
-    check("slam2d", "bag-out: exists", [*base, afile], out=out, names=("afile",))
+    base = [*cmd.argv(inputs, out), "--bag-out"]
+    check(cmd.name, "bag-out: under a file", [*base, afile / "bag"], out=out, names=("afile",))
+    check(cmd.name, "bag-out: cannot be created (/proc)", [*base, "/proc/icpslam_bag"], out=out, names=("/proc",))
+    check(cmd.name, "bag-out: exists", [*base, afile], out=out, names=("afile",))
     assert afile.read_text() == "x"
-    base = ["slam2d", inputs["clf"], "-o", out, "-q", "--viz-save"]
-    check("slam2d", "viz-save: under a file", [*base, afile / "x.rrd"], out=out, names=("afile",))
-    check("slam2d", "viz-save: cannot be created (/proc)", [*base, "/proc/icpslam.rrd"], out=out, names=("/proc",))
-    check("slam2d", "viz-save: is a folder", [*base, tmp_path], out=out, names=(str(tmp_path),))
+    base = [*cmd.argv(inputs, out), "--viz-save"]
+    check(cmd.name, "viz-save: under a file", [*base, afile / "x.rrd"], out=out, names=("afile",))
+    check(cmd.name, "viz-save: cannot be created (/proc)", [*base, "/proc/icpslam.rrd"], out=out, names=("/proc",))
+    check(cmd.name, "viz-save: is a folder", [*base, tmp_path], out=out, names=(str(tmp_path),))
 
 
 def test_ros_node_stopped_before_a_master_answers(tmp_path: Path) -> None:

@@ -34,6 +34,7 @@ from icpslam.datasets.rosbag import cloud_record
 from icpslam.datasets.rosbag2d import LASERSCAN, TFMESSAGE, BagMessages, latched_qos, stamp_ns
 from icpslam.errors import InputError
 from icpslam.geometry import se2, se3
+from icpslam.outputs import check_parent
 
 FloatArray = NDArray[np.float64]
 
@@ -144,6 +145,16 @@ class _Builder(BagMessages):
         return Ty[MARKERS](markers=items)
 
 
+def check_bag_location(path: str | Path, overwrite: bool = False) -> Path:
+    """``--bag-out PATH`` checked before work, like ``--out``: not there unless ``overwrite``, and creatable (not
+    under a file, its nearest existing folder writable). Raises :class:`InputError` / ``OutputError`` naming it."""
+    p = Path(path)
+    if p.exists() and not overwrite:
+        raise InputError(f"--bag-out {p}: exists (pass --overwrite to replace it)")
+    check_parent(f"--bag-out {p}", p.expanduser().absolute(), "bag folder")
+    return p
+
+
 def write_run_bag(
     path: str | Path,
     track: RunTrack,
@@ -164,9 +175,7 @@ def write_run_bag(
     beside ``path`` and renamed into place). ``scans`` / ``clouds`` are the inputs at the track's stamps."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    p = Path(path)
-    if p.exists() and not overwrite:
-        raise InputError(f"--bag-out {p}: exists (pass --overwrite to replace it)")
+    p = check_bag_location(path, overwrite)
     n = len(track.stamps)
     if n == 0:
         raise InputError("--bag-out: the run has no pose to write")

@@ -31,7 +31,7 @@ from icpslam.datasets.carmen import write_carmen
 from icpslam.datasets.laserscan import Laser2DLog, load_laser2d
 from icpslam.datasets.registry import reader_for
 from icpslam.datasets.relations import Relations, read_relations
-from icpslam.datasets.runbag import GridData, RunTrack, write_run_bag
+from icpslam.datasets.runbag import GridData, RunTrack, check_bag_location, write_run_bag
 from icpslam.datasets.trajectory import write_tum_trajectory
 from icpslam.errors import InputError
 from icpslam.eval.ate import absolute_trajectory_error
@@ -41,7 +41,7 @@ from icpslam.mapping.grid import check_grid_extent
 from icpslam.mapping.map2d import MapResult, build_map, write_map
 from icpslam.outputs import write_text
 from icpslam.posegraph.io import write_graph
-from icpslam.runs.folder import Progress, RunFolder, check_output_location
+from icpslam.runs.folder import Progress, RunFolder
 from icpslam.slam2d.observe import slam2d_observer
 from icpslam.slam2d.pipeline import Slam2DConfig, Slam2DResult, run_slam2d
 from icpslam.viz.observer import Observer
@@ -208,10 +208,8 @@ def slam2d(
     """``icpslam slam2d``: open, run, score and (with ``out``) write the run folder, whole or not at all; with
     ``bag_out`` also the run as a ROS 2 mcap bag (:func:`write_slam2d_bag`)."""
     folder = None if out is None else RunFolder(out, overwrite)  # the output location is checked before work
-    if bag_out is not None:  # like --out, before work: a bag folder that can be created (and replaced)
-        check_output_location(bag_out, overwrite)
-        if Path(bag_out).exists() and not overwrite:
-            raise InputError(f"--bag-out {bag_out}: exists (pass --overwrite to replace it)")
+    if bag_out is not None:
+        check_bag_location(bag_out, overwrite)
     rel = None if relations is None else read_relations(relations)
     log = open_laser_log(inp)
     cfg = config or Slam2DConfig()

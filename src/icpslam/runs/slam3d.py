@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from icpslam.config import read_yaml_mapping
 from icpslam.datasets.lidar import FileSequence, LidarScan, open_lidar
 from icpslam.datasets.pointcloud import write_map
-from icpslam.datasets.runbag import RunTrack, write_run_bag
+from icpslam.datasets.runbag import RunTrack, check_bag_location, write_run_bag
 from icpslam.datasets.trajectory import read_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import ConfigError, InputError
 from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
@@ -385,8 +385,8 @@ def slam3d(
     MIM_SLAM, score it against the sequence's ground truth and (with ``out``) write the run folder, whole or not
     at all; ``bag_out`` also the run as a ROS 2 mcap bag (:func:`write_slam3d_bag`)."""
     folder = None if out is None else RunFolder(out, overwrite)
-    if bag_out is not None and Path(bag_out).exists() and not overwrite:
-        raise InputError(f"--bag-out {bag_out}: exists (pass --overwrite to replace it)")
+    if bag_out is not None:
+        check_bag_location(bag_out, overwrite)
     if prior_format not in ("auto", "kitti", "tum"):
         raise ConfigError(f"prior format must be auto, kitti or tum, got {prior_format!r}")
     opts = dict(options or {})
