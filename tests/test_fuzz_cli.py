@@ -527,6 +527,8 @@ BAD_INPUTS: list[Case] = [
     ("experiment multirobot", "degenerate values", lambda f, d, o: ["experiment", "multirobot", "-o", o, "--settings",
                                                                     "obs_x0", "--workers", "0"], "error",
      ("obs_x0",)),
+    ("experiment table1", "degenerate values", lambda f, d, o: ["experiment", "table1", "-o", o, "--side", "1e300"],
+     "error", ("side",)),
     # truncated compressed input
     ("slam2d", "truncated compressed input", lambda f, d, o: [
         "slam2d", _write(d, "cut.clf.bz2", bz2.compress(f["clf"].read_bytes())[:3000]), "-o", o], "error",
