@@ -335,8 +335,13 @@ SINGLE_FILES: list[tuple[str, Callable[[dict[str, Path], Path], list[object]]]] 
     ("graph optimize --plot", lambda f, p: ["graph", "optimize", f["g2o"], "--plot", p]),
     ("graph convert", lambda f, p: ["graph", "convert", f["g2o"], p]),
     ("report --out", lambda f, p: ["report", f["root"] / "slam2d", "--out", p]),
+    ("report --rerun", lambda f, p: ["report", f["root"] / "slam2d", "--out", p.parent / "r.html", "--rerun", p]),
     ("config reference --out", lambda f, p: ["config", "reference", "--out", p]),
 ]
+
+
+SUFFIX = {"graph optimize --plot": ".png", "report --out": ".html", "report --rerun": ".rrd",
+          "config reference --out": ".md"}  # fmt: skip
 
 
 @pytest.mark.parametrize(("name", "argv"), SINGLE_FILES, ids=[n for n, _ in SINGLE_FILES])
@@ -346,7 +351,7 @@ def test_single_file_outputs(
 ) -> None:  # fmt: skip
     afile = tmp_path / "afile"
     afile.write_text("x")
-    suffix = ".png" if "plot" in name else ".html" if "report" in name else ".md" if "config" in name else ".g2o"
+    suffix = SUFFIX.get(name, ".g2o")
     check(name, "out: is a folder", argv(inputs, tmp_path), names=(str(tmp_path),))
     check(name, "out: under a file", argv(inputs, afile / f"x{suffix}"), names=("afile",))
     check(name, "out: cannot be created (/proc)", argv(inputs, Path(f"/proc/icpslam_fuzz{suffix}")), names=("/proc",))
