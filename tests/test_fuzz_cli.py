@@ -534,6 +534,20 @@ BAD_INPUTS: list[Case] = [
      ("obs_x0",)),
     ("experiment table1", "degenerate values", lambda f, d, o: ["experiment", "table1", "-o", o, "--side", "1e300"],
      "error", ("side",)),
+    # huge values (an exploratory pass of 1e300 / 1e12 on every numeric option found these)
+    ("sim laser2d", "huge", lambda f, d, o: ["sim", "laser2d", "-o", o, "--start-stamp", "1e300"], "error",
+     ("--start-stamp",)),
+    ("sim lidar3d", "huge", lambda f, d, o: ["sim", "lidar3d", "-o", o, "--length", "1e300"], "error", ("--length",)),
+    ("sim lidar3d", "huge", lambda f, d, o: ["sim", "lidar3d", "-o", o, "--laps", "1000000000000"], "error",
+     ("--laps",)),
+    ("graph optimize", "huge", lambda f, d, o: ["graph", "optimize", f["g2o"], "-o", o, "--max-iterations",
+                                                "1000000000000"], "error", ("--max-iterations",)),
+    ("fastslam sim", "huge", lambda f, d, o: ["fastslam", "sim", "-o", o, "--particles", "1000000000000"], "error",
+     ("n_particles",)),
+    ("benchmark lidar", "huge", lambda f, d, o: ["benchmark", "lidar", f["kitti"], "-o", o, "--workers",
+                                                 "1000000000000"], "error", ("--workers",)),
+    ("experiment table1", "huge", lambda f, d, o: ["experiment", "table1", "-o", o, "--trials", "1000000000000"],
+     "error", ("--trials",)),
     # truncated compressed input
     ("slam2d", "truncated compressed input", lambda f, d, o: [
         "slam2d", _write(d, "cut.clf.bz2", bz2.compress(f["clf"].read_bytes())[:3000]), "-o", o], "error",

@@ -20,7 +20,7 @@ def lidar(
     scheduler: Annotated[
         str | None, typer.Option(help="Dask scheduler address (tcp://HOST:PORT); default: a LocalCluster.")
     ] = None,
-    workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0: no Dask).", min=0)] = 2,
+    workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0: no Dask).", min=0, max=256)] = 2,
     config: o.ConfigFile = None,
     levels: Annotated[
         int | None, typer.Option(min=1, max=3, help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")

@@ -14,7 +14,7 @@ app = typer.Typer(no_args_is_help=True)
 @app.command("table1")
 def table1(
     out: o.Out,
-    trials: Annotated[int, typer.Option(min=1, help="Random clouds per cell.")] = 20,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Random clouds per cell.")] = 20,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the random clouds.")] = 0,
     side: Annotated[float, typer.Option(callback=o.finite, help="Side of the square of random points (m).")] = 5.0,
     overwrite: o.Overwrite = False,
@@ -50,7 +50,7 @@ def table1(
 @app.command("uncertainty")
 def uncertainty(
     out: o.Out,
-    trials: Annotated[int, typer.Option(min=1, help="Monte Carlo trials per setting.")] = 150,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Monte Carlo trials per setting.")] = 150,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the simulated noise.")] = 2024,
     overwrite: o.Overwrite = False,
 ) -> None:
@@ -68,7 +68,9 @@ def laserazos(
     out: o.Out,
     pairs: Annotated[str, typer.Option(help="Pair set: xy0.1_th5, xy0.3_th15 or both.")] = "both",
     every: Annotated[int, typer.Option(min=1, help="Use every n-th pair (1 = all 778).")] = 1,
-    repeats: Annotated[int, typer.Option(min=1, help="Runs per match; the fastest is the time reported.")] = 1,
+    repeats: Annotated[
+        int, typer.Option(min=1, max=1000, help="Runs per match; the fastest is the time reported.")
+    ] = 1,
     restarts: Annotated[
         bool, typer.Option(help="CSM's restart heuristic where tuning chose it (point-to-point); off: none.")
     ] = True,
@@ -118,7 +120,7 @@ def laserazos(
 @app.command("multirobot")
 def multirobot(
     out: o.Out,
-    trials: Annotated[int, typer.Option(min=1, help="Trials per setting (the paper: 200).")] = 200,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Trials per setting (the paper: 200).")] = 200,
     seed: Annotated[int, typer.Option(min=0, help="Study seed: trial i is seeded with (seed, i).")] = 2012,
     settings: Annotated[str, typer.Option(help="Comma-separated: paper, obs_xN (Table II), ctrl_xN (Table III).")] = (
         "paper,obs_x2,obs_x4,obs_x8,ctrl_x2,ctrl_x4,ctrl_x8"
@@ -128,7 +130,7 @@ def multirobot(
         "always"
     ),
     workers: Annotated[
-        int, typer.Option(min=0, help="LocalCluster worker processes (0 = in this process, no Dask).")
+        int, typer.Option(min=0, max=256, help="LocalCluster worker processes (0 = in this process, no Dask).")
     ] = 2,
     scheduler: Annotated[
         str | None, typer.Option(help="Address of a running Dask scheduler, e.g. tcp://HOST:8786.")

@@ -79,7 +79,7 @@ def optimize(
     algorithm: Annotated[_Algorithm, typer.Option(help="lm, gn (batch) or isam2 (incremental replay).")] = (
         _Algorithm.lm
     ),
-    max_iterations: Annotated[int, typer.Option(min=1, help="Maximum iterations.")] = 100,
+    max_iterations: Annotated[int, typer.Option(min=1, max=1_000_000, help="Maximum iterations.")] = 100,
     repair: Annotated[_Repair, typer.Option(help="Non positive-definite information: clip, keep, raise.")] = (
         _Repair.clip
     ),

@@ -34,7 +34,10 @@ def laser2d(
     perfect_odometry: Annotated[bool, typer.Option(help="Odometry without systematic or random error.")] = False,
     seed: o.Seed = 0,
     start_stamp: Annotated[
-        float, typer.Option(callback=o.finite, min=0, help="Stamp of the first scan (s; ROS treats 0 as unset).")
+        float,
+        typer.Option(
+            callback=o.finite, min=0, max=4294967295, help="Stamp of the first scan (s; ROS treats 0 as unset)."
+        ),
     ] = (1.7e9),
     carmen: Annotated[bool, typer.Option("--carmen/--no-carmen", help="Write sim.clf (CARMEN).")] = True,
     bag: Annotated[bool, typer.Option("--bag/--no-bag", help="Write the ROS 2 bag folder sim_bag/.")] = True,
@@ -67,7 +70,7 @@ def lidar3d(
     preset: Annotated[str, typer.Option(help="World: urban, sparse or campus.")] = "sparse",
     length: Annotated[float, typer.Option(callback=o.finite, help="Trajectory length (m).")] = 2000.0,
     sensor: Annotated[str, typer.Option(help="LiDAR preset: hdl64e, vlp16 or os1-64.")] = "hdl64e",
-    laps: Annotated[int, typer.Option(min=1, help="Laps of the figure eight.")] = 2,
+    laps: Annotated[int, typer.Option(min=1, max=1000, help="Laps of the figure eight.")] = 2,
     speed: Annotated[
         float | None, typer.Option(callback=o.finite, help="Cruise speed (m/s; default from the preset).")
     ] = None,

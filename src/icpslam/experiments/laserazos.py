@@ -74,8 +74,9 @@ class LaserazosConfig(Config):
     methods: tuple[Literal["point_to_point", "point_to_line"], ...] = field(METHODS, "ICP variants compared")
     every: int = field(1, "Use every n-th pair (1 = all 778)", "pairs", ge=1)
     repeats: int = field(
-        1, "Runs of each match; the fastest is the time reported (other processes may share the machine)", "runs", ge=1
-    )
+        1, "Runs of each match; the fastest is the time reported (other processes may share the machine)", "runs", ge=1,
+        le=1000,
+    )  # fmt: skip
     success_translation: float = field(0.01, "A match succeeds when its translation error is below this", "m", gt=0)
     success_rotation_deg: float = field(0.1, "... and its rotation error below this", "deg", gt=0)
     restart_methods: tuple[Literal["point_to_point", "point_to_line"], ...] = field(

@@ -41,7 +41,7 @@ class Table1Config(Config):
     rotation_deg: float = field(10.0, "Rotation between data(t-1) and data(t)", "deg")
     translation_x: float = field(0.5, "Translation along x between data(t-1) and data(t)", "m")
     side_m: float = field(5.0, "Side of the square the random points are drawn in", "m", gt=0, le=1e6)
-    trials: int = field(20, "Random clouds per cell of the table", "trials", ge=1)
+    trials: int = field(20, "Random clouds per cell of the table", "trials", ge=1, le=1_000_000)
     seed: int = field(0, "Seed of the random clouds (numpy Generator)", "-", ge=0)
     methods: tuple[str, ...] = field(METHODS, "Registration methods compared")
 

@@ -15,7 +15,7 @@ class FastSLAMConfig(Config):
         "fastslam1: sample the pose from the motion model, weight by the observation likelihood (Montemerlo 2002); "
         "fastslam2: sample the pose from the proposal that includes the current observations (Montemerlo 2003)",
     )
-    n_particles: int = field(100, "number of particles", ge=1)
+    n_particles: int = field(100, "number of particles", ge=1, le=1_000_000)
     resample_fraction: float = field(
         0.75, "resample when N_eff = 1 / sum(w^2) falls below this fraction of n_particles", ge=0.0, le=1.0
     )

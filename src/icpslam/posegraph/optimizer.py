@@ -67,7 +67,7 @@ class OptimizerConfig(Config):
     """Options of the pose-graph optimizers (batch and incremental)."""
 
     algorithm: Literal["lm", "gn"] = cfield("lm", "batch solver: Levenberg-Marquardt (lm) or Gauss-Newton (gn)")
-    max_iterations: int = cfield(100, "maximum batch iterations", ge=1)
+    max_iterations: int = cfield(100, "maximum batch iterations", ge=1, le=1_000_000)
     relative_error_tol: float = cfield(1e-6, "stop when the cost decreases by less than this fraction", ge=0)
     absolute_error_tol: float = cfield(1e-9, "stop when the cost decreases by less than this", "chi^2", ge=0)
     robust: RobustKind = cfield("none", "robust kernel on the edges of robust_kinds: none, huber, cauchy, dcs")

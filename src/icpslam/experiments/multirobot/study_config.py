@@ -58,7 +58,7 @@ def setting_multipliers(name: str) -> tuple[float, float]:
 class StudyConfig(Config):
     """Settings of the Monte Carlo study (paper defaults)."""
 
-    trials: int = field(200, "trials per setting (the paper: 200)", "trials", ge=1)
+    trials: int = field(200, "trials per setting (the paper: 200)", "trials", ge=1, le=1_000_000)
     seed: int = field(2012, "study seed: trial i uses numpy Generator seeded with (seed, i)", ge=0)
     world_seed: int = field(0, "seed of the fixed landmark layout (one world for all trials, as the paper)", ge=0)
     n_landmarks: int = field(60, "landmarks in the world (uniform over the paper's Fig. 2 extent)", "landmarks", ge=0)

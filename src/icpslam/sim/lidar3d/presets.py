@@ -43,7 +43,9 @@ class WorldConfig(Config):
 
     preset: WorldPreset = cfield("sparse", "LidarWorld: urban (street grid), sparse (open field), campus (mixed)")
     length: float = cfield(2000.0, "Length of the trajectory", "m", gt=10)
-    laps: int = cfield(2, "Times the figure eight is driven (each lap revisits the previous one)", "laps", ge=1)
+    laps: int = cfield(
+        2, "Times the figure eight is driven (each lap revisits the previous one)", "laps", ge=1, le=1000
+    )
     lap_offset: float = cfield(1.5, "Sideways shift of every second lap (a different lane)", "m", ge=0, le=5)
     speed: float | None = cfield(None, "Cruise speed (None = preset: urban 8, sparse 6, campus 5)", "m/s", gt=0)
     extent: float = cfield(2000.0, "Minimum width of the square world (it grows to hold the route)", "m", gt=0)
@@ -83,7 +85,7 @@ def make_scenario(config: WorldConfig, sensor: SensorModel, seed: int = 0) -> Sc
     # routes; 2x margin). The world's half width is at most that of the lemniscate (a lap / 5.24) plus the margin.
     side = 2 * max(config.extent / 2, lap_len / 5 + 3 * _CORNER_RADIUS + sensor.range_max + 30.0)
     check_memory(
-        3.0 * side**2 + 1500.0 * config.length,
+        3.0 * side * side + 1500.0 * config.length,  # side * side: inf, not OverflowError, for 1e300
         f"a simulated world of {side:.0f} m x {side:.0f} m with a {config.length:.0f} m route",
         "--extent or --length far too large",
     )

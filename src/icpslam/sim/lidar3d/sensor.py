@@ -36,7 +36,7 @@ class SensorModel(Config):
     range_min: float = cfield(0.9, "Returns closer than this are discarded", "m", ge=0)
     range_max: float = cfield(120.0, "Maximum range for a target of reflectivity reflectivity_ref", "m", gt=0)
     reflectivity_ref: float = cfield(0.8, "Reflectivity at which range_max is reached", "-", gt=0, le=1)
-    range_noise_std: float = cfield(0.02, "Standard deviation of the Gaussian range noise", "m", ge=0)
+    range_noise_std: float = cfield(0.02, "Standard deviation of the Gaussian range noise", "m", ge=0, le=100)
     dropout_prob: float = cfield(0.005, "Probability that a return is lost at random", "-", ge=0, le=1)
     grazing_cos_min: float = cfield(
         0.02, "No return when the cosine of the incidence angle is below this", "-", ge=0, lt=1
