@@ -35,6 +35,9 @@ def from_xytheta(pose: ArrayLike) -> FloatArray:
     p = np.asarray(pose, dtype=float)
     if p.shape[-1] != 3:
         raise InputError(f"SE(2) pose must have 3 components (x, y, theta), got shape {p.shape}")
+    if p.ndim == 1:  # one pose: the same values as the batch path below, without its temporaries
+        c, s = np.cos(p[2]), np.sin(p[2])
+        return np.array([[c, -s, p[0]], [s, c, p[1]], [0.0, 0.0, 1.0]])
     T = np.zeros((*p.shape[:-1], 3, 3))
     T[..., :2, :2] = rot2(p[..., 2])
     T[..., 0, 2] = p[..., 0]
@@ -168,8 +171,8 @@ def wrap_float(theta: float) -> float:
 
 def relative_one(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """a^-1 (+) b for two (x, y, theta) poses: the pose of b in the frame of a."""
-    ax, ay, at = (float(v) for v in np.asarray(a, dtype=float).reshape(3))
-    bx, by, bt = (float(v) for v in np.asarray(b, dtype=float).reshape(3))
+    ax, ay, at = np.asarray(a, dtype=float).reshape(3).tolist()
+    bx, by, bt = np.asarray(b, dtype=float).reshape(3).tolist()
     c, s = math.cos(at), math.sin(at)
     dx, dy = bx - ax, by - ay
     return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_float(bt - at)])
@@ -177,7 +180,7 @@ def relative_one(a: ArrayLike, b: ArrayLike) -> FloatArray:
 
 def compose_one(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """a (+) b for two (x, y, theta) poses."""
-    ax, ay, at = (float(v) for v in np.asarray(a, dtype=float).reshape(3))
-    bx, by, bt = (float(v) for v in np.asarray(b, dtype=float).reshape(3))
+    ax, ay, at = np.asarray(a, dtype=float).reshape(3).tolist()
+    bx, by, bt = np.asarray(b, dtype=float).reshape(3).tolist()
     c, s = math.cos(at), math.sin(at)
     return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_float(at + bt)])

@@ -113,6 +113,11 @@ class RegistrationConfig(Config):
         gt=0,
         lt=1,
     )
+    compiled: bool = field(
+        True,
+        "point_to_line with ordered_target (no pyramid, trimming or duplicate rejection): run the compiled "
+        "iteration (icpslam.registration.plicp_compiled; the same steps, some 50x faster); off: the NumPy one",
+    )
     workers: int = field(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
     blas_threads: int = field(
         1,

@@ -64,14 +64,8 @@ class TargetModel:
 
     @cached_property
     def forward_segments(self) -> tuple[FloatArray, FloatArray]:
-        """For a 2D target whose rows are consecutive beams: the unit normal perp(s) / |s| (perp(x, y) = (-y, x))
-        and the length |s| of each segment s = P[j + 1] - P[j], (N - 1, 2) and (N - 1,); zero-length segments
-        get a zero normal."""
-        seg = self.points[1:] - self.points[:-1]
-        length = np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1])
-        safe = np.where(length > 0, length, 1.0)
-        normal = np.column_stack([-seg[:, 1], seg[:, 0]]) / safe[:, None]
-        return normal, length
+        """:func:`forward_segments` of the target."""
+        return forward_segments(self.points)
 
     @cached_property
     def eigen(self) -> tuple[FloatArray, FloatArray]:
@@ -105,6 +99,17 @@ class TargetModel:
             self._some_normals[new] = np.linalg.eigh(cov)[1][..., :, 0]
             self._known[new] = True
         return self._some_normals[idx]
+
+
+def forward_segments(points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """For a 2D cloud whose rows are consecutive beams: the unit normal perp(s) / |s| (perp(x, y) = (-y, x)) and the
+    length |s| of each segment s = P[j + 1] - P[j], (N - 1, 2) and (N - 1,); zero-length segments get a zero
+    normal."""
+    seg = points[1:] - points[:-1]
+    length = np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1])
+    safe = np.where(length > 0, length, 1.0)
+    normal = np.column_stack([-seg[:, 1], seg[:, 0]]) / safe[:, None]
+    return normal, length
 
 
 @dataclass

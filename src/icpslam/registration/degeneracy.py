@@ -43,7 +43,11 @@ def analyse(points_w: FloatArray, normals: FloatArray, threshold: float) -> Dege
     L = max(float(np.sqrt((rel**2).sum(1).mean())), 1e-9)
     J = normal_jacobians(rel, normals)
     J[:, D:] /= L
-    H = J.T @ J
+    return analyse_hessian(J.T @ J, D, threshold)
+
+
+def analyse_hessian(H: FloatArray, D: int, threshold: float) -> Degeneracy:
+    """The eigen-analysis of :func:`analyse` on its normalized Hessian ``H`` (dof x dof) of a ``D``-D problem."""
     evals, evecs = np.linalg.eigh(H)
     top = max(float(evals[-1]), 1e-300)
     rel_evals = np.maximum(evals, 0.0) / top

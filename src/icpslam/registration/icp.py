@@ -13,6 +13,7 @@ more at the final T to report fitness, covariance and degeneracy.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,9 +22,10 @@ from threadpoolctl import ThreadpoolController
 
 from icpslam.errors import ConfigError, DegenerateGeometryError, InputError
 from icpslam.registration import degeneracy as degen
+from icpslam.registration import plicp_compiled
 from icpslam.registration.base import IcpMethod
 from icpslam.registration.config import Method, RegistrationConfig
-from icpslam.registration.correspondences import Matches, TargetModel, reject_duplicates, trim
+from icpslam.registration.correspondences import Matches, TargetModel, forward_segments, reject_duplicates, trim
 from icpslam.registration.covariance import censi_covariance, hessian_covariance
 from icpslam.registration.gicp import Gicp
 from icpslam.registration.kernels import kernel_weights
@@ -70,7 +72,9 @@ def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
     if not np.all(np.isfinite(T)):
         raise InputError("init transform contains NaN or inf")
     R = T[:D, :D]
-    if not np.allclose(R @ R.T, np.eye(D), atol=1e-6) or np.linalg.det(R) < 0:
+    eye = np.eye(D)
+    # np.allclose(R R^T, I, atol=1e-6) without its overhead (rtol 1e-5 against the identity's entries)
+    if not np.all(np.abs(R @ R.T - eye) <= 1e-6 + 1e-5 * eye) or np.linalg.det(R) < 0:
         raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
     return T.copy()
 
@@ -180,6 +184,8 @@ def register(
             f"source has {src.shape[0]} and target {tgt.shape[0]} points, need {cfg.min_correspondences}",
             cfg.method,
         )
+    if plicp_compiled.supported(cfg, D):
+        return _register_compiled(impl, src, tgt, T)  # no BLAS inside: no thread limit to set
     with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
         return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False))
 
@@ -225,6 +231,42 @@ class TargetCache:
         return model
 
 
+def _register_compiled(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
+    """The compiled PLICP iteration (:mod:`icpslam.registration.plicp_compiled`), then :func:`_finish`."""
+    cfg = impl.config
+    fwd_normal, fwd_length = forward_segments(tgt)
+    use_repeat = cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
+    T_end, iters, code, reason, period, k, si, j1, j2, dist, normal, resid = plicp_compiled.run(
+        src, tgt, np.ascontiguousarray(fwd_normal), fwd_length, np.ascontiguousarray(T),
+        cfg.max_correspondence_distance, cfg.max_segment_length, plicp_compiled.KERNELS[cfg.kernel],
+        cfg.kernel_scale, cfg.max_iterations, cfg.translation_tolerance, cfg.rotation_tolerance,
+        cfg.min_correspondences, use_repeat,
+    )  # fmt: skip
+    status = Status(plicp_compiled.STATUS[code])
+    if reason == 1:
+        message = "correspondence set " + ("repeated" if period == 1 else f"cycled with period {period}")
+    elif reason == 2:
+        message = (
+            f"{k} pairs within {cfg.max_correspondence_distance:g} m at iteration {iters + 1}, "
+            f"need {cfg.min_correspondences}"
+        )
+    elif reason == 3:
+        message = "robust kernel gave every pair weight 0"
+    elif reason == 4:
+        message = "the step produced a non-finite transform"
+    elif status is Status.CONVERGED:
+        message = "step below tolerance"
+    else:
+        message = f"no convergence in {cfg.max_iterations}"
+    res = _LevelResult(T_end, iters, status, message)
+    matches = Matches(src=si[:k], tgt=j1[:k], dist=dist[:k], q=tgt[j1[:k]], n=normal[:k], tgt2=j2[:k])
+
+    def normals_at(rows: NDArray[np.intp]) -> FloatArray:
+        return plicp_compiled.knn_normals(tgt, np.asarray(rows, dtype=np.int64), cfg.normal_neighbors)
+
+    return _summarize(impl, src, tgt, matches, normals_at, res, (iters,), resid[:k])
+
+
 def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache) -> Registration:
     cfg = impl.config
     tgt = cache.bind(tgt, cfg)
@@ -255,15 +297,36 @@ def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, 
 def _finish(
     impl: IcpMethod, src: FloatArray, model: TargetModel, res: _LevelResult, level_iters: tuple[int, ...]
 ) -> Registration:
+    """Pairs at the solution, then :func:`_summarize`."""
+    T = res.T
+    D = src.shape[1]
+    src_w = src @ T[:D, :D].T + T[:D, D]
+    m = impl.associate(model, src_w, impl.config.max_correspondence_distance)
+    return _summarize(impl, src, model.points, m, model.normals_at, res, level_iters)
+
+
+def _summarize(
+    impl: IcpMethod,
+    src: FloatArray,
+    target: FloatArray,
+    m: Matches,
+    normals_at: Callable[[NDArray[np.intp]], FloatArray],
+    res: _LevelResult,
+    level_iters: tuple[int, ...],
+    residuals: FloatArray | None = None,
+) -> Registration:
+    """The registration at the solution from its pairs ``m``: fitness, inlier RMSE, degeneracy (through the target
+    normals ``normals_at`` gives for the matched target rows), covariance, status. ``residuals`` of the pairs, when
+    the compiled iteration gives them, also have its kernel (:func:`plicp_compiled.summary`) build the weights and
+    the two Hessians."""
     cfg = impl.config
     T = res.T
     D = src.shape[1]
     iterations = sum(level_iters)
     src_w = src @ T[:D, :D].T + T[:D, D]
-    m: Matches = impl.associate(model, src_w, cfg.max_correspondence_distance)
     if cfg.reject_duplicates:
         m = reject_duplicates(m)
-    r = impl.residuals(m, src_w)
+    r = impl.residuals(m, src_w) if residuals is None else residuals
     m, r = trim(m, r, cfg.trim_fraction)
     if len(m) < max(cfg.min_correspondences, 3 if D == 2 else 6) or res.status is Status.TOO_FEW_CORRESPONDENCES:
         return _failed(
@@ -273,22 +336,32 @@ def _finish(
             cfg.method,
             iterations,
         )
-    w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
-    inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
     fitness = len(m) / src.shape[0]
     fitness_score = float(np.mean(m.dist**2))
     dof = 3 if D == 2 else 6
-    # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
-    dg = degen.analyse(src_w[m.src], model.normals_at(m.tgt), cfg.degeneracy_threshold)
+    compiled = residuals is not None and m.n is not None
+    if compiled:
+        assert m.n is not None
+        w, sum_w, sum_wr2, H_info, rw, H_deg = plicp_compiled.summary(
+            src, T, m.src, m.n, r, normals_at(m.tgt), plicp_compiled.KERNELS[cfg.kernel], cfg.kernel_scale
+        )
+        inlier_rmse = float(np.sqrt(sum_wr2 / max(sum_w, 1e-300)))
+        dg = degen.analyse_hessian(H_deg, D, cfg.degeneracy_threshold)
+    else:
+        w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
+        inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
+        # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
+        dg = degen.analyse(src_w[m.src], normals_at(m.tgt), cfg.degeneracy_threshold)
     covariance = None
     if cfg.covariance != "none":
         if cfg.covariance == "censi":
             if m.tgt2 is None:
                 raise ConfigError("covariance='censi' is Censi's point-to-line formula: use method='point_to_line'")
-            covariance = censi_covariance(T, src, model.points, m, cfg.measurement_noise_std, cfg.noise_model)
+            covariance = censi_covariance(T, src, target, m, cfg.measurement_noise_std, cfg.noise_model)
         else:
-            H, rw = impl.information(src, src_w, m, w, T)
-            covariance = hessian_covariance(H, rw, dof)
+            if not compiled:
+                H_info, rw = impl.information(src, src_w, m, w, T)
+            covariance = hessian_covariance(H_info, rw, dof)
     status = res.status
     message = res.message
     if status in (Status.CONVERGED, Status.MAX_ITERATIONS) and dg.degenerate:
