@@ -124,3 +124,17 @@ def test_flatness_finds_the_corridor_direction(rng: np.random.Generator) -> None
     scan2 = room[::2]
     flatness2, weak2 = flat_directions(grid2, scan2, pose, 0.5, 0.9)
     assert flatness2 < 0.9 and weak2.shape == (0, 3)
+
+
+def test_stamped_likelihood_equals_the_distance_transform(rng: np.random.Generator) -> None:
+    """The likelihood field stamped around occupied cells is the distance-transform one, value for value."""
+    from scipy import ndimage
+
+    occ = rng.random((70, 90)) < 0.02
+    res, sigma = 0.1, 0.1
+    grid = likelihood_from_occupancy(occ, np.zeros(2), res, sigma, 3)
+    d = ndimage.distance_transform_edt(~occ) * res
+    L = np.exp(-0.5 * (np.minimum(d, 4 * sigma) / sigma) ** 2).astype(np.float32)
+    L[d >= 4 * sigma] = 0.0
+    pad = 1 << 2
+    assert np.array_equal(grid.stack[0][pad : pad + 70, pad : pad + 90], L)

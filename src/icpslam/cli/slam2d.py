@@ -170,17 +170,29 @@ def slam2d(
         ("scans", metrics["scans"]),
         ("keyframes", metrics["keyframes"]),
         ("loop closures accepted / candidates", f"{metrics['loop_closures_accepted']} / {metrics['loop_candidates']}"),
+        ("loop edges removed by the back end", metrics.get("loop_edges_removed", 0)),
         ("front end fell back (scans)", metrics.get("frontend_fallback", 0)),
         ("degenerate matches (scans)", metrics.get("frontend_degenerate", 0)),
         ("wall time (s)", f"{metrics['time_total_s']:.1f}"),
         ("scans/s", f"{metrics['scans_per_s']:.0f}"),
         ("real-time factor", f"{metrics['real_time_factor']:.1f}"),
     ]
+    check = result.map_check
+    if check is not None:
+        rows.append(("map self-check: beams contradicting the map", f"{100 * check.conflict:.1f} %"))
     if score is not None:
         rows += [(f"relations: {q} ({u})", v) for q, u, v in score.summary_rows()]
     for k, v in rows:
         table.add_row(k, str(v))
     Console().print(table)
+    if check is not None and not check.consistent:
+        worst = check.flagged()[0]
+        Console(stderr=True).print(
+            f"[bold yellow]warning:[/] the map contradicts itself in {len(check.flagged())} regions / time windows "
+            f"(worst {worst.label}: {100 * worst.conflict:.0f} % of its beams cross walls or end in free space); "
+            "see log.txt",
+            highlight=False,
+        )
     Console().print(f"written to {out}/ (trajectory.tum, corrected.clf, map.pgm/.yaml/.png, pose_graph.g2o)")
 
 

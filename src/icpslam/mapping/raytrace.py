@@ -13,6 +13,7 @@ number of beams.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import InputError
@@ -74,3 +75,51 @@ def ray_cells_from_origin(
     x = x0 + (k2 * np.repeat(dx, m) + nn) // (2 * nn)
     y = y0 + (k2 * np.repeat(dy, m) + nn) // (2 * nn)
     return x, y
+
+
+@njit(cache=True)
+def count_passes(c0: IntArray, c1: IntArray, nx: int, ny: int) -> IntArray:
+    """(ny * nx,) how many of the beams from cells ``c0`` (B, 2) (x, y) to cells ``c1`` (B, 2) cross each cell of an
+    nx by ny lattice before their end cell: :func:`bresenham_cells` with ``include_end=False``, counted per cell
+    (compiled: no per-cell arrays). Cells off the lattice are not counted."""
+    out = np.zeros(ny * nx, dtype=np.int64)
+    for b in range(c0.shape[0]):
+        x0, y0 = c0[b, 0], c0[b, 1]
+        dx, dy = c1[b, 0] - x0, c1[b, 1] - y0
+        n = max(abs(dx), abs(dy))
+        nn = max(n, 1)
+        for k in range(n):
+            x = x0 + (2 * k * dx + nn) // (2 * nn)
+            y = y0 + (2 * k * dy + nn) // (2 * nn)
+            if 0 <= x < nx and 0 <= y < ny:
+                out[y * nx + x] += 1
+    return out
+
+
+@njit(cache=True)
+def first_marked(c0: IntArray, c1: IntArray, a: NDArray[np.bool_], b: NDArray[np.bool_]) -> tuple[
+    NDArray[np.bool_], NDArray[np.bool_]
+]:  # fmt: skip
+    """Per beam from cell ``c0`` to cell ``c1`` (both included, :func:`bresenham_cells`): does it cross a cell marked
+    in mask ``a`` (rows = y), and does it cross a cell marked in ``a`` or ``b``. Cells off the masks count as
+    unmarked."""
+    ny, nx = a.shape
+    B = c0.shape[0]
+    hit_a = np.zeros(B, dtype=np.bool_)
+    hit_ab = np.zeros(B, dtype=np.bool_)
+    for i in range(B):
+        x0, y0 = c0[i, 0], c0[i, 1]
+        dx, dy = c1[i, 0] - x0, c1[i, 1] - y0
+        n = max(abs(dx), abs(dy))
+        nn = max(n, 1)
+        for k in range(n + 1):
+            x = x0 + (2 * k * dx + nn) // (2 * nn)
+            y = y0 + (2 * k * dy + nn) // (2 * nn)
+            if 0 <= x < nx and 0 <= y < ny:
+                if a[y, x]:
+                    hit_a[i] = True
+                    hit_ab[i] = True
+                    break
+                if b[y, x]:
+                    hit_ab[i] = True
+    return hit_a, hit_ab

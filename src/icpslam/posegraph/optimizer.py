@@ -238,13 +238,16 @@ def _values(poses: Mapping[int, FloatArray], ids: Iterable[int]) -> Any:
     return v
 
 
-def _extract(values: Any, dim: int, ids: list[int]) -> dict[int, FloatArray]:
-    """Pose vectors of ``ids`` from GTSAM Values (vectorized via gtsam.utilities, keys sorted)."""
-    keys = sorted(int(k) for k in values.keys())
+def _extract(values: Any, dim: int, ids: list[int], keys: list[int] | None = None) -> dict[int, FloatArray]:
+    """Pose vectors of ``ids`` from GTSAM Values (vectorized via gtsam.utilities, keys sorted); ``keys``, the
+    sorted keys of ``values`` when the caller knows them (listing them from GTSAM costs more than the poses)."""
+    if keys is None:
+        keys = sorted(int(k) for k in values.keys())
     if dim == 2:
-        arr = np.asarray(gtsam.utilities.extractPose2(values))
+        arr = np.array(gtsam.utilities.extractPose2(values), dtype=float)
+        arr.setflags(write=False)  # its rows are the (read-only) pose vectors
         table = dict(zip(keys, arr, strict=True))
-        out = {k: table[k].copy() for k in ids}
+        return {k: table[k] for k in ids}
     else:
         arr = np.asarray(gtsam.utilities.extractPose3(values))
         R = arr[:, :9].reshape(-1, 3, 3)
@@ -535,6 +538,7 @@ class IncrementalOptimizer:
         self._new_edges: list[Edge] = []
         self._new_priors: list[Prior] = []
         self._in_solver: set[int] = set()
+        self._solver_keys: list[int] = []  # the same, sorted (the key order of GTSAM's Values)
         self._anchored = False
         self._cache: dict[int, FloatArray] | None = {}
         self._best: Any = None  # Values of a full back-substitution, when the last update asked for one
@@ -670,6 +674,11 @@ class IncrementalOptimizer:
             self._best = self._isam.calculateBestEstimate() if full_backsubstitution else None
         except RuntimeError as exc:
             raise _wrap_gtsam_error(exc, "ISAM2 update") from None
+        if self._new_nodes:
+            if self._solver_keys and min(self._new_nodes) < self._solver_keys[-1]:
+                self._solver_keys = sorted([*self._solver_keys, *self._new_nodes])
+            else:
+                self._solver_keys += sorted(self._new_nodes)
         self._in_solver.update(self._new_nodes)
         self._anchored = (
             self._anchored
@@ -690,7 +699,7 @@ class IncrementalOptimizer:
             except RuntimeError as exc:
                 raise _wrap_gtsam_error(exc, "ISAM2 estimate") from None
             ids = [k for k in self.graph.node_ids if k in self._in_solver]
-            self._cache = _extract(values, self.dim, ids)
+            self._cache = _extract(values, self.dim, ids, self._solver_keys)
         return dict(self._cache)
 
     def pose(self, id: int) -> FloatArray:
@@ -819,6 +828,57 @@ class IncrementalOptimizer:
             edge_weights=weights,
             covariances=cov,
         )
+
+
+@dataclass(frozen=True)
+class PrunedOptimization:
+    """The outcome of :func:`optimize_pruned`: the last solve, the graph it solved (optimized poses, without the
+    removed edges) and the edges removed along the way with their chi^2 when they were removed."""
+
+    result: OptimizationResult
+    graph: PoseGraph
+    removed: tuple[Edge, ...]
+    removed_chi2: tuple[float, ...]
+    rounds: int
+
+
+def optimize_pruned(
+    optimizer: GtsamOptimizer,
+    graph: PoseGraph,
+    max_chi2: float,
+    *,
+    kinds: tuple[EdgeKind, ...] = (EdgeKind.LOOP,),
+    rounds: int = 3,
+    initial: Mapping[int, ArrayLike] | None = None,
+) -> PrunedOptimization:
+    """Optimize ``graph``, then remove the edges of ``kinds`` whose chi^2 at the solution exceeds ``max_chi2`` (a
+    measurement the solution disagrees with beyond its covariance: a robust kernel only lowers its weight, and a
+    down-weighted outlier still pulls) and solve again from the solution; up to ``rounds`` removals.
+
+    With a chi-square quantile as ``max_chi2`` (e.g. 16.27, 99.9 % for 3 degrees of freedom) an edge that agrees
+    with the others within its covariance stays.
+    """
+    if rounds < 0:
+        raise InputError("rounds must be >= 0")
+    res = optimizer.optimize(graph, initial=initial)
+    current = res.apply(graph)
+    removed: list[Edge] = []
+    removed_chi2: list[float] = []
+    done = 0
+    for _ in range(rounds):
+        c2 = edge_chi2(current)
+        bad = [n for n, e in enumerate(current.edges) if e.kind in kinds and c2[n] > max_chi2]
+        if not bad:
+            break
+        drop = set(bad)
+        removed += [current.edges[n] for n in bad]
+        removed_chi2 += [float(c2[n]) for n in bad]
+        pruned = current.copy()
+        pruned.replace_edges(e for n, e in enumerate(current.edges) if n not in drop)
+        res = optimizer.optimize(pruned, initial={k: pruned.pose(k) for k in pruned.node_ids})
+        current = res.apply(pruned)
+        done += 1
+    return PrunedOptimization(res, current, tuple(removed), tuple(removed_chi2), done)
 
 
 def make_optimizer(config: OptimizerConfig | None = None) -> Optimizer:

@@ -72,9 +72,15 @@ def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
     if not np.all(np.isfinite(T)):
         raise InputError("init transform contains NaN or inf")
     R = T[:D, :D]
+    if D == 2:
+        # np.allclose(R R^T, I, atol=1e-6) and det(R) > 0 in scalars (this runs for every scan of a 2D log)
+        a, b, c, d = R.ravel().tolist()
+        ok = abs(a * a + b * b - 1.0) <= 1.1e-5 and abs(c * c + d * d - 1.0) <= 1.1e-5
+        if not (ok and abs(a * c + b * d) <= 1e-6 and a * d - b * c >= 0):
+            raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
+        return T.copy()
     eye = np.eye(D)
-    # np.allclose(R R^T, I, atol=1e-6) without its overhead (rtol 1e-5 against the identity's entries)
-    if not np.all(np.abs(R @ R.T - eye) <= 1e-6 + 1e-5 * eye) or np.linalg.det(R) < 0:
+    if not np.allclose(R @ R.T, eye, atol=1e-6) or np.linalg.det(R) < 0:
         raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
     return T.copy()
 

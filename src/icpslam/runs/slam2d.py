@@ -44,13 +44,11 @@ def se2_to_se3(poses: FloatArray) -> FloatArray:
 
 
 def map_from_result(result: Slam2DResult, log: Laser2DLog) -> MapResult:
-    """The occupancy grid rebuilt from the optimized poses (keyframes only, or every scan)."""
-    poses = result.poses.copy()
-    if result.config.map_scans == "keyframes" and result.keyframe_scans:
-        keep = np.zeros(len(poses), dtype=bool)
-        keep[np.asarray(result.keyframe_scans)] = True
-        poses[~keep] = np.nan
-    return build_map(log, poses, result.config.grid)
+    """The occupancy grid rebuilt from the optimized poses (keyframes only, or every scan): the one the run built
+    (:func:`~icpslam.slam2d.pipeline.run_slam2d`), else built now."""
+    if result.map is not None:
+        return result.map
+    return build_map(log, result.map_poses(), result.config.grid)
 
 
 def candidates_csv(result: Slam2DResult) -> str:
@@ -69,8 +67,13 @@ def candidates_csv(result: Slam2DResult) -> str:
             "overlap",
             "refine_shift_m",
             "flatness",
+            "through",
+            "in_free",
             "status",
             "gate",
+            "x_m",
+            "y_m",
+            "theta_deg",
         ]
     )
     for c in result.candidates:
@@ -87,8 +90,15 @@ def candidates_csv(result: Slam2DResult) -> str:
                 f"{c.overlap:.4f}",
                 f"{c.refine_shift:.4f}",
                 f"{c.flatness:.4f}",
+                f"{c.through:.4f}",
+                f"{c.in_free:.4f}",
                 c.status,
                 c.gate,
+                *(
+                    ("", "", "")
+                    if c.pose is None
+                    else (f"{c.pose[0]:.4f}", f"{c.pose[1]:.4f}", f"{np.degrees(c.pose[2]):.3f}")
+                ),
             ]
         )
     return buf.getvalue()

@@ -15,10 +15,10 @@ multi-resolution grid (Hess et al., "Real-time loop closure in 2D LIDAR SLAM", I
   points shifted by ``(ix, iy)``; the bound of a leaf (h = 0) is its score. Nodes whose bound is not above the best
   score found so far cannot contain a better pose and are pruned.
 
-The search runs level by level (all live nodes of a level at once, vectorized): first a greedy descent along the
-best child gives a real score to prune with, then every level keeps only the nodes whose bound beats the best
-leaf found so far. This finds the same maximum as depth-first branch and bound (up to ``max_nodes``: a level
-that would exceed it keeps its best-bounded nodes, which is then reported).
+The search is depth-first (Hess et al. 2016, Algorithm 3), compiled with numba: the coarsest nodes of every
+angle are scored and sorted, each node's four children are visited best bound first, and a node is pruned when its
+bound does not exceed the best leaf found so far, so the first leaves reached give a real score to prune with. This
+finds the exact maximum (``max_nodes`` bounds the work: a search that reaches it stops and reports it).
 """
 
 from __future__ import annotations
@@ -27,12 +27,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from icpslam.config import Config, field
 from icpslam.errors import InputError
 from icpslam.geometry import se2
+from icpslam.mapping.fields import offsets_distance, stamp_max
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -49,21 +50,31 @@ class CorrelativeConfig(Config):
         15.0, "Source points farther than this from the sensor are not used (sets the angular step)", "m", gt=0
     )
     min_angular_step: float = field(np.deg2rad(0.25), "Smallest angular step of the search", "rad", gt=0)
-    max_nodes: int = field(400_000, "Most nodes kept per branch-and-bound level (memory bound)", "nodes", ge=100)
+    max_nodes: int = field(
+        2_000_000,
+        "Most node bounds one search evaluates (a search that needs more stops there and reports truncated)",
+        "nodes",
+        ge=100,
+    )
 
 
 @dataclass(frozen=True, eq=False)
 class LikelihoodGrid:
-    """Likelihood field of a target and its max-pyramid: ``levels[h][iy, ix]`` (rows = y), float32."""
+    """Likelihood field of a target and its max-pyramid: ``stack[h, iy, ix]`` (rows = y), float32."""
 
     origin: FloatArray
     """World (x, y) of the lower-left corner of cell (0, 0)."""
     resolution: float
-    levels: tuple[NDArray[np.float32], ...]
+    stack: NDArray[np.float32]
+    """(levels, ny, nx): G_0 (the field) .. G_{levels-1}."""
+
+    @property
+    def levels(self) -> tuple[NDArray[np.float32], ...]:
+        return tuple(self.stack)
 
     @property
     def shape(self) -> tuple[int, int]:
-        ny, nx = self.levels[0].shape
+        _, ny, nx = self.stack.shape
         return int(ny), int(nx)
 
 
@@ -94,13 +105,16 @@ def likelihood_from_occupancy(
     """
     if not occupied.any():
         raise InputError("likelihood grid: no occupied cell")
-    # Distance from each cell to the nearest occupied one; beyond 4 sigma the likelihood is 0 anyway.
-    d = ndimage.distance_transform_edt(~occupied) * resolution
-    L = np.exp(-0.5 * (np.minimum(d, 4 * sigma) / sigma) ** 2).astype(np.float32)
-    L[d >= 4 * sigma] = 0.0
+    # L of the distance d to the nearest occupied cell, 0 from 4 sigma on: the kernel L(d) stamped around every
+    # occupied cell, max-combined (icpslam.mapping.fields: the same values as a distance transform, faster here).
+    R = int(np.ceil(4 * sigma / resolution))
+    d = offsets_distance(R, resolution)
+    kernel = np.exp(-0.5 * (np.minimum(d, 4 * sigma) / sigma) ** 2).astype(np.float32)
+    kernel[d >= 4 * sigma] = 0.0
+    L = stamp_max(np.ascontiguousarray(occupied, dtype=np.bool_), kernel)
     pyr = max_pyramid(L, levels)
     o = np.asarray(origin, dtype=float) - (1 << (levels - 1)) * resolution
-    return LikelihoodGrid(o, float(resolution), tuple(pyr))
+    return LikelihoodGrid(o, float(resolution), np.stack(pyr))
 
 
 def max_pyramid(base: NDArray[Any], levels: int) -> list[NDArray[Any]]:
@@ -145,14 +159,30 @@ def _subsample(points: FloatArray, max_points: int, max_range: float) -> FloatAr
 
 def score_poses(grid: LikelihoodGrid, source: FloatArray, poses: FloatArray) -> FloatArray:
     """Mean likelihood of ``source`` (N, 2) at each of ``poses`` (M, 3): the exact score, for checks and tests."""
-    T = se2.from_xytheta(np.asarray(poses, dtype=float).reshape(-1, 3))
-    W = np.einsum("mij,nj->mni", T[:, :2, :2], source) + T[:, None, :2, 2]
-    ij = np.floor((W - grid.origin) / grid.resolution).astype(np.int64)
-    L = grid.levels[0]
+    P = np.ascontiguousarray(np.asarray(poses, dtype=float).reshape(-1, 3))
+    S = np.ascontiguousarray(np.asarray(source, dtype=float).reshape(-1, 2))
+    return _score_poses(grid.stack[0], float(grid.origin[0]), float(grid.origin[1]), grid.resolution, S, P)
+
+
+@njit(cache=True)
+def _score_poses(
+    L: NDArray[np.float32], ox: float, oy: float, res: float, source: FloatArray, poses: FloatArray
+) -> FloatArray:
     ny, nx = L.shape
-    ok = (ij[..., 0] >= 0) & (ij[..., 0] < nx) & (ij[..., 1] >= 0) & (ij[..., 1] < ny)
-    vals = np.where(ok, L[np.clip(ij[..., 1], 0, ny - 1), np.clip(ij[..., 0], 0, nx - 1)], 0.0)
-    return np.asarray(vals.mean(axis=1), dtype=float)
+    out = np.empty(poses.shape[0])
+    n = source.shape[0]
+    for m in range(poses.shape[0]):
+        c, s = np.cos(poses[m, 2]), np.sin(poses[m, 2])
+        total = 0.0
+        for i in range(n):
+            x = c * source[i, 0] - s * source[i, 1] + poses[m, 0]
+            y = s * source[i, 0] + c * source[i, 1] + poses[m, 1]
+            ix = int(np.floor((x - ox) / res))
+            iy = int(np.floor((y - oy) / res))
+            if 0 <= ix < nx and 0 <= iy < ny:
+                total += L[iy, ix]
+        out[m] = total / n if n else 0.0
+    return out
 
 
 def correlative_match(
@@ -184,7 +214,7 @@ def correlative_match(
     n_th = int(np.ceil(window_theta / dth)) if window_theta > 0 else 0
     thetas = c[2] + dth * np.arange(-n_th, n_th + 1)
     W = int(np.ceil(window_xy / res))
-    levels = min(len(grid.levels), config.levels)
+    levels = min(grid.stack.shape[0], config.levels)
     H = levels - 1
     # Base cell of every source point at every angle with the translation at the window's low corner.
     cs, sn = np.cos(thetas), np.sin(thetas)
@@ -192,92 +222,123 @@ def correlative_match(
     qy = sn[:, None] * src[None, :, 0] + cs[:, None] * src[None, :, 1] + c[1] - W * res
     bx = np.floor((qx - grid.origin[0]) / res).astype(np.int64)
     by = np.floor((qy - grid.origin[1]) / res).astype(np.int64)
-    ny, nx = grid.shape
-    n_pts = src.shape[0]
     span = 2 * W + 1  # translations 0 .. 2W cells from the low corner
-    evaluated = 0
-    truncated = False
-
-    flat = [g.ravel() for g in grid.levels]
-    allow_flat: list[NDArray[np.bool_]] = []
     if allowed is not None:
         mask, m_origin = allowed
+        apyr = np.stack(max_pyramid(np.asarray(mask, dtype=bool), levels))
         pad = 1 << H
-        apyr = max_pyramid(np.asarray(mask, dtype=bool), levels)
-        any_ny, any_nx = apyr[0].shape
-        allow_flat = [g.ravel() for g in apyr]
         # cell (in the padded mask) of the window's low-corner position
         fx0 = int(np.floor((c[0] - W * res - float(m_origin[0])) / res)) + pad
         fy0 = int(np.floor((c[1] - W * res - float(m_origin[1])) / res)) + pad
-
-    def bound(h: int, a: IntArray, ox: IntArray, oy: IntArray) -> FloatArray:
-        nonlocal evaluated
-        evaluated += a.shape[0]
-        G = flat[h]
-        out = np.empty(a.shape[0], dtype=np.float64)
-        chunk = max(1, 1_000_000 // n_pts)
-        for s in range(0, a.shape[0], chunk):
-            aa, xx, yy = a[s : s + chunk], ox[s : s + chunk], oy[s : s + chunk]
-            # Clipped into the zero-padded grid (see likelihood_from_occupancy): 0 outside, a bound across edges.
-            ix = np.clip(bx[aa] + xx[:, None], 0, nx - 1)
-            iy = np.clip(by[aa] + yy[:, None], 0, ny - 1)
-            out[s : s + chunk] = G[iy * nx + ix].sum(axis=1, dtype=np.float64) / n_pts
-        if allow_flat:
-            ax = np.clip(fx0 + ox, 0, any_nx - 1)
-            ay = np.clip(fy0 + oy, 0, any_ny - 1)
-            out[~allow_flat[h][ay * any_nx + ax]] = 0.0
-        return out
-
-    def children(h: int, a: IntArray, ox: IntArray, oy: IntArray) -> tuple[IntArray, IntArray, IntArray]:
-        s = 1 << (h - 1)
-        a4 = np.repeat(a, 4)
-        ox4 = np.repeat(ox, 4) + np.tile(np.array([0, s, 0, s]), a.shape[0])
-        oy4 = np.repeat(oy, 4) + np.tile(np.array([0, 0, s, s]), a.shape[0])
-        keep = (ox4 < span) & (oy4 < span)
-        return a4[keep], ox4[keep], oy4[keep]
-
-    step = 1 << H
-    starts = np.arange(0, span, step)
-    A, X, Y = np.meshgrid(np.arange(thetas.shape[0]), starts, starts, indexing="ij")
-    a, ox, oy = A.ravel(), X.ravel(), Y.ravel()
-    b = bound(H, a, ox, oy)
-    best = float(min_score)
-    best_node: tuple[int, int, int] | None = None
-    k = int(np.argmax(b))
-    if H == 0:
-        if b[k] > best:
-            best, best_node = float(b[k]), (int(a[k]), int(ox[k]), int(oy[k]))
-    elif b[k] > best:
-        # Greedy descent along the best child: a real leaf score to prune with.
-        ga, gx, gy = a[k : k + 1], ox[k : k + 1], oy[k : k + 1]
-        gb = b[k : k + 1]
-        for h in range(H, 0, -1):
-            ga, gx, gy = children(h, ga, gx, gy)
-            gb = bound(h - 1, ga, gx, gy)
-            j = int(np.argmax(gb))
-            ga, gx, gy, gb = ga[j : j + 1], gx[j : j + 1], gy[j : j + 1], gb[j : j + 1]
-        if gb[0] > best:
-            best, best_node = float(gb[0]), (int(ga[0]), int(gx[0]), int(gy[0]))
-    # Level-synchronous branch and bound.
-    live = b > best
-    a, ox, oy, b = a[live], ox[live], oy[live], b[live]
-    for h in range(H, 0, -1):
-        if a.shape[0] == 0:
-            break
-        if a.shape[0] > config.max_nodes:
-            truncated = True
-            top = np.argsort(-b, kind="stable")[: config.max_nodes]
-            a, ox, oy = a[top], ox[top], oy[top]
-        a, ox, oy = children(h, a, ox, oy)
-        b = bound(h - 1, a, ox, oy)
-        if h - 1 == 0 and b.shape[0]:
-            j = int(np.argmax(b))
-            if b[j] > best:
-                best, best_node = float(b[j]), (int(a[j]), int(ox[j]), int(oy[j]))
-        live = b > best
-        a, ox, oy, b = a[live], ox[live], oy[live], b[live]
-    if best_node is None:
+    else:
+        apyr, fx0, fy0 = np.ones((levels, 1, 1), dtype=bool), 0, 0
+    best, ai, xi, yi, evaluated, truncated = _branch_and_bound(
+        grid.stack[:levels], bx, by, span, float(min_score), apyr, fx0, fy0, allowed is not None, config.max_nodes
+    )
+    if ai < 0:
         return CorrelativeResult(c.copy(), 0.0, evaluated, thetas.shape[0], truncated)
-    ai, xi, yi = best_node
     pose = np.array([c[0] + (xi - W) * res, c[1] + (yi - W) * res, float(se2.wrap_angle(thetas[ai]))])
     return CorrelativeResult(pose, best, evaluated, thetas.shape[0], truncated)
+
+
+@njit(cache=True)
+def _bound(
+    G: NDArray[np.float32], bx: IntArray, by: IntArray, a: int, ox: int, oy: int,
+    apyr: NDArray[np.bool_], h: int, fx0: int, fy0: int, use_allowed: bool,
+) -> float:  # fmt: skip
+    """Mean of ``G`` (level h of the pyramid) at the points of angle ``a`` shifted by (ox, oy) cells, clipped into
+    the zero-padded grid (0 outside, a bound across edges); 0 when the node covers no allowed position."""
+    if use_allowed:
+        any_ny, any_nx = apyr.shape[1], apyr.shape[2]
+        ax = min(max(fx0 + ox, 0), any_nx - 1)
+        ay = min(max(fy0 + oy, 0), any_ny - 1)
+        if not apyr[h, ay, ax]:
+            return 0.0
+    ny, nx = G.shape
+    total = 0.0
+    n = bx.shape[1]
+    for p in range(n):
+        ix = min(max(bx[a, p] + ox, 0), nx - 1)
+        iy = min(max(by[a, p] + oy, 0), ny - 1)
+        total += G[iy, ix]
+    return total / n
+
+
+@njit(cache=True)
+def _branch_and_bound(
+    stack: NDArray[np.float32], bx: IntArray, by: IntArray, span: int, min_score: float,
+    apyr: NDArray[np.bool_], fx0: int, fy0: int, use_allowed: bool, max_nodes: int,
+) -> tuple[float, int, int, int, int, bool]:  # fmt: skip
+    """Depth-first branch and bound (Hess et al. 2016, Algorithm 3): nodes (angle, translation block of 2^h x 2^h
+    cells) are visited best bound first and pruned when their bound does not exceed the best leaf so far.
+    Returns (best score, angle index, x, y of the best leaf (-1 when none beats min_score), bounds evaluated,
+    truncated)."""
+    H = stack.shape[0] - 1
+    n_th = bx.shape[0]
+    step = 1 << H
+    n_side = (span + step - 1) // step
+    n_top = n_th * n_side * n_side
+    top_b = np.empty(n_top)
+    top_a = np.empty(n_top, dtype=np.int64)
+    top_x = np.empty(n_top, dtype=np.int64)
+    top_y = np.empty(n_top, dtype=np.int64)
+    k = 0
+    for a in range(n_th):
+        for ix in range(n_side):
+            for iy in range(n_side):
+                top_a[k], top_x[k], top_y[k] = a, ix * step, iy * step
+                top_b[k] = _bound(stack[H], bx, by, a, ix * step, iy * step, apyr, H, fx0, fy0, use_allowed)
+                k += 1
+    evaluated = n_top
+    order = np.argsort(top_b, kind="mergesort")  # ascending: the best is pushed last, popped first
+    cap = n_top + 4 * (H + 1) + 4
+    st_h = np.empty(cap, dtype=np.int64)
+    st_a = np.empty(cap, dtype=np.int64)
+    st_x = np.empty(cap, dtype=np.int64)
+    st_y = np.empty(cap, dtype=np.int64)
+    st_b = np.empty(cap)
+    top = 0
+    for q in range(n_top):
+        i = order[q]
+        if top_b[i] > min_score:
+            st_h[top], st_a[top], st_x[top], st_y[top], st_b[top] = H, top_a[i], top_x[i], top_y[i], top_b[i]
+            top += 1
+    best = min_score
+    ba, bxi, byi = -1, -1, -1
+    truncated = False
+    cb = np.empty(4)
+    cx = np.empty(4, dtype=np.int64)
+    cy = np.empty(4, dtype=np.int64)
+    while top > 0:
+        top -= 1
+        h, a, ox, oy, b = st_h[top], st_a[top], st_x[top], st_y[top], st_b[top]
+        if b <= best:
+            continue
+        if h == 0:
+            best, ba, bxi, byi = b, a, ox, oy
+            continue
+        if evaluated >= max_nodes:
+            truncated = True
+            break
+        s = 1 << (h - 1)
+        m = 0
+        for dx, dy in ((0, 0), (s, 0), (0, s), (s, s)):
+            x, y = ox + dx, oy + dy
+            if x < span and y < span:
+                cb[m] = _bound(stack[h - 1], bx, by, a, x, y, apyr, h - 1, fx0, fy0, use_allowed)
+                cx[m], cy[m] = x, y
+                m += 1
+        evaluated += m
+        # push in ascending bound order (insertion sort of at most 4): the best child is explored first
+        for i in range(1, m):
+            j = i
+            while j > 0 and cb[j - 1] > cb[j]:
+                cb[j - 1], cb[j] = cb[j], cb[j - 1]
+                cx[j - 1], cx[j] = cx[j], cx[j - 1]
+                cy[j - 1], cy[j] = cy[j], cy[j - 1]
+                j -= 1
+        for i in range(m):
+            if cb[i] > best:
+                st_h[top], st_a[top], st_x[top], st_y[top], st_b[top] = h - 1, a, cx[i], cy[i], cb[i]
+                top += 1
+    return best, ba, bxi, byi, evaluated, truncated

@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 
 from icpslam.config import Config, field
 from icpslam.geometry import se2
+from icpslam.mapping.consistency import EvidenceMap, beam_conflicts, evidence_from_scans
 from icpslam.registration import RegistrationConfig, Status, register
 from icpslam.slam2d.correlative import (
     CorrelativeConfig,
@@ -156,6 +157,42 @@ class LoopClosure2DConfig(Config):
     flat_reject: bool = field(
         False, "A loop with a flat direction is rejected (gate 'flat') instead of becoming an edge weak along it"
     )
+    evidence: bool = field(
+        True,
+        "Negative evidence gate: reject a loop whose scans, placed by it, cross walls of the candidate submap or end "
+        "in its free space (see max_through, max_in_free)",
+    )
+    evidence_keyframes: int = field(
+        10,
+        "Negative evidence: the current keyframe and up to this many before it (placed relative to it by the front "
+        "end) are checked at the loop's pose against the candidate submap's occupied and free cells",
+        "keyframes",
+        ge=0,
+    )
+    evidence_resolution: float = field(0.1, "Cell size of the candidate submap's occupied / free cells", "m", gt=0)
+    evidence_margin: float = field(
+        0.2,
+        "Negative evidence tolerance: a beam must cross a wall this far before its end, an end point must lie this "
+        "far inside free space, to count as a contradiction",
+        "m",
+        gt=0,
+    )
+    max_through: float = field(
+        0.15,
+        "Largest fraction of the checked beams that may cross an occupied cell of the candidate submap (gate "
+        "'negative evidence')",
+        "-",
+        ge=0,
+        le=1,
+    )
+    max_in_free: float = field(
+        0.15,
+        "Largest fraction of the checked end points that may lie in the candidate submap's free space (gate "
+        "'negative evidence')",
+        "-",
+        ge=0,
+        le=1,
+    )
     covariance_scale: float = field(
         10.0,
         "Loop edge covariance = scale * registration covariance + floor^2 (the Hessian one is optimistic)",
@@ -186,9 +223,16 @@ class LoopCandidate2D:
     """Best coarse score away from the accepted place (searched for wide windows only)."""
     flatness: float = float("nan")
     """Largest fraction of the coarse score kept by shifting the refined pose ``flat_distance`` along a direction."""
+    through: float = float("nan")
+    """Negative evidence: fraction of the checked beams (current keyframe and the ones before it, at the loop's
+    pose) that cross an occupied cell of the candidate submap."""
+    in_free: float = float("nan")
+    """Negative evidence: fraction of their end points in the candidate submap's free space."""
     status: str = "rejected"
     gate: str = ""
     """accepted, or the first gate that rejected the candidate."""
+    pose: FloatArray | None = None
+    """T_candidate_current (x, y, theta) as ICP refined it (every candidate that reached ICP)."""
     measurement: FloatArray | None = None
     """T_candidate_current (x, y, theta) when accepted."""
     information: FloatArray | None = None
@@ -208,6 +252,11 @@ class LoopCandidate2D:
             f"shift {self.refine_shift:.3f} m"
             + (f", runner-up {self.runner_up_score:.3f}" if np.isfinite(self.runner_up_score) else "")
             + (f", flatness {self.flatness:.3f}" if np.isfinite(self.flatness) else "")
+            + (
+                f", through {self.through:.3f}, in free {self.in_free:.3f}"
+                if np.isfinite(self.through) or np.isfinite(self.in_free)
+                else ""
+            )
             + f": {self.status}"
             + (f" ({self.gate})" if self.gate else "")
             + (" [degenerate: weak direction not constrained]" if self.weak is not None and self.accepted else "")
@@ -323,29 +372,28 @@ class RelativeUncertainty:
         self.loops.append((old, new, float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), float(covariance[2, 2])))
         del self.loops[: -self.keep]
 
-    def _chain(
-        self, positions: FloatArray, lo: NDArray[np.int64], hi: NDArray[np.int64]
-    ) -> tuple[FloatArray, FloatArray]:
-        """Variance (xy, theta) of the chain segments (lo, hi] (lo <= hi), lever arms to the newest keyframe."""
+    def _prefix(self, positions: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Prefix sums (xy, theta) of the edge variances with lever arms to the newest keyframe: the variance of
+        the chain segment (lo, hi] is A[hi] - A[lo], B[hi] - B[lo]."""
         n = positions.shape[0]
         qt = np.asarray(self.qt[:n])
         qth = np.asarray(self.qth[:n])
-        rel2 = np.sum((positions - positions[-1]) ** 2, axis=1)
-        A = np.cumsum(qt + qth * rel2)
-        B = np.cumsum(qth)
-        return A[hi] - A[lo], B[hi] - B[lo]
+        d = positions - positions[-1]
+        rel2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        return np.cumsum(qt + qth * rel2), np.cumsum(qth)
 
     def to_newest(self, positions: FloatArray, last: int) -> tuple[FloatArray, FloatArray]:
         """(var_xy, var_theta) of the newest keyframe relative to keyframes 0..last."""
         c = positions.shape[0] - 1
+        A, B = self._prefix(positions)
         j = np.arange(last + 1)
-        vxy, vth = self._chain(positions, j, np.full(j.shape, c))
+        vxy, vth = A[c] - A[j], B[c] - B[j]
         for j0, k0, lxy, lth in self.loops:
             if k0 <= c and j0 <= last:
-                sxy, sth = self._chain(positions, np.array([k0]), np.array([c]))
-                bxy, bth = self._chain(positions, np.minimum(j, j0), np.maximum(j, j0))
-                vxy = np.minimum(vxy, sxy[0] + lxy + bxy)
-                vth = np.minimum(vth, sth[0] + lth + bth)
+                # c -> k0 along the chain, the loop edge k0 -> j0, then j0 -> j along the chain
+                lo, hi = np.minimum(j, j0), np.maximum(j, j0)
+                vxy = np.minimum(vxy, (A[c] - A[k0]) + lxy + (A[hi] - A[lo]))
+                vth = np.minimum(vth, (B[c] - B[k0]) + lth + (B[hi] - B[lo]))
         return vxy, vth
 
 
@@ -357,6 +405,8 @@ class _SubmapEntry:
     """Row ranges of each member keyframe's scan in ``points``."""
     rel: FloatArray
     members: tuple[int, ...]
+    evidence: EvidenceMap | None = None
+    """Occupied / free cells of the submap (built on first use by the negative-evidence gate)."""
 
 
 class LoopCloser:
@@ -482,6 +532,51 @@ class LoopCloser:
         )
         return other.score
 
+    def negative_evidence(
+        self,
+        entry: _SubmapEntry,
+        current: int,
+        pose: FloatArray,
+        clouds: Mapping[int, FloatArray],
+        poses: Mapping[int, FloatArray],
+        sensors: Mapping[int, FloatArray] | None = None,
+    ) -> tuple[float, float]:
+        """(fraction through, fraction in free space) of the beams of keyframes ``current - evidence_keyframes`` ..
+        ``current`` placed by the loop hypothesis ``pose`` (T_j_c) against the candidate submap (see
+        :mod:`icpslam.mapping.consistency`).
+
+        The keyframes before c keep their estimated poses relative to c (the front end's local map, accurate over
+        a few metres): a look-alike place can fit one scan, above all a short one (a robot facing a wall), but
+        the scans before it then run through the candidate submap's walls or end in its open floor.
+        """
+        cfg = self.config
+
+        def sensor(k: int) -> FloatArray:
+            return np.zeros(2) if sensors is None else np.asarray(sensors[k], dtype=float)
+
+        if entry.evidence is None:
+            origins = np.array(
+                [se2.compose_one(entry.rel[i], np.array([*sensor(k), 0.0]))[:2] for i, k in enumerate(entry.members)]
+            )
+            b = entry.bounds
+            hits = [entry.points[b[i] : b[i + 1]] for i in range(len(b) - 1)]
+            entry.evidence = evidence_from_scans(origins, hits, cfg.evidence_resolution, cfg.evidence_margin)
+        T_j_c = se2.from_xytheta(pose)
+        T_c_map = se2.inverse(se2.from_xytheta(poses[current]))
+        origin_rows: list[FloatArray] = []
+        end_rows: list[FloatArray] = []
+        for k in range(max(0, current - cfg.evidence_keyframes), current + 1):
+            if k not in clouds:
+                continue
+            T = T_j_c @ T_c_map @ se2.from_xytheta(poses[k])  # keyframe k in j's frame, by the loop hypothesis
+            pts = clouds[k]
+            end_rows.append(pts @ T[:2, :2].T + T[:2, 2])
+            o = T[:2, :2] @ sensor(k) + T[:2, 2]
+            origin_rows.append(np.broadcast_to(o, pts.shape))
+        bc = beam_conflicts(entry.evidence, np.vstack(origin_rows), np.vstack(end_rows), cfg.evidence_margin)
+        through, in_free, _ = bc.fractions()
+        return through, in_free
+
     def verify(
         self,
         current: int,
@@ -492,9 +587,11 @@ class LoopCloser:
         clouds: Mapping[int, FloatArray],
         poses: Mapping[int, FloatArray],
         positions: FloatArray | None = None,
+        sensors: Mapping[int, FloatArray] | None = None,
     ) -> LoopCandidate2D:
         """Coarse search, ICP and gates for the pair (candidate j, current c); ``positions`` (N, 2) of all
-        keyframes lets the candidate's submap take in other passes near it."""
+        keyframes lets the candidate's submap take in other passes near it; ``sensors`` holds each keyframe's
+        laser position in its base frame (the origin of its beams; zeros when omitted)."""
         cfg = self.config
         newest = current - cfg.min_index_gap
         base = {
@@ -523,6 +620,7 @@ class LoopCloser:
         b = entry.bounds
         overlap = max(float(seen[b[i] : b[i + 1]].mean()) for i in range(len(b) - 1) if b[i + 1] > b[i])
         scores = {
+            "pose": pose,
             "correlative_score": coarse.score,
             "fitness": res.fitness,
             "rmse": res.inlier_rmse,
@@ -555,6 +653,11 @@ class LoopCloser:
                 gate = "flat"
             elif weak_dirs is None and flat.shape[0]:
                 weak_dirs = flat
+        if not gate and cfg.evidence:
+            through, in_free = self.negative_evidence(entry, current, pose, clouds, poses, sensors)
+            scores["through"], scores["in_free"] = through, in_free
+            if through > cfg.max_through or in_free > cfg.max_in_free:
+                gate = "negative evidence"
         weak = None if weak_dirs is None else weak_error_directions(weak_dirs, float(pose[2]))
         if not gate and weak is None and radius > cfg.ambiguity_window:
             runner_up = self._runner_up(entry.grid, src, guess, radius, angular, pose, coarse.score)

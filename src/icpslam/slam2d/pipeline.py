@@ -33,9 +33,11 @@ from icpslam.config import field as cfield
 from icpslam.datasets.laserscan import Laser2DLog
 from icpslam.errors import InputError
 from icpslam.geometry import se2
+from icpslam.mapping.consistency import MapCheck, MapCheckConfig, map_self_check
 from icpslam.mapping.grid import OccupancyGridConfig
-from icpslam.posegraph.graph import EdgeKind, PoseGraph
-from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig
+from icpslam.mapping.map2d import MapResult, build_map
+from icpslam.posegraph.graph import Edge, EdgeKind, PoseGraph
+from icpslam.posegraph.optimizer import GtsamOptimizer, IncrementalOptimizer, OptimizerConfig, optimize_pruned
 from icpslam.slam2d.frontend import Frontend, FrontendConfig, FrontendStep
 from icpslam.slam2d.keyframes import KeyframeConfig, KeyframeSelector
 from icpslam.slam2d.loop_closure import (
@@ -80,6 +82,17 @@ class BackendConfig(Config):
     update_iterations: int = cfield(3, "ISAM2 steps after loop closures are added", "steps", ge=1)
     update_every: int = cfield(25, "ISAM2 update at least every this many keyframes", "keyframes", ge=1)
     final_batch: bool = cfield(True, "Polish the whole graph with one batch optimization at the end")
+    prune_chi2: float = cfield(
+        16.27,
+        "After the batch optimization, loop edges whose chi^2 at the solution exceeds this (the 99.9 % chi-square "
+        "quantile of 3 degrees of freedom: a measurement the map disagrees with beyond its covariance) are removed "
+        "and the graph is solved again",
+        "chi^2",
+        gt=0,
+    )
+    prune_rounds: int = cfield(
+        3, "Removal rounds after the batch optimization (0: keep every loop edge)", "rounds", ge=0
+    )
 
 
 class Slam2DConfig(Config):
@@ -98,6 +111,9 @@ class Slam2DConfig(Config):
     grid: OccupancyGridConfig = cfield(OccupancyGridConfig(), "Occupancy grid rebuilt from the optimized poses")
     map_scans: Literal["keyframes", "all"] = cfield(
         "keyframes", "Scans integrated into the final grid: the keyframes (fast) or every scan"
+    )
+    check: MapCheckConfig = cfield(
+        MapCheckConfig(), "Self-check of the final grid: the scans that built it, checked against it"
     )
 
 
@@ -120,6 +136,19 @@ class Slam2DResult:
     log: list[str]
     timings: dict[str, float]
     config: Slam2DConfig
+    map: MapResult | None = None
+    """The occupancy grid rebuilt from the final poses (``map_scans``); None before :func:`run_slam2d` builds it."""
+    map_check: MapCheck | None = None
+    """The self-check of ``map`` (None when disabled)."""
+
+    def map_poses(self) -> FloatArray:
+        """(N, 3) the poses the final grid integrates: every scan's, or NaN except at keyframes (``map_scans``)."""
+        poses = self.poses.copy()
+        if self.config.map_scans == "keyframes" and self.keyframe_scans:
+            keep = np.zeros(len(poses), dtype=bool)
+            keep[np.asarray(self.keyframe_scans)] = True
+            poses[~keep] = np.nan
+        return poses
 
     @property
     def keyframe_poses(self) -> FloatArray:
@@ -141,13 +170,14 @@ class Slam2DResult:
             "keyframes": len(self.keyframe_scans),
             "loop_candidates": len(self.candidates),
             "loop_closures_accepted": acc,
+            "loop_edges_removed": sum(c.status == "removed" for c in self.candidates),
             "graph_edges": len(self.graph.edges),
         }
         for k, v in sorted(counts.items()):
             m[f"frontend_{k}"] = v
         gates: dict[str, int] = {}
         for c in self.candidates:
-            if not c.accepted:
+            if c.status == "rejected":
                 key = c.gate.split(" (")[0].replace(" ", "_")
                 gates[key] = gates.get(key, 0) + 1
         for k, v in sorted(gates.items()):
@@ -161,6 +191,8 @@ class Slam2DResult:
         m["scans_per_s"] = len(self.outcomes) / total if total > 0 else float("nan")
         if self.stamps.size > 1:
             m["path_length_m"] = float(np.hypot(*np.diff(self.poses[:, :2], axis=0).T).sum())
+        if self.map_check is not None:
+            m.update(self.map_check.metrics())
         return m
 
 
@@ -187,7 +219,10 @@ class Slam2D:
         self.closer = LoopCloser(cfg.loop)
         self.solver = IncrementalOptimizer(2, cfg.backend.optimizer)
         self.kf_poses: dict[int, FloatArray] = {}
+        self._positions = np.zeros((64, 2))  # kf_poses' (x, y) as an array (rows 0..k), for the loop search
         self.kf_clouds: dict[int, FloatArray] = {}
+        self.kf_sensors: dict[int, FloatArray] = {}
+        """Laser position in the base frame of each keyframe (the origin of its beams)."""
         self.kf_scans: list[int] = []
         self.kf_stamps: list[float] = []
         self.kf_travel: list[float] = []
@@ -233,7 +268,7 @@ class Slam2D:
         self.records.append(_ScanRecord())
         if cfg.mode != "odometry" and (self.selector.due(step.pose, sp.stamp) or not self.kf_scans):
             if len(sp) >= cfg.scan.min_points or not self.kf_scans:
-                self._new_keyframe(index, sp.points, step)
+                self._new_keyframe(index, sp.points, step, np.asarray(scan.T_base_laser, dtype=float)[:2])
         if self.kf_scans:
             k = len(self.kf_scans) - 1
             rec = self.records[index]
@@ -245,7 +280,7 @@ class Slam2D:
         return step
 
     # ------------------------------------------------------------------ keyframes
-    def _new_keyframe(self, index: int, points: FloatArray, step: FrontendStep) -> None:
+    def _new_keyframe(self, index: int, points: FloatArray, step: FrontendStep, sensor: FloatArray) -> None:
         cfg = self.config
         k = len(self.kf_scans)
         pose = step.pose.copy()
@@ -258,6 +293,7 @@ class Slam2D:
         self.kf_scans.append(index)
         self.kf_stamps.append(self.stamps[index])
         self.kf_clouds[k] = points
+        self.kf_sensors[k] = sensor
         if k == 0:
             self.kf_travel.append(0.0)
             self.solver.add_node(k, pose, stamp=self.stamps[index], payload=index)
@@ -281,7 +317,7 @@ class Slam2D:
             self.solver.add_edge(k - 1, k, z, info, kind=EdgeKind.ODOMETRY)
             self._pending_update += 1
         self._fallback_since_kf = False
-        self.kf_poses[k] = pose
+        self._set_pose(k, pose)
         self.frontend.add_keyframe(k, points)
         self.selector.mark(pose, self.stamps[index])
         if cfg.mode == "full" and cfg.loop.enabled and k > 0 and k - self._last_loop_kf > cfg.loop.skip_after_accept:
@@ -293,6 +329,15 @@ class Slam2D:
             self._update()
             self.timings["optimization"] += time.perf_counter() - t0
 
+    def _set_pose(self, k: int, pose: FloatArray) -> None:
+        """Keyframe k's estimate, in kf_poses and in the positions array."""
+        self.kf_poses[k] = pose
+        if k >= self._positions.shape[0]:
+            grown = np.zeros((2 * self._positions.shape[0], 2))
+            grown[: self._positions.shape[0]] = self._positions
+            self._positions = grown
+        self._positions[k] = pose[:2]
+
     def fe_poses_current(self, s: int) -> FloatArray:
         """Front-end pose of scan s in the current map frame (relative to its keyframe)."""
         rec = self.records[s]
@@ -300,7 +345,7 @@ class Slam2D:
 
     def _close_loops(self, k: int) -> None:
         cfg = self.config.loop
-        P = np.array([self.kf_poses[i][:2] for i in range(k + 1)])
+        P = self._positions[: k + 1]
         travel = np.asarray(self.kf_travel)
         # verified loops that waited too long for a confirmation are rejected
         for idx in [i for i in self._pending if k - self.candidates[i].current > cfg.confirm_window]:
@@ -311,7 +356,9 @@ class Slam2D:
                 f"loop kf {c.current} -> kf {c.candidate}: rejected (unconfirmed within {cfg.confirm_window} keyframes)"
             )
         for j, dist, radius, angular in self.closer.candidates(P, travel, self.uncertainty):
-            cand = self.closer.verify(k, j, dist, radius, angular, self.kf_clouds, self.kf_poses, P)
+            cand = self.closer.verify(
+                k, j, dist, radius, angular, self.kf_clouds, self.kf_poses, P, sensors=self.kf_sensors
+            )
             if not cand.accepted:
                 self.candidates.append(cand)
                 self.log.append(cand.describe())
@@ -390,11 +437,14 @@ class Slam2D:
         loops = self._loops_pending > 0
         self.solver.update(iterations=iters)
         if loops:
-            self.kf_poses.update(self.solver.estimate)
+            est = self.solver.estimate
+            self.kf_poses.update(est)
+            ids = np.fromiter(est.keys(), dtype=np.int64, count=len(est))
+            self._positions[ids] = np.array(list(est.values()))[:, :2]
         else:
             # Without new loop edges the graph is a chain whose new nodes sit at their initial guesses: only the
             # newest pose is read (cheap), older ones keep their values.
-            self.kf_poses[k] = np.array(self.solver.pose(k), dtype=float)
+            self._set_pose(k, np.array(self.solver.pose(k), dtype=float))
         self._loops_pending = 0
         self._pending_update = 0
         correction = se2.from_xytheta(self.kf_poses[k]) @ se2.inverse(se2.from_xytheta(old))
@@ -403,6 +453,20 @@ class Slam2D:
             self.selector.shift(correction)
         else:
             self.frontend.submap.invalidate()
+
+    def _mark_removed(self, edges: tuple[Edge, ...], chi2: tuple[float, ...]) -> None:
+        """Loop candidates whose edges the back end removed get status ``removed`` (and a log line each)."""
+        by_pair = {(c.candidate, c.current): n for n, c in enumerate(self.candidates) if c.accepted}
+        for e, c2 in zip(edges, chi2, strict=True):
+            n = by_pair.get((e.i, e.j))
+            if n is None:
+                continue
+            c = self.candidates[n]
+            self.candidates[n] = replace(c, status="removed", gate=f"inconsistent after optimization, chi2 {c2:.1f}")
+            self.log.append(
+                f"loop kf {c.current} -> kf {c.candidate}: removed by the back end (chi2 {c2:.1f} at the batch "
+                f"solution > {self.config.backend.prune_chi2:g})"
+            )
 
     # ------------------------------------------------------------------ end
     def finish(self) -> tuple[FloatArray, PoseGraph]:
@@ -422,11 +486,20 @@ class Slam2D:
         self._update()
         graph = self.solver.current_graph()
         if cfg.backend.final_batch and any(e.kind is EdgeKind.LOOP for e in graph.edges):
-            res = GtsamOptimizer(cfg.backend.optimizer).optimize(graph, initial=self.solver.estimate)
-            graph = res.apply(graph)
+            bc = cfg.backend
+            pr = optimize_pruned(
+                GtsamOptimizer(bc.optimizer),
+                graph,
+                bc.prune_chi2,
+                rounds=bc.prune_rounds,
+                initial=self.solver.estimate,
+            )
+            res, graph = pr.result, pr.graph
+            self._mark_removed(pr.removed, pr.removed_chi2)
             self.log.append(
                 f"batch optimization: chi2 {res.initial_chi2:.4g} -> {res.final_chi2:.4g} in {res.iterations} "
-                f"iterations, {int(np.sum(res.edge_weights < 0.5))} edges down-weighted by the kernel"
+                f"iterations, {int(np.sum(res.edge_weights < 0.5))} edges down-weighted by the kernel; "
+                f"{len(pr.removed)} loop edges removed (chi2 > {bc.prune_chi2:g} at the solution) in {pr.rounds} rounds"
             )
         self.timings["optimization"] += time.perf_counter() - t0
         opt = np.array([graph.pose(k) for k in range(len(self.kf_scans))])
@@ -474,11 +547,10 @@ def run_slam2d(
         if progress is not None:
             progress(i + 1)
     poses, graph = slam.finish()
-    slam.timings["total"] = time.perf_counter() - t0
     odo = None
     if all(o is not None for o in slam.odom):
         odo = np.array(slam.odom, dtype=float).reshape(-1, 3)
-    return Slam2DResult(
+    result = Slam2DResult(
         stamps=np.asarray(slam.stamps, dtype=float),
         poses=poses,
         frontend_poses=np.array(slam.fe_poses),
@@ -488,6 +560,15 @@ def run_slam2d(
         graph=graph,
         candidates=slam.candidates,
         log=slam.log,
-        timings=dict(slam.timings),
+        timings=slam.timings,
         config=cfg,
     )
+    # The final grid and its self-check: does every scan agree with the map the scans built?
+    t1 = time.perf_counter()
+    result.map = build_map(log, result.map_poses(), cfg.grid)
+    if cfg.check.enabled and cfg.mode != "odometry":
+        result.map_check = map_self_check(result.map.grid, log.scans, result.map.poses, cfg.check)
+        result.log.extend(result.map_check.summary())
+    slam.timings["map"] = time.perf_counter() - t1
+    slam.timings["total"] = time.perf_counter() - t0
+    return result
