@@ -95,9 +95,9 @@ class LoopClosure2DConfig(Config):
     )
     submap_max_keyframes: int = field(20, "Largest candidate submap (nearest keyframes kept)", "keyframes", ge=1)
     skip_after_accept: int = field(
-        0,
+        1,
         "After a keyframe whose loop closure was accepted, this many keyframes are not searched (revisiting a mapped "
-        "area, every other keyframe still gets loop edges)",
+        "area, the last loop already ties the new keyframes to the map: every other keyframe still gets loop edges)",
         "keyframes",
         ge=0,
     )

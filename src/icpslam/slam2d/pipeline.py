@@ -81,6 +81,17 @@ class BackendConfig(Config):
     )
     update_iterations: int = cfield(3, "ISAM2 steps after loop closures are added", "steps", ge=1)
     update_every: int = cfield(25, "ISAM2 update at least every this many keyframes", "keyframes", ge=1)
+    defer_chi2: float = cfield(
+        1.0,
+        "A new loop edge whose chi^2 at the current estimate is below this (it agrees with the map within its "
+        "covariance: revisiting a mapped place) does not trigger an ISAM2 update at once; such edges wait for the next "
+        "one, at most defer_keyframes keyframes",
+        "chi^2",
+        ge=0,
+    )
+    defer_keyframes: int = cfield(
+        5, "Most keyframes loop edges that agree with the map wait for their ISAM2 update", "keyframes", ge=0
+    )
     final_batch: bool = cfield(True, "Polish the whole graph with one batch optimization at the end")
     prune_chi2: float = cfield(
         16.27,
@@ -240,6 +251,8 @@ class Slam2D:
         self._fallback_since_kf = False
         self._pending_update = 0
         self._loops_pending = 0
+        self._loops_urgent = False  # a pending loop disagrees with the current estimate: update at once
+        self._last_update_kf = 0
         self.timings = {"frontend": 0.0, "loop_closure": 0.0, "optimization": 0.0}
 
     # ------------------------------------------------------------------ per scan
@@ -324,7 +337,9 @@ class Slam2D:
             t0 = time.perf_counter()
             self._close_loops(k)
             self.timings["loop_closure"] += time.perf_counter() - t0
-        if self._loops_pending or self._pending_update >= cfg.backend.update_every:
+        bc = cfg.backend
+        deferred_too_long = self._loops_pending and k - self._last_update_kf >= bc.defer_keyframes
+        if self._loops_urgent or deferred_too_long or self._pending_update >= bc.update_every:
             t0 = time.perf_counter()
             self._update()
             self.timings["optimization"] += time.perf_counter() - t0
@@ -428,6 +443,12 @@ class Slam2D:
         )
         self._loops_pending += 1
         self._last_loop_kf = max(self._last_loop_kf, cand.current)
+        # How far the map is from this measurement (the edge's error Z^-1 T_j^-1 T_c, weighted by its information):
+        # far means update now.
+        T_j_c = se2.relative_one(self.kf_poses[cand.candidate], self.kf_poses[cand.current])
+        e = se2.relative_one(cand.measurement, T_j_c)
+        if float(e @ cand.information @ e) > self.config.backend.defer_chi2:
+            self._loops_urgent = True
 
     def _update(self) -> None:
         cfg = self.config
@@ -446,7 +467,9 @@ class Slam2D:
             # newest pose is read (cheap), older ones keep their values.
             self._set_pose(k, np.array(self.solver.pose(k), dtype=float))
         self._loops_pending = 0
+        self._loops_urgent = False
         self._pending_update = 0
+        self._last_update_kf = k
         correction = se2.from_xytheta(self.kf_poses[k]) @ se2.inverse(se2.from_xytheta(old))
         if np.abs(se2.to_xytheta(correction)).max() > 1e-9:
             self.frontend.correct(correction)
