@@ -3,6 +3,13 @@ published Cartographer / Graph Mapping numbers.
 
     .venv/bin/python benchmarks/slam2d.py                     # everything (about 15 min on 2 cores)
     .venv/bin/python benchmarks/slam2d.py --datasets aces --modes full --no-sim
+    .venv/bin/python benchmarks/slam2d.py --perturb 5         # ... and 5 perturbed runs of each log
+
+``--perturb N`` runs the full pipeline N more times on each log, run i (1..N) with the log started i scans later
+and odometry noise added to every step (1 mm in x and y, 0.05 deg in heading, drawn from seed i and integrated):
+one default configuration must hold on all of them. ``--reference`` also times the full pipeline with the NumPy
+registration loop instead of the compiled one, in the same invocation (the gain of the compiled kernel). The
+results file names the commit it ran on and the machine's load average before and after every timed run.
 
 For each real log and each level of the pipeline (odometry only, scan-to-scan = the paper's method, the submap
 front end without loop closure, the full pipeline) it runs the default configuration end to end, scores the
@@ -31,11 +38,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _machine import cpu_model  # noqa: E402
+from _machine import cpu_model, load_average  # noqa: E402
 from icpslam.data import data_path  # noqa: E402
 from icpslam.datasets.laserscan import Laser2DLog, load_laser2d  # noqa: E402
-from icpslam.datasets.relations import read_relations  # noqa: E402
+from icpslam.datasets.relations import Relations, read_relations  # noqa: E402
 from icpslam.eval.relations_metric import evaluate_relations  # noqa: E402
+from icpslam.geometry import se2  # noqa: E402
 from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d  # noqa: E402
 
 PUBLISHED = {
@@ -60,6 +68,91 @@ def machine() -> str:
     )
 
 
+def commit() -> str:
+    """The commit the benchmark ran on (``git describe``-style: hash, and ``-dirty`` with uncommitted changes)."""
+    import subprocess
+
+    try:
+        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        d = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                           text=True, check=True)  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return h.stdout.strip() + ("-dirty" if d.stdout.strip() else "")
+
+
+def perturbed(
+    log: Laser2DLog, seed: int, skip: int, sigma_xy: float = 0.001, sigma_theta_deg: float = 0.05
+) -> Laser2DLog:
+    """``log`` started ``skip`` scans later, with noise on every odometry step: each increment between consecutive
+    scans, T_odom_base(k-1)^-1 T_odom_base(k), is composed with N(0, sigma_xy) in x and y and N(0, sigma_theta) in
+    heading (drawn from ``seed``) and the odometry integrated again from the first kept scan's pose."""
+    from dataclasses import replace
+
+    scans = log.scans[skip:]
+    odo = np.array([s.odom_pose for s in scans], dtype=float)
+    rng = np.random.default_rng(seed)
+    noise = np.column_stack(
+        [rng.normal(0.0, sigma_xy, (len(scans) - 1, 2)), rng.normal(0.0, np.deg2rad(sigma_theta_deg), len(scans) - 1)]
+    )
+    inc = se2.relative_pose(odo[:-1], odo[1:])
+    noisy = se2.compose_poses(inc, noise)
+    new = [odo[0]]
+    for d in noisy:
+        new.append(se2.compose_one(new[-1], d))
+    out = [replace(s, odom_pose=np.asarray(p, dtype=float)) for s, p in zip(scans, new, strict=True)]
+    logged = None if log.logged_poses is None else log.logged_poses[skip:]
+    return Laser2DLog(out, log.report, None, log.ground_truth, dict(log.params), logged)
+
+
+def relations_within(rel: Relations, stamps: np.ndarray) -> Relations:
+    """The relations whose two stamps are both in ``stamps`` (a log started later loses the first few)."""
+    i1, i2 = rel.match(stamps)
+    inside = (i1 >= 0) & (i2 >= 0)
+    return Relations(rel.t1[inside], rel.t2[inside], rel.relation6[inside], rel.path)
+
+
+def timed_run(log: Laser2DLog, cfg: Slam2DConfig, rel: Relations) -> tuple[Any, Any, float, float, tuple[float, float]]:
+    """(result, relations score, wall s, CPU s, load average before / after) of one pipeline run."""
+    load0 = load_average()
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = run_slam2d(log, cfg)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    return res, evaluate_relations(res.stamps, res.poses, rel), wall, cpu, (load0, load_average())
+
+
+def run_perturbed(name: str, runs: int) -> list[dict[str, Any]]:
+    """The full pipeline on ``runs`` perturbed copies of the log (see :func:`perturbed`)."""
+    folder = data_path("laser2d", name)
+    log = load_laser2d(folder / f"{name}.clf.bz2")
+    rel = read_relations(folder / f"{name}.relations")
+    rows = []
+    for i in range(1, runs + 1):
+        plog = perturbed(log, seed=i, skip=i)
+        res, ev, wall, cpu, load = timed_run(plog, Slam2DConfig(), relations_within(rel, plog.stamps))
+        m = res.metrics()
+        row = {
+            "dataset": name,
+            "run": i,
+            "seed": i,
+            "skip": i,
+            "relations": len(ev),
+            "abs_trans_m": (ev.abs_translation.mean, ev.abs_translation.std),
+            "abs_rot_deg": (ev.abs_rotation_deg.mean, ev.abs_rotation_deg.std),
+            "max_trans_m": float(ev.translation_errors.max()),
+            "loops": m["loop_closures_accepted"],
+            "removed": m["loop_edges_removed"],
+            "conflict": m.get("map_check_conflict_fraction", float("nan")),
+            "consistent": m.get("map_check_consistent", True),
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "load": load,
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
 def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
     folder = data_path("laser2d", name)
     t0 = time.perf_counter()
@@ -69,11 +162,7 @@ def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
     duration = float(np.ptp(log.stamps))
     rows = []
     for mode in modes:
-        cfg = Slam2DConfig(mode=mode)  # type: ignore[arg-type]
-        w0, c0 = time.perf_counter(), time.process_time()
-        res = run_slam2d(log, cfg)
-        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-        ev = evaluate_relations(res.stamps, res.poses, rel)
+        res, ev, wall, cpu, load = timed_run(log, Slam2DConfig(mode=mode), rel)  # type: ignore[arg-type]
         m = res.metrics()
         row = {
             "dataset": name,
@@ -92,11 +181,48 @@ def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
             "keyframes": m["keyframes"],
             "loops": m["loop_closures_accepted"],
             "candidates": m["loop_candidates"],
+            "removed": m["loop_edges_removed"],
+            "conflict": m.get("map_check_conflict_fraction", float("nan")),
+            "through": m.get("map_check_through_fraction", float("nan")),
+            "in_free": m.get("map_check_in_free_fraction", float("nan")),
+            "flagged": m.get("map_check_flagged_regions", 0) + m.get("map_check_flagged_windows", 0),
+            "worst_region": (m.get("map_check_worst_region", "-"), m.get("map_check_worst_region_conflict", np.nan)),
+            "worst_window": (m.get("map_check_worst_window", "-"), m.get("map_check_worst_window_conflict", np.nan)),
+            "rejected_evidence": m.get("loop_rejected_negative_evidence", 0),
+            "load": load,
             "timings": res.timings,
         }
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "timings"}), flush=True)
     return rows
+
+
+def run_reference(name: str) -> dict[str, Any]:
+    """The full pipeline with the NumPy registration loop (``compiled=False``) instead of the compiled one."""
+    folder = data_path("laser2d", name)
+    t0 = time.perf_counter()
+    log = load_laser2d(folder / f"{name}.clf.bz2")
+    t_read = time.perf_counter() - t0
+    rel = read_relations(folder / f"{name}.relations")
+    base = Slam2DConfig()
+    fe, lc = base.frontend, base.loop
+    cfg = base.replace(
+        frontend=fe.replace(registration=fe.registration.replace(compiled=False)),
+        loop=lc.replace(registration=lc.registration.replace(compiled=False)),
+    )
+    res, ev, wall, cpu, load = timed_run(log, cfg, rel)
+    row = {
+        "dataset": name,
+        "abs_trans_m": (ev.abs_translation.mean, ev.abs_translation.std),
+        "wall_s": wall + t_read,
+        "cpu_s": cpu,
+        "read_s": t_read,
+        "duration_s": float(np.ptp(log.stamps)),
+        "load": load,
+        "timings": res.timings,
+    }
+    print(json.dumps({k: v for k, v in row.items() if k != "timings"}), flush=True)
+    return row
 
 
 def run_sim() -> dict[str, Any]:
@@ -239,8 +365,122 @@ def ms(v: tuple[float, float], digits: int = 4) -> str:
     return f"{v[0]:.{digits}f} +- {v[1]:.{digits}f}"
 
 
-def markdown(real: list[dict[str, Any]], sim: dict[str, Any] | None, command: str, env: str) -> str:
-    lines = ["# 2D ICP-SLAM benchmark", "", f"Command: `{command}`", "", f"Machine: {env}", ""]
+TARGET_WALL_S = {"intel": 60.0, "aces": 30.0}  # issue 17's speed targets on this 2-core machine
+
+
+def _stages(t: dict[str, float]) -> str:
+    return f"{t['frontend']:.1f} | {t['loop_closure']:.1f} | {t['optimization']:.1f} | {t.get('map', float('nan')):.1f}"
+
+
+def markdown_extra(
+    real: list[dict[str, Any]], reference: list[dict[str, Any]], perturb: list[dict[str, Any]]
+) -> list[str]:
+    """The sections on loop-closure safety, speed and the perturbation study."""
+    lines: list[str] = []
+    full = [r for r in real if r["mode"] == "full"]
+    if full:
+        lines += [
+            "## Loop closures that cannot bend a map",
+            "",
+            "Loops rejected by negative evidence (the current keyframe and the ones before it, placed by the loop, "
+            "cross walls of the candidate submap or end in its free space), loop edges removed by the back end "
+            "(chi^2 at the batch solution beyond the 99.9 % quantile), and the self-check of the final map: the "
+            "fraction of the keyframes' beams that cross an occupied cell of the final grid or end in its free "
+            "space, in total and in the worst region (10 m squares) and time window (60 s).",
+            "",
+            "| dataset | loops accepted | rejected by negative evidence | removed by the back end | beams "
+            "contradicting the map | through walls | ending in free space | worst region | worst window | "
+            "flagged |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in full:
+            wr, ww = r["worst_region"], r["worst_window"]
+            lines.append(
+                f"| {r['dataset']} | {r['loops']} | {r['rejected_evidence']} | {r['removed']} | "
+                f"{100 * r['conflict']:.1f} % | {100 * r['through']:.1f} % | {100 * r['in_free']:.1f} % | "
+                f"{wr[0]}: {100 * wr[1]:.1f} % | {ww[0]}: {100 * ww[1]:.1f} % | {r['flagged']} |"
+            )
+        lines += [
+            "",
+            "## Speed",
+            "",
+            "Wall time of the full pipeline (reading the log included), this process's CPU time, the time per "
+            "stage (wall, s) and the 1-minute load average before and after the run (2 cores shared with other "
+            "jobs: a load above 2 means waiting for a core). Target (issue 17): Intel <= 60 s, ACES <= 30 s.",
+            "",
+            "| dataset | configuration | wall (s) | CPU (s) | real-time factor | front end | loop closure | "
+            "optimization | map + self-check | load before / after | target |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in full:
+            target = TARGET_WALL_S.get(r["dataset"], float("nan"))
+            lines.append(
+                f"| {r['dataset']} | default (compiled PLICP and branch and bound) | {r['wall_s']:.1f} | "
+                f"{r['cpu_s']:.1f} | {r['rtf']:.1f} | {_stages(r['timings'])} | {r['load'][0]:.2f} / "
+                f"{r['load'][1]:.2f} | {'met' if r['wall_s'] <= target else 'missed'} (<= {target:.0f} s) |"
+            )
+        for r in reference:
+            lines.append(
+                f"| {r['dataset']} | reference: NumPy PLICP loop (`registration.compiled: false`), "
+                f"{r['abs_trans_m'][0]:.4f} m | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+                f"{r['duration_s'] / r['wall_s']:.1f} | {_stages(r['timings'])} | {r['load'][0]:.2f} / "
+                f"{r['load'][1]:.2f} | - |"
+            )
+        lines.append("")
+    if perturb:
+        lines += [
+            "## Robustness: perturbed runs",
+            "",
+            "Run i starts the log i scans later and adds odometry noise to every step (1 mm in x and y, 0.05 deg in "
+            "heading, seed i); the default configuration throughout. Relations touching a skipped scan are left "
+            "out.",
+            "",
+            "| dataset | run (seed, scans skipped) | relations | abs. transl. (m) | abs. rot. (deg) | max transl. (m) "
+            "| loops | removed | beams contradicting the map | below Cartographer |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in perturb:
+            carto = PUBLISHED[r["dataset"]][0]
+            lines.append(
+                f"| {r['dataset']} | {r['run']} | {r['relations']} | {ms(r['abs_trans_m'])} | "
+                f"{ms(r['abs_rot_deg'], 3)} | {r['max_trans_m']:.3f} | {r['loops']} | {r['removed']} | "
+                f"{100 * r['conflict']:.1f} % | {'yes' if r['abs_trans_m'][0] < carto else 'NO'} |"
+            )
+        lines += [
+            "",
+            "| dataset | runs | mean abs. transl. (m) | worst (m) | best (m) | spread (worst - best, m) | std (m) | "
+            "Cartographer (m) | all below |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for name in dict.fromkeys(r["dataset"] for r in perturb):
+            v = np.array([r["abs_trans_m"][0] for r in perturb if r["dataset"] == name])
+            carto = PUBLISHED[name][0]
+            lines.append(
+                f"| {name} | {v.size} | {v.mean():.4f} | {v.max():.4f} | {v.min():.4f} | {np.ptp(v):.4f} | "
+                f"{v.std():.4f} | {carto:.4f} | {'yes' if bool(np.all(v < carto)) else 'NO'} |"
+            )
+        lines.append("")
+    return lines
+
+
+def markdown(
+    real: list[dict[str, Any]],
+    sim: dict[str, Any] | None,
+    command: str,
+    env: str,
+    reference: list[dict[str, Any]] | None = None,
+    perturb: list[dict[str, Any]] | None = None,
+) -> str:
+    lines = [
+        "# 2D ICP-SLAM benchmark",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Commit: {commit()}",
+        "",
+        f"Machine: {env}",
+        "",
+    ]
     if real:
         lines += [
             "## Relations metric (Kuemmerle et al. 2009) on the Radish logs",
@@ -279,6 +519,7 @@ def markdown(real: list[dict[str, Any]], sim: dict[str, Any] | None, command: st
                     f"{r['candidates']} loop candidates"
                 )
         lines.append("")
+    lines += markdown_extra(real, reference or [], perturb or [])
     if sim:
         info = sim["lab_info"]
         lines += [
@@ -329,16 +570,25 @@ def main() -> None:
     ap.add_argument("--datasets", default="intel,aces")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--no-sim", action="store_true")
+    ap.add_argument("--perturb", type=int, default=0, metavar="N", help="N perturbed full runs of each log")
+    ap.add_argument("--reference", action="store_true", help="also time the NumPy registration loop")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "slam2d.md"))
     args = ap.parse_args()
     command = "python benchmarks/slam2d.py " + " ".join(sys.argv[1:])
     env_start = machine()
     real: list[dict[str, Any]] = []
-    for name in [d for d in args.datasets.split(",") if d]:
+    reference: list[dict[str, Any]] = []
+    perturb: list[dict[str, Any]] = []
+    names = [d for d in args.datasets.split(",") if d]
+    for name in names:
         real += run_real(name, [m for m in args.modes.split(",") if m])
+    if args.reference:
+        reference = [run_reference(name) for name in names]
+    for name in names if args.perturb > 0 else []:
+        perturb += run_perturbed(name, args.perturb)
     sim = None if args.no_sim else run_sim()
     env = env_start + f"; at the end: {machine().split('load average ')[1]}"
-    text = markdown(real, sim, command.strip(), env)
+    text = markdown(real, sim, command.strip(), env, reference, perturb)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     from icpslam.outputs import write_text
 

@@ -190,7 +190,7 @@ class MapCheckConfig(Config):
     time_window: float = field(60.0, "Length of the time windows the contradictions are summed over", "s", gt=0)
     min_beams: int = field(5000, "A region or time window needs this many checked beams to be judged", "beams", ge=1)
     max_conflict: float = field(
-        0.3,
+        0.4,
         "A region or time window whose beams contradict the map more often than this is reported (and the run "
         "warns that its map contradicts itself)",
         "-",

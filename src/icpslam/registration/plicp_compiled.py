@@ -52,17 +52,24 @@ def supported(config: RegistrationConfig, dim: int) -> bool:
 
 
 @njit(cache=True)
-def build_grid(P: FloatArray, cell: float) -> tuple[float, float, int, int, IntArray, IntArray]:
-    """Bucket the target points on a uniform grid of ``cell``: (x0, y0, nx, ny, start, items); the points of cell
-    (ix, iy) are ``items[start[iy * nx + ix] : start[iy * nx + ix + 1]]``, in row order."""
-    m = P.shape[0]
+def _bbox(P: FloatArray) -> tuple[float, float, float, float]:
+    """(x min, y min, x max, y max) of (N, 2) points, N >= 1."""
     x0, y0 = P[0, 0], P[0, 1]
     x1, y1 = x0, y0
-    for i in range(m):
+    for i in range(P.shape[0]):
         x0 = min(x0, P[i, 0])
         y0 = min(y0, P[i, 1])
         x1 = max(x1, P[i, 0])
         y1 = max(y1, P[i, 1])
+    return x0, y0, x1, y1
+
+
+@njit(cache=True)
+def build_grid(P: FloatArray, cell: float) -> tuple[float, float, int, int, IntArray, IntArray]:
+    """Bucket the target points on a uniform grid of ``cell``: (x0, y0, nx, ny, start, items); the points of cell
+    (ix, iy) are ``items[start[iy * nx + ix] : start[iy * nx + ix + 1]]``, in row order."""
+    m = P.shape[0]
+    x0, y0, x1, y1 = _bbox(P)
     nx = int((x1 - x0) / cell) + 1
     ny = int((y1 - y0) / cell) + 1
     key = np.empty(m, dtype=np.int64)
@@ -210,6 +217,8 @@ def _weights(kernel: int, r: FloatArray, n: int, scale: float, w: FloatArray) ->
 
 @njit(cache=True)
 def _sym2_eig(a: float, b: float, c: float) -> tuple[float, float, float, float]:
+    """Closed-form eigen-decomposition of the symmetric 2x2 [[a, b], [b, c]]: (s0 <= s1, unit eigenvector of s0)
+    (scalar arithmetic: these 2x2 problems run every iteration)."""
     mid = 0.5 * (a + c)
     rad = math.hypot(0.5 * (a - c), b)
     phi = 0.5 * math.atan2(2.0 * b, a - c)
@@ -218,6 +227,8 @@ def _sym2_eig(a: float, b: float, c: float) -> tuple[float, float, float, float]
 
 @njit(cache=True)
 def _pinv_sym2(a: float, b: float, c: float) -> tuple[float, float, float]:
+    """Pseudo-inverse (entries xx, xy, yy) of the symmetric 2x2 [[a, b], [b, c]], eigenvalues below 1e-12 times
+    the largest |eigenvalue| treated as zero."""
     s0, s1, v0x, v0y = _sym2_eig(a, b, c)
     cutoff = 1e-12 * max(abs(s0), abs(s1), 1e-300)
     i0 = 1.0 / s0 if abs(s0) > cutoff else 0.0
@@ -227,13 +238,20 @@ def _pinv_sym2(a: float, b: float, c: float) -> tuple[float, float, float]:
 
 @njit(cache=True)
 def _circle_cost(a: float, b: float, c: float, h0: float, h1: float, theta: float) -> float:
+    """r^T S r - 2 h^T r at r = (cos theta, sin theta), S = [[a, b], [b, c]]."""
     x, y = math.cos(theta), math.sin(theta)
     return a * x * x + 2.0 * b * x * y + c * y * y - 2.0 * (h0 * x + h1 * y)
 
 
 @njit(cache=True)
 def _minimize_on_circle(a: float, b: float, c: float, h0: float, h1: float) -> float:
-    """As ``point_to_line._minimize_on_circle``: the roots of the Lagrange quartic, then Newton polishing."""
+    """argmin over theta of r^T S r - 2 h^T r, r = (cos theta, sin theta), S = [[a, b], [b, c]] (Censi's appendix).
+
+    The Lagrange condition (S - lambda I) r = h with |r| = 1 is a quartic in lambda, solved as the eigenvalues of its
+    companion matrix; each real root gives a candidate r, and the eigen-directions of S cover the hard case (h
+    orthogonal to the smallest eigenvector). The best candidate is polished by Newton steps on f(theta) = const +
+    ha cos 2t + b sin 2t - 2 h0 cos t - 2 h1 sin t (f' and f'' in closed form).
+    """
     s0, s1, v0x, v0y = _sym2_eig(a, b, c)
     hp0 = v0x * h0 + v0y * h1
     hp1 = v0y * h0 - v0x * h1
@@ -305,6 +323,19 @@ def _solve(
             war = wk * a[r]
             for col in range(r, 5):
                 M[r, col] += war * a[col]
+    return closed_form_pose(M)
+
+
+@njit(cache=True)
+def closed_form_pose(M: FloatArray) -> FloatArray:
+    """The minimizing transform (3x3) from M (4 x 5, upper triangle used): M[:, :4] = sum w a a^T and
+    M[:, 4] = sum w a b, with a_i = [n_x, n_y, n . p, n x p], b_i = n . q, so that n^T (R p + t) = a_i .
+    (t_x, t_y, cos, sin).
+
+    t*(r) = M11^-1 (g1 - M12 r); substituting it gives r^T S r - 2 h^T r + const, with S = M22 - M12^T M11^-1 M12
+    and h = g2 - M12^T M11^-1 g1 (M11 = [[m00, m01], [m01, m11]], M12 = [[m02, m03], [m12, m13]]), minimized on the
+    unit circle (:func:`_minimize_on_circle`). K = M11^-1 M12, k = M11^-1 g1.
+    """
     m00, m01, m02, m03, g0 = M[0, 0], M[0, 1], M[0, 2], M[0, 3], M[0, 4]
     m11, m12, m13, g1 = M[1, 1], M[1, 2], M[1, 3], M[1, 4]
     m22, m23, g2 = M[2, 2], M[2, 3], M[2, 4]
@@ -426,13 +457,7 @@ def knn_normals(P: FloatArray, rows: IntArray, k: int) -> FloatArray:
     the KD-tree (only ties between equidistant neighbours may be broken differently)."""
     n = P.shape[0]
     kk = min(k, n)
-    x0, y0 = P[0, 0], P[0, 1]
-    x1, y1 = x0, y0
-    for i in range(n):
-        x0 = min(x0, P[i, 0])
-        y0 = min(y0, P[i, 1])
-        x1 = max(x1, P[i, 0])
-        y1 = max(y1, P[i, 1])
+    x0, y0, x1, y1 = _bbox(P)
     extent = max(x1 - x0, y1 - y0, 1e-9)
     # About four cells per point over the bounding box (rings of cells are searched outwards until the k-th
     # neighbour is closer than the unsearched cells), at least 1/4096 of the extent.

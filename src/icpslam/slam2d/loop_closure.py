@@ -18,11 +18,18 @@ For a new keyframe c:
    ``max_refine_shift`` of the coarse pose, and ``min_overlap``: for the submap keyframe that overlaps most, the
    fraction of its points that have a point of c's scan within ``overlap_distance`` (a symmetric check: a scan
    can fit inside a bigger map and still see a different place).
-4. **Ambiguity** (windows wider than ``ambiguity_window``): the best coarse score at least
+4. **Negative evidence** (``evidence``, :mod:`icpslam.mapping.consistency`): c and the keyframes before it (at
+   least ``evidence_keyframes``, more until they cover ``evidence_travel`` of path), placed by the loop with their
+   estimated poses relative to c, against the candidate submap's occupied cells and free space: more than
+   ``max_through`` of their beams through its walls, or ``max_in_free`` of their end points in its free space,
+   rejects the loop. A look-alike place can fit one scan (a robot facing a wall sees a corner like many others)
+   but not the path that led there.
+5. **Ambiguity** (windows wider than ``ambiguity_window``): the best coarse score at least
    ``ambiguity_exclusion`` away from the match must stay below ``ambiguity_ratio`` of the best.
-5. Passed: an edge j -> c of kind ``loop`` with the registration's covariance (scaled, plus a floor) as
+6. Passed: an edge j -> c of kind ``loop`` with the registration's covariance (scaled, plus a floor) as
    information. The pipeline adds it once a second loop confirms it (``confirm``), and the optimizer puts a
-   robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map.
+   robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map,
+   and removes, after the final optimization, the loop edges the solution disagrees with.
 
 Every candidate is returned as a :class:`LoopCandidate2D` with its scores and the first gate that rejected it (or
 ``accepted``): the pipeline writes them all to the log.
@@ -164,9 +171,16 @@ class LoopClosure2DConfig(Config):
     )
     evidence_keyframes: int = field(
         10,
-        "Negative evidence: the current keyframe and up to this many before it (placed relative to it by the front "
+        "Negative evidence: the current keyframe and at least this many before it (placed relative to it by the front "
         "end) are checked at the loop's pose against the candidate submap's occupied and free cells",
         "keyframes",
+        ge=0,
+    )
+    evidence_travel: float = field(
+        3.0,
+        "... and more keyframes before it until they cover this much path (a robot turning on the spot makes "
+        "keyframes that see one place), at most 4 x evidence_keyframes",
+        "m",
         ge=0,
     )
     evidence_resolution: float = field(0.1, "Cell size of the candidate submap's occupied / free cells", "m", gt=0)
@@ -540,9 +554,11 @@ class LoopCloser:
         clouds: Mapping[int, FloatArray],
         poses: Mapping[int, FloatArray],
         sensors: Mapping[int, FloatArray] | None = None,
+        travel: FloatArray | None = None,
     ) -> tuple[float, float]:
-        """(fraction through, fraction in free space) of the beams of keyframes ``current - evidence_keyframes`` ..
-        ``current`` placed by the loop hypothesis ``pose`` (T_j_c) against the candidate submap (see
+        """(fraction through, fraction in free space) of the beams of the keyframes up to ``current`` (the last
+        ``evidence_keyframes`` and more until they cover ``evidence_travel`` of the cumulative path ``travel``)
+        placed by the loop hypothesis ``pose`` (T_j_c) against the candidate submap (see
         :mod:`icpslam.mapping.consistency`).
 
         The keyframes before c keep their estimated poses relative to c (the front end's local map, accurate over
@@ -565,7 +581,12 @@ class LoopCloser:
         T_c_map = se2.inverse(se2.from_xytheta(poses[current]))
         origin_rows: list[FloatArray] = []
         end_rows: list[FloatArray] = []
-        for k in range(max(0, current - cfg.evidence_keyframes), current + 1):
+        first = max(0, current - cfg.evidence_keyframes)
+        if travel is not None:
+            limit = max(0, current - 4 * cfg.evidence_keyframes)
+            while first > limit and travel[current] - travel[first] < cfg.evidence_travel:
+                first -= 1
+        for k in range(first, current + 1):
             if k not in clouds:
                 continue
             T = T_j_c @ T_c_map @ se2.from_xytheta(poses[k])  # keyframe k in j's frame, by the loop hypothesis
@@ -588,10 +609,12 @@ class LoopCloser:
         poses: Mapping[int, FloatArray],
         positions: FloatArray | None = None,
         sensors: Mapping[int, FloatArray] | None = None,
+        travel: FloatArray | None = None,
     ) -> LoopCandidate2D:
         """Coarse search, ICP and gates for the pair (candidate j, current c); ``positions`` (N, 2) of all
         keyframes lets the candidate's submap take in other passes near it; ``sensors`` holds each keyframe's
-        laser position in its base frame (the origin of its beams; zeros when omitted)."""
+        laser position in its base frame (the origin of its beams; zeros when omitted), ``travel`` the cumulative
+        path length at each keyframe (the negative evidence covers ``evidence_travel`` of it)."""
         cfg = self.config
         newest = current - cfg.min_index_gap
         base = {
@@ -654,7 +677,7 @@ class LoopCloser:
             elif weak_dirs is None and flat.shape[0]:
                 weak_dirs = flat
         if not gate and cfg.evidence:
-            through, in_free = self.negative_evidence(entry, current, pose, clouds, poses, sensors)
+            through, in_free = self.negative_evidence(entry, current, pose, clouds, poses, sensors, travel)
             scores["through"], scores["in_free"] = through, in_free
             if through > cfg.max_through or in_free > cfg.max_in_free:
                 gate = "negative evidence"

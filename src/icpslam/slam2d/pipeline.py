@@ -372,7 +372,7 @@ class Slam2D:
             )
         for j, dist, radius, angular in self.closer.candidates(P, travel, self.uncertainty):
             cand = self.closer.verify(
-                k, j, dist, radius, angular, self.kf_clouds, self.kf_poses, P, sensors=self.kf_sensors
+                k, j, dist, radius, angular, self.kf_clouds, self.kf_poses, P, sensors=self.kf_sensors, travel=travel
             )
             if not cand.accepted:
                 self.candidates.append(cand)
