@@ -470,13 +470,14 @@ def markdown(
     env: str,
     reference: list[dict[str, Any]] | None = None,
     perturb: list[dict[str, Any]] | None = None,
+    revision: str = "unknown",
 ) -> str:
     lines = [
         "# 2D ICP-SLAM benchmark",
         "",
         f"Command: `{command}`",
         "",
-        f"Commit: {commit()}",
+        f"Commit: {revision}",
         "",
         f"Machine: {env}",
         "",
@@ -576,6 +577,7 @@ def main() -> None:
     args = ap.parse_args()
     command = "python benchmarks/slam2d.py " + " ".join(sys.argv[1:])
     env_start = machine()
+    revision = commit()  # at the start: the code that runs (files may change while it does)
     real: list[dict[str, Any]] = []
     reference: list[dict[str, Any]] = []
     perturb: list[dict[str, Any]] = []
@@ -588,7 +590,7 @@ def main() -> None:
         perturb += run_perturbed(name, args.perturb)
     sim = None if args.no_sim else run_sim()
     env = env_start + f"; at the end: {machine().split('load average ')[1]}"
-    text = markdown(real, sim, command.strip(), env, reference, perturb)
+    text = markdown(real, sim, command.strip(), env, reference, perturb, revision)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     from icpslam.outputs import write_text
 
