@@ -24,9 +24,9 @@ from icpslam.fastslam import (
 from icpslam.fastslam.evaluate import (
     map_errors,
     map_errors_unknown,
-    nees,
     nees_band,
     path_errors,
+    pose_nees,
     to_local,
     to_world,
 )
@@ -37,8 +37,9 @@ from icpslam.fastslam.models import (
     propagate,
     propagate_covariance,
 )
+from icpslam.fastslam.presets import bicycle_model, preset
 from icpslam.geometry.se2 import wrap_angle
-from icpslam.sim.landmarks import LandmarkWorld, SimConfig, preset, simulate
+from icpslam.sim.landmarks import LandmarkWorld, SimConfig, simulate
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def _run(log, fs_cfg, sim_cfg, seed):  # type: ignore[no-untyped-def]
     return run_fastslam(
         log,
         fs_cfg,
-        sim_cfg.motion_model(),
+        bicycle_model(sim_cfg),
         sim_cfg.sigma_range_m,
         sim_cfg.sigma_bearing_rad,
         np.random.default_rng(seed),
@@ -114,18 +115,24 @@ def test_observation_jacobians_and_inverse_model(rng: np.random.Generator) -> No
 
 
 # ----------------------------------------------------------------------------------------------- update math
+def _random_fastslam2(rng: np.random.Generator, n: int, m: int) -> tuple[FastSLAM, np.ndarray, np.ndarray]:
+    """A FastSLAM 2.0 filter (no sampling, one linearisation) with n random particle poses and pose covariances,
+    and random means (n, m, 2) and covariances (n, m, 2, 2) of m landmarks about 10 m away."""
+    cfg = FastSLAMConfig(n_particles=n, sample_pose=False, proposal_iterations=1)
+    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    fs.particles.poses = rng.normal(size=(n, 3))
+    A = rng.normal(size=(n, 3, 3))
+    fs.particles.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
+    mu = rng.normal(size=(n, m, 2)) * 3 + 10
+    B = rng.normal(size=(n, m, 2, 2))
+    return fs, mu, B @ np.swapaxes(B, -1, -2) * 0.1
+
+
 def test_fastslam2_weight_is_the_marginal_likelihood_and_proposal_is_the_information_form(
     rng: np.random.Generator,
 ) -> None:
-    cfg = FastSLAMConfig(n_particles=4, sample_pose=False, proposal_iterations=1)
-    fs = FastSLAM(cfg, BicycleModel(), 0.1, 0.02, rng=rng, n_landmarks=3)
+    fs, mu, Pc = _random_fastslam2(rng, 4, 2)
     P = fs.particles
-    P.poses = rng.normal(size=(4, 3))
-    A = rng.normal(size=(4, 3, 3))
-    P.pose_cov = A @ A.transpose(0, 2, 1) * 0.05
-    mu = rng.normal(size=(4, 2, 2)) * 3 + 10
-    B = rng.normal(size=(4, 2, 2, 2))
-    Pc = B @ np.swapaxes(B, -1, -2) * 0.1
     z = np.array([[12.0, 0.3], [14.0, 0.5]])
     xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
     for n in range(4):
@@ -140,6 +147,32 @@ def test_fastslam2_weight_is_the_marginal_likelihood_and_proposal_is_the_informa
         assert dlogw[n] == pytest.approx(multivariate_normal(np.zeros(4), L).logpdf(v.ravel()), rel=1e-9)
         Sig = np.linalg.inv(np.linalg.inv(P.pose_cov[n]) + H.T @ np.linalg.inv(S) @ H)
         np.testing.assert_allclose(xs[n], P.poses[n] + Sig @ H.T @ np.linalg.inv(S) @ v.ravel(), atol=1e-10)
+
+
+def test_batch_proposal_and_weight_equal_the_sequential_update_over_the_observations(
+    rng: np.random.Generator,
+) -> None:
+    """Bailey's sample_proposal.m refines the proposal one observation at a time (Sigma_i = (Sigma_{i-1}^-1 +
+    Hv_i^T S_i^-1 Hv_i)^-1); the weight of FastSLAM 2.0 is then the product of each observation's marginal
+    likelihood with the proposal covariance refined by the ones before it, N(v_i; 0, Hv_i Sigma_{i-1} Hv_i^T + S_i).
+    Linearised at one point this is exactly our batch information form and its closed-form marginal."""
+    fs, mu, Pc = _random_fastslam2(rng, 5, 3)
+    P = fs.particles
+    z = np.array([[12.0, 0.3], [14.0, 0.5], [9.0, -0.2]])
+    xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
+    for n in range(5):
+        zhat, Hv, Hf = observation_jacobians(P.poses[n][None], mu[n])
+        x, Sig, logw = P.poses[n].copy(), P.pose_cov[n].copy(), 0.0
+        for i in range(3):
+            S = Hf[i] @ Pc[n, i] @ Hf[i].T + fs.R
+            v = z[i] - (zhat[i] + Hv[i] @ (x - P.poses[n]))  # the innovation at the current proposal mean
+            v[1] = wrap_angle(v[1])
+            logw += multivariate_normal(np.zeros(2), Hv[i] @ Sig @ Hv[i].T + S).logpdf(v)
+            Sig_new = np.linalg.inv(np.linalg.inv(Sig) + Hv[i].T @ np.linalg.inv(S) @ Hv[i])
+            x = x + Sig_new @ Hv[i].T @ np.linalg.inv(S) @ v
+            Sig = Sig_new
+        assert dlogw[n] == pytest.approx(logw, rel=1e-9)
+        np.testing.assert_allclose(xs[n], x, atol=1e-9)
 
 
 def test_fastslam1_weight_is_product_of_landmark_likelihoods(rng: np.random.Generator) -> None:
@@ -159,6 +192,22 @@ def test_fastslam1_weight_is_product_of_landmark_likelihoods(rng: np.random.Gene
             v[1] = wrap_angle(v[1])
             want += multivariate_normal(np.zeros(2), Hf[j] @ Pc[n, j] @ Hf[j].T + fs.R).logpdf(v)
         assert dlogw[n] == pytest.approx(want, rel=1e-9)
+
+
+def test_nees_is_positive_for_round_off_covariances_of_a_collapsed_particle_set(rng: np.random.Generator) -> None:
+    """All the weight on one particle makes eq 8 a spread of order 1e-18 whose smallest eigenvalue can be negative
+    round-off; NEES must then be very large and positive (the plain solve gave -8e20 on Bailey seed 1)."""
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    bad = Q @ np.diag([-5.0e-21, 2.5e-18, 2.3e-4]) @ Q.T  # the eigenvalues measured at t = 227.9 s
+    ok = Q @ np.diag([0.01, 0.04, 0.002]) @ Q.T
+    e = np.array([[0.5, -0.3, 0.01]])
+    covs = np.stack([bad, ok, np.zeros((3, 3))])
+    ne = pose_nees(np.zeros((3, 3)), covs, np.repeat(e, 3, axis=0))
+    assert ne[0] > 1e9
+    assert ne[1] == pytest.approx(float(e[0] @ np.linalg.solve(ok, e[0])), rel=1e-9)
+    assert ne[2] > 1e300
+    with pytest.raises(InputError, match="NaN"):
+        pose_nees(np.zeros((1, 3)), np.full((1, 3, 3), np.nan), e)
 
 
 def test_weighted_pose_and_map_are_mixture_moments() -> None:
@@ -255,7 +304,7 @@ def test_bounded_errors_with_noise_at_fixed_seed(webmap: LandmarkWorld) -> None:
     assert log.true_poses is not None and log.true_landmarks is not None
     pe, _ = path_errors(to_world(log.start_pose, res.path), log.true_poses)
     me = map_errors(res.final.map, log.start_pose, log.true_landmarks)
-    dr = propagate(sim_cfg.motion_model(), np.zeros((1, 3)), log.controls, log.dt)[0]
+    dr = propagate(bicycle_model(sim_cfg), np.zeros((1, 3)), log.controls, log.dt)[0]
     dre, _ = path_errors(dr, log.true_poses[1:])
     assert me.n == 30
     assert np.sqrt(np.mean(pe**2)) < 10.0
@@ -278,7 +327,9 @@ def test_nees_of_weighted_pose_is_consistent_over_monte_carlo_runs(webmap: Landm
         log = simulate(webmap, sim_cfg, np.random.default_rng(1000 + r)).truncated(800)
         res = _run(log, fs_cfg, sim_cfg, r)
         assert log.true_poses is not None
-        runs.append(nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step])))
+        runs.append(
+            pose_nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
+        )
     avg = np.mean(runs, axis=0)
     lo, hi = nees_band(3, R)
     assert avg.size > 80

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from icpslam.cli.main import main
-from icpslam.datasets.mrclam import dead_reckoning, mrclam_log, read_mrclam
+from icpslam.datasets.mrclam import mrclam_log, read_mrclam
 from icpslam.datasets.registry import reader_for
 from icpslam.errors import DataFormatError, DataNotFoundError, InputError
 from icpslam.fastslam import FastSLAMConfig, MrclamConfig, UnicycleModel, run_fastslam
-from icpslam.fastslam.evaluate import path_errors, to_world
+from icpslam.fastslam.evaluate import dead_reckoning, path_errors, to_world
 from icpslam.sim.landmarks import LandmarkWorld, SimConfig, drive
 
 
@@ -106,7 +106,7 @@ def test_cli_sim_writes_the_run_folder(tmp_path: Path, shared_data: Path) -> Non
         "config.yaml",
         "metrics.json",
         "trajectory_tum.txt",
-        "trajectory_gt_tum.txt",
+        "ground_truth_tum.txt",
         "landmarks.csv",
         "paths.png",
         "errors.png",
@@ -142,7 +142,7 @@ def test_cli_mrclam_writes_dead_reckoning_rows(tmp_path: Path, dataset6: Path) -
             "20",
             "--set",
             "mrclam.duration_s=60",
-            "--no-figures",
+            "--no-plots",
             "--quiet",
         ]
     )
@@ -155,5 +155,5 @@ def test_cli_mrclam_writes_dead_reckoning_rows(tmp_path: Path, dataset6: Path) -
         "robot2_dr_landmark_rmse_m",
         "robot2_n_robot_observations",
     } <= set(m)
-    assert (out / "trajectory_tum.txt").is_file() and (out / "trajectory_dr_tum.txt").is_file()
+    assert (out / "trajectory_tum.txt").is_file() and (out / "dead_reckoning_tum.txt").is_file()
     assert main(["fastslam", "mrclam", str(tmp_path / "missing"), "--out", str(out), "--quiet"]) == 1

@@ -12,20 +12,11 @@ import pytest
 
 from icpslam.cli.main import main
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan
+from icpslam.datasets.mapfiles import decode_pgm, decode_png, encode_pgm, encode_png, read_image
 from icpslam.datasets.poses2d import write_poses2d
 from icpslam.errors import ConfigError, DataFormatError, InputError
 from icpslam.mapping.grid import OccupancyGrid, OccupancyGridConfig, logit, occupancy_iou
-from icpslam.mapping.mapfiles import (
-    decode_pgm,
-    decode_png,
-    encode_pgm,
-    encode_png,
-    load_npz,
-    load_ros_map,
-    read_image,
-    save_npz,
-    save_ros_map,
-)
+from icpslam.mapping.mapfiles import load_npz, load_ros_map, save_npz, save_ros_map
 from icpslam.mapping.raytrace import bresenham_cells
 from icpslam.sim import laser2d as sim
 
@@ -270,7 +261,7 @@ def test_map2d_command_writes_the_map_files(tmp_path: Path, capsys: pytest.Captu
     assert log.ground_truth is not None
     poses = write_poses2d(tmp_path / "gt.txt", log.stamps, log.true_poses())
     out = tmp_path / "run"
-    assert main(["map2d", str(clf), "--poses", str(poses), "--out", str(out), "--no-progress"]) == 0
+    assert main(["map2d", str(clf), "--poses", str(poses), "--out", str(out), "--quiet"]) == 0
     for name in ("map.pgm", "map.yaml", "map.png", "map.npz", "config.yaml", "metrics.json", "log.txt"):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
@@ -282,18 +273,26 @@ def test_map2d_command_writes_the_map_files(tmp_path: Path, capsys: pytest.Captu
     assert "scans_integrated" in capsys.readouterr().out
     # the same map from the log's own TRUEPOS lines
     out2 = tmp_path / "run2"
-    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--no-progress"]) == 0
+    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--quiet"]) == 0
     np.testing.assert_array_equal(load_ros_map(out2 / "map.yaml").classes, ros.classes)
-    # a bad pose source is a one-line error, not a traceback
-    assert main(["map2d", str(clf), "--poses", "nowhere.txt", "--out", str(out2), "--no-progress"]) == 1
+    # a bad pose source is a one-line error, not a traceback, and leaves no run folder behind
+    out3 = tmp_path / "run3"
+    assert main(["map2d", str(clf), "--poses", "nowhere.txt", "--out", str(out3), "--quiet"]) == 1
     assert "not one of odom, truth, logged" in capsys.readouterr().err
+    assert not out3.exists()
+    # an existing run folder is not written into again unless --overwrite, which replaces it whole
+    assert main(["map2d", str(clf), "--poses", "truth", "--out", str(out2), "--quiet"]) == 1
+    assert "not empty (pass --overwrite" in capsys.readouterr().err
+    (out2 / "stale.txt").write_text("from an earlier run")
+    assert main(["map2d", str(clf), "--poses", "odom", "--out", str(out2), "--quiet", "--overwrite"]) == 0
+    assert not (out2 / "stale.txt").exists() and (out2 / "map.yaml").is_file()
 
 
 def test_sim_command_writes_carmen_bag_and_ground_truth(tmp_path: Path) -> None:
     out = tmp_path / "sim"
     args = ["sim", "laser2d", "--out", str(out), "--rooms", "S1", "--scan-rate", "1", "--laser", "rplidar_a1"]
     assert main(args) == 0
-    for name in ("sim.clf", "sim_bag/metadata.yaml", "ground_truth.txt", "odometry.txt", "metrics.json"):
+    for name in ("sim.clf", "sim_bag/metadata.yaml", "ground_truth_tum.txt", "odometry_tum.txt", "metrics.json"):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["beams_per_scan"] == 360 and metrics["scans"] > 50
@@ -320,3 +319,34 @@ def test_people_walking_by_leave_no_trace_in_the_map() -> None:
     far = ndimage.distance_transform_edt(~truth) > 2
     assert int((grid.occupied() & far).sum()) == 0
     assert occupancy_iou(grid.occupied(), truth, grid.known()) >= 0.9
+
+
+def test_map2d_writes_the_point_map_as_pcd_and_ply_with_intensity(tmp_path: Path) -> None:
+    """A bag whose scans carry intensities: map2d's map_points.pcd / .ply have x y z intensity (the mean per cell);
+    the CARMEN log of the same run (no intensities) gives x y z only."""
+    from dataclasses import replace as dc_replace
+
+    from icpslam.cli.main import main
+    from icpslam.datasets.carmen import write_carmen
+    from icpslam.datasets.laserscan import Laser2DLog
+    from icpslam.datasets.pointcloud import read_pcd, read_ply
+    from icpslam.datasets.rosbag2d import write_rosbag
+
+    log = sim.simulate_run(sim.laboratory_world(), sim.laboratory_route(["N1"], return_to_start=False),
+                           sim.laser_preset("sick_lms200"), np.random.default_rng(5),
+                           robot=sim.DiffDriveConfig(scan_rate=2.0))  # fmt: skip
+    scans = [dc_replace(s, intensities=np.where(np.isfinite(s.ranges), 100.0 + 10 * s.ranges, 0.0)) for s in log.scans]
+    bag = write_rosbag(tmp_path / "lab_bag", Laser2DLog(scans, log.report, log.odometry, log.ground_truth))
+    assert main(["map2d", str(bag), "--poses", "truth", "-o", str(tmp_path / "bag"), "-q"]) == 0
+    pcd, ply = read_pcd(tmp_path / "bag" / "map_points.pcd"), read_ply(tmp_path / "bag" / "map_points.ply")
+    assert set(pcd) == set(ply) == {"x", "y", "z", "intensity"}
+    assert len(pcd["x"]) == len(ply["x"]) > 1000
+    assert np.allclose(pcd["x"], ply["x"]) and np.allclose(pcd["intensity"], ply["intensity"])
+    # intensity = 100 + 10 r: every point's mean lies within the laser's range of values
+    assert pcd["intensity"].min() >= 100.0 and pcd["intensity"].max() <= 100.0 + 10 * log.scans[0].range_max
+    # one point per cell: no two points closer than a cell
+    cells = np.floor(np.column_stack([pcd["x"], pcd["y"]]) / 0.05).astype(int)
+    assert len(np.unique(cells, axis=0)) == len(cells)
+    clf = write_carmen(tmp_path / "lab.clf", log)
+    assert main(["map2d", str(clf), "--poses", "truth", "-o", str(tmp_path / "clf"), "-q"]) == 0
+    assert set(read_pcd(tmp_path / "clf" / "map_points.pcd")) == {"x", "y", "z"}

@@ -102,12 +102,13 @@ def _stamp(header: Any) -> float:
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
-def _yaw(q: Any) -> float:
+def quaternion_yaw(q: Any) -> float:
+    """The heading (rad) of a ``geometry_msgs/Quaternion`` (any object with x, y, z, w), its rotation about z."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 @dataclass
-class _TfTree:
+class StaticTfTree:
     """Static transforms (parent -> child, as planar poses) for the base -> laser lookup."""
 
     edges: dict[tuple[str, str], FloatArray] = field(default_factory=dict)
@@ -142,7 +143,7 @@ class _BagIndex:
     scan_conn: Any
     odom: PoseSeries | None
     truth: PoseSeries | None
-    tree: _TfTree
+    tree: StaticTfTree
     base_frame: str
 
 
@@ -215,7 +216,7 @@ def _index(reader: Any, path: Path, opts: RosbagReadOptions, report: ReadReport)
     wanted = [c for c in (odom_conn, truth_conn) if c is not None] + tf_conns
     series: dict[str, tuple[list[float], list[FloatArray], str, str]] = {}
     dyn: dict[tuple[str, str], tuple[list[float], list[FloatArray]]] = defaultdict(lambda: ([], []))
-    tree = _TfTree()
+    tree = StaticTfTree()
     for conn, _, raw in _messages(reader, wanted, path):
         try:
             msg = reader.deserialize(raw, conn.msgtype)
@@ -228,12 +229,12 @@ def _index(reader: Any, path: Path, opts: RosbagReadOptions, report: ReadReport)
             p = msg.pose.pose
             entry = series.setdefault(conn.topic, ([], [], msg.header.frame_id, msg.child_frame_id))
             entry[0].append(t)
-            entry[1].append(np.array([p.position.x, p.position.y, _yaw(p.orientation)]))
+            entry[1].append(np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)]))
         else:
             static = conn.topic.endswith("tf_static")
             for tr in msg.transforms:
                 q = tr.transform.rotation
-                pose = np.array([tr.transform.translation.x, tr.transform.translation.y, _yaw(q)])
+                pose = np.array([tr.transform.translation.x, tr.transform.translation.y, quaternion_yaw(q)])
                 parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
                 if static:
                     tree.add(parent, child, pose)
@@ -294,6 +295,54 @@ def _open_reader(p: Path) -> Any:
     return reader
 
 
+def scan_from_message(
+    msg: Any,
+    stamp: float,
+    mount: FloatArray,
+    odom_pose: FloatArray | None,
+    true_pose: FloatArray | None,
+    seq: int,
+    frame: str,
+    bad_ranges: Literal["mask", "error"] = "mask",
+    what: str = "LaserScan",
+    source: str | Path = "<message>",
+) -> tuple[LaserScan, dict[str, int]] | None:
+    """A ``sensor_msgs/LaserScan`` message (from a bag or a live ROS subscription: the same fields) as a
+    :class:`LaserScan` stamped ``stamp`` with its beam counts per class (:func:`classify_ranges`), or None when it
+    has no beam. Bad range limits or angles are a
+    DataFormatError naming ``source`` and ``what``; NaN / negative ranges are masked (or an error with
+    ``bad_ranges="error"``)."""
+    ranges = np.asarray(msg.ranges, dtype=np.float64)
+    n = ranges.shape[0]
+    if n == 0:
+        return None
+    if not (np.isfinite(msg.range_max) and msg.range_max > msg.range_min >= 0.0):
+        raise DataFormatError(source, None, f"{what}: bad range limits [{msg.range_min}, {msg.range_max}]")
+    if not np.isfinite(msg.angle_min) or (n > 1 and not (np.isfinite(msg.angle_increment) and msg.angle_increment)):
+        raise DataFormatError(source, None, f"{what}: bad angle_min / angle_increment")
+    valid, _, counts = classify_ranges(ranges, float(msg.range_min), float(msg.range_max))
+    if bad_ranges == "error" and (counts["nan"] or counts["negative"]):
+        detail = f"{counts['nan']} NaN and {counts['negative']} negative ranges (bad_ranges='mask' masks them)"
+        raise DataFormatError(source, None, f"{what}: {detail}")
+    inten = np.asarray(msg.intensities, dtype=np.float64)
+    scan = LaserScan(
+        stamp=stamp,
+        angle_min=float(msg.angle_min),
+        angle_increment=float(msg.angle_increment) if n > 1 else 1.0,
+        ranges=ranges,
+        valid=valid,
+        range_min=float(msg.range_min),
+        range_max=float(msg.range_max),
+        odom_pose=odom_pose,
+        T_base_laser=mount,
+        intensities=inten if inten.shape == ranges.shape else None,
+        true_pose=true_pose,
+        seq=seq,
+        frame_id=frame,
+    )
+    return scan, counts
+
+
 def _scans(reader: Any, idx: _BagIndex, p: Path, opts: RosbagReadOptions, rep: ReadReport) -> Iterator[LaserScan]:
     """Pass 2: the scans, one message at a time, with odometry interpolated at each header stamp."""
     mounts: dict[str, FloatArray | None] = {}
@@ -329,39 +378,15 @@ def _scans(reader: Any, idx: _BagIndex, p: Path, opts: RosbagReadOptions, rep: R
         if idx.truth is not None:
             tp, st = idx.truth.interpolate([stamp], opts.max_odometry_gap, opts.stamp_tolerance)
             true_pose = tp[0] if st[0] == 0 else None
-        ranges = np.asarray(msg.ranges, dtype=np.float64)
-        n = ranges.shape[0]
-        if n == 0:
+        made = scan_from_message(
+            msg, stamp, mount, odom_pose, true_pose, seq, frame, opts.bad_ranges, f"LaserScan {seq} on {conn.topic}", p
+        )
+        if made is None:
             rep.dropped["empty_scan"] += 1
             continue
-        if not (np.isfinite(msg.range_max) and msg.range_max > msg.range_min >= 0.0):
-            raise DataFormatError(
-                p, None, f"LaserScan {seq} on {conn.topic}: bad range limits [{msg.range_min}, {msg.range_max}]"
-            )
-        if not np.isfinite(msg.angle_min) or (n > 1 and not (np.isfinite(msg.angle_increment) and msg.angle_increment)):
-            raise DataFormatError(p, None, f"LaserScan {seq} on {conn.topic}: bad angle_min / angle_increment")
-        valid, _, counts = classify_ranges(ranges, float(msg.range_min), float(msg.range_max))
-        if opts.bad_ranges == "error" and (counts["nan"] or counts["negative"]):
-            what = f"{counts['nan']} NaN and {counts['negative']} negative ranges (bad_ranges='mask' masks them)"
-            raise DataFormatError(p, None, f"LaserScan {seq} on {conn.topic}: {what}")
-        for key, val in counts.items():
+        for key, val in made[1].items():
             rep.beams[key] += val
-        inten = np.asarray(msg.intensities, dtype=np.float64)
-        yield LaserScan(
-            stamp=stamp,
-            angle_min=float(msg.angle_min),
-            angle_increment=float(msg.angle_increment) if n > 1 else 1.0,
-            ranges=ranges,
-            valid=valid,
-            range_min=float(msg.range_min),
-            range_max=float(msg.range_max),
-            odom_pose=odom_pose,
-            T_base_laser=mount,
-            intensities=inten if inten.shape == ranges.shape else None,
-            true_pose=true_pose,
-            seq=seq,
-            frame_id=frame,
-        )
+        yield made[0]
     if zero_stamps:
         rep.notes.append(f"{zero_stamps} scans have a zero header stamp (kept as 0: header stamps, not bag time)")
 
@@ -413,7 +438,8 @@ def read_rosbag(path: str | Path, options: RosbagReadOptions | None = None, **ov
 # Writer
 
 
-def _split_stamp(t: float) -> tuple[int, int]:
+def split_stamp(t: float) -> tuple[int, int]:
+    """Seconds -> (sec, nanosec), the nanoseconds rounded and carried into the seconds."""
     sec = math.floor(t)
     nsec = round((t - sec) * 1e9)
     if nsec >= 1_000_000_000:
@@ -421,12 +447,13 @@ def _split_stamp(t: float) -> tuple[int, int]:
     return int(sec), int(nsec)
 
 
-def _ns(t: float) -> int:
-    sec, nsec = _split_stamp(t)
+def stamp_ns(t: float) -> int:
+    """Seconds -> integer nanoseconds (a bag's record time)."""
+    sec, nsec = split_stamp(t)
     return sec * 1_000_000_000 + nsec
 
 
-class _Msgs:
+class BagMessages:
     """Message builders for one typestore (ROS 1 headers carry a seq field)."""
 
     def __init__(self, ros1: bool) -> None:
@@ -435,7 +462,7 @@ class _Msgs:
         self.T = self.ts.types
 
     def header(self, t: float, frame: str) -> Any:
-        sec, nsec = _split_stamp(t)
+        sec, nsec = split_stamp(t)
         stamp = self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
         H = self.T["std_msgs/msg/Header"]
         return H(seq=0, stamp=stamp, frame_id=frame) if self.ros1 else H(stamp=stamp, frame_id=frame)
@@ -488,6 +515,23 @@ class _Msgs:
         return bytes(data)
 
 
+def latched_qos() -> Any:
+    """The QoS of a latched topic (/tf_static, /map): transient local, so a late subscriber gets the last message."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    return Qos(
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        QosTime(0, 0),
+        QosTime(0, 0),
+        QosLiveliness.AUTOMATIC,
+        QosTime(0, 0),
+        False,
+    )
+
+
 def _velocities(series: PoseSeries) -> tuple[FloatArray, FloatArray]:
     t, p = series.stamps, series.poses
     if len(t) < 2:
@@ -524,8 +568,6 @@ def write_rosbag(
     ``record_latency`` (s; a transport delay, which readers must ignore). The bag is written beside ``path`` and
     renamed into place, so a failed write leaves nothing behind.
     """
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
     p = Path(path)
     if not log.scans:
         raise InputError("write_rosbag: the log has no scans")
@@ -551,13 +593,13 @@ def write_rosbag(
             else None
         )
     ros1 = storage == "ros1"
-    M = _Msgs(ros1)
+    M = BagMessages(ros1)
     events: list[tuple[int, int, str, Any]] = []  # (ns, order, topic, message)
     k = 0
 
     def add(t: float, topic: str, msg: Any) -> None:
         nonlocal k
-        events.append((_ns(t + record_latency), k, topic, msg))
+        events.append((stamp_ns(t + record_latency), k, topic, msg))
         k += 1
 
     if odom is not None:
@@ -600,24 +642,14 @@ def write_rosbag(
                     for topic in types
                     if topic in used
                 }
-                writer1.write(conns["/tf_static"], _ns(t0), M.serialize(static, TFMESSAGE))
+                writer1.write(conns["/tf_static"], stamp_ns(t0), M.serialize(static, TFMESSAGE))
                 for ns, _, topic, msg in events:
                     writer1.write(conns[topic], ns, M.serialize(msg, types[topic]))
         else:
             from rosbags.rosbag2 import StoragePlugin
             from rosbags.rosbag2 import Writer as Writer2
 
-            latched = Qos(
-                QosHistory.KEEP_LAST,
-                1,
-                QosReliability.RELIABLE,
-                QosDurability.TRANSIENT_LOCAL,
-                QosTime(0, 0),
-                QosTime(0, 0),
-                QosLiveliness.AUTOMATIC,
-                QosTime(0, 0),
-                False,
-            )
+            latched = latched_qos()
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
             with Writer2(tmp, version=9, storage_plugin=plugin) as writer2:
                 conns = {
@@ -630,7 +662,7 @@ def write_rosbag(
                     for topic in types
                     if topic in used
                 }
-                writer2.write(conns["/tf_static"], _ns(t0), M.serialize(static, TFMESSAGE))
+                writer2.write(conns["/tf_static"], stamp_ns(t0), M.serialize(static, TFMESSAGE))
                 for ns, _, topic, msg in events:
                     writer2.write(conns[topic], ns, M.serialize(msg, types[topic]))
         if p.exists():

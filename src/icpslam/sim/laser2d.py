@@ -33,7 +33,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
+from icpslam.datasets.carmen import write_carmen
 from icpslam.datasets.laserscan import Laser2DLog, LaserScan, PoseSeries, ReadReport, classify_ranges
+from icpslam.datasets.mapfiles import read_image, read_map_yaml
+from icpslam.datasets.rosbag2d import write_rosbag
 from icpslam.errors import InputError
 from icpslam.geometry import se2
 
@@ -545,7 +548,6 @@ def world_from_image(
     ``occupied_thresh`` (map_server's rule; default 0.65, or the YAML's value). ``origin`` is the world position
     of the image's lower-left corner; ``resolution`` the pixel size (default 0.05 m, or the YAML's).
     """
-    from icpslam.mapping.mapfiles import read_image, read_map_yaml
 
     p = Path(path)
     if p.suffix.lower() in (".yaml", ".yml"):
@@ -823,13 +825,11 @@ def simulate_run(
 
 def export_carmen(log: Laser2DLog, path: str | Path, **kwargs: Any) -> Path:
     """Write a simulated run as a CARMEN log (ground truth as TRUEPOS lines); see ``write_carmen``."""
-    from icpslam.datasets.carmen import write_carmen
 
     return write_carmen(path, log, **kwargs)
 
 
 def export_rosbag(log: Laser2DLog, path: str | Path, **kwargs: Any) -> Path:
     """Write a simulated run as a ROS 2 bag (/scan, /odom, /tf, /tf_static, /ground_truth); see ``write_rosbag``."""
-    from icpslam.datasets.rosbag2d import write_rosbag
 
     return write_rosbag(path, log, **kwargs)
