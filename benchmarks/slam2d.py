@@ -38,12 +38,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _machine import cpu_model, load_average  # noqa: E402
+from _machine import cpu_model, load_average, provenance  # noqa: E402
 from icpslam.data import data_path  # noqa: E402
 from icpslam.datasets.laserscan import Laser2DLog, load_laser2d  # noqa: E402
 from icpslam.datasets.relations import Relations, read_relations  # noqa: E402
 from icpslam.eval.relations_metric import evaluate_relations  # noqa: E402
 from icpslam.geometry import se2  # noqa: E402
+from icpslam.runs.slam2d import relations_within  # noqa: E402
 from icpslam.slam2d.pipeline import Slam2DConfig, run_slam2d  # noqa: E402
 
 PUBLISHED = {
@@ -66,19 +67,6 @@ def machine() -> str:
         f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, "
         f"load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)"
     )
-
-
-def commit() -> str:
-    """The commit the benchmark ran on (``git describe``-style: hash, and ``-dirty`` with uncommitted changes)."""
-    import subprocess
-
-    try:
-        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        d = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True, check=True)  # fmt: skip
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return h.stdout.strip() + ("-dirty" if d.stdout.strip() else "")
 
 
 def perturbed(
@@ -105,13 +93,6 @@ def perturbed(
     return Laser2DLog(out, log.report, None, log.ground_truth, dict(log.params), logged)
 
 
-def relations_within(rel: Relations, stamps: np.ndarray) -> Relations:
-    """The relations whose two stamps are both in ``stamps`` (a log started later loses the first few)."""
-    i1, i2 = rel.match(stamps)
-    inside = (i1 >= 0) & (i2 >= 0)
-    return Relations(rel.t1[inside], rel.t2[inside], rel.relation6[inside], rel.path)
-
-
 def timed_run(log: Laser2DLog, cfg: Slam2DConfig, rel: Relations) -> tuple[Any, Any, float, float, tuple[float, float]]:
     """(result, relations score, wall s, CPU s, load average before / after) of one pipeline run."""
     load0 = load_average()
@@ -129,7 +110,7 @@ def run_perturbed(name: str, runs: int) -> list[dict[str, Any]]:
     rows = []
     for i in range(1, runs + 1):
         plog = perturbed(log, seed=i, skip=i)
-        res, ev, wall, cpu, load = timed_run(plog, Slam2DConfig(), relations_within(rel, plog.stamps))
+        res, ev, wall, cpu, load = timed_run(plog, Slam2DConfig(), relations_within(rel, plog.stamps)[0])
         m = res.metrics()
         row = {
             "dataset": name,
@@ -362,6 +343,36 @@ def run_sim() -> dict[str, Any]:
     return out
 
 
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    """A row for the JSON results file: (mean, std) pairs as ``key_mean`` / ``key_std``, (before, after) load as
+    ``load_before`` / ``load_after``, (label, value) worst bins as ``key_label`` / ``key_value``."""
+    out: dict[str, Any] = {}
+    for k, v in row.items():
+        if isinstance(v, tuple) and len(v) == 2:
+            names = (
+                ("before", "after") if k == "load" else ("label", "value") if k.startswith("worst") else ("mean", "std")
+            )
+            out[f"{k}_{names[0]}"], out[f"{k}_{names[1]}"] = v
+        else:
+            out[k] = v
+    return out
+
+
+def perturb_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean, worst, best, spread and std of the perturbed runs' mean absolute translational errors, and the runs."""
+    v = np.array([r["abs_trans_m"][0] for r in rows])
+    return {
+        "runs": len(rows),
+        "mean_m": float(v.mean()),
+        "worst_m": float(v.max()),
+        "best_m": float(v.min()),
+        "spread_m": float(np.ptp(v)),
+        "std_m": float(v.std()),
+        "all_below_cartographer": bool(np.all(v < PUBLISHED[rows[0]["dataset"]][0])),
+        "rows": [_flat(r) for r in rows],
+    }
+
+
 def ms(v: tuple[float, float], digits: int = 4) -> str:
     return f"{v[0]:.{digits}f} +- {v[1]:.{digits}f}"
 
@@ -454,11 +465,11 @@ def markdown_extra(
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for name in dict.fromkeys(r["dataset"] for r in perturb):
-            v = np.array([r["abs_trans_m"][0] for r in perturb if r["dataset"] == name])
-            carto = PUBLISHED[name][0]
+            p = perturb_summary([r for r in perturb if r["dataset"] == name])
             lines.append(
-                f"| {name} | {v.size} | {v.mean():.4f} | {v.max():.4f} | {v.min():.4f} | {np.ptp(v):.4f} | "
-                f"{v.std():.4f} | {carto:.4f} | {'yes' if bool(np.all(v < carto)) else 'NO'} |"
+                f"| {name} | {p['runs']} | {p['mean_m']:.4f} | {p['worst_m']:.4f} | {p['best_m']:.4f} | "
+                f"{p['spread_m']:.4f} | {p['std_m']:.4f} | {PUBLISHED[name][0]:.4f} | "
+                f"{'yes' if p['all_below_cartographer'] else 'NO'} |"
             )
         lines.append("")
     return lines
@@ -578,7 +589,8 @@ def main() -> None:
     args = ap.parse_args()
     command = "python benchmarks/slam2d.py " + " ".join(sys.argv[1:])
     env_start = machine()
-    revision = commit()  # at the start: the code that runs (files may change while it does)
+    meta = provenance()  # at the start: the code that runs (files may change while it does)
+    revision = str(meta["commit"])
     real: list[dict[str, Any]] = []
     reference: list[dict[str, Any]] = []
     perturb: list[dict[str, Any]] = []
@@ -596,6 +608,16 @@ def main() -> None:
     from icpslam.outputs import write_text
 
     write_text(args.out, text + "\n")
+    doc = {
+        "provenance": meta,
+        "load_1min_end": round(load_average(), 2),
+        "command": command.strip(),
+        "real": {n: {r["mode"]: _flat(r) for r in real if r["dataset"] == n} for n in names},
+        "reference": {r["dataset"]: _flat(r) for r in reference},
+        "perturb": {n: perturb_summary([r for r in perturb if r["dataset"] == n]) for n in names if perturb},
+        "sim": sim,
+    }
+    write_text(Path(args.out).with_suffix(".json"), json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
     print(text)
 
 
