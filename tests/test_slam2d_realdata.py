@@ -13,19 +13,13 @@ from pathlib import Path
 
 import pytest
 
+from docs_figures import figures
 from icpslam.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results" / "slam2d.md"
+RESULTS = ROOT / "benchmarks" / "results" / "slam2d.json"
 # Cartographer's published mean absolute translational errors (Hess et al. 2016, Table II)
 CARTOGRAPHER = {"intel": 0.0229, "aces": 0.0375}
-
-
-def _trajectory(run: Path) -> Path:
-    for name in ("trajectory.tum", "trajectory_tum.txt"):
-        if (run / name).is_file():
-            return run / name
-    raise AssertionError(f"no trajectory file in {run}: {sorted(p.name for p in run.iterdir())}")
 
 
 @pytest.mark.slow
@@ -35,9 +29,9 @@ def test_readme_commands_beat_cartographer_on_the_real_logs(shared_data: Path, t
     log = shared_data / "laser2d" / name / f"{name}.clf.bz2"
     relations = shared_data / "laser2d" / name / f"{name}.relations"
     run = tmp_path / name
-    assert main(["slam2d", str(log), "--out", str(run), "--no-progress"]) == 0
+    assert main(["slam2d", str(log), "--out", str(run), "--quiet"]) == 0
     score = tmp_path / f"{name}_relations"
-    assert main(["eval", "relations", str(_trajectory(run)), str(relations), "--out", str(score)]) == 0
+    assert main(["eval", "relations", str(run / "trajectory_tum.txt"), str(relations), "--out", str(score)]) == 0
     metrics = json.loads((score / "metrics.json").read_text())
     mean = metrics["relations_abs_trans_m_mean"]
     assert mean < CARTOGRAPHER[name], f"{name}: {mean:.4f} m, Cartographer {CARTOGRAPHER[name]} m"
@@ -47,32 +41,20 @@ def test_readme_commands_beat_cartographer_on_the_real_logs(shared_data: Path, t
     assert "map_check_conflict_fraction" in run_metrics and "loop_edges_removed" in run_metrics
 
 
-def _results_figures() -> dict[str, str]:
-    """The full pipeline's "mean +- std" absolute translational error per log in the results file."""
-    text = RESULTS.read_text(encoding="utf-8")
-    out = {}
-    for name in CARTOGRAPHER:
-        m = re.search(rf"^\| {name} \| full pipeline \(icpslam\) \| ([0-9.]+ \+- [0-9.]+) \|", text, re.M)
-        assert m, f"no full-pipeline row for {name} in {RESULTS}"
-        out[name] = m.group(1)
-    return out
-
-
 def test_results_file_names_its_commit() -> None:
-    text = RESULTS.read_text(encoding="utf-8")
-    m = re.search(r"^Commit: ([0-9a-f]{40})(-dirty)?$", text, re.M)
-    assert m, "benchmarks/results/slam2d.md does not name the commit it ran on"
-    assert m.group(2) is None, "the benchmark ran on uncommitted changes"
+    meta = json.loads(RESULTS.read_text(encoding="utf-8"))["provenance"]
+    assert re.fullmatch(r"[0-9a-f]{7,40}", meta["commit"]), f"{RESULTS.name} names no clean commit: {meta['commit']}"
 
 
 @pytest.mark.parametrize("doc", ["README.md", "docs/slam2d.md", "docs/benchmarks.md"])
 def test_docs_quote_the_results_file(doc: str) -> None:
-    """Every relations figure of the full pipeline the docs quote is the benchmark's, and each doc quotes them."""
-    figures = _results_figures()
+    """Each doc quotes the full pipeline's relations error on both logs through a figure marker (their values are
+    checked against the results file by tests/test_docs_figures.py)."""
     text = (ROOT / doc).read_text(encoding="utf-8")
+    found = {(f.source, f.key) for f in figures(text, doc)}
     for name in CARTOGRAPHER:
-        assert figures[name] in text, f"{doc} does not quote {name}'s {figures[name]} m from {RESULTS.name}"
-    # and no other "0.0xxx +- 0.0xxx m" figure of the full pipeline on these logs lingers in the doc
-    quoted = set(re.findall(r"full pipeline[^|\n]*?\| ([0-9.]+ \+- [0-9.]+) \|", text))
-    stale = quoted - set(figures.values())
-    assert not stale, f"{doc} quotes other full-pipeline figures: {stale}"
+        key = f"real.{name}.full.abs_trans_m_mean"
+        assert ("benchmarks/results/slam2d.json", key) in found, f"{doc} does not quote {key}"
+    # and no figure of the full pipeline on these logs without its marker lingers in a table row
+    stale = re.findall(r"full pipeline[^|\n]*?\| ([0-9.]+) \+- [0-9.]+ \|", text)
+    assert not stale, f"{doc} quotes full-pipeline figures without a marker: {stale}"
