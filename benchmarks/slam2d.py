@@ -179,7 +179,8 @@ def run_real(name: str, modes: list[str]) -> list[dict[str, Any]]:
 
 
 def run_reference(name: str) -> dict[str, Any]:
-    """The full pipeline with the NumPy registration loop (``compiled=False``) instead of the compiled one."""
+    """The full pipeline on the NumPy reference registration (``registration.backend: numpy``) instead of the
+    compiled one."""
     folder = data_path("laser2d", name)
     t0 = time.perf_counter()
     log = load_laser2d(folder / f"{name}.clf.bz2")
@@ -188,8 +189,8 @@ def run_reference(name: str) -> dict[str, Any]:
     base = Slam2DConfig()
     fe, lc = base.frontend, base.loop
     cfg = base.replace(
-        frontend=fe.replace(registration=fe.registration.replace(compiled=False)),
-        loop=lc.replace(registration=lc.registration.replace(compiled=False)),
+        frontend=fe.replace(registration=fe.registration.replace(backend="numpy")),
+        loop=lc.replace(registration=lc.registration.replace(backend="numpy")),
     )
     res, ev, wall, cpu, load = timed_run(log, cfg, rel)
     row = {
@@ -427,13 +428,13 @@ def markdown_extra(
         for r in full:
             target = TARGET_WALL_S.get(r["dataset"], float("nan"))
             lines.append(
-                f"| {r['dataset']} | default (compiled PLICP and branch and bound) | {r['wall_s']:.1f} | "
+                f"| {r['dataset']} | default (compiled PLICP loop and branch and bound) | {r['wall_s']:.1f} | "
                 f"{r['cpu_s']:.1f} | {r['rtf']:.1f} | {_stages(r['timings'])} | {r['load'][0]:.2f} / "
                 f"{r['load'][1]:.2f} | {'met' if r['wall_s'] <= target else 'missed'} (<= {target:.0f} s) |"
             )
         for r in reference:
             lines.append(
-                f"| {r['dataset']} | reference: NumPy PLICP loop (`registration.compiled: false`), "
+                f"| {r['dataset']} | reference: NumPy registration (`registration.backend: numpy`), "
                 f"{r['abs_trans_m'][0]:.4f} m | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
                 f"{r['duration_s'] / r['wall_s']:.1f} | {_stages(r['timings'])} | {r['load'][0]:.2f} / "
                 f"{r['load'][1]:.2f} | - |"

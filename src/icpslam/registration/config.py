@@ -10,6 +10,7 @@ Method = Literal["point_to_point", "point_to_line", "point_to_plane", "gicp"]
 Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "tukey"]
 CovarianceModel = Literal["hessian", "censi", "none"]
 NoiseModel = Literal["isotropic", "range"]
+Backend = Literal["numba", "numpy"]
 
 
 class RegistrationConfig(Config):
@@ -113,12 +114,23 @@ class RegistrationConfig(Config):
         gt=0,
         lt=1,
     )
-    compiled: bool = field(
-        True,
-        "point_to_line with ordered_target (no pyramid, trimming or duplicate rejection): run the compiled "
-        "iteration (icpslam.registration.plicp_compiled; the same steps, some 50x faster); off: the NumPy one",
+    backend: Backend = field(
+        "numba",
+        "numba: compiled kernels (K-D tree, normals, correspondences, linear systems; compiled once, cached on disk); "
+        "numpy: the NumPy / SciPy reference implementation (same results to rounding)",
     )
-    workers: int = field(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
+    n_threads: int = field(
+        1,
+        "numba backend: threads for normals, correspondence search and linear-system accumulation on large clouds "
+        "(0 = all cores; 1 by default: on a shared 2-core machine more threads were measured slower, see "
+        "docs/registration.md); the result does not depend on it",
+        "threads",
+        ge=0,
+        le=1024,
+    )
+    workers: int = field(
+        1, "numpy backend: threads for SciPy's nearest-neighbour queries (-1 = all cores)", "threads", ge=-1
+    )
     blas_threads: int = field(
         1,
         "BLAS threads inside the iterations (tall N x 3 products are slower with more on small machines)",

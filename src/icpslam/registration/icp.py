@@ -13,7 +13,6 @@ more at the final T to report fitness, covariance and degeneracy.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,11 +20,11 @@ from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import ThreadpoolController
 
 from icpslam.errors import ConfigError, DegenerateGeometryError, InputError
+from icpslam.registration import compiled as nb
 from icpslam.registration import degeneracy as degen
-from icpslam.registration import plicp_compiled
 from icpslam.registration.base import IcpMethod
 from icpslam.registration.config import Method, RegistrationConfig
-from icpslam.registration.correspondences import Matches, TargetModel, forward_segments, reject_duplicates, trim
+from icpslam.registration.correspondences import _SEARCH_SLACK, Matches, TargetModel, reject_duplicates, trim
 from icpslam.registration.covariance import censi_covariance, hessian_covariance
 from icpslam.registration.gicp import Gicp
 from icpslam.registration.kernels import kernel_weights
@@ -34,6 +33,7 @@ from icpslam.registration.point_to_line import PointToLine
 from icpslam.registration.point_to_plane import PointToPlane
 from icpslam.registration.point_to_point import PointToPoint
 from icpslam.registration.result import Registration, Status
+from icpslam.spatial.fastkd import FastKDTree
 from icpslam.spatial.preprocess import finite_mask
 from icpslam.spatial.voxel import voxel_downsample
 
@@ -122,7 +122,7 @@ def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: Float
                 return _LevelResult(T, it - 1, Status.CONVERGED, f"correspondence set {what}")
             seen[key] = it
         w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
-        if not np.any(w > 0):
+        if cfg.kernel != "none" and not np.any(w > 0):
             return _LevelResult(T, it - 1, Status.TOO_FEW_CORRESPONDENCES, "robust kernel gave every pair weight 0")
         try:
             T_new = method.solve(source, src_w, m, w, T)
@@ -190,8 +190,8 @@ def register(
             f"source has {src.shape[0]} and target {tgt.shape[0]} points, need {cfg.min_correspondences}",
             cfg.method,
         )
-    if plicp_compiled.supported(cfg, D):
-        return _register_compiled(impl, src, tgt, T)  # no BLAS inside: no thread limit to set
+    if _loop_compiled(cfg, D):
+        return _register_loop(impl, src, tgt, T)  # no BLAS inside: no thread limit to set
     with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
         return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False))
 
@@ -206,12 +206,12 @@ class TargetCache:
 
     copy_target: bool = True  # False only for a cache that dies with its one registration
     _points: FloatArray | None = field(default=None, repr=False)
-    _key: tuple[int, int, tuple[float, ...]] | None = None
+    _key: tuple[int, int, str, int, tuple[float, ...]] | None = None
     _levels: dict[float | None, tuple[FloatArray, TargetModel | None]] = field(default_factory=dict, repr=False)
 
     def bind(self, tgt: FloatArray, cfg: RegistrationConfig) -> FloatArray:
         """Start a registration onto ``tgt``; returns the cloud to use as the target (the cached copy)."""
-        key = (cfg.normal_neighbors, cfg.workers, tuple(cfg.pyramid_voxel_sizes))
+        key = (cfg.normal_neighbors, cfg.workers, cfg.backend, cfg.n_threads, tuple(cfg.pyramid_voxel_sizes))
         if self._points is None or self._key != key or not np.array_equal(self._points, tgt):
             # A copy: the caller may change its array in place after the call.
             self._points = np.array(tgt, dtype=float, copy=True) if self.copy_target else tgt
@@ -228,49 +228,52 @@ class TargetCache:
             self._levels[voxel] = (tgt if voxel is None else voxel_downsample(tgt, voxel, "closest"), None)
         return self._levels[voxel][0]
 
-    def model(self, tgt: FloatArray, voxel: float | None, cfg: RegistrationConfig) -> TargetModel:
+    def model(self, tgt: FloatArray, voxel: float | None, impl: IcpMethod) -> TargetModel:
         cloud = self.cloud(tgt, voxel)
         model = self._levels[voxel][1]
         if model is None:
-            model = TargetModel(cloud, cfg.normal_neighbors, cfg.workers)
+            model = impl.target_model(cloud)
             self._levels[voxel] = (cloud, model)
         return model
 
 
-def _register_compiled(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
-    """The compiled PLICP iteration (:mod:`icpslam.registration.plicp_compiled`), then :func:`_finish`."""
+def _loop_compiled(cfg: RegistrationConfig, dim: int) -> bool:
+    """Whether the whole iteration runs in :func:`compiled.plicp_loop`: PLICP on an ordered 2D target with the
+    numba backend, one level, every pair kept (no duplicate rejection or trimming)."""
+    return (
+        cfg.backend == "numba"
+        and dim == 2
+        and cfg.method == "point_to_line"
+        and cfg.ordered_target
+        and not cfg.pyramid_voxel_sizes
+        and not cfg.reject_duplicates
+        and cfg.trim_fraction >= 1.0
+    )
+
+
+def _register_loop(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
+    """:func:`_iterate` in compiled code (:func:`compiled.plicp_loop`: the same kernels, steps, stopping rules and
+    messages), then :func:`_finish`."""
     cfg = impl.config
-    fwd_normal, fwd_length = forward_segments(tgt)
-    use_repeat = cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
-    T_end, iters, code, reason, period, k, si, j1, j2, dist, normal, resid = plicp_compiled.run(
-        src, tgt, np.ascontiguousarray(fwd_normal), fwd_length, np.ascontiguousarray(T),
-        cfg.max_correspondence_distance, cfg.max_segment_length, plicp_compiled.KERNELS[cfg.kernel],
+    model = impl.target_model(tgt)
+    assert isinstance(model.tree, FastKDTree)
+    fwd_normal, fwd_length = model.forward_segments
+    T_end, iters, code, reason, period, pairs = nb.plicp_loop(
+        *model.tree.arrays, model.points, fwd_normal, fwd_length, src, np.ascontiguousarray(T),
+        cfg.max_correspondence_distance, _SEARCH_SLACK, cfg.max_segment_length, nb.KERNEL_CODES[cfg.kernel],
         cfg.kernel_scale, cfg.max_iterations, cfg.translation_tolerance, cfg.rotation_tolerance,
-        cfg.min_correspondences, use_repeat,
+        cfg.min_correspondences, cfg.kernel == "none" and cfg.stop_on_repeated_correspondences,
     )  # fmt: skip
-    status = Status(plicp_compiled.STATUS[code])
-    if reason == 1:
-        message = "correspondence set " + ("repeated" if period == 1 else f"cycled with period {period}")
-    elif reason == 2:
-        message = (
-            f"{k} pairs within {cfg.max_correspondence_distance:g} m at iteration {iters + 1}, "
-            f"need {cfg.min_correspondences}"
-        )
-    elif reason == 3:
-        message = "robust kernel gave every pair weight 0"
-    elif reason == 4:
-        message = "the step produced a non-finite transform"
-    elif status is Status.CONVERGED:
-        message = "step below tolerance"
-    else:
-        message = f"no convergence in {cfg.max_iterations}"
-    res = _LevelResult(T_end, iters, status, message)
-    matches = Matches(src=si[:k], tgt=j1[:k], dist=dist[:k], q=tgt[j1[:k]], n=normal[:k], tgt2=j2[:k])
-
-    def normals_at(rows: NDArray[np.intp]) -> FloatArray:
-        return plicp_compiled.knn_normals(tgt, np.asarray(rows, dtype=np.int64), cfg.normal_neighbors)
-
-    return _summarize(impl, src, tgt, matches, normals_at, res, (iters,), resid[:k])
+    status = Status(nb.PLICP_LOOP_STATUS[code])
+    message = {
+        0: "step below tolerance" if status is Status.CONVERGED else f"no convergence in {cfg.max_iterations}",
+        1: "correspondence set " + ("repeated" if period == 1 else f"cycled with period {period}"),
+        2: f"{pairs} pairs within {cfg.max_correspondence_distance:g} m at iteration {iters + 1}, "
+        f"need {cfg.min_correspondences}",
+        3: "robust kernel gave every pair weight 0",
+        4: "the step produced a non-finite transform",
+    }[reason]
+    return _finish(impl, src, model, _LevelResult(T_end, iters, status, message), (iters,))
 
 
 def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache) -> Registration:
@@ -283,14 +286,14 @@ def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, 
         if min(s_l.shape[0], t_l.shape[0]) < cfg.min_correspondences:
             level_iters.append(0)
             continue
-        model_l = cache.model(tgt, voxel, cfg)
+        model_l = cache.model(tgt, voxel, impl)
         impl.prepare(model_l, s_l)
         dist = max(cfg.max_correspondence_distance, cfg.pyramid_distance_factor * voxel)
         res_l = _iterate(impl, s_l, model_l, T, dist)
         level_iters.append(res_l.iterations)
         if res_l.status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             T = res_l.T
-    model = cache.model(tgt, None, cfg)
+    model = cache.model(tgt, None, impl)
     try:
         impl.prepare(model, src)
     except InputError as exc:
@@ -303,36 +306,15 @@ def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, 
 def _finish(
     impl: IcpMethod, src: FloatArray, model: TargetModel, res: _LevelResult, level_iters: tuple[int, ...]
 ) -> Registration:
-    """Pairs at the solution, then :func:`_summarize`."""
-    T = res.T
-    D = src.shape[1]
-    src_w = src @ T[:D, :D].T + T[:D, D]
-    m = impl.associate(model, src_w, impl.config.max_correspondence_distance)
-    return _summarize(impl, src, model.points, m, model.normals_at, res, level_iters)
-
-
-def _summarize(
-    impl: IcpMethod,
-    src: FloatArray,
-    target: FloatArray,
-    m: Matches,
-    normals_at: Callable[[NDArray[np.intp]], FloatArray],
-    res: _LevelResult,
-    level_iters: tuple[int, ...],
-    residuals: FloatArray | None = None,
-) -> Registration:
-    """The registration at the solution from its pairs ``m``: fitness, inlier RMSE, degeneracy (through the target
-    normals ``normals_at`` gives for the matched target rows), covariance, status. ``residuals`` of the pairs, when
-    the compiled iteration gives them, also have its kernel (:func:`plicp_compiled.summary`) build the weights and
-    the two Hessians."""
     cfg = impl.config
     T = res.T
     D = src.shape[1]
     iterations = sum(level_iters)
     src_w = src @ T[:D, :D].T + T[:D, D]
+    m: Matches = impl.associate(model, src_w, cfg.max_correspondence_distance)
     if cfg.reject_duplicates:
         m = reject_duplicates(m)
-    r = impl.residuals(m, src_w) if residuals is None else residuals
+    r = impl.residuals(m, src_w)
     m, r = trim(m, r, cfg.trim_fraction)
     if len(m) < max(cfg.min_correspondences, 3 if D == 2 else 6) or res.status is Status.TOO_FEW_CORRESPONDENCES:
         return _failed(
@@ -345,29 +327,19 @@ def _summarize(
     fitness = len(m) / src.shape[0]
     fitness_score = float(np.mean(m.dist**2))
     dof = 3 if D == 2 else 6
-    compiled = residuals is not None and m.n is not None
-    if compiled:
-        assert m.n is not None
-        w, sum_w, sum_wr2, H_info, rw, H_deg = plicp_compiled.summary(
-            src, T, m.src, m.n, r, normals_at(m.tgt), plicp_compiled.KERNELS[cfg.kernel], cfg.kernel_scale
-        )
-        inlier_rmse = float(np.sqrt(sum_wr2 / max(sum_w, 1e-300)))
-        dg = degen.analyse_hessian(H_deg, D, cfg.degeneracy_threshold)
-    else:
-        w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
-        inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
-        # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
-        dg = degen.analyse(src_w[m.src], normals_at(m.tgt), cfg.degeneracy_threshold)
+    w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
+    inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
+    # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
+    dg = degen.analyse(src_w[m.src], model.normals_at(m.tgt), cfg.degeneracy_threshold)
     covariance = None
     if cfg.covariance != "none":
         if cfg.covariance == "censi":
             if m.tgt2 is None:
                 raise ConfigError("covariance='censi' is Censi's point-to-line formula: use method='point_to_line'")
-            covariance = censi_covariance(T, src, target, m, cfg.measurement_noise_std, cfg.noise_model)
+            covariance = censi_covariance(T, src, model.points, m, cfg.measurement_noise_std, cfg.noise_model)
         else:
-            if not compiled:
-                H_info, rw = impl.information(src, src_w, m, w, T)
-            covariance = hessian_covariance(H_info, rw, dof)
+            H, rw = impl.information(src, src_w, m, w, T)
+            covariance = hessian_covariance(H, rw, dof)
     status = res.status
     message = res.message
     if status in (Status.CONVERGED, Status.MAX_ITERATIONS) and dg.degenerate:
