@@ -147,17 +147,32 @@ class Slam2DRun:
             ("scans", str(m["scans"])),
             ("keyframes", str(m["keyframes"])),
             ("loop closures accepted / candidates", f"{m['loop_closures_accepted']} / {m['loop_candidates']}"),
+            ("loop edges removed by the back end", str(m.get("loop_edges_removed", 0))),
             ("front end fell back (scans)", str(m.get("frontend_fallback", 0))),
             ("degenerate matches (scans)", str(m.get("frontend_degenerate", 0))),
             ("wall time (s)", f"{m['time_total_s']:.1f}"),
             ("scans/s", f"{m['scans_per_s']:.0f}"),
             ("real-time factor", f"{m['real_time_factor']:.1f}"),
         ]
+        check = self.result.map_check
+        if check is not None:
+            rows.append(("map self-check: beams contradicting the map", f"{100 * check.conflict:.1f} %"))
         if "ate_rmse_m" in m:
             rows.append(("ATE against the input's ground truth (m)", f"{m['ate_rmse_m']:.4f}"))
         if self.relations is not None:
             rows += [(f"relations: {q} ({u})", v) for q, u, v in self.relations.summary_rows()]
         return rows
+
+    def warnings(self) -> list[str]:
+        """What the console should warn about: a map that contradicts itself (the self-check's flagged bins)."""
+        check = self.result.map_check
+        if check is None or check.consistent:
+            return []
+        worst = check.flagged()[0]
+        return [
+            f"the map contradicts itself in {len(check.flagged())} regions / time windows (worst {worst.label}: "
+            f"{100 * worst.conflict:.0f} % of its beams cross walls or end in free space); see log.txt"
+        ]
 
 
 def slam2d_run(
@@ -264,18 +279,17 @@ def write_slam2d_run(folder: RunFolder, run: Slam2DRun, input_info: dict[str, An
 
 
 def map_from_result(result: Slam2DResult, log: Laser2DLog) -> MapResult:
-    """The occupancy grid rebuilt from the optimized poses (keyframes only, or every scan)."""
-    poses = result.poses.copy()
-    if result.config.map_scans == "keyframes" and result.keyframe_scans:
-        keep = np.zeros(len(poses), dtype=bool)
-        keep[np.asarray(result.keyframe_scans)] = True
-        poses[~keep] = np.nan
-    return build_map(log, poses, result.config.grid)
+    """The occupancy grid rebuilt from the optimized poses (keyframes only, or every scan): the one the run built
+    (:func:`~icpslam.slam2d.pipeline.run_slam2d`), else built now."""
+    if result.map is not None:
+        return result.map
+    return build_map(log, result.map_poses(), result.config.grid)
 
 
 CANDIDATE_COLUMNS = (
     "current", "candidate", "distance_m", "radius_m", "angular_window_deg", "correlative_score", "fitness",
-    "rmse_m", "overlap", "refine_shift_m", "flatness", "status", "gate",
+    "rmse_m", "overlap", "refine_shift_m", "flatness", "through", "in_free", "status", "gate", "x_m", "y_m",
+    "theta_deg",
 )  # fmt: skip
 
 
@@ -297,8 +311,15 @@ def candidates_csv(result: Slam2DResult) -> str:
                 f"{c.overlap:.4f}",
                 f"{c.refine_shift:.4f}",
                 f"{c.flatness:.4f}",
+                f"{c.through:.4f}",
+                f"{c.in_free:.4f}",
                 c.status,
                 c.gate,
+                *(
+                    ("", "", "")
+                    if c.pose is None
+                    else (f"{c.pose[0]:.4f}", f"{c.pose[1]:.4f}", f"{np.degrees(c.pose[2]):.3f}")
+                ),
             ]
         )
     return buf.getvalue()
