@@ -334,6 +334,111 @@ def solve_point_to_line(
     return T, determined
 
 
+# ----------------------------------------------------------------- PLICP on an ordered 2D target: the whole loop
+
+# The 2D pipeline's front end and loop closure register a 180-beam scan onto a few-hundred-point ordered submap
+# some 15,000 times per log: there the Python around the kernels above (one nearest pass, one pairing, one step per
+# iteration, ~10 iterations) costs more than the kernels. ``plicp_loop`` runs ``icp._iterate``'s loop for that
+# case in compiled code, on the same kernels in the same order (nearest cache, ``plicp_associate``,
+# ``plane_residuals``, ``solve_point_to_line``) with the same stopping rules.
+
+PLICP_LOOP_STATUS = ("converged", "max_iterations", "too_few_correspondences", "diverged")
+"""The ``icp.Status`` values of ``plicp_loop``'s status codes 0..3."""
+KERNEL_CODES = {"none": 0, "huber": 1, "cauchy": 2, "geman_mcclure": 3, "tukey": 4}
+"""``kernels.kernel_weights``' names and their codes in ``plicp_loop``."""
+
+
+@njit(cache=True)
+def _kernel_weights(kernel: int, r: FloatArray, k: float) -> FloatArray:
+    """``kernels.kernel_weights`` of the kernel with code ``kernel`` (:data:`KERNEL_CODES`), pair by pair."""
+    w = np.empty(r.size)
+    for i in range(r.size):
+        a = abs(r[i])
+        if kernel == 0:
+            w[i] = 1.0
+        elif kernel == 1:
+            w[i] = 1.0 if a <= k else k / max(a, 1e-300)
+        elif kernel == 2:
+            w[i] = 1.0 / (1.0 + (a / k) ** 2)
+        elif kernel == 3:
+            w[i] = 1.0 / (1.0 + (a / k) ** 2) ** 2
+        else:
+            w[i] = (1.0 - (a / k) ** 2) ** 2 if a < k else 0.0
+    return w
+
+
+@njit(cache=True)
+def _pairs_hash(src: IntArray, j1: IntArray, j2: IntArray) -> np.uint64:
+    """FNV-1a over the pairs: the identity of a correspondence set (``Matches.key`` for the repeat rule)."""
+    prime = np.uint64(1099511628211)
+    h = (np.uint64(14695981039346656037) ^ np.uint64(src.size)) * prime
+    for k in range(src.size):
+        h = (h ^ np.uint64(src[k])) * prime
+        h = (h ^ np.uint64(j1[k])) * prime
+        h = (h ^ np.uint64(j2[k])) * prime
+    return h
+
+
+@njit(cache=True)
+def plicp_loop(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, P: FloatArray, fwd_normal: FloatArray,
+    fwd_length: FloatArray, source: FloatArray, T0: FloatArray, max_dist: float, slack: float, max_segment: float,
+    kernel: int, kernel_scale: float, max_iterations: int, translation_tolerance: float, rotation_tolerance: float,
+    min_correspondences: int, use_repeat: bool,
+) -> tuple[FloatArray, int, int, int, int, int]:  # fmt: skip
+    """``icp._iterate`` for PLICP on the ordered 2D target ``P`` (its tree arrays first, then its forward segments,
+    ``TargetModel.forward_segments``) from ``T0`` (3x3): (T, iterations, status code, reason, period, pairs of the
+    last association). ``reason``: 0 step below tolerance or the iteration limit, 1 a repeated correspondence set
+    (``period`` iterations apart), 2 too few pairs, 3 every weight 0, 4 a non-finite step; it picks ``_iterate``'s
+    message."""
+    n = source.shape[0]
+    src_w = np.empty((n, 2))
+    anchor = np.empty((n, 2))
+    idx = np.empty((n, 2), np.intp)
+    lim2 = np.empty(n)
+    out_d = np.empty(n)
+    out_i = np.empty(n, np.intp)
+    seen = np.empty(max_iterations, np.uint64)
+    # The cache's rounding margin as NearestCache.empty sets it at the first query.
+    scale = 1.0
+    for i in range(P.shape[0]):
+        scale = max(scale, abs(P[i, 0]), abs(P[i, 1]))
+    T = T0.copy()
+    for it in range(1, max_iterations + 1):
+        c, s, tx, ty = T[0, 0], T[1, 0], T[0, 2], T[1, 2]
+        for i in range(n):
+            x, y = source[i, 0], source[i, 1]
+            src_w[i, 0] = c * x - s * y + tx
+            src_w[i, 1] = s * x + c * y + ty
+            if it == 1:
+                scale = max(scale, abs(src_w[i, 0]), abs(src_w[i, 1]))
+        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, lim2, max_dist, max_dist * slack,
+                        1e-10 * scale, it == 1, out_d, out_i)  # fmt: skip
+        src, j1, j2, _, q, nrm = plicp_associate(P, fwd_normal, fwd_length, src_w, out_d, out_i, max_segment)
+        if src.size < min_correspondences:
+            return T, it - 1, 2, 2, 0, src.size
+        if use_repeat:
+            key = _pairs_hash(src, j1, j2)
+            for prev in range(it - 1):
+                if seen[prev] == key:
+                    return T, it - 1, 0, 1, it - (prev + 1), src.size
+            seen[it - 1] = key
+        w = _kernel_weights(kernel, plane_residuals(src_w, src, q, nrm), kernel_scale)
+        if kernel != 0 and not np.any(w > 0):
+            return T, it - 1, 2, 3, 0, src.size
+        T_new, _ = solve_point_to_line(source, src, q, nrm, w)
+        if not np.all(np.isfinite(T_new)):
+            return T, it, 3, 4, 0, src.size
+        # linearize.pose_delta in 2D
+        dt = math.hypot(T_new[0, 2] - T[0, 2], T_new[1, 2] - T[1, 2])
+        cos_d = T_new[0, 0] * T[0, 0] + T_new[0, 1] * T[0, 1]
+        dr = abs(math.atan2(T_new[1, 0] * T[0, 0] + T_new[1, 1] * T[0, 1], cos_d))
+        T = T_new
+        if dt < translation_tolerance and dr < rotation_tolerance:
+            return T, it, 0, 0, 0, src.size
+    return T, max_iterations, 1, 0, 0, 0
+
+
 # ------------------------------------------------------------------------------------------------- linear systems
 
 
@@ -577,3 +682,6 @@ def warm_up(n_threads: int = 2) -> None:
     m = plicp_associate(P2, np.column_stack([-seg[:, 1], seg[:, 0]]) / length[:, None], length, P2,
                         np.zeros(50), np.arange(50), 1.0)  # fmt: skip
     solve_point_to_line(P2, m[0], m[4], m[5], np.ones(m[0].size))
+    normal, length = np.column_stack([-seg[:, 1], seg[:, 0]]) / length[:, None], length
+    plicp_loop(*FastKDTree(P2).arrays, P2, normal, length, P2, np.eye(3), 0.3, 1.1, 1.0, 2, 0.05, 5, 1e-6, 1e-6, 10,
+               True)  # fmt: skip

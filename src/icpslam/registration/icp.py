@@ -20,10 +20,11 @@ from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import ThreadpoolController
 
 from icpslam.errors import ConfigError, DegenerateGeometryError, InputError
+from icpslam.registration import compiled as nb
 from icpslam.registration import degeneracy as degen
 from icpslam.registration.base import IcpMethod
 from icpslam.registration.config import Method, RegistrationConfig
-from icpslam.registration.correspondences import Matches, TargetModel, reject_duplicates, trim
+from icpslam.registration.correspondences import _SEARCH_SLACK, Matches, TargetModel, reject_duplicates, trim
 from icpslam.registration.covariance import censi_covariance, hessian_covariance
 from icpslam.registration.gicp import Gicp
 from icpslam.registration.kernels import kernel_weights
@@ -32,6 +33,7 @@ from icpslam.registration.point_to_line import PointToLine
 from icpslam.registration.point_to_plane import PointToPlane
 from icpslam.registration.point_to_point import PointToPoint
 from icpslam.registration.result import Registration, Status
+from icpslam.spatial.fastkd import FastKDTree
 from icpslam.spatial.preprocess import finite_mask
 from icpslam.spatial.voxel import voxel_downsample
 
@@ -70,7 +72,15 @@ def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
     if not np.all(np.isfinite(T)):
         raise InputError("init transform contains NaN or inf")
     R = T[:D, :D]
-    if not np.allclose(R @ R.T, np.eye(D), atol=1e-6) or np.linalg.det(R) < 0:
+    if D == 2:
+        # np.allclose(R R^T, I, atol=1e-6) and det(R) > 0 in scalars (this runs for every scan of a 2D log)
+        a, b, c, d = R.ravel().tolist()
+        ok = abs(a * a + b * b - 1.0) <= 1.1e-5 and abs(c * c + d * d - 1.0) <= 1.1e-5
+        if not (ok and abs(a * c + b * d) <= 1e-6 and a * d - b * c >= 0):
+            raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
+        return T.copy()
+    eye = np.eye(D)
+    if not np.allclose(R @ R.T, eye, atol=1e-6) or np.linalg.det(R) < 0:
         raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
     return T.copy()
 
@@ -180,6 +190,8 @@ def register(
             f"source has {src.shape[0]} and target {tgt.shape[0]} points, need {cfg.min_correspondences}",
             cfg.method,
         )
+    if _loop_compiled(cfg, D):
+        return _register_loop(impl, src, tgt, T)  # no BLAS inside: no thread limit to set
     with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
         return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False))
 
@@ -223,6 +235,45 @@ class TargetCache:
             model = impl.target_model(cloud)
             self._levels[voxel] = (cloud, model)
         return model
+
+
+def _loop_compiled(cfg: RegistrationConfig, dim: int) -> bool:
+    """Whether the whole iteration runs in :func:`compiled.plicp_loop`: PLICP on an ordered 2D target with the
+    numba backend, one level, every pair kept (no duplicate rejection or trimming)."""
+    return (
+        cfg.backend == "numba"
+        and dim == 2
+        and cfg.method == "point_to_line"
+        and cfg.ordered_target
+        and not cfg.pyramid_voxel_sizes
+        and not cfg.reject_duplicates
+        and cfg.trim_fraction >= 1.0
+    )
+
+
+def _register_loop(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray) -> Registration:
+    """:func:`_iterate` in compiled code (:func:`compiled.plicp_loop`: the same kernels, steps, stopping rules and
+    messages), then :func:`_finish`."""
+    cfg = impl.config
+    model = impl.target_model(tgt)
+    assert isinstance(model.tree, FastKDTree)
+    fwd_normal, fwd_length = model.forward_segments
+    T_end, iters, code, reason, period, pairs = nb.plicp_loop(
+        *model.tree.arrays, model.points, fwd_normal, fwd_length, src, np.ascontiguousarray(T),
+        cfg.max_correspondence_distance, _SEARCH_SLACK, cfg.max_segment_length, nb.KERNEL_CODES[cfg.kernel],
+        cfg.kernel_scale, cfg.max_iterations, cfg.translation_tolerance, cfg.rotation_tolerance,
+        cfg.min_correspondences, cfg.kernel == "none" and cfg.stop_on_repeated_correspondences,
+    )  # fmt: skip
+    status = Status(nb.PLICP_LOOP_STATUS[code])
+    message = {
+        0: "step below tolerance" if status is Status.CONVERGED else f"no convergence in {cfg.max_iterations}",
+        1: "correspondence set " + ("repeated" if period == 1 else f"cycled with period {period}"),
+        2: f"{pairs} pairs within {cfg.max_correspondence_distance:g} m at iteration {iters + 1}, "
+        f"need {cfg.min_correspondences}",
+        3: "robust kernel gave every pair weight 0",
+        4: "the step produced a non-finite transform",
+    }[reason]
+    return _finish(impl, src, model, _LevelResult(T_end, iters, status, message), (iters,))
 
 
 def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache) -> Registration:
@@ -273,11 +324,11 @@ def _finish(
             cfg.method,
             iterations,
         )
-    w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
-    inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
     fitness = len(m) / src.shape[0]
     fitness_score = float(np.mean(m.dist**2))
     dof = 3 if D == 2 else 6
+    w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
+    inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
     # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
     dg = degen.analyse(src_w[m.src], model.normals_at(m.tgt), cfg.degeneracy_threshold)
     covariance = None
