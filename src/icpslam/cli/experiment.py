@@ -14,9 +14,9 @@ app = typer.Typer(no_args_is_help=True)
 @app.command("table1")
 def table1(
     out: o.Out,
-    trials: Annotated[int, typer.Option(help="Random clouds per cell.")] = 20,
-    seed: Annotated[int, typer.Option(help="Seed of the random clouds.")] = 0,
-    side: Annotated[float, typer.Option(help="Side of the square of random points (m).")] = 5.0,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Random clouds per cell.")] = 20,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the random clouds.")] = 0,
+    side: Annotated[float, typer.Option(callback=o.finite, help="Side of the square of random points (m).")] = 5.0,
     overwrite: o.Overwrite = False,
 ) -> None:
     """The lab-robot paper's Table I: 500 / 1000 random points, 10 deg + 0.5 m, every ICP variant."""
@@ -50,8 +50,8 @@ def table1(
 @app.command("uncertainty")
 def uncertainty(
     out: o.Out,
-    trials: Annotated[int, typer.Option(help="Monte Carlo trials per setting.")] = 150,
-    seed: Annotated[int, typer.Option(help="Seed of the simulated noise.")] = 2024,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Monte Carlo trials per setting.")] = 150,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulated noise.")] = 2024,
     overwrite: o.Overwrite = False,
 ) -> None:
     """Predicted covariance (Censi, Hessian) against Monte Carlo spread; degeneracy in a room and a corridor."""
@@ -67,8 +67,10 @@ def uncertainty(
 def laserazos(
     out: o.Out,
     pairs: Annotated[str, typer.Option(help="Pair set: xy0.1_th5, xy0.3_th15 or both.")] = "both",
-    every: Annotated[int, typer.Option(help="Use every n-th pair (1 = all 778).")] = 1,
-    repeats: Annotated[int, typer.Option(help="Runs per match; the fastest is the time reported.")] = 1,
+    every: Annotated[int, typer.Option(min=1, help="Use every n-th pair (1 = all 778).")] = 1,
+    repeats: Annotated[
+        int, typer.Option(min=1, max=1000, help="Runs per match; the fastest is the time reported.")
+    ] = 1,
     restarts: Annotated[
         bool, typer.Option(help="CSM's restart heuristic where tuning chose it (point-to-point); off: none.")
     ] = True,
@@ -118,8 +120,8 @@ def laserazos(
 @app.command("multirobot")
 def multirobot(
     out: o.Out,
-    trials: Annotated[int, typer.Option(help="Trials per setting (the paper: 200).")] = 200,
-    seed: Annotated[int, typer.Option(help="Study seed: trial i is seeded with (seed, i).")] = 2012,
+    trials: Annotated[int, typer.Option(min=1, max=1_000_000, help="Trials per setting (the paper: 200).")] = 200,
+    seed: Annotated[int, typer.Option(min=0, help="Study seed: trial i is seeded with (seed, i).")] = 2012,
     settings: Annotated[str, typer.Option(help="Comma-separated: paper, obs_xN (Table II), ctrl_xN (Table III).")] = (
         "paper,obs_x2,obs_x4,obs_x8,ctrl_x2,ctrl_x4,ctrl_x8"
     ),
@@ -127,7 +129,9 @@ def multirobot(
     mode: Annotated[str, typer.Option(help="Rendezvous: always (1.6 Hz, the paper) or sensor (range and FOV).")] = (
         "always"
     ),
-    workers: Annotated[int, typer.Option(help="LocalCluster worker processes (0 = in this process, no Dask).")] = 2,
+    workers: Annotated[
+        int, typer.Option(min=0, max=256, help="LocalCluster worker processes (0 = in this process, no Dask).")
+    ] = 2,
     scheduler: Annotated[
         str | None, typer.Option(help="Address of a running Dask scheduler, e.g. tcp://HOST:8786.")
     ] = None,
@@ -158,7 +162,7 @@ def multirobot(
     cfg = mr.study_config(**values)
     console = Console()
     # --restart replaces the folder whole at the end; otherwise the study resumes (records appended as trials end).
-    folder = RunFolder(out, overwrite=restart, resumable=not restart)
+    folder = RunFolder(out, overwrite=restart, resumable=not restart, resume_marker="study.json")
     with folder, Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TimeRemainingColumn(), console=console, disable=quiet,
@@ -180,7 +184,7 @@ def multirobot(
 @app.command("kitti-pairs")
 def kitti_pairs(
     out: o.Out,
-    voxel: Annotated[float, typer.Option(help="Voxel size of the downsampling (m).")] = 1.0,
+    voxel: Annotated[float, typer.Option(callback=o.finite, help="Voxel size of the downsampling (m).")] = 1.0,
     pyramid: Annotated[
         str, typer.Option(help="Comma-separated coarse voxel sizes (m) of the multi-level rows; '' for none.")
     ] = "2.0",

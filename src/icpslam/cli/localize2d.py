@@ -41,7 +41,7 @@ def localize2d(
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     import numpy as np
 
-    from icpslam.cli.progress import counter, live_view
+    from icpslam.cli.progress import counter, live_view, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.localize2d import localize2d as run_localize2d
@@ -56,4 +56,5 @@ def localize2d(
         run = run_localize2d(
             inp, map_yaml, cfg, out, initial=init, overwrite=overwrite, progress=tick, observer=observer
         )
+    warn(run.log.report.notes)
     print_table(f"icpslam localize2d: {input.name} in {map_yaml.name}", ("quantity", "value"), run.summary())

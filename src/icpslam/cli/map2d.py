@@ -19,9 +19,13 @@ def map2d(
     poses: Annotated[
         str, typer.Option("--poses", help="odom, truth, logged (a corrected CARMEN log) or a trajectory file.")
     ] = "odom",
-    resolution: Annotated[float | None, typer.Option(help="Cell size (m). [default: 0.05]")] = None,
-    max_range: Annotated[float | None, typer.Option(help="Cut hits beyond this (m). [default: 30]")] = None,
-    miss_range: Annotated[float | None, typer.Option(help="Free space of no-return beams (m). [default: 5]")] = None,
+    resolution: Annotated[float | None, typer.Option(callback=o.finite, help="Cell size (m). [default: 0.05]")] = None,
+    max_range: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Cut hits beyond this (m). [default: 30]")
+    ] = None,
+    miss_range: Annotated[
+        float | None, typer.Option(callback=o.finite, help="Free space of no-return beams (m). [default: 5]")
+    ] = None,
     config: o.ConfigFile = None,
     set_: o.Set = None,
     mode: Annotated[str, typer.Option(help="PGM mode: trinary or scale.")] = "trinary",
@@ -39,7 +43,7 @@ def map2d(
 ) -> None:
     """Map a 2D laser log with known poses (ground truth, odometry, a corrected log or a trajectory file)."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter
+    from icpslam.cli.progress import counter, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.mapping.grid import OccupancyGridConfig
@@ -54,5 +58,6 @@ def map2d(
     inp = LaserInput(log, reader, range_max, scan_topic, odom_topic, truth_topic, base_frame, start, count, stride)
     with counter("map2d", quiet) as tick:
         run = run_map2d(inp, poses, cfg, out, mode=mode, overwrite=overwrite, progress=tick)
+    warn(run.log.report.notes)
     print_table(f"icpslam map2d: {log.name}", ("quantity", "value"), run.summary())
     print(f"map: {run.files['yaml']}  png: {run.files['png']}")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 
@@ -66,14 +67,25 @@ def messages(quiet: bool) -> Callable[[str], None]:
     return lambda line: err.log(line)
 
 
+def warn(lines: Iterable[str]) -> None:
+    """Warnings on stderr, one line each, shown even with ``--quiet`` (a run's log.txt holds them too): what the
+    reader repaired or assumed (a bag read by scanning its chunks, no-returns stored as a number, ...)."""
+    err = Console(stderr=True)
+    for line in lines:
+        err.print(f"[yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True)
+
+
 @contextmanager
 def live_view(viewers: Sequence[str] | None, save: Path | None, port: int) -> Iterator[Any]:
     """The ``--viz`` observer for the run (None when not asked for), closed when the run ends."""
     if not viewers and save is None:
         yield None
         return
+    from icpslam.outputs import check_output_file
     from icpslam.viz.sinks import open_viz  # the viewers' packages load only when asked for
 
+    if save is not None:
+        check_output_file(save)  # like every single-file output: a folder, under a file, /proc are errors now
     observer = open_viz(viewers or (), save, port)
     try:
         yield observer

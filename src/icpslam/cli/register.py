@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -40,8 +41,13 @@ def pair(
     init: Annotated[
         str, typer.Option(help="First guess: 'x y theta' (2D) or 'x y z rx ry rz' (3D, rotation vector, rad).")
     ] = "",
-    voxel: Annotated[float, typer.Option(help="Voxel-downsample both clouds first (m); 0 keeps every point.")] = 0.0,
-    max_distance: Annotated[float, typer.Option(help="max_correspondence_distance (m); 0 keeps the config's.")] = 0.0,
+    voxel: Annotated[
+        float,
+        typer.Option(callback=o.finite, min=0, help="Voxel-downsample both clouds first (m); 0 keeps every point."),
+    ] = 0.0,
+    max_distance: Annotated[
+        float, typer.Option(callback=o.finite, min=0, help="max_correspondence_distance (m); 0 keeps the config's.")
+    ] = 0.0,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Run folder: transform.txt, metrics.json, config.yaml, log.")
     ] = None,
@@ -69,12 +75,18 @@ def pair(
     src, tgt = read_points(source), read_points(target)
     if voxel > 0:
         src, tgt = voxel_downsample(src, voxel, "closest"), voxel_downsample(tgt, voxel, "closest")
+    for path, cloud in ((source, src), (target, tgt)):
+        if cloud.shape[0] < 3:
+            after = f" after the {voxel:g} m voxel filter" if voxel > 0 else ""
+            raise InputError(f"{path}: {cloud.shape[0]} points{after}; registration needs at least 3")
     T0 = None
     if init:
         try:
             vals = [float(v) for v in init.replace(",", " ").split()]
         except ValueError:
             raise InputError(f"--init must be numbers, got {init!r}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise InputError(f"--init must be finite numbers, got {init!r}")
         if len(vals) == 3:
             T0 = se2.from_xytheta(vals)
         elif len(vals) == 6:

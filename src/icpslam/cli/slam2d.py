@@ -47,7 +47,7 @@ def slam2d(
 ) -> None:
     """Map a building from a 2D laser log: trajectory (TUM, corrected CARMEN), map (PGM/YAML/PNG), graph (g2o)."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter, live_view
+    from icpslam.cli.progress import counter, live_view, warn
     from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.slam2d import LaserInput, slam2d
@@ -63,6 +63,7 @@ def slam2d(
         run = slam2d(
             inp, cfg, out, relations=relations, overwrite=overwrite, progress=tick, observer=observer, bag_out=bag_out
         )
+    warn(run.log.report.notes)
     print_table(f"icpslam slam2d: {input.name} ({cfg.mode})", ("quantity", "value"), run.summary())
     for line in run.warnings():
         typer.secho(f"warning: {line}", fg="yellow", err=True)

@@ -22,7 +22,7 @@ def slam3d(
     out: o.Out,
     config: o.ConfigFile = None,
     levels: Annotated[
-        int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
+        int | None, typer.Option(min=1, max=3, help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
     ] = None,
     planar: Annotated[
         bool | None, typer.Option("--planar/--no-planar", help="Ground robot: planar motion. [default: no-planar]")
@@ -53,7 +53,7 @@ def slam3d(
 ) -> None:
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
-    from icpslam.cli.progress import counter, live_view
+    from icpslam.cli.progress import counter, live_view, warn
     from icpslam.console import print_table
     from icpslam.runs.slam3d import load_config
     from icpslam.runs.slam3d import slam3d as run_slam3d
@@ -68,6 +68,7 @@ def slam3d(
             data, cfg, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,
             overwrite=overwrite, progress=tick, observer=observer, bag_out=bag_out,
         )  # fmt: skip
+    warn(line.removeprefix("warning: ") for line in run.log if line.startswith("warning: "))
     title = f"slam3d: {data.name} ({run.metrics['frames_processed']} frames)"
     print_table(title, ("metric", "value"), run.summary())
     print(f"outputs in {out}/")

@@ -29,7 +29,8 @@ from icpslam.datasets.mapfiles import (
     read_image,
     read_map_yaml,
 )
-from icpslam.errors import DataFormatError, DataNotFoundError, InputError
+from icpslam.errors import DataFormatError, InputError, brief
+from icpslam.inputs import require_file
 from icpslam.mapping.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, OccupancyGridConfig
 from icpslam.mapping.raytrace import bresenham_cells
 from icpslam.outputs import atomic_open, write_bytes, write_text
@@ -239,14 +240,14 @@ def save_npz(grid: OccupancyGrid, path: str | Path) -> Path:
 
 def load_npz(path: str | Path) -> OccupancyGrid:
     """An :class:`OccupancyGrid` back from :func:`save_npz` (bit-identical log-odds)."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"{p}: no such grid file")
+    p = require_file(path, "an icpslam grid .npz (from map2d or slam2d)")
     try:
         with np.load(p, allow_pickle=False) as z:
             L = z["log_odds"]
             offset = tuple(int(v) for v in z["offset"])
             config = OccupancyGridConfig.create(**json.loads(str(z["config"])))
-    except (KeyError, ValueError, OSError) as exc:
-        raise DataFormatError(p, None, f"not an icpslam grid .npz: {exc}") from None
+    except Exception as exc:  # numpy / zipfile raise many types on a damaged archive (BadZipFile, NotImplemented..)
+        raise DataFormatError(p, None, f"not an icpslam grid .npz: {brief(exc)}") from None
+    if L.ndim != 2 or len(offset) != 2 or not np.all(np.isfinite(L)):
+        raise DataFormatError(p, None, f"log_odds must be a finite 2D array and offset 2 integers, got {L.shape}")
     return OccupancyGrid(config, offset=(offset[0], offset[1]), log_odds=L)

@@ -49,17 +49,16 @@ def setting_multipliers(name: str) -> tuple[float, float]:
     m = _SETTING.match(name)
     if not m:
         raise ConfigError(f"unknown setting {name!r}: use paper, obs_xN or ctrl_xN (e.g. obs_x2, ctrl_x8)")
-    if m.group(2):
-        return float(m.group(2)), 1.0
-    if m.group(3):
-        return 1.0, float(m.group(3))
-    return 1.0, 1.0
+    multiple = float(m.group(2) or m.group(3) or 1.0)
+    if not multiple > 0:  # zero noise: a singular covariance in every filter update
+        raise ConfigError(f"setting {name!r}: the noise multiple N of obs_xN / ctrl_xN must be above 0")
+    return (multiple, 1.0) if m.group(2) else (1.0, multiple)
 
 
 class StudyConfig(Config):
     """Settings of the Monte Carlo study (paper defaults)."""
 
-    trials: int = field(200, "trials per setting (the paper: 200)", "trials", ge=1)
+    trials: int = field(200, "trials per setting (the paper: 200)", "trials", ge=1, le=1_000_000)
     seed: int = field(2012, "study seed: trial i uses numpy Generator seeded with (seed, i)", ge=0)
     world_seed: int = field(0, "seed of the fixed landmark layout (one world for all trials, as the paper)", ge=0)
     n_landmarks: int = field(60, "landmarks in the world (uniform over the paper's Fig. 2 extent)", "landmarks", ge=0)
@@ -86,7 +85,9 @@ class StudyConfig(Config):
         "robot is inside the other's max range and field of view",
     )
     n_particles: int = field(100, "FastSLAM particles per robot (the paper: 100)", "particles", ge=1)
-    max_time_s: float | None = field(None, "stop every run after this much simulated time (None = full routes)", "s")
+    max_time_s: float | None = field(
+        None, "stop every run after this much simulated time (None = full routes)", "s", gt=0
+    )
     alignment: MapAlignmentConfig = field(
         MapAlignmentConfig(), "Table I options (a = max_iterations, b = max_distance_m, c = min_correspondences)"
     )
