@@ -15,6 +15,7 @@ draw different random numbers, and both estimates are scored by the same functio
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import platform
 import statistics
@@ -414,13 +415,45 @@ def mrclam() -> list[str]:
     return rows
 
 
+def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
+    """FastSLAM 2.0's two importance weights on the reference's identical inputs: the marginal likelihood (ours,
+    the default) and Bailey's p(z|x) p(x|x_prev) / q(x) at the drawn pose (``weight_form="sampled"``), each over
+    filter seeds 1..n_seeds, against the reference's one run."""
+    from icpslam.data import data_path
+
+    sim_cfg, fs_cfg = preset("bailey")
+    rows = [
+        "| reference seed | weight | "
+        + " | ".join(f"{label}: ours median / reference (its percentile)" for _, label in _PCT_KEYS)
+        + " |",
+        "|---|---|" + "---|" * len(_PCT_KEYS),
+    ]
+    results: dict[str, object] = {}
+    for folder in sorted(data_path("multirobot", "bailey_reference").glob("seed*")):
+        ref = read_bailey_reference(folder)
+        for form in ("marginal", "sampled"):
+            cfg = fs_cfg.model_copy(update={"weight_form": form})
+            reps = [replay(ref, cfg, sim_cfg, np.random.default_rng(f)) for f in range(1, n_seeds + 1)]
+            rm = reps[0].reference_metrics
+            runs = [r.metrics for r in reps]
+            cells = []
+            for k, _ in _PCT_KEYS:
+                v = np.array([float(m[k]) for m in runs])
+                cells.append(f"{np.median(v):.2f} / {rm[k]:.2f} ({100.0 * np.mean(v < rm[k]):.0f} %)")
+                results[f"seed{ref.seed}_{form}_{k}_median"] = float(np.median(v))
+                results[f"seed{ref.seed}_{form}_{k}_reference_percentile"] = float(100.0 * np.mean(v < rm[k]))
+            rows.append(f"| {ref.seed} | {form} | " + " | ".join(cells) + " |")
+            print(rows[-1], flush=True)
+    return rows, results
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument(
         "--sections",
         default="full,scaling,accuracy,replay,mrclam",
-        help="comma-separated subset of: full, scaling, accuracy, replay, mrclam",
+        help="comma-separated subset of: full, scaling, accuracy, replay, mrclam, weight (not in the default set)",
     )
     ap.add_argument("--out", type=Path, default=OUT, help="the markdown file to write")
     args = ap.parse_args()
@@ -504,6 +537,22 @@ def main() -> int:
             "",
             *tables,
         ]
+    if "weight" in sections:
+        n_w = 4 if args.quick else 20
+        w_rows, w_results = weight_forms(n_w)
+        parts += [
+            "## The importance weight of FastSLAM 2.0: marginal likelihood or Bailey's form",
+            "",
+            f"Both on the reference's identical inputs (bailey preset, 100 particles), filter seeds 1-{n_w}. "
+            "`marginal` (the default): the scan's likelihood with the pose marginalised, N(v; 0, H P H^T + S). "
+            "`sampled`: Bailey's sample_proposal.m, p(z|x_s) p(x_s|x_prev) / q(x_s) at the drawn pose x_s (the "
+            "same value for a linear model). The percentile is the share of our runs below the reference's figure.",
+            "",
+            *w_rows,
+            "",
+        ]
+        json_out = args.out.with_suffix(".json")
+        json_out.write_text(json.dumps({"provenance": provenance(), "filter_seeds": n_w, **w_results}, indent=2))
     if "mrclam" in sections:
         parts += [
             "## MR.CLAM Dataset6, per robot (FastSLAM 2.0, MrclamConfig defaults, filter seed = robot number)",

@@ -175,6 +175,32 @@ def test_batch_proposal_and_weight_equal_the_sequential_update_over_the_observat
         np.testing.assert_allclose(xs[n], x, atol=1e-9)
 
 
+def test_sampled_weight_is_bailey_form_and_equals_the_marginal_when_the_model_is_nearly_linear(
+    rng: np.random.Generator,
+) -> None:
+    """weight_form="sampled" is Bailey's p(z|x_s) p(x_s|x_prev) / q(x_s) at the drawn pose x_s; for a linear model
+    it is the marginal likelihood whatever the draw. With observations consistent with the particles and a small
+    pose covariance (range-bearing nearly linear over it) the two forms agree; with a wide one they differ."""
+    n = 6
+    fs, _, Pc = _random_fastslam2(rng, n, 2)
+    mu = np.broadcast_to(np.array([[9.0, 4.0], [11.0, -3.0]]), (n, 2, 2)).copy()
+    fs.particles.poses = np.array([0.5, -0.2, 0.1]) + rng.normal(size=(n, 3)) * 0.05
+    zhat, _, _ = observation_jacobians(np.array([[0.5, -0.2, 0.1]]), mu[0])
+    z = zhat + rng.normal(size=(2, 2)) * [0.1, 0.02]
+    base = fs.particles.pose_cov.copy()
+    for scale, close in ((1e-6, True), (100.0, False)):
+        fs.particles.pose_cov = base * scale
+        w: dict[str, np.ndarray] = {}
+        xs: dict[str, np.ndarray] = {}
+        for form in ("marginal", "sampled"):
+            fs.config = fs.config.model_copy(update={"sample_pose": True, "weight_form": form})
+            fs.rng = np.random.default_rng(3)
+            xs[form], w[form] = fs._sample_pose(z[None], mu, Pc, None)
+        np.testing.assert_array_equal(xs["marginal"], xs["sampled"])  # the weight form does not change the draw
+        gap = np.abs(w["sampled"] - w["marginal"]).max()
+        assert (gap < 0.01) if close else (gap > 0.05), (scale, gap)
+
+
 def test_fastslam1_weight_is_product_of_landmark_likelihoods(rng: np.random.Generator) -> None:
     cfg = FastSLAMConfig(variant="fastslam1", n_particles=3)
     fs = FastSLAM(cfg, BicycleModel(), 0.2, 0.05, rng=rng, n_landmarks=2)

@@ -41,6 +41,9 @@ class FastSLAMConfig(Config):
     proposal_iterations: int = field(
         3, "relinearisations of the FastSLAM 2.0 proposal (1 = EKF, >1 = iterated EKF)", ge=1, le=10
     )
+    weight_form: Literal["marginal", "sampled"] = field(
+        "marginal", "FastSLAM 2.0 weight: marginal likelihood, or p(z|x)p(x|x_prev)/q(x) at the drawn pose (Bailey)"
+    )
     sample_pose: bool = field(
         True,
         "draw the pose (2.0: from the proposal; 1.0: from the motion model); False keeps the mean "

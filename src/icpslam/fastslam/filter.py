@@ -339,6 +339,26 @@ class FastSLAM:
                 dlogw = -0.5 * (terms.sum(axis=1) - np.einsum("ni,nij,nj->n", b, Sigma, b) + ld)
             xi = mean
         xs = self._draw(mean, Sigma) if self.config.sample_pose else mean.copy()
+        if self.config.weight_form == "sampled" and self.config.sample_pose:
+            # Bailey's sample_proposal.m: w *= p(z | x_s) p(x_s | x_prev) / q(x_s), evaluated at the drawn pose
+            zhat, _, Hf = observation_jacobians(xs[:, None, :], mu)
+            Sinv, logdet = inv2(_sandwich(Hf, Pc) + self.R)
+            v = z - zhat
+            v[..., 1] = wrap_angle(v[..., 1])
+            terms = np.einsum("nmi,nmij,nmj->nm", v, Sinv, v) + logdet + 2.0 * _LOG_2PI
+            if mask is not None:
+                terms = np.where(mask, terms, 0.0)
+            log_like = -0.5 * terms.sum(axis=1)
+
+            def log_gauss(d: FloatArray, C: FloatArray) -> FloatArray:
+                d = d.copy()
+                d[:, 2] = wrap_angle(d[:, 2])
+                Cj = C + self.config.pose_jitter * eye
+                sol = np.linalg.solve(Cj, d[..., None])[..., 0]
+                _, ld = np.linalg.slogdet(Cj)
+                return -0.5 * (np.einsum("ni,ni->n", d, sol) + ld + 3 * _LOG_2PI)
+
+            dlogw = log_like + log_gauss(xs - x0, P0) - log_gauss(xs - mean, Sigma)
         return xs, dlogw
 
     def _landmark_update(
