@@ -26,7 +26,9 @@ Modules: :mod:`~icpslam.sim.lidar3d.sensor` (the sensor and its presets), :mod:`
 :mod:`~icpslam.sim.lidar3d.world` (primitives, the world), :mod:`~icpslam.sim.lidar3d.trajectory`,
 :mod:`~icpslam.sim.lidar3d.presets` (the three worlds, :func:`make_scenario`), :mod:`~icpslam.sim.lidar3d.raycast`
 (:class:`LidarSimulator`), :mod:`~icpslam.sim.lidar3d.writer` (the KITTI layout, the ``icpslam sim lidar3d`` run),
-:mod:`~icpslam.sim.lidar3d.plots` and :mod:`~icpslam.sim.lidar3d.labels` (SemanticKITTI classes). The names below
+:mod:`~icpslam.sim.lidar3d.plots` and :mod:`~icpslam.sim.lidar3d.labels` (SemanticKITTI classes),
+:mod:`~icpslam.sim.lidar3d.stress` (the stress presets of the sparse world: 2 Hz, dropped sweeps, fast turns, a
+forward cone). The names below
 are the public surface.
 """
 
@@ -46,6 +48,7 @@ from icpslam.sim.lidar3d.plots import plot_scan, plot_world
 from icpslam.sim.lidar3d.presets import Scenario, WorldConfig, WorldPreset, make_scenario
 from icpslam.sim.lidar3d.raycast import LidarSimulator, SimFrame
 from icpslam.sim.lidar3d.sensor import SENSOR_PRESETS, SensorModel, SensorName, sensor_preset
+from icpslam.sim.lidar3d.stress import STRESS_PRESETS, StressPreset, stress_scenario
 from icpslam.sim.lidar3d.terrain import Terrain
 from icpslam.sim.lidar3d.trajectory import VehicleTrajectory, make_trajectory
 from icpslam.sim.lidar3d.world import LidarWorld
@@ -63,6 +66,7 @@ __all__ = [
     "LABEL_TRUNK",
     "LABEL_VEGETATION",
     "SENSOR_PRESETS",
+    "STRESS_PRESETS",
     "T_CAM0_LIDAR",
     "LidarSimulator",
     "LidarWorld",
@@ -70,6 +74,7 @@ __all__ = [
     "SensorModel",
     "SensorName",
     "SimFrame",
+    "StressPreset",
     "Terrain",
     "VehicleTrajectory",
     "WorldConfig",
@@ -80,5 +85,6 @@ __all__ = [
     "plot_world",
     "revisit_stats",
     "sensor_preset",
+    "stress_scenario",
     "write_kitti_sequence",
 ]

@@ -48,6 +48,14 @@ class WorldConfig(Config):
     speed: float | None = cfield(None, "Cruise speed (None = preset: urban 8, sparse 6, campus 5)", "m/s", gt=0)
     extent: float = cfield(2000.0, "Minimum width of the square world (it grows to hold the route)", "m", gt=0)
     block: float | None = cfield(None, "Street-grid pitch (None = preset: urban 80, campus 160)", "m", gt=10)
+    sway_rate: float = cfield(
+        0.0,
+        "Peak yaw rate of a back-and-forth turn of the sensor about its vertical axis, on top of the route's heading "
+        "(a handheld or pan-head sensor; 0: none)",
+        "deg/s",
+        ge=0,
+    )
+    sway_period: float = cfield(2.0, "Period of that turn", "s", gt=0)
 
 
 _PRESET_SPEED = {"urban": 8.0, "sparse": 6.0, "campus": 5.0}
@@ -108,6 +116,8 @@ def make_scenario(config: WorldConfig, sensor: SensorModel, seed: int = 0) -> Sc
         speed=speed,
         lap_offset=config.lap_offset,
         mount_height=sensor.mount_height,
+        sway_rate=math.radians(config.sway_rate),
+        sway_period=config.sway_period,
     )
     prims = PrimitiveLists()
     route_tree = cKDTree(lap_path)

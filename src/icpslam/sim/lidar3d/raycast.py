@@ -94,6 +94,7 @@ class LidarSimulator:
         self._az = sensor.azimuths()
         self._offsets = sensor.column_offsets()
         self._shift = -float(self._offsets[0])  # stamp - sweep start
+        self._cone = sensor.in_cone()  # rays that can return (None: all)
 
     @property
     def n_frames(self) -> int:
@@ -158,6 +159,13 @@ class LidarSimulator:
         n_col = np.where(full, cols, n_col)
         return ring_lo.astype(np.intp), ring_hi.astype(np.intp), c_start, n_col
 
+    def _in_view(self, obj: IntArray, ray: IntArray) -> tuple[IntArray, IntArray]:
+        """The (primitive, ray) pairs whose ray can return (all of them without a cone)."""
+        if self._cone is None or ray.size == 0:
+            return obj, ray
+        keep = self._cone[ray]
+        return obj[keep], ray[keep]
+
     def _cast_objects(
         self, geo: _SweepGeometry, rng: np.random.Generator, best: FloatArray, best_id: NDArray[np.int32],
         best_cos: FloatArray, counts: dict[str, int],
@@ -200,7 +208,7 @@ class LidarSimulator:
             rl, rh, c0, ncol = self._windows(
                 geo, c[:, :2], np.hypot(h[:, 0], h[:, 1]), c[:, 2] - h[:, 2], c[:, 2] + h[:, 2]
             )
-            obj, ray = _window_pairs(rl, rh, c0, ncol, cols)
+            obj, ray = self._in_view(*_window_pairs(rl, rh, c0, ncol, cols))
             pairs_total += obj.size
             if obj.size:
                 ox, oy, oz, dx, dy, dz = rays_of(ray)
@@ -227,7 +235,7 @@ class LidarSimulator:
         if idx.size:
             cyl = w.cylinders
             rl, rh, c0, ncol = self._windows(geo, cyl.xy[idx], cyl.radius[idx], cyl.z0[idx], cyl.z1[idx])
-            obj, ray = _window_pairs(rl, rh, c0, ncol, cols)
+            obj, ray = self._in_view(*_window_pairs(rl, rh, c0, ncol, cols))
             pairs_total += obj.size
             if obj.size:
                 ox, oy, oz, dx, dy, dz = rays_of(ray)
@@ -262,7 +270,7 @@ class LidarSimulator:
             rl, rh, c0, ncol = self._windows(
                 geo, c[:, :2], sm[:, :2].max(axis=1), c[:, 2] - sm[:, 2], c[:, 2] + sm[:, 2]
             )
-            obj, ray = _window_pairs(rl, rh, c0, ncol, cols)
+            obj, ray = self._in_view(*_window_pairs(rl, rh, c0, ncol, cols))
             pairs_total += obj.size
             if obj.size:
                 ox, oy, oz, dx, dy, dz = rays_of(ray)
@@ -304,7 +312,8 @@ class LidarSimulator:
         col = self._col
         D = geo.dirs
         denom = gx0[col] * D[:, 0] + gy0[col] * D[:, 1] - D[:, 2]
-        cand = np.flatnonzero(denom > 1e-4)
+        looks_down = denom > 1e-4
+        cand = np.flatnonzero(looks_down if self._cone is None else looks_down & self._cone)
         r = (O[col[cand], 2] - h0[col[cand]]) / denom[cand]
         reach = self.sensor.range_max * 1.05
         keep = (r > 0) & (r < reach * 1.5)

@@ -47,6 +47,14 @@ class SensorModel(Config):
     stamp_at: Literal["start", "middle", "end"] = cfield(
         "start", "Which instant of the sweep the frame stamp (and its ground-truth pose) refers to"
     )
+    cone_deg: float | None = cfield(
+        None,
+        "Only rays within half this angle of the sensor's +x axis return: a forward-looking sensor with a circular "
+        "field of view (a Livox Avia's is about 70 deg); None: the whole spin",
+        "deg",
+        gt=0,
+        le=180,
+    )
 
     def derived(self) -> dict[str, Any]:
         return {
@@ -92,6 +100,13 @@ class SensorModel(Config):
         el = self.elevations()[:, None]
         az = self.azimuths()[None, :]
         return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], -1)
+
+    def in_cone(self) -> NDArray[np.bool_] | None:
+        """(rings * columns,) which rays (ring-major) lie inside ``cone_deg``; None without a cone."""
+        if self.cone_deg is None:
+            return None
+        x = self.directions().reshape(-1, 3)[:, 0]
+        return np.asarray(x >= np.cos(np.radians(self.cone_deg / 2.0)))
 
 
 SENSOR_PRESETS: dict[str, SensorModel] = {

@@ -92,6 +92,10 @@ class VehicleTrajectory:
     terrain: Terrain
     mount_height: float
     lap_length: float
+    sway_amplitude: float = 0.0
+    """The sensor turns back and forth about its vertical axis by this much (rad) on top of the heading."""
+    sway_period: float = 2.0
+    """Period of that swing (s): its peak yaw rate is 2 pi amplitude / period."""
 
     @property
     def duration(self) -> float:
@@ -106,6 +110,8 @@ class VehicleTrajectory:
         x = np.interp(tt, self.t, self.xy[:, 0])
         y = np.interp(tt, self.t, self.xy[:, 1])
         yaw = np.interp(tt, self.t, self.heading)
+        if self.sway_amplitude:
+            yaw = yaw + self.sway_amplitude * np.sin(2.0 * np.pi * tt / self.sway_period)
         z, gx, gy = self.terrain.height_and_gradient(x, y, smooth=True)
         n = np.column_stack([-gx, -gy, np.ones_like(gx)])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -138,12 +144,16 @@ def make_trajectory(
     long_accel: float = 1.5,
     step: float = 0.25,
     smoothing: float = 3.0,
+    sway_rate: float = 0.0,
+    sway_period: float = 2.0,
 ) -> VehicleTrajectory:
     """Drive ``lap_path`` (dense, closed) ``laps`` times, alternate laps shifted sideways by ``lap_offset``, up to
     ``length`` metres, at ``speed`` slowed in curves to keep |lateral acceleration| <= ``lateral_accel``.
 
     The lap is smoothed by a periodic Gaussian of ``smoothing`` metres, so that its curvature (and the yaw rate)
-    is continuous, as a steered vehicle's is: a circular fillet would make the yaw rate jump at its ends."""
+    is continuous, as a steered vehicle's is: a circular fillet would make the yaw rate jump at its ends.
+    ``sway_rate`` (rad/s): the sensor also turns back and forth about its vertical axis, sinusoidally with period
+    ``sway_period``, up to that yaw rate (a handheld or pan-head sensor)."""
     closed = np.vstack([lap_path, lap_path[:1]])
     seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
     s_lap = np.concatenate([[0], np.cumsum(seg)])
@@ -192,4 +202,5 @@ def make_trajectory(
         v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * long_accel * ds[i]))
     v = np.maximum(v, 0.5)
     t = np.concatenate([[0], np.cumsum(ds / (0.5 * (v[1:] + v[:-1])))])
-    return VehicleTrajectory(s, xy, heading, t, terrain, mount_height, lap_len)
+    sway = sway_rate * sway_period / (2.0 * np.pi)
+    return VehicleTrajectory(s, xy, heading, t, terrain, mount_height, lap_len, sway, sway_period)
