@@ -1,7 +1,9 @@
 """A folder of scans (.bin, .npy, .pcd, .ply; one file per sweep, in natural name order) with optional poses.
 
-Stamps, in order of preference: a TUM pose file's stamps, ``times.txt`` in the folder (one stamp per scan), else
-``index * period`` (these file formats store no stamp; ``stamp_source`` says which was used).
+Stamps, in order of preference: a TUM pose file's stamps, ``times.txt`` in the folder (one stamp per scan), a
+``times.txt`` beside the folder with one stamp per scan (a recording laid out as ``RUN/scans/*.pcd`` with
+``RUN/times.txt``, as the FAST-LIO keyframe sequences are), else ``index * period`` (these file formats store no
+stamp; ``stamp_source`` says which was used).
 Ground truth: ``poses=`` a KITTI (one pose per scan) or TUM file, or ``poses.txt`` / ``poses_tum.txt`` found in
 the folder; poses are taken as T_world_lidar as written (no camera-frame conversion: use the KITTI reader for
 KITTI's cam0 poses).
@@ -118,6 +120,13 @@ class ScanFolder(FileSequence):
                 raise DataFormatError(times_path, None, f"{t.shape[0]} stamps for {n_all} scans")
             stamps = t[sel]
             self.stamp_source = "times.txt"
+        beside = self.dir.parent / "times.txt"
+        if stamps is None and beside.is_file():
+            # Beside the folder it may belong to something else: used only when it has one stamp per scan.
+            t = read_times(beside)
+            if t.shape[0] == n_all and np.all(np.diff(t) > 0):
+                stamps = t[sel]
+                self.stamp_source = f"{beside} (beside the folder)"
         if stamps is None:
             stamps = sel.astype(float) * period
             self.stamp_source = f"assumed {1 / period:g} Hz (no stamps in the folder)"
