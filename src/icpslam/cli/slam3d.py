@@ -21,6 +21,7 @@ def slam3d(
     data: Annotated[Path, typer.Argument(help="KITTI sequence folder, folder of scans, or ROS bag.")],
     out: o.Out,
     config: o.ConfigFile = None,
+    set_: o.Set = None,
     levels: Annotated[
         int | None, typer.Option(help="1 scan-to-scan, 2 + keyframe map, 3 + loop closure. [default: 3]")
     ] = None,
@@ -50,15 +51,18 @@ def slam3d(
     """Multi-level ICP LiDAR SLAM (MIM_SLAM): scan-to-scan, scan-to-keyframe, area-neighbour loop closure."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.cli.progress import counter
+    from icpslam.config import parse_overrides
     from icpslam.console import print_table
     from icpslam.runs.slam3d import load_config
     from icpslam.runs.slam3d import slam3d as run_slam3d
+    from icpslam.slam3d.config import MimSlamConfig
 
     cfg = load_config(config, levels=levels, planar=planar)
+    cfg = cfg.with_overrides(parse_overrides(set_, {"slam3d": MimSlamConfig})["slam3d"])
     options: dict[str, Any] = {"start": start, "count": count, "stride": stride}
     for key, value in (("sequence", sequence), ("topic", cloud_topic), ("poses", ground_truth)):
         if value is not None:
-            options[key] = value
+            options[key] = str(value) if isinstance(value, Path) else value
     with counter("slam3d", quiet, unit="frames") as tick:
         run = run_slam3d(
             data, cfg, out, options=options, reader=reader, prior=prior, prior_format=prior_format, plots=plots,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import time
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.config import read_yaml_mapping
-from icpslam.datasets.lidar import FileSequence, LidarScan, open_lidar
+from icpslam.datasets.lidar import FileSequence, LidarScan, NoPointTimeWarning, open_lidar
 from icpslam.datasets.pointcloud import write_map
 from icpslam.datasets.trajectory import read_trajectory, write_kitti_trajectory, write_tum_trajectory
 from icpslam.errors import ConfigError, InputError
@@ -35,6 +36,7 @@ from icpslam.eval.ate import absolute_trajectory_error, relative_pose_error
 from icpslam.eval.kitti_metric import kitti_metric
 from icpslam.outputs import write_text, write_with
 from icpslam.posegraph.io import write_graph
+from icpslam.registration.judge import REASONS, Verdict
 from icpslam.runs.folder import Progress, RunFolder
 from icpslam.slam3d.loop_closure import CANDIDATE_COLUMNS
 from icpslam.slam3d.mim_slam import (
@@ -44,6 +46,7 @@ from icpslam.slam3d.mim_slam import (
     OdometryPrior,
     run_mim_slam,
 )
+from icpslam.slam3d.recovery import RECOVERY_KINDS
 
 FloatArray = NDArray[np.float64]
 
@@ -147,7 +150,52 @@ FRAME_COLUMNS = (
     "keyframe",
     "loops",
     "total_ms",
+    "level1_verdict",
+    "level2_verdict",
+    "overlap",
+    "consensus",
+    "residual_m",
+    "recovered",
+    "lost",
 )
+
+
+def _verdict(v: Verdict | None) -> str:
+    """A judgement in frames.csv: ``accepted``, the reasons of a rejection (``overlap+residual``), or empty."""
+    if v is None:
+        return ""
+    return "accepted" if v.accepted else "+".join(v.reasons)
+
+
+def _fit(f: FrameResult) -> tuple[str, str, str]:
+    """Overlap, consensus and residual of the frame's last judged match (level 2, else level 1)."""
+    v = f.verdict2 or f.verdict1
+    if v is None:
+        return "", "", ""
+    ev = v.evidence
+    return f"{ev.overlap:.3f}", f"{ev.consensus:.3f}", f"{ev.residual_m:.4f}"
+
+
+def frame_row(f: FrameResult) -> dict[str, Any]:
+    """One line of frames.csv (columns: :data:`FRAME_COLUMNS`)."""
+    values = (
+        f.index,
+        f"{f.stamp:.6f}",
+        f.skipped or "",
+        f.level1,
+        f.level2,
+        f"{f.fitness_score:.5f}",
+        f"{f.threshold_m:.4f}",
+        "" if f.keyframe is None else f.keyframe,
+        f.loops,
+        f"{f.time_ms.get('total', float('nan')):.2f}",
+        _verdict(f.verdict1),
+        _verdict(f.verdict2),
+        *_fit(f),
+        f.recovered,
+        int(f.lost),
+    )
+    return dict(zip(FRAME_COLUMNS, values, strict=True))
 
 
 def _csv(rows: list[dict[str, Any]], columns: Sequence[str]) -> str:
@@ -181,27 +229,7 @@ def write_outputs(
         paths["pose_graph"] = write_graph(result.graph, run.file("pose_graph.g2o"))
     rows_c = [c.row() for c in result.candidates]
     paths["loop_candidates"] = write_text(run.file("loop_candidates.csv"), _csv(rows_c, CANDIDATE_COLUMNS))
-    rows = [
-        dict(
-            zip(
-                FRAME_COLUMNS,
-                (
-                    f.index,
-                    f"{f.stamp:.6f}",
-                    f.skipped or "",
-                    f.level1,
-                    f.level2,
-                    f"{f.fitness_score:.5f}",
-                    f"{f.threshold_m:.4f}",
-                    "" if f.keyframe is None else f.keyframe,
-                    f.loops,
-                    f"{f.time_ms.get('total', float('nan')):.2f}",
-                ),
-                strict=True,
-            )
-        )
-        for f in frames
-    ]
+    rows = [frame_row(f) for f in frames]
     paths["frames"] = write_text(run.file("frames.csv"), _csv(rows, FRAME_COLUMNS))
     if plots:
         try:
@@ -376,12 +404,20 @@ def slam3d(
     Tr = getattr(seq, "Tr", None)
     odo = None if prior is None else load_prior(prior, prior_format, Tr)
     lines: list[str] = [f"icpslam slam3d {data}", f"reader: {type(seq).__name__}, {len(seq)} frames"]
+    stamps = getattr(seq, "stamp_source", None)
+    if stamps:
+        lines.append(f"stamps: {stamps}")
     if odo is not None:
         miss = prior_misses(odo, seq)
         if miss is not None:
             raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
-    result, frames, wall = slam3d_run(seq, config, prior=odo, log=lines, total=len(seq), progress=progress)
+    if seq[0].times is None:
+        # The reader warns for every scan without per-point times: once is enough, in the log.
+        lines.append(f"{seq[0].source or data}: the scans carry no per-point time: they are not deskewed")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NoPointTimeWarning)
+        result, frames, wall = slam3d_run(seq, config, prior=odo, log=lines, total=len(seq), progress=progress)
     if odo is not None:
         lines.append(_prior_used(odo, frames))
     gt = ground_truth_for(result, seq)
@@ -393,6 +429,7 @@ def slam3d(
     run = Slam3DRun(result, frames, metrics, lines)
     if folder is not None:
         extra = {**opts, **({"prior": str(prior), "prior_format": prior_format} if prior is not None else {})}
+        extra = {k: str(v) if isinstance(v, Path) else v for k, v in extra.items()}
         with folder:
             write_slam3d_run(folder, run, config, {"data": str(data), **extra}, Tr=Tr, gt=gt, plots=plots)
     return run
@@ -416,6 +453,26 @@ def write_slam3d_run(
     return paths
 
 
+def judgement_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
+    """The judge's rows of the summary table: rejected matches per level with their reasons, the frames the search
+    recovered and how, the lost frames."""
+    rows = []
+    for level in (1, 2):
+        counts = {r: int(metrics.get(f"rejected_level{level}_{r}", 0)) for r in REASONS}
+        failures = int(metrics.get(f"count_level{level}_failures", 0))
+        if f"rejected_level{level}_overlap" not in metrics:
+            continue
+        why = ", ".join(f"{r} {n}" for r, n in counts.items() if n)
+        rows.append((f"level {level} matches rejected", f"{failures}" + (f" ({why})" if why else "")))
+    if "frames_recovered" in metrics:
+        how = ", ".join(
+            f"{k} {int(metrics[f'recovered_by_{k}'])}" for k in RECOVERY_KINDS if metrics.get(f"recovered_by_{k}")
+        )
+        rows.append(("frames recovered", f"{int(metrics['frames_recovered'])}" + (f" ({how})" if how else "")))
+        rows.append(("frames lost (re-anchored)", f"{int(metrics.get('frames_lost', 0))}"))
+    return rows
+
+
 def summary_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     """The rows of the short table ``slam3d`` prints (figures the run does not have are left out)."""
     shown = [
@@ -432,6 +489,8 @@ def summary_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     ]
     rows = []
     for name, key, fmt in shown:
+        if name == "frames/s (pipeline)":
+            rows.extend(judgement_rows(metrics))
         if key is None:
             rows.append((name, f"{metrics['loop_closures']} ({metrics['loop_candidates']})"))
         elif key in metrics and metrics[key] is not None and fmt is not None:

@@ -81,10 +81,14 @@ class BackEnd:
         search radius and correction limit grow with it."""
         self.cooldown = 0
 
-    def add_keyframe(self, kf: Keyframe3D, covariance: FloatArray) -> None:
+    def add_keyframe(
+        self, kf: Keyframe3D, covariance: FloatArray, lost_sigmas: tuple[float, float] | None = None
+    ) -> None:
         """The keyframe's node and, after the first, its odometry edge from the previous keyframe with the
         information of the registrations since then (Sec. 3.3, floored by the per-metre drift model ``covariance``
-        is their sum) and the prior's edge; solved incrementally at level 3."""
+        is their sum) and the prior's edge; solved incrementally at level 3. ``lost_sigmas`` (m, rad): the front
+        end lost track before this keyframe, whose edge then carries only these wide stds (the motion model's
+        guess), so the graph holds two pieces that a later loop closure joins."""
         cfg = self.config
         node = Node(kf.id, from_matrix(kf.T_world_kf), stamp=kf.stamp, payload=kf.id)
         if kf.id == 0:
@@ -97,6 +101,8 @@ class BackEnd:
                 cfg.odometry_sigma_min_translation, cfg.odometry_sigma_min_rotation,
             )  # fmt: skip
             info = floored_information(covariance, cfg.covariance_scale, s_t, s_r)
+            if lost_sigmas is not None:
+                info = np.diag([lost_sigmas[0] ** -2] * 3 + [lost_sigmas[1] ** -2] * 3)
             items = [node, Edge(prev.id, kf.id, from_matrix(Z), info, EdgeKind.ODOMETRY)]
             fused = info
             prior_edge = self._prior_edge(prev, kf)

@@ -33,8 +33,10 @@ from icpslam.config import Config
 from icpslam.config import field as cfield
 from icpslam.posegraph.optimizer import OptimizerConfig
 from icpslam.registration import RegistrationConfig
-from icpslam.registration.config import Kernel
+from icpslam.registration.config import Kernel, Method
+from icpslam.registration.judge import MatchJudgeConfig
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
+from icpslam.slam3d.recovery import RecoveryConfig
 from icpslam.spatial.preprocess import PreprocessConfig
 
 DeskewMode = Literal["auto", "off", "azimuth"]
@@ -76,7 +78,12 @@ class MimSlamConfig(Config):
     levels: int = cfield(
         3, "1: scan-to-scan only (standard ICP), 2: + scan-to-keyframe map, 3: + loop closure", ge=1, le=3
     )
-    method: str = cfield("point_to_plane", "Registration method of levels 1 and 2 (Algorithm 1: point_to_plane)")
+    method: Method = cfield(
+        "point_to_plane",
+        "Registration method of level 1, and of level 2 unless level2_method is set (Algorithm 1: "
+        "point_to_plane; gicp: plane-to-plane Generalized ICP)",
+    )
+    level2_method: Method | None = cfield(None, "Registration method of level 2 (None: method)")
     min_range: float = cfield(1.5, "Drop points closer than this (the vehicle itself)", "m", ge=0)
     max_range: float = cfield(100.0, "Drop points farther than this (above min_range)", "m", gt=0)
     deskew: DeskewMode = cfield(
@@ -157,6 +164,16 @@ class MimSlamConfig(Config):
         False, "Ground robot: keep z, roll and pitch of every pose at those of the first (planar motion)"
     )
     workers: int = cfield(1, "Threads for nearest-neighbour queries (-1 = all cores)", "threads", ge=-1)
+    judge: MatchJudgeConfig = cfield(
+        MatchJudgeConfig(),
+        "The judgement of every level-1 and level-2 match (inlier fraction, overlap, residual, deviation from the "
+        "prediction, degeneracy, agreement of the levels): a rejected match is never kept",
+    )
+    recovery: RecoveryConfig = cfield(
+        RecoveryConfig(),
+        "After a rejected match: the wide-basin search against the local map (yaw hypotheses, the zero-motion "
+        "guess, FPFH + RANSAC, coarse to fine); nothing passing marks the frame lost and re-anchors the map",
+    )
     loop: LoopClosure3DConfig = cfield(
         LoopClosure3DConfig(), "Level 3: area-neighbour loop closure (Algorithm 2): search, verification, edges"
     )
@@ -230,10 +247,11 @@ class MimSlamConfig(Config):
             normals_k=0,
         )
 
-    def registration(self, max_distance: float) -> RegistrationConfig:
-        """Levels 1 and 2's registration (Algorithm 1) with the correspondence distance ``max_distance`` (m)."""
+    def registration(self, max_distance: float, level: int = 1) -> RegistrationConfig:
+        """Level 1's or 2's registration (Algorithm 1) with the correspondence distance ``max_distance`` (m)."""
+        method = self.level2_method if level == 2 and self.level2_method is not None else self.method
         return RegistrationConfig.create(
-            method=self.method,
+            method=method,
             max_correspondence_distance=max_distance,
             kernel=self.kernel,
             kernel_scale=self.kernel_factor * max_distance,

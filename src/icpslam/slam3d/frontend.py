@@ -14,6 +14,7 @@ Every step returns a small frozen result; all that carries over from frame to fr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -23,10 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.geometry import se3
-from icpslam.registration import AdaptiveThreshold, Status, TargetCache, register
+from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
+from icpslam.registration.correspondences import TargetModel
+from icpslam.registration.judge import MatchJudge, Verdict
 from icpslam.slam3d.config import MimSlamConfig
 from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
+from icpslam.slam3d.recovery import GlobalFeatures, RecoveryResult, recover
 from icpslam.spatial import voxel_indices
 from icpslam.spatial.deskew import deskew, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan
@@ -55,6 +59,22 @@ def window_twist(
     if not stamp_end > stamp0:
         return None
     return twist_from_poses(T0, T_end, stamp_end - stamp0)
+
+
+def constant_velocity(recent: Sequence[tuple[float, FloatArray]], stamp: float) -> FloatArray:
+    """The constant-velocity prediction T_{k-1,k} from the last two frames (stamp, T_world_lidar) of ``recent``,
+    scaled to the real gap: the last motion V = T_{k-2}^-1 T_{k-1} over dt_prev, repeated for dt = stamp - t_{k-1}
+    as exp(log(V) dt / dt_prev) (the same body twist). Irregular keyframe streams, dropped frames and slow sensors
+    then get the motion of their own gap; identity with fewer than two frames."""
+    if len(recent) < 2:
+        return np.eye(4)
+    (t0, T0), (t1, T1) = recent[-2], recent[-1]
+    V = orthonormalize(se3.inverse(T0) @ T1)
+    dt_prev, dt = t1 - t0, stamp - t1
+    if not (dt_prev > 0 and dt > 0):
+        return V
+    ratio = dt / dt_prev
+    return V if ratio == 1.0 else orthonormalize(se3.exp(se3.log(V) * ratio))
 
 
 def deskew_twist(
@@ -118,6 +138,13 @@ def deskewed(P: FloatArray, times: FloatArray | None, twist: FloatArray | None) 
     return deskew(P, times, twist, reference="stamp")
 
 
+def _model(cache: TargetCache, target: FloatArray, cfg: RegistrationConfig) -> TargetModel:
+    """The full-resolution target model (tree, normals) ``cache`` holds after a registration onto ``target`` (built
+    if it has none, as after a registration that stopped before building it)."""
+    cache.bind(target, cfg)
+    return cache.model(target, None, cfg)
+
+
 @dataclass(frozen=True)
 class Prediction:
     """Predict: the motion T_{k-1,k} since the previous frame and what it implies."""
@@ -128,6 +155,12 @@ class Prediction:
     """T_{k-1} T_{k-1,k}: the prediction of the pose (None on the first frame)."""
     twist: FloatArray | None
     """The body twist (per second) that deskews this sweep; None when there is no motion estimate yet."""
+    dt_s: float = float("nan")
+    """Time since the previous frame."""
+    dt_prev_s: float | None = None
+    """The gap before that, over which the constant velocity was measured (None without it)."""
+    from_prior: bool = False
+    """The motion is an odometry / IMU prior's."""
 
 
 @dataclass(frozen=True)
@@ -163,6 +196,18 @@ class LevelEstimate:
     """Algorithm 1's fitness score: the mean squared distance of the pairs (m^2)."""
     threshold_m: float
     """The correspondence distance used (Algorithm 1, line 5)."""
+    verdict: Verdict | None = None
+    """The judgement of the match (:mod:`icpslam.registration.judge`); None when it was not judged."""
+    registration: Registration | None = None
+    recovery: RecoveryResult | None = None
+    """The wide-basin search that gave this estimate (:mod:`icpslam.slam3d.recovery`), if one ran."""
+    lost: bool = False
+    """No match passed: the estimate is the prediction and the pipeline re-anchors."""
+
+    @property
+    def accepted(self) -> bool:
+        """The registration gave the estimate and the judge accepted it."""
+        return self.usable and (self.verdict is None or self.verdict.accepted)
 
 
 @dataclass
@@ -185,6 +230,16 @@ class FrontEndState:
     covariance_since_keyframe: FloatArray = field(default_factory=lambda: np.zeros((6, 6)))
     map_targets: TargetCache = field(default_factory=TargetCache)
     """Level 2's local map only changes with a new keyframe or a pose update: its tree and normals are reused."""
+    scan_targets: TargetCache = field(default_factory=lambda: TargetCache(copy_target=False))
+    """Level 1's target model, kept after the registration for the judge's overlap test."""
+    judge1: MatchJudge = field(default_factory=MatchJudge)
+    judge2: MatchJudge = field(default_factory=MatchJudge)
+    """One judge per level: each learns the overlap, residual and spreads of its own accepted matches."""
+    search_targets: TargetCache = field(default_factory=TargetCache)
+    search_features: GlobalFeatures = field(default_factory=GlobalFeatures)
+    """The recovery search's target models and the local map's FPFH (kept while the map is unchanged)."""
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    """The recovery's RANSAC draws (seeded from ``recovery.seed``)."""
 
     @property
     def last(self) -> tuple[float, FloatArray] | None:
@@ -202,28 +257,30 @@ class FrontEnd:
             recent=deque(maxlen=config.deskew_tilt_window + 1),
             level1_threshold=AdaptiveThreshold(config.initial_threshold, max_range=config.max_range),
             level2_threshold=AdaptiveThreshold(config.initial_threshold, max_range=config.max_range),
+            judge1=MatchJudge(config.judge),
+            judge2=MatchJudge(config.judge),
+            rng=np.random.default_rng(config.recovery.seed),
         )
 
     def predict(self, stamp: float, T_prior_last_current: FloatArray | None) -> Prediction:
-        """Constant velocity, T_{k-1,k} = T_{k-2}^-1 T_{k-1}, or the prior's motion; the deskew twist from the
-        prior's motion over the elapsed time or from the recent frames (:func:`deskew_twist`)."""
+        """Constant velocity over the real gap (:func:`constant_velocity`), or the prior's motion, which wins where
+        it is given; the deskew twist from the prior's motion over the elapsed time or from the recent frames
+        (:func:`deskew_twist`)."""
         s, last = self.state, self.state.last
-        V = np.eye(4)
-        if last is not None and len(s.recent) >= 2:
-            V = se3.inverse(s.recent[-2][1]) @ last[1]
+        V = constant_velocity(s.recent, stamp)
         if T_prior_last_current is not None:
-            V = np.asarray(T_prior_last_current, dtype=float)
-        V = orthonormalize(V)
+            V = orthonormalize(np.asarray(T_prior_last_current, dtype=float))
         if last is None:
             return Prediction(V, None, None)
         twist = None
         dt = stamp - last[0]
+        dt_prev = last[0] - s.recent[-2][0] if len(s.recent) >= 2 else None
         if dt > 0 and T_prior_last_current is not None:
             twist = twist_from_poses(np.eye(4), V, dt)
         elif len(s.recent) >= 2:
             # The last frame's motion, its tilt rates averaged (deskew_twist), ending at the previous frame.
             twist = self._twist(last[1], last[0], ago=1)
-        return Prediction(V, last[1] @ V, twist)
+        return Prediction(V, last[1] @ V, twist, dt, dt_prev, T_prior_last_current is not None)
 
     def deskew(self, pre: PreprocessedScan, prediction: Prediction) -> Source:
         """The kept points deskewed with the prediction's twist, and the registered subset."""
@@ -237,22 +294,33 @@ class FrontEnd:
 
     def level1(self, source: Source, prediction: Prediction) -> LevelEstimate:
         """Level 1: Algorithm 1 of the source onto the previous frame's cloud from T_{k-1,k}; the pose
-        T_k = T_{k-1} T_{k-1,k} (Sec. 3.2), or the prediction when the registration failed."""
+        T_k = T_{k-1} T_{k-1,k} (Sec. 3.2), or the prediction when the registration failed. Judged by the level's
+        :class:`~icpslam.registration.judge.MatchJudge`."""
         last, target = self.state.last, self.state.target
         assert last is not None and target is not None and prediction.T_world_predicted is not None
         thr = self._threshold(self.state.level1_threshold)
         V = prediction.T_last_current
-        r = register(source.registered, target, init=V, config=self.config.registration(thr))
+        cfg = self.config.registration(thr, level=1)
+        r = register(source.registered, target, init=V, config=cfg, target_cache=self.state.scan_targets)
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
-        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr)
+        ev = self.state.judge1.evidence(
+            r, se3.transform_points(r.T_target_source, source.registered),
+            _model(self.state.scan_targets, target, cfg), dt=prediction.dt_s, dt_prev=prediction.dt_prev_s,
+            T_motion=r.T_target_source, T_deviation=se3.inverse(V) @ r.T_target_source,
+        )  # fmt: skip
+        verdict = self.state.judge1.judge(ev)
+        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r)
 
     def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
-        """Level 2: Algorithm 1 of the source onto the local map from level 1's pose; level 1's estimate stays
-        when the registration fails."""
+        """Level 2: Algorithm 1 of the source onto the local map from level 1's pose (from the prediction when the
+        judge rejected level 1); the starting estimate stays when the registration fails. Judged against the
+        prediction and, when level 1 was accepted, for its agreement with level 1."""
+        assert prediction.T_world_predicted is not None
+        start = level1.T_world_lidar if level1.accepted else prediction.T_world_predicted
         points = source.registered
-        twist = None if source.times is None else self._twist(level1.T_world_lidar, stamp)
+        twist = None if source.times is None else self._twist(start, stamp)
         if source.times is not None and twist is not None:
             # Level 1 measured this scan's motion: deskew the source again with it before level 2 (the
             # prediction's twist is wrong wherever the motion changes, e.g. entering a turn).
@@ -260,29 +328,107 @@ class FrontEnd:
             self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
         thr = self._threshold(self.state.level2_threshold)
-        cfg = self.config.registration(thr)
-        r = register(points, local, init=level1.T_world_lidar, config=cfg, target_cache=self.state.map_targets)
+        cfg = self.config.registration(thr, level=2)
+        r = register(points, local, init=start, config=cfg, target_cache=self.state.map_targets)
         if r.status in USABLE:
             T = r.T_target_source
             out = LevelEstimate(r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr)
         else:
-            out = LevelEstimate(r.status, False, level1.T_world_lidar, level1.covariance, level1.fitness_score, thr)
-        correction = se3.inverse(level1.T_world_lidar) @ out.T_world_lidar
+            out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
+        last = self.state.last
+        assert last is not None
+        # The levels' agreement is evidence only when level 1 fixed every direction (a degenerate one slides).
+        agree_with_level1 = level1.accepted and level1.status is not Status.DEGENERATE
+        ev = self.state.judge2.evidence(
+            r, se3.transform_points(r.T_target_source, points), _model(self.state.map_targets, local, cfg),
+            dt=prediction.dt_s, dt_prev=prediction.dt_prev_s, T_motion=se3.inverse(last[1]) @ r.T_target_source,
+            T_deviation=se3.inverse(prediction.T_world_predicted) @ r.T_target_source,
+            T_disagreement=se3.inverse(level1.T_world_lidar) @ r.T_target_source if agree_with_level1 else None,
+        )  # fmt: skip
+        out = dataclasses.replace(out, verdict=self.state.judge2.judge(ev), registration=r)
+        correction = se3.inverse(start) @ out.T_world_lidar
         self.state.level2_threshold.update(correction, prediction.T_last_current)
         return out
+
+    def recover(
+        self, source: Source, prediction: Prediction, level1: LevelEstimate, estimate: LevelEstimate
+    ) -> LevelEstimate:
+        """After a rejected match: the wide-basin search (:func:`icpslam.slam3d.recovery.recover`) against the local
+        map (the previous scan at ``levels=1``) from the rejected answers, the prediction, the previous pose, the yaw
+        turns and a global FPFH + RANSAC start; the best that the level's judge accepts in ``recover`` mode. None
+        passing: the prediction, marked ``lost``."""
+        s = self.state
+        last = s.last
+        assert last is not None and prediction.T_world_predicted is not None
+        key: object
+        if self.config.steps.scan_to_map:
+            target, key = self.keyframes.local_map(), ("map", self.keyframes.version)
+            frame, judge = np.eye(4), s.judge2
+            answers = [(n, e.T_world_lidar, e.registration) for n, e in (("level1", level1), ("level2", estimate))]
+        else:
+            assert s.target is not None
+            target, key = s.target, ("scan", id(s.target))
+            frame, judge = last[1], s.judge1
+            answers = [("level1", se3.inverse(last[1]) @ level1.T_world_lidar, level1.registration)]
+        # Poses of the search are T_target_lidar: the world (local map) or the previous scan's frame.
+        T_prev = se3.inverse(frame) @ last[1]
+        T_pred = se3.inverse(frame) @ prediction.T_world_predicted
+
+        search_cfg = self.config.recovery.registration()
+
+        def judged(r: Registration, T: FloatArray, points: FloatArray) -> Verdict:
+            ev = judge.evidence(
+                r, se3.transform_points(T, points), _model(s.search_targets, target, search_cfg),
+                dt=prediction.dt_s, dt_prev=prediction.dt_prev_s, T_motion=se3.inverse(T_prev) @ T,
+                T_deviation=se3.inverse(T_pred) @ T,
+            )  # fmt: skip
+            return judge.judge(ev, mode="recover")
+
+        result = recover(
+            source.cloud, target, target_key=key, answers=[(n, T, r) for n, T, r in answers if r is not None],
+            T_predicted=T_pred, T_previous=T_prev, judge=judged, config=self.config.recovery, cache=s.search_targets,
+            features=s.search_features, rng=s.rng, good_cost=judge.typical_cost(),
+        )  # fmt: skip
+        best = result.best
+        if best is None:
+            return LevelEstimate(
+                estimate.status, False, prediction.T_world_predicted, None, float("nan"), estimate.threshold_m,
+                estimate.verdict, estimate.registration, result, lost=True,
+            )  # fmt: skip
+        T = frame @ best.T_target_source
+        r = best.registration
+        return LevelEstimate(
+            r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score),
+            self.config.recovery.max_correspondence_distance, best.verdict, r, result,
+        )  # fmt: skip
+
+    def reanchor(self) -> None:
+        """After a lost frame: forget the motion (the next prediction is no motion) and let the local map start
+        again from the frame's keyframe (:meth:`KeyframeStore.reanchor`, called by the pipeline with it)."""
+        s = self.state
+        last = s.last
+        s.recent = deque([] if last is None else [last], maxlen=s.recent.maxlen)
 
     def update(
         self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate, estimate: LevelEstimate
     ) -> tuple[FloatArray, FloatArray]:
         """The frame's pose (planar when asked) and its kept cloud, deskewed with the motion just estimated; level
-        1's adaptive threshold learns from the correction of the prediction (KISS-ICP's model update)."""
+        1's adaptive threshold learns from the correction of the prediction (KISS-ICP's model update), each level's
+        judge from the matches it accepted (a recovered frame teaches the judge of the level it replaced)."""
         s = self.state
         T = estimate.T_world_lidar
         if self.config.planar:
             T = planar(T, T_WORLD_FIRST)
         assert prediction.T_world_predicted is not None
-        correction = se3.inverse(prediction.T_world_predicted) @ level1.T_world_lidar
-        s.level1_threshold.update(correction, prediction.T_last_current)
+        if not estimate.lost:
+            measured = level1 if level1.accepted else estimate
+            correction = se3.inverse(prediction.T_world_predicted) @ measured.T_world_lidar
+            s.level1_threshold.update(correction, prediction.T_last_current)
+        if level1.accepted and level1.verdict is not None:
+            s.judge1.learn(level1.verdict.evidence)
+        final_judge = s.judge2 if self.config.steps.scan_to_map else s.judge1
+        if estimate is not level1 and estimate.accepted and estimate.verdict is not None:
+            final_judge.learn(estimate.verdict.evidence)
         cloud = source.cloud
         if source.times is not None:
             # The motion just estimated ends at this scan: the previous scan and the keyframes then carry the

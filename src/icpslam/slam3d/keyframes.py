@@ -80,6 +80,8 @@ class KeyframeStore:
     archive_after: int = 0
     """The ``max(archive_after, local_keyframes)`` newest keyframes keep their cloud; older ones are archived."""
     keyframes: list[Keyframe3D] = field(default_factory=list)
+    anchor: int = 0
+    """The local map uses keyframes from this one on: after a lost frame it starts again from its keyframe."""
     _version: int = 0
     _cache_key: tuple[int, int] | None = None
     _cache: FloatArray | None = None
@@ -126,6 +128,16 @@ class KeyframeStore:
         """Invalidate the cached local map (after a keyframe's cloud was replaced)."""
         self._version += 1
 
+    @property
+    def version(self) -> tuple[int, int]:
+        """Changes whenever the local map may have: keyframes added or moved, clouds replaced, a re-anchor."""
+        return self._version, len(self.keyframes)
+
+    def reanchor(self) -> None:
+        """The local map starts again from the newest keyframe (the pipeline lost track before it)."""
+        self.anchor = max(len(self.keyframes) - 1, 0)
+        self._version += 1
+
     def positions(self) -> FloatArray:
         if not self.keyframes:
             return np.zeros((0, 3))
@@ -156,7 +168,7 @@ class KeyframeStore:
         n = len(self.keyframes)
         key = (self._version, n)
         if self._cache is None or self._cache_key != key:
-            ids = range(max(0, n - self.local_keyframes), n)
+            ids = range(max(self.anchor, n - self.local_keyframes), n)
             self._cache = self.merged(ids, voxel=self.local_voxel)
             self._cache_key = key
         return self._cache

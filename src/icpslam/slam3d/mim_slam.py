@@ -31,6 +31,7 @@ relative to its reference keyframe, so the final trajectory follows the optimize
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import resource
 import sys
@@ -47,11 +48,13 @@ from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import PoseGraph
 from icpslam.registration import Status
+from icpslam.registration.judge import REASONS, Verdict
 from icpslam.slam3d.backend import BackEnd
 from icpslam.slam3d.config import MimSlamConfig, default_optimizer_config
-from icpslam.slam3d.frontend import FrontEnd, LevelEstimate, Source
+from icpslam.slam3d.frontend import FrontEnd, LevelEstimate, Prediction, Source
 from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
 from icpslam.slam3d.loop_closure import LoopCandidate3D
+from icpslam.slam3d.recovery import RECOVERY_KINDS, recovery_kind
 from icpslam.spatial import voxel_downsample
 from icpslam.spatial.preprocess import PreprocessedScan, preprocess_scan
 
@@ -87,6 +90,13 @@ class FrameResult:
     loops: int = 0
     threshold_m: float = float("nan")
     time_ms: dict[str, float] = field(default_factory=dict)
+    verdict1: Verdict | None = None
+    verdict2: Verdict | None = None
+    """The judgements of levels 1 and 2 (:mod:`icpslam.registration.judge`)."""
+    recovered: str = ""
+    """The hypothesis of the wide-basin search that gave the pose (empty: none ran or none passed)."""
+    lost: bool = False
+    """No match passed: the pose is the prediction and the map re-anchored at this frame."""
 
 
 @dataclass
@@ -103,6 +113,9 @@ class MimSlamResult:
     graph: PoseGraph
     candidates: list[LoopCandidate3D]
     counts: dict[str, int]
+    judgement: dict[str, int]
+    """Rejected matches by level and reason (``rejected_level1_overlap``, ...), recoveries by how
+    (``recovered_by_yaw``, ...), ``frames_recovered``, ``frames_lost``."""
     timing_ms: dict[str, FloatArray]
     log: list[str]
     peak_rss_mb: float
@@ -137,6 +150,7 @@ class MimSlamResult:
         }
         for name, count in self.counts.items():
             out[f"count_{name}"] = int(count)
+        out.update({k: int(v) for k, v in self.judgement.items()})
         for name, v in ms.items():
             out[f"{name}_median_ms"] = float(np.median(v))
             out[f"{name}_mean_ms"] = float(np.mean(v))
@@ -224,8 +238,15 @@ class MimSlam:
             "degenerate": 0,
             "deskewed": 0,
         }
+        self.judgement: dict[str, int] = {"frames_recovered": 0, "frames_lost": 0}
+        """Rejections by level and reason, recoveries by how, lost frames (flat keys of metrics.json)."""
+        for level in (1, 2):
+            for reason in REASONS:
+                self.judgement[f"rejected_level{level}_{reason}"] = 0
+        for kind in RECOVERY_KINDS:
+            self.judgement[f"recovered_by_{kind}"] = 0
         self._timing: dict[str, list[float]] = {
-            k: [] for k in ("preprocess", "level1", "level2", "keyframe", "loop", "total")
+            k: [] for k in ("preprocess", "level1", "level2", "recovery", "keyframe", "loop", "total")
         }
 
     @property
@@ -267,17 +288,22 @@ class MimSlam:
             return self._first_frame(scan, source, T_odom_lidar, clock)
         level1 = front.level1(source, prediction)  # Algorithm 1 scan-to-scan: T_k = T_{k-1} T_{k-1,k} (Sec. 3.2)
         clock.lap("level1")
-        estimate = level1
+        level2 = None
         if self.steps.scan_to_map:
-            estimate = front.level2(scan.stamp, source, prediction, level1)  # Algorithm 1 onto the local map
+            level2 = front.level2(scan.stamp, source, prediction, level1)  # Algorithm 1 onto the local map
             clock.lap("level2")
-        self._count(level1, estimate)
+        estimate = level1 if level2 is None else level2
+        if not estimate.accepted:  # the judge rejected the frame's match: never kept, searched again
+            estimate = self._recover(scan, source, prediction, level1, estimate)
+            clock.lap("recovery")
+        self._count(scan, level1, level2, estimate)
         T, cloud = front.update(scan.stamp, source, prediction, level1, estimate)  # thresholds, re-deskew
-        kf = self._accept(scan, T, cloud, estimate.covariance, estimate.fitness_score, T_odom_lidar)  # keyframe
+        kf = self._accept(scan, T, cloud, estimate.covariance, estimate.fitness_score, T_odom_lidar,
+                          lost=estimate.lost, dt=prediction.dt_s)  # keyframe  # fmt: skip
         clock.lap()
         loops = self._loop_search(kf) if kf is not None and self.steps.loop_search else 0  # Algorithm 2
         clock.lap("loop")
-        return self._frame_result(scan, level1, estimate, kf, loops, clock)
+        return self._frame_result(scan, (level1, level2), estimate, kf, loops, clock)
 
     def _in_order(self, scan: LidarScan) -> bool:
         """False (counted, logged) for a scan whose stamp is not after the previous accepted one."""
@@ -306,13 +332,51 @@ class MimSlam:
         self._record_timing(timing)
         return FrameResult(scan.index, scan.stamp, T, keyframe=0, time_ms=timing)
 
-    def _count(self, level1: LevelEstimate, estimate: LevelEstimate) -> None:
-        """Failed registrations (the frame kept the previous estimate) and degenerate ones that gave the pose."""
-        if not level1.usable:
-            self.counts["level1_failures"] += 1
-        if self.steps.scan_to_map and not estimate.usable:
-            self.counts["level2_failures"] += 1
-        elif estimate.status is Status.DEGENERATE:
+    def _recover(
+        self, scan: LidarScan, source: Source, prediction: Prediction, level1: LevelEstimate, estimate: LevelEstimate
+    ) -> LevelEstimate:
+        """The wide-basin search after a rejected match (:mod:`icpslam.slam3d.recovery`), logged; without it (or
+        when nothing passes) the frame is lost: the prediction, and the pipeline re-anchors."""
+        assert prediction.T_world_predicted is not None
+        if self.config.recovery.enabled:
+            out = self.front.recover(source, prediction, level1, estimate)
+        else:
+            out = dataclasses.replace(estimate, usable=False, T_world_lidar=prediction.T_world_predicted, lost=True)
+        rec = out.recovery
+        tried = "" if rec is None else f" ({rec.time_ms:.0f} ms: {rec.describe()})"
+        if out.lost:
+            self.log(f"frame {scan.index}: LOST: no hypothesis passed the judge{tried}; the map re-anchors here")
+        elif rec is not None and rec.best is not None:
+            ev = rec.best.verdict.evidence
+            self.log(
+                f"frame {scan.index}: recovered by {rec.best.label} (overlap {ev.overlap:.2f}, consensus "
+                f"{ev.consensus:.2f}, residual "
+                f"{ev.residual_m:.3f} m, motion {ev.motion_m:.2f} m / {ev.motion_deg:.1f} deg){tried}"
+            )
+        return out
+
+    def _count(
+        self, scan: LidarScan, level1: LevelEstimate, level2: LevelEstimate | None, estimate: LevelEstimate
+    ) -> None:
+        """Every rejection by level and reason (logged with the frame), the recoveries by how, the lost frames; the
+        degenerate registrations that gave the pose."""
+        for level, e in ((1, level1), (2, level2)):
+            v = None if e is None else e.verdict
+            if v is None or v.accepted:
+                continue
+            self.counts[f"level{level}_failures"] += 1
+            for reason in v.reasons:
+                key = f"rejected_level{level}_{reason}"
+                self.judgement[key] = self.judgement.get(key, 0) + 1
+            self.log(f"frame {scan.index}: level {level} rejected: {v.describe()}")
+        rec = estimate.recovery
+        if rec is not None and rec.best is not None and not estimate.lost:
+            self.judgement["frames_recovered"] += 1
+            kind = recovery_kind(rec.best.label)
+            self.judgement[f"recovered_by_{kind}"] = self.judgement.get(f"recovered_by_{kind}", 0) + 1
+        if estimate.lost:
+            self.judgement["frames_lost"] += 1
+        if estimate.status is Status.DEGENERATE and estimate.accepted:
             self.counts["degenerate"] += 1
 
     def _accept(
@@ -324,14 +388,22 @@ class MimSlam:
         score: float,
         T_odom: FloatArray | None,
         force_keyframe: bool = False,
+        lost: bool = False,
+        dt: float = float("nan"),
     ) -> Keyframe3D | None:
         """Advance the front end to the frame's pose; the keyframe step: a new keyframe when due (or forced),
-        handed to the back end's graph."""
+        handed to the back end's graph. A ``lost`` frame (no match passed, its pose is the prediction) is made a
+        keyframe whose odometry edge has only the platform's motion limits over ``dt`` as its stds, and the map
+        and the motion model start again from it (re-anchoring)."""
         cfg = self.config
         T = self.front.advance(scan.stamp, T, cloud, covariance)
         kf: Keyframe3D | None = None
-        if force_keyframe or keyframe_needed(
-            self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
+        if (
+            lost
+            or force_keyframe
+            or keyframe_needed(
+                self.keyframes.last.T_world_kf, T, cfg.keyframe_distance, math.radians(cfg.keyframe_angle_deg)
+            )
         ):
             t0 = time.perf_counter()
             kf = Keyframe3D(
@@ -345,7 +417,15 @@ class MimSlam:
                 fitness_score=score,
                 T_odom_kf=None if T_odom is None else np.asarray(T_odom, dtype=float).copy(),
             )
-            self.back.add_keyframe(kf, self.front.take_covariance())
+            lost_sigmas = None
+            if lost:
+                j = cfg.judge
+                gap = dt if math.isfinite(dt) and dt > 0 else 1.0
+                lost_sigmas = (max(1.0, j.max_speed * gap), min(math.pi, math.radians(j.max_rotation_rate) * gap))
+            self.back.add_keyframe(kf, self.front.take_covariance(), lost_sigmas)
+            if lost:
+                self.keyframes.reanchor()
+                self.front.reanchor()
             self._timing["keyframe"].append((time.perf_counter() - t0) * 1e3)
         self.track.add(scan.stamp, scan.index, T, self.keyframes.last)
         return kf
@@ -363,7 +443,7 @@ class MimSlam:
     def _frame_result(
         self,
         scan: LidarScan,
-        level1: LevelEstimate,
+        levels: tuple[LevelEstimate, LevelEstimate | None],
         estimate: LevelEstimate,
         kf: Keyframe3D | None,
         loops: int,
@@ -371,17 +451,23 @@ class MimSlam:
     ) -> FrameResult:
         timing = clock.total()
         self._record_timing(timing)
+        level1, level2 = levels
+        rec = estimate.recovery
         return FrameResult(
             scan.index,
             scan.stamp,
             self.front.pose(),
             level1=level1.status.value,
-            level2=estimate.status.value if self.steps.scan_to_map else "",
+            level2="" if level2 is None else level2.status.value,
             fitness_score=estimate.fitness_score,
             keyframe=None if kf is None else kf.id,
             loops=loops,
             threshold_m=level1.threshold_m,
             time_ms=timing,
+            verdict1=level1.verdict,
+            verdict2=None if level2 is None else level2.verdict,
+            recovered="" if rec is None or rec.best is None or estimate.lost else rec.best.label,
+            lost=estimate.lost,
         )
 
     def _record_timing(self, timing: dict[str, float]) -> None:
@@ -409,6 +495,7 @@ class MimSlam:
             graph=graph,
             candidates=list(self.candidates),
             counts=dict(self.counts),
+            judgement=dict(self.judgement),
             timing_ms={k: np.asarray(v) for k, v in self._timing.items()},
             log=list(self._log),
             peak_rss_mb=_peak_rss_mb(),

@@ -1,0 +1,245 @@
+"""Recovery from a rejected match: a wide-basin search of the scan's pose against the local map (item 2 of issue 18).
+
+When the judge (:mod:`icpslam.registration.judge`) rejects a frame's final match, the front end does not keep it:
+it searches again from many starting points and keeps the best answer that passes the judge's checks:
+
+1. the rejected level-1 and level-2 answers themselves (a match rejected only for its departure from the
+   prediction is kept when the search confirms it),
+2. the motion model's prediction and the zero-motion guess (a handheld sensor's swing reverses),
+3. the prediction turned about the sensor's vertical axis by each of ``yaw_hypotheses_deg``,
+4. a global, correspondence-free start: FPFH features and RANSAC (:mod:`icpslam.registration.global_`) of the scan
+   against the local map around the predicted position,
+
+each but the first refined coarse to fine over the voxel pyramid ``pyramid_voxel_sizes`` (point-to-plane ICP with
+a correspondence distance that shrinks with the voxel). The hypotheses are judged with ``mode="recover"``: the
+gates on the prediction (which is what failed) are dropped, the quality gates (overlap, residual, inliers) and the
+platform's motion limits stay. The one that fits the map best wins (the lowest truncated least squares cost of its
+points' distances from the map's surfaces, :attr:`icpslam.registration.judge.Fit.cost`); hypotheses within
+``tie_cost`` of it are a tie, which the motion model decides (the one closest to the prediction). If none passes,
+the frame is lost: the pipeline re-anchors (:class:`icpslam.slam3d.mim_slam.MimSlam`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpslam.config import Config
+from icpslam.config import field as cfield
+from icpslam.geometry import se3
+from icpslam.registration import Registration, RegistrationConfig, TargetCache, register
+from icpslam.registration.global_ import Features, GlobalRegistrationConfig, global_register
+from icpslam.registration.judge import Verdict
+from icpslam.spatial import voxel_downsample
+
+FloatArray = NDArray[np.float64]
+JudgeFn = Callable[[Registration, FloatArray, FloatArray], Verdict]
+"""Judges a hypothesis: its registration, its pose T_target_source and the scan points it registered (those the
+overlap is measured on: the same for every hypothesis of a search)."""
+
+
+class RecoveryConfig(Config):
+    """The wide-basin search after a rejected match (:func:`recover`)."""
+
+    enabled: bool = cfield(True, "Search again after a rejected match (off: the frame is lost at once)")
+    yaw_hypotheses_deg: tuple[float, ...] = cfield(
+        (-45.0, -20.0, 20.0, 45.0, 90.0, -90.0, 180.0),
+        "Starting points turned about the sensor's vertical axis from the prediction",
+        "deg",
+    )
+    zero_motion: bool = cfield(True, "Also start from the previous pose (no motion since the last frame)")
+    global_registration: bool = cfield(
+        True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
+    )
+    voxel: float = cfield(1.0, "The scan is registered at this voxel in the search", "m", gt=0)
+    pyramid_voxel_sizes: tuple[float, ...] = cfield(
+        (2.0,),
+        "Coarse-to-fine levels before the search voxel (positive, decreasing; a level's pair gate is 1.5 times its "
+        "voxel). Coarser levels let a start near the truth slide away in narrow places",
+        "m",
+    )
+    max_correspondence_distance: float = cfield(2.0, "Pair gate of the finest level", "m", gt=0)
+    tie_cost: float = cfield(
+        0.03,
+        "Hypotheses whose fit cost (truncated least squares, 0 to 1) is within this of the best are a tie, decided "
+        "by the motion model: the one closest to the prediction wins (along a corridor the scan cannot tell)",
+        "-",
+        ge=0,
+        le=1,
+    )
+    max_iterations: int = cfield(20, "ICP iterations per pyramid level", "iterations", ge=1)
+    crop_radius: float = cfield(
+        80.0, "The local map is cut to this radius around the predicted position for the global start", "m", gt=0
+    )
+    seed: int = cfield(0, "Seed of the RANSAC draws (one generator per run)")
+    global_: GlobalRegistrationConfig = cfield(
+        GlobalRegistrationConfig(), "FPFH features and RANSAC of the global start"
+    )
+
+    def registration(self) -> RegistrationConfig:
+        return RegistrationConfig.create(
+            method="point_to_plane",
+            max_correspondence_distance=self.max_correspondence_distance,
+            max_iterations=self.max_iterations,
+            pyramid_voxel_sizes=self.pyramid_voxel_sizes,
+            pyramid_distance_factor=1.5,
+            kernel="geman_mcclure",
+            kernel_scale=self.max_correspondence_distance / 4.0,
+            translation_tolerance=1e-3,
+            rotation_tolerance=1e-4,
+        )
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One starting point of the search and where it ended."""
+
+    label: str
+    """``level1``, ``level2``, ``prediction``, ``zero_motion``, ``yaw+45``, ``global``, ..."""
+    T_target_source: FloatArray
+    registration: Registration
+    verdict: Verdict
+
+    @property
+    def cost(self) -> float:
+        """The fit cost on the target (:attr:`icpslam.registration.judge.Fit.cost`, lower is better)."""
+        return self.verdict.evidence.fit_cost
+
+    @property
+    def departure(self) -> float:
+        """Departure from the prediction in units of its expected spread (the larger of translation and rotation)."""
+        ev = self.verdict.evidence
+        if not (ev.spread_m > 0 and ev.spread_deg > 0 and math.isfinite(ev.deviation_m)):
+            return math.inf
+        return max(ev.deviation_m / ev.spread_m, ev.deviation_deg / ev.spread_deg)
+
+
+@dataclass(frozen=True)
+class RecoveryResult:
+    """The search for one frame: the winner (None: lost) and every hypothesis tried."""
+
+    best: Hypothesis | None
+    tried: tuple[Hypothesis, ...]
+    time_ms: float
+
+    def describe(self) -> str:
+        parts = []
+        for h in self.tried:
+            ev = h.verdict.evidence
+            mark = "*" if h is self.best else ""
+            verdict = "ok" if h.verdict.accepted else "/".join(h.verdict.reasons)
+            parts.append(
+                f"{mark}{h.label} ov {ev.overlap:.2f} cons {ev.consensus:.2f} cost {ev.fit_cost:.3f} "
+                f"res {ev.residual_m:.3f} {verdict}"
+            )
+        return ", ".join(parts)
+
+
+RECOVERY_KINDS = ("level1", "level2", "prediction", "zero_motion", "yaw", "global")
+"""How a frame can be recovered: its own rejected level-1 or level-2 answer confirmed by the search, or the search
+started from the prediction, the previous pose, a yaw turn or the global FPFH + RANSAC start."""
+
+
+def recovery_kind(label: str) -> str:
+    """The kind (one of :data:`RECOVERY_KINDS`) of a hypothesis label (``yaw+45`` is a ``yaw``)."""
+    return "yaw" if label.startswith("yaw") else label
+
+
+def yaw_turn(T: FloatArray, degrees: float) -> FloatArray:
+    """``T`` turned by ``degrees`` about its own z axis (the sensor's vertical)."""
+    return T @ se3.exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.radians(degrees)]))
+
+
+@dataclass
+class GlobalFeatures:
+    """The local map's FPFH, computed once per map version (the map changes with a keyframe)."""
+
+    key: object = None
+    features: Features | None = None
+    centre: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+    def of(self, target: FloatArray, key: object, centre: FloatArray, config: RecoveryConfig) -> Features:
+        """The features of ``target`` (whose version is ``key``) within ``crop_radius`` of ``centre``; recomputed
+        when the map changed or the centre moved by more than a quarter of the radius."""
+        far = float(np.linalg.norm(centre - self.centre)) > config.crop_radius / 4
+        if self.features is None or self.key != key or far:
+            near = np.linalg.norm(target - centre, axis=1) <= config.crop_radius
+            self.features = Features.of(target[near], config.global_)
+            self.key, self.centre = key, centre.copy()
+        return self.features
+
+
+def recover(
+    points: FloatArray,
+    target: FloatArray,
+    *,
+    target_key: object,
+    answers: Sequence[tuple[str, FloatArray, Registration]],
+    T_predicted: FloatArray,
+    T_previous: FloatArray,
+    judge: JudgeFn,
+    config: RecoveryConfig,
+    cache: TargetCache,
+    features: GlobalFeatures,
+    rng: np.random.Generator,
+    good_cost: float = float("nan"),
+) -> RecoveryResult:
+    """The wide-basin search of ``points`` (the scan, its own frame) against ``target`` (the local map, or the
+    previous scan; ``target_key`` its version), all poses T_target_source: ``answers`` are the rejected matches
+    (label, pose, registration),
+    judged again as they are; then the prediction, the previous pose, the yaw turns under 60 deg, the global start
+    and the wider turns, each refined coarse to fine, the later ones only while no passing hypothesis reaches
+    ``good_cost`` (the median fit cost of the recently accepted matches). Returns the best hypothesis that ``judge``
+    accepts, or None as ``best`` (lost)."""
+    t0 = time.perf_counter()
+    src = voxel_downsample(points, config.voxel, "closest") if points.shape[0] else points
+    tried: list[Hypothesis] = [Hypothesis(label, T, reg, judge(reg, T, src)) for label, T, reg in answers]
+    reg_cfg = config.registration()
+
+    def best() -> Hypothesis | None:
+        return choose(tried, config.tie_cost)
+
+    def start(label: str, T0: FloatArray) -> None:
+        r = register(src, target, init=T0, config=reg_cfg, target_cache=cache)
+        tried.append(Hypothesis(label, r.T_target_source, r, judge(r, r.T_target_source, src)))
+
+    # Nearest guesses first; the wider ones only while no hypothesis fits as well as the accepted matches do.
+    start("prediction", T_predicted)
+    if config.zero_motion:
+        start("zero_motion", T_previous)
+    turns = sorted(config.yaw_hypotheses_deg, key=abs)
+    near, far = [d for d in turns if abs(d) < 60], [d for d in turns if abs(d) >= 60]
+    for d in near:
+        if _good(best(), good_cost):
+            break
+        start(f"yaw{d:+g}", yaw_turn(T_predicted, d))
+    if config.global_registration and not _good(best(), good_cost) and src.shape[0] >= config.global_.min_inliers:
+        tf = features.of(target, target_key, T_predicted[:3, 3], config)
+        g = global_register(Features.of(src, config.global_), tf, config.global_, rng)
+        if g.found:
+            start("global", g.T_target_source)
+    for d in far:
+        if _good(best(), good_cost):
+            break
+        start(f"yaw{d:+g}", yaw_turn(T_predicted, d))
+    return RecoveryResult(best(), tuple(tried), (time.perf_counter() - t0) * 1e3)
+
+
+def choose(hypotheses: Sequence[Hypothesis], tie: float) -> Hypothesis | None:
+    """The passing hypothesis with the lowest fit cost; among those within ``tie`` of it, the one closest to the
+    prediction (None when none passes)."""
+    passing = [h for h in hypotheses if h.verdict.accepted]
+    if not passing:
+        return None
+    low = min(h.cost for h in passing)
+    return min((h for h in passing if h.cost <= low + tie), key=lambda h: h.departure)
+
+
+def _good(h: Hypothesis | None, cost: float) -> bool:
+    """A passing hypothesis that fits as well as the recently accepted matches: the search can stop."""
+    return h is not None and math.isfinite(cost) and h.cost <= cost
