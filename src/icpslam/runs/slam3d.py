@@ -412,11 +412,12 @@ def slam3d(
         if miss is not None:
             raise InputError(f"{prior}: the odometry prior covers none of the {len(seq)} frames ({miss})")
         lines.append(f"odometry prior: {prior} ({len(odo.poses)} poses)")
-    if seq[0].times is None:
-        # The reader warns for every scan without per-point times: once is enough, in the log.
-        lines.append(f"{seq[0].source or data}: the scans carry no per-point time: they are not deskewed")
     with warnings.catch_warnings():
+        # The reader warns for every scan without per-point times: once is enough, in the log.
         warnings.simplefilter("ignore", NoPointTimeWarning)
+        first = seq[0]
+        if first.times is None:
+            lines.append(f"{first.source or data}: the scans carry no per-point time: they are not deskewed")
         result, frames, wall = slam3d_run(seq, config, prior=odo, log=lines, total=len(seq), progress=progress)
     if odo is not None:
         lines.append(_prior_used(odo, frames))
@@ -470,6 +471,7 @@ def judgement_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
         )
         rows.append(("frames recovered", f"{int(metrics['frames_recovered'])}" + (f" ({how})" if how else "")))
         rows.append(("frames lost (re-anchored)", f"{int(metrics.get('frames_lost', 0))}"))
+        rows.append(("frames searched without a velocity", f"{int(metrics.get('frames_searched_blind', 0))}"))
     return rows
 
 

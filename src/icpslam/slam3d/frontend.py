@@ -31,7 +31,7 @@ from icpslam.slam3d.config import MimSlamConfig
 from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
 from icpslam.slam3d.recovery import GlobalFeatures, RecoveryResult, recover
-from icpslam.spatial import voxel_indices
+from icpslam.spatial import voxel_downsample, voxel_indices
 from icpslam.spatial.deskew import deskew, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan
 
@@ -395,11 +395,24 @@ class FrontEnd:
                 estimate.status, False, prediction.T_world_predicted, None, float("nan"), estimate.threshold_m,
                 estimate.verdict, estimate.registration, result, lost=True,
             )  # fmt: skip
-        T = frame @ best.T_target_source
-        r = best.registration
+        T_best, r, verdict = best.T_target_source, best.registration, best.verdict
+        thr = self.config.recovery.max_correspondence_distance
+        if best.label not in ("level1", "level2"):
+            # The search ends on its coarse voxel: finish with the level's own registration (its points and pair
+            # gate) from the winner, kept when the judge still accepts it and it fits no worse (coarse to fine).
+            level = 2 if self.config.steps.scan_to_map else 1
+            thr = self._threshold(s.level2_threshold if level == 2 else s.level1_threshold)
+            cfg = self.config.registration(thr, level=level)
+            cache = s.map_targets if level == 2 else s.scan_targets
+            fine = register(source.registered, target, init=T_best, config=cfg, target_cache=cache)
+            if fine.status in USABLE:
+                src = voxel_downsample(source.cloud, self.config.recovery.voxel, "closest")
+                v = judged(fine, fine.T_target_source, src)
+                if v.accepted and v.evidence.fit_cost <= best.cost + self.config.recovery.tie_cost:
+                    T_best, r, verdict = fine.T_target_source, fine, v
+        T = frame @ T_best
         return LevelEstimate(
-            r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score),
-            self.config.recovery.max_correspondence_distance, best.verdict, r, result,
+            r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr, verdict, r, result,
         )  # fmt: skip
 
     def reanchor(self) -> None:

@@ -238,7 +238,7 @@ class MimSlam:
             "degenerate": 0,
             "deskewed": 0,
         }
-        self.judgement: dict[str, int] = {"frames_recovered": 0, "frames_lost": 0}
+        self.judgement: dict[str, int] = {"frames_recovered": 0, "frames_lost": 0, "frames_searched_blind": 0}
         """Rejections by level and reason, recoveries by how, lost frames (flat keys of metrics.json)."""
         for level in (1, 2):
             for reason in REASONS:
@@ -293,7 +293,11 @@ class MimSlam:
             level2 = front.level2(scan.stamp, source, prediction, level1)  # Algorithm 1 onto the local map
             clock.lap("level2")
         estimate = level1 if level2 is None else level2
-        if not estimate.accepted:  # the judge rejected the frame's match: never kept, searched again
+        # A rejected match is never kept: searched again. Without a measured velocity (the first motion, or after a
+        # re-anchor) and no prior, the prediction is no motion at all and the local match started blind: searched too.
+        rc = self.config.recovery
+        blind = prediction.dt_prev_s is None and not prediction.from_prior and rc.enabled and rc.search_without_velocity
+        if not estimate.accepted or blind:
             estimate = self._recover(scan, source, prediction, level1, estimate)
             clock.lap("recovery")
         self._count(scan, level1, level2, estimate)
@@ -370,7 +374,10 @@ class MimSlam:
                 self.judgement[key] = self.judgement.get(key, 0) + 1
             self.log(f"frame {scan.index}: level {level} rejected: {v.describe()}")
         rec = estimate.recovery
-        if rec is not None and rec.best is not None and not estimate.lost:
+        rejected = any(e is not None and e.verdict is not None and not e.verdict.accepted for e in (level1, level2))
+        if rec is not None and not rejected:
+            self.judgement["frames_searched_blind"] += 1  # no rejection: searched for want of a velocity
+        elif rec is not None and rec.best is not None and not estimate.lost:
             self.judgement["frames_recovered"] += 1
             kind = recovery_kind(rec.best.label)
             self.judgement[f"recovered_by_{kind}"] = self.judgement.get(f"recovered_by_{kind}", 0) + 1

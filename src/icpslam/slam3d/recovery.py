@@ -53,6 +53,11 @@ class RecoveryConfig(Config):
         "deg",
     )
     zero_motion: bool = cfield(True, "Also start from the previous pose (no motion since the last frame)")
+    search_without_velocity: bool = cfield(
+        True,
+        "Also search when the motion model has no measured velocity (the first motion, after a re-anchor) and no "
+        "prior is given: the match then started from no motion at all",
+    )
     global_registration: bool = cfield(
         True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
     )

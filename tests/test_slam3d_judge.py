@@ -1,0 +1,306 @@
+"""Issue 18: the judgement of every match, the time-aware motion model, times.txt beside a scan folder, the
+recovery after a rejected match, lost frames and re-anchoring, and the simulated stress presets."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icpslam.cli.main import main
+from icpslam.datasets.lidar import LidarScan
+from icpslam.datasets.scan_folder import ScanFolder
+from icpslam.eval.ate import absolute_trajectory_error
+from icpslam.geometry import se3
+from icpslam.registration import RegistrationConfig, Status, TargetCache
+from icpslam.registration.judge import REASONS, MatchEvidence, MatchJudge, MatchJudgeConfig, MotionSpread, surface_fit
+from icpslam.runs.slam3d import summary_rows
+from icpslam.slam3d.frontend import constant_velocity
+from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
+from icpslam.slam3d.recovery import RecoveryConfig
+
+# ------------------------------------------------------------------------------------------------ the judge
+
+
+def _evidence(**kw: object) -> MatchEvidence:
+    """A match that passes every gate, with ``kw`` changed."""
+    base: dict[str, object] = dict(
+        status=Status.CONVERGED, inlier_fraction=0.8, overlap=0.8, residual_m=0.05, consensus=0.8, fit_cost=0.2,
+        degenerate=False, dt_s=0.1, dt_prev_s=0.1, motion_m=1.0, motion_deg=1.0, deviation_m=0.01,
+        deviation_deg=0.1, spread_m=0.05, spread_deg=0.5,
+    )  # fmt: skip
+    base.update(kw)
+    return MatchEvidence(**base)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"status": Status.DIVERGED}, "registration"),
+        ({"inlier_fraction": 0.05}, "inliers"),
+        ({"consensus": 0.1}, "consensus"),
+        ({"overlap": 0.1}, "overlap"),
+        ({"deviation_m": 1.0}, "deviation"),
+        ({"deviation_deg": 10.0}, "deviation"),
+        (
+            {
+                "disagreement_m": 1.0,
+                "disagreement_deg": 0.0,
+                "disagreement_spread_m": 0.05,
+                "disagreement_spread_deg": 0.5,
+            },
+            "disagreement",
+        ),
+        ({"motion_m": 10.0}, "motion"),  # 100 m/s over 0.1 s
+        ({"motion_deg": 50.0}, "motion"),  # 500 deg/s
+    ],
+)
+def test_each_gate_rejects_with_its_reason(change: dict[str, object], reason: str) -> None:
+    judge = MatchJudge()
+    assert judge.judge(_evidence()).accepted
+    v = judge.judge(_evidence(**change))
+    assert not v.accepted and v.reasons == (reason,), v.describe()
+    assert reason in REASONS and v.details
+
+
+def test_relative_gates_follow_the_accepted_matches_only() -> None:
+    cfg = MatchJudgeConfig(warmup=3)
+    judge = MatchJudge(cfg)
+    for _ in range(3):
+        judge.learn(_evidence(overlap=0.9, residual_m=0.04))
+    # Below 0.6 x the median overlap of the accepted ones (0.9): rejected, though above min_overlap.
+    assert judge.judge(_evidence(overlap=0.5)).reasons == ("overlap",)
+    assert judge.judge(_evidence(residual_m=0.1)).reasons == ("residual",)
+    # A search for a lost match keeps the absolute gates only.
+    assert judge.judge(_evidence(overlap=0.5, residual_m=0.1), mode="recover").accepted
+    assert judge.judge(_evidence(overlap=0.1), mode="recover").reasons == ("overlap",)
+    # A degenerate match slides along its weak direction: its departure from the prediction is no evidence.
+    assert judge.judge(_evidence(deviation_m=1.0, degenerate=True, status=Status.DEGENERATE)).accepted
+    # Rejected matches do not move the baselines.
+    before = judge.baselines()
+    judge.judge(_evidence(overlap=0.3))
+    assert judge.baselines() == before
+
+
+def test_motion_spread_grows_with_the_gap_and_learns() -> None:
+    s = MotionSpread(5.0, 100.0, 5, 1e-6, 1e-6, 40.0, 360.0)
+    m1, _ = s.spread(0.1, 0.1)
+    m5, _ = s.spread(0.5, 0.5)
+    # a dt (dt + dt_prev) / 2: 25 times the spread for five times the gap.
+    assert m1 == pytest.approx(5.0 * 0.01, rel=1e-6) and m5 / m1 == pytest.approx(25.0, rel=1e-6)
+    # Without a measured velocity: any motion the platform can make over the gap.
+    assert s.spread(0.5, None)[0] == pytest.approx(20.0)
+    for _ in range(200):
+        s.learn(0.001, 0.01, 0.1, 0.1)  # a smooth platform: 0.1 m/s^2
+    # The RMS over the last 50 (window) with the prior counted 5 times: sqrt((5 x 25 + 50 x 0.01) / 55) m/s^2.
+    assert s.acceleration()[0] == pytest.approx(math.sqrt((5 * 25 + 50 * 0.01) / 55), rel=1e-9)
+    assert s.spread(0.1, 0.1)[0] < 0.35 * m1
+
+
+def test_surface_fit_on_a_plane() -> None:
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-10, 10, (4000, 2))
+    plane = np.column_stack([xy, np.zeros(len(xy))])
+    cache = TargetCache()
+    cfg = RegistrationConfig.create(method="point_to_plane")
+    cache.bind(plane, cfg)
+    target = cache.model(plane, None, cfg)
+    on = np.column_stack([rng.uniform(-5, 5, (500, 2)), rng.normal(0, 0.01, 500)])
+    fit = surface_fit(on, target, distance=1.0, consensus_distance=0.2)
+    assert fit.overlap == 1.0 and fit.residual_m < 0.02 and fit.consensus == 1.0 and fit.cost < 0.01
+    off = on + np.array([0.0, 0.0, 0.5])  # above the plane: near it, not on it
+    f2 = surface_fit(off, target, distance=1.0, consensus_distance=0.2)
+    assert f2.overlap == 1.0 and f2.residual_m == pytest.approx(0.5, abs=0.02) and f2.consensus == 0.0
+    far = on + np.array([50.0, 0.0, 0.0])
+    assert surface_fit(far, target, distance=1.0, consensus_distance=0.2).overlap == 0.0
+
+
+# ----------------------------------------------------------------------------------- time-aware motion model
+
+
+def test_constant_velocity_scales_with_the_real_gap() -> None:
+    V = se3.exp(np.array([1.0, 0.2, 0.0, 0.0, 0.0, math.radians(4.0)]))
+    recent = [(0.0, np.eye(4)), (0.1, V)]
+    np.testing.assert_allclose(constant_velocity(recent, 0.2), V, atol=1e-12)
+    # Three times the gap (two dropped frames): the same body twist over 0.3 s.
+    P = constant_velocity(recent, 0.4)
+    np.testing.assert_allclose(se3.log(P), 3.0 * se3.log(V), atol=1e-9)
+    np.testing.assert_allclose(constant_velocity(recent[:1], 0.2), np.eye(4))
+
+
+def test_prediction_uses_the_gap_and_the_prior_wins() -> None:
+    front = MimSlam(MimSlamConfig()).front
+    V = se3.exp(np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    front.state.recent.extend([(0.0, np.eye(4)), (0.5, V)])
+    p = front.predict(2.5, None)  # a 2 s gap after a 0.5 s one
+    assert p.dt_s == pytest.approx(2.0) and p.dt_prev_s == pytest.approx(0.5) and not p.from_prior
+    np.testing.assert_allclose(p.T_last_current[:3, 3], [2.0, 0.0, 0.0], atol=1e-9)
+    prior = se3.exp(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    q = front.predict(2.5, prior)
+    assert q.from_prior
+    np.testing.assert_allclose(q.T_last_current, prior, atol=1e-12)
+
+
+def _scan_folder(root: Path, n: int) -> Path:
+    scans = root / "scans"
+    scans.mkdir(parents=True)
+    rng = np.random.default_rng(1)
+    for i in range(n):
+        np.save(scans / f"{i:06d}.npy", rng.normal(size=(50, 3)).astype(np.float32))
+    return scans
+
+
+def test_times_txt_beside_the_scan_folder(tmp_path: Path) -> None:
+    scans = _scan_folder(tmp_path / "run", 4)
+    (tmp_path / "run" / "times.txt").write_text("10.0\n10.5\n12.0\n12.2\n")
+    seq = ScanFolder(scans, warn_no_time=False)
+    np.testing.assert_allclose(seq.stamps, [10.0, 10.5, 12.0, 12.2])
+    assert "beside the folder" in seq.stamp_source
+    # A times.txt beside the folder that does not have one stamp per scan belongs to something else: not used.
+    other = _scan_folder(tmp_path / "other", 4)
+    (tmp_path / "other" / "times.txt").write_text("1.0\n2.0\n")
+    seq2 = ScanFolder(other, warn_no_time=False)
+    np.testing.assert_allclose(seq2.stamps, [0.0, 0.1, 0.2, 0.3])
+    assert seq2.stamp_source.startswith("assumed")
+
+
+# -------------------------------------------------------------------------- the pipeline: recovery, lost frames
+
+
+def _urban(n: int, step: int = 3) -> list[LidarScan]:
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, elevation_split_deg=None)
+    scenario = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0)
+    sim = scenario.simulator()
+    return [sim.frame(k).scan for k in range(0, step * n, step)]
+
+
+def _turned(scan: LidarScan, degrees: float) -> LidarScan:
+    """The scan of a sensor turned by ``degrees`` about its vertical axis at the same place (points and truth)."""
+    R = se3.exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.radians(degrees)]))
+    assert scan.T_world_lidar is not None
+    pts = scan.points @ R[:3, :3]  # p' = R^T p
+    return LidarScan(pts, scan.stamp, scan.index, times=scan.times, T_world_lidar=scan.T_world_lidar @ R)
+
+
+def _ate(slam: MimSlam, scans: list[LidarScan]) -> float:
+    gt = np.array([s.T_world_lidar for s in scans])
+    E = slam.result().poses
+    return absolute_trajectory_error(np.linalg.inv(gt[0]) @ gt, np.linalg.inv(E[0]) @ E).rmse_m
+
+
+@pytest.mark.slow
+def test_a_sudden_turn_is_rejected_then_recovered() -> None:
+    """The sensor turns 60 deg between two frames 0.3 s apart (200 deg/s, within the platform's limits) and stays
+    turned: the constant-velocity prediction is wrong by 60 deg, level 1 from it is rejected, the search recovers."""
+    scans = _urban(24)
+    K = 12
+    scans = scans[:K] + [_turned(s, 60.0) for s in scans[K:]]
+    slam = MimSlam(MimSlamConfig(levels=2, local_map_keyframes=10, keyframe_distance=3.0))
+    frames = [slam.process(s) for s in scans]
+    j = slam.result().judgement
+    assert frames[K] is not None and not frames[K].lost and frames[K].recovered, slam.result().log
+    assert j["frames_lost"] == 0 and j["frames_recovered"] >= 1
+    assert j["rejected_level1_deviation"] + j["rejected_level2_deviation"] >= 1
+    assert any(f"frame {scans[K].index}: recovered by" in line for line in slam.result().log)
+    assert _ate(slam, scans) < 0.3
+    # Without the judge the same frames go wrong: the check above can fail.
+    plain = MimSlam(
+        MimSlamConfig(levels=2, local_map_keyframes=10, keyframe_distance=3.0,
+                      judge=MatchJudgeConfig(enabled=False), recovery=RecoveryConfig(enabled=False))
+    )  # fmt: skip
+    for s in scans:
+        plain.process(s)
+    assert _ate(plain, scans) > 3 * _ate(slam, scans)
+
+
+@pytest.mark.slow
+def test_a_frame_from_elsewhere_is_lost_and_the_map_reanchors() -> None:
+    """A scan of another place (a frame from 150 m further along the route, stamped in sequence) passes no
+    hypothesis: the frame is marked lost, logged, its keyframe's odometry edge carries wide stds, the map
+    re-anchors and the frames after it are tracked again."""
+    scans = _urban(14)
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, elevation_split_deg=None)
+    sim = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0).simulator()
+    far = sim.frame(min(sim.n_frames - 1, 190)).scan
+    K = 8
+    odd = LidarScan(far.points, scans[K].stamp, scans[K].index, times=far.times)
+    seq = scans[:K] + [odd] + scans[K + 1 :]
+    slam = MimSlam(MimSlamConfig(levels=2, local_map_keyframes=10, keyframe_distance=3.0))
+    frames = [slam.process(s) for s in seq]
+    res = slam.result()
+    assert frames[K] is not None and frames[K].lost, res.log
+    assert res.judgement["frames_lost"] >= 1
+    assert any("LOST" in line for line in res.log)
+    assert slam.keyframes.anchor > 0
+    # After the re-anchor the pipeline goes on: the frames after the lost one are judged and mostly accepted.
+    after = [f for f in frames[K + 2 :] if f is not None]
+    assert after and sum(not f.lost for f in after) >= len(after) - 2
+
+
+# ------------------------------------------------------------------------------------------ the stress presets
+
+STRESS_SWEEPS = 100  # 10 s of the sparse world at 6 m/s: 60 m
+
+
+@pytest.fixture(scope="module")
+def stress_runs() -> dict[str, tuple[float, float, dict[str, int]]]:
+    """Each stress preset over the same 10 s of the same route: (ATE, path length, judgement counts)."""
+    from icpslam.sim.lidar3d import STRESS_PRESETS, WorldConfig, sensor_preset, stress_scenario
+
+    sensor = sensor_preset("hdl64e", columns=720)
+    out = {}
+    for name in STRESS_PRESETS:
+        world = WorldConfig(preset="sparse", length=300.0, laps=1)
+        sc, kept = stress_scenario(name, sensor, length=300.0, seed=0, world=world)
+        sim = sc.simulator()
+        scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+        slam = MimSlam(MimSlamConfig(levels=2))
+        for s in scans:
+            slam.process(s)
+        gt = np.array([s.T_world_lidar for s in scans])
+        path = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
+        out[name] = (_ate(slam, scans), path, slam.result().judgement)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["2hz", "drop20", "turns60", "cone70"])
+def test_stress_preset_loses_no_frame_and_stays_within_twice_the_regular_ate(
+    stress_runs: dict[str, tuple[float, float, dict[str, int]]], name: str
+) -> None:
+    ate, path, judgement = stress_runs[name]
+    regular_ate, regular_path, _ = stress_runs["regular"]
+    assert path > 40.0 and regular_path > 40.0
+    assert judgement["frames_lost"] == 0
+    assert ate <= 2.0 * regular_ate, (name, ate, regular_ate, judgement)
+
+
+# ------------------------------------------------------------------------------------- metrics and summary
+
+
+@pytest.mark.data
+def test_rejections_by_reason_in_metrics_and_summary(shared_data: Path, tmp_path: Path) -> None:
+    seq = shared_data / "lidar3d" / "kitti_mini" / "sequences" / "05"
+    out = tmp_path / "run"
+    assert main(["slam3d", str(seq), "--out", str(out), "--count", "5", "--quiet", "--no-plots"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for level in (1, 2):
+        for reason in REASONS:
+            assert isinstance(m[f"rejected_level{level}_{reason}"], int)
+    for key in ("frames_recovered", "frames_lost", "frames_searched_blind", "recovered_by_yaw"):
+        assert isinstance(m[key], int)
+    names = [name for name, _ in summary_rows(m)]
+    assert "level 1 matches rejected" in names and "frames lost (re-anchored)" in names
+    header = (out / "frames.csv").read_text().splitlines()[0].split(",")
+    assert {"level1_verdict", "level2_verdict", "recovered", "lost"} <= set(header)
+    # Summary of a run with rejections names their reasons.
+    m2 = {**m, "count_level1_failures": 3, "rejected_level1_overlap": 2, "rejected_level1_deviation": 1}
+    row = dict(summary_rows(m2))["level 1 matches rejected"]
+    assert row == "3 (overlap 2, deviation 1)"
