@@ -238,6 +238,98 @@ def kitti_mini_section(root: Path, loop: LoopClosure3DConfig) -> tuple[list[str]
     return lines, raw
 
 
+# ------------------------------------------------------------------------------------------- real sequences (issue 18)
+
+FASTLIO = ("HKU_MB_2020-09-20-13-34-51_bag", "HKU_1_bag")
+
+
+def run_small_gicp(scans: Callable[[], Iterable[Any]], kitti: bool) -> dict[str, Any]:
+    """small_gicp GICP frame to frame (its ``align`` with its defaults: 0.25 m downsampling, 1 m pair gate), each
+    scan onto the previous one from the last relative motion (constant velocity), one thread."""
+    import small_gicp
+
+    poses, ms = [np.eye(4)], []
+    prev: FloatArray | None = None
+    V = np.eye(4)
+    for scan in scans():
+        P = np.ascontiguousarray(scan.points, dtype=np.float64)
+        t0 = time.perf_counter()
+        if prev is not None:
+            res = small_gicp.align(prev, P, init_T_target_source=V, registration_type="GICP", num_threads=1)
+            V = np.asarray(res.T_target_source)
+            poses.append(poses[-1] @ V)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        prev = P
+    return {"poses": np.array(poses), "ms": np.array(ms[1:] or [0.0]), "result": None}
+
+
+def real_methods() -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
+    return {
+        "MIM_SLAM (3 levels, default)": lambda s, k: run_mim(s, MimSlamConfig()),
+        "MIM_SLAM (3 levels, gicp)": lambda s, k: run_mim(s, MimSlamConfig(method="gicp")),
+        "KISS-ICP": lambda s, k: run_kiss(s, k, deskew=False),
+        "small_gicp GICP (frame to frame)": run_small_gicp,
+    }
+
+
+def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
+    """Item 7 of issue 18: the FAST-LIO keyframe sequences (ATE against the SLAM reference, in % of its path) and
+    kitti_mini 01/03/05 (mean frame-to-frame error), every method on the same frames in this run."""
+    from icpslam.datasets.scan_folder import ScanFolder
+
+    raw: dict[str, Any] = {}
+    lines = [
+        "## Real sequences",
+        "",
+        "| sequence | frames | path (m) | method | ATE (m) | ATE (% of path) | RPE per frame (m) | rejected l1 / l2 "
+        "| recovered | lost | ms/frame (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    jobs: list[tuple[str, Callable[[], list[Any]], FloatArray, FloatArray | None, bool]] = []
+    for name in FASTLIO:
+        run = root / "lidar3d" / "fastlio_keyframes" / name
+        sf = ScanFolder(run / "scans", warn_no_time=False)
+        gt = read_kitti_trajectory(run / "poses_reference_kitti.txt")
+        jobs.append((name.split("_20")[0], lambda sf=sf: [sf[i] for i in range(len(sf))], gt, None, False))
+    for seq in ("01", "03", "05"):
+        ks = KittiSequence(root / "lidar3d" / "kitti_mini" / "sequences" / seq)
+        assert ks.ground_truth is not None
+        jobs.append((f"kitti_mini {seq}", lambda ks=ks: [ks[i] for i in range(len(ks))], ks.ground_truth, ks.Tr, True))
+    for label, frames_of, gt, Tr, kitti in jobs:
+        frames = frames_of()
+        path = float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum())
+        for method, fn in real_methods().items():
+            out = fn(lambda frames=frames: frames, kitti)
+            s = scores(gt, out, Tr)
+            s["path_m"] = path
+            s["ate_pct"] = 100.0 * s["ate_m"] / path
+            res = out["result"]
+            j = res.judgement if res is not None else {}
+            if res is not None:
+                s.update({k: int(v) for k, v in j.items()})
+                s["rejected_level1"] = int(res.counts.get("level1_failures", 0))
+                s["rejected_level2"] = int(res.counts.get("level2_failures", 0))
+            raw[f"{label}/{method}"] = s
+            rej = f"{s['rejected_level1']} / {s['rejected_level2']}" if res is not None else "-"
+            rec = str(j.get("frames_recovered", "-")) if res is not None else "-"
+            lost = str(j.get("frames_lost", "-")) if res is not None else "-"
+            lines.append(
+                f"| {label} | {len(frames)} | {path:.1f} | {method} | {s['ate_m']:.3f} | {s['ate_pct']:.2f} | "
+                f"{s['rpe_t_mean_m']:.4f} | {rej} | {rec} | {lost} | {s['ms_median']:.0f} |"
+            )
+            print(lines[-1], flush=True)
+    lines += [
+        "",
+        "Targets (issue 18, item 7): on each FAST-LIO sequence ATE below 1 % of the path and below KISS-ICP's; on",
+        "kitti_mini a mean frame-to-frame error at or below small_gicp GICP's. KISS-ICP runs with its defaults and",
+        "no deskewing (the scans carry no per-point time; KITTI frames are corrected as its KITTI loader does).",
+        "small_gicp: its `align` defaults (GICP, 0.25 m downsampling, 1 m pair gate), one thread, each scan onto the",
+        "previous one from the last relative motion. ATE after SE(3) alignment (icpslam.eval.ate).",
+        "",
+    ]
+    return lines, raw
+
+
 # ------------------------------------------------------------------------------------------------ simulated
 
 
@@ -398,7 +490,15 @@ def main() -> int:
     )
     ap.add_argument("--prefix", default="", help="run some methods on a prefix only, e.g. l1=1000,l2=1000 (frames)")
     ap.add_argument("--runs", type=Path, default=None, help="store of finished simulated runs (default: cache)")
+    ap.add_argument(
+        "--real",
+        type=Path,
+        default=None,
+        help="only the real sequences of issue 18 (FAST-LIO keyframes, kitti_mini), written to this .md (+ .json)",
+    )
     args = ap.parse_args()
+    if args.real is not None:
+        return real_main(args.real)
     order = [SHORT[k] for k in args.order.split(",") if k]
     frames: dict[str, int | None] = {
         SHORT[k]: int(v) for k, v in (kv.split("=") for kv in args.prefix.split(",") if kv)
@@ -443,6 +543,34 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text(args.out, "\n".join(md))
     write_text(args.out.with_suffix(".json"), json.dumps(raw, indent=1, default=float))
+    print("\n".join(md))
+    return 0
+
+
+def real_main(out: Path) -> int:
+    from _machine import provenance
+
+    load0 = load_average()
+    t0 = time.perf_counter()
+    lines, raw = real_section(data_root())
+    prov = {
+        **provenance(),
+        "load_start": load0,
+        "load_end": load_average(),
+        "wall_min": (time.perf_counter() - t0) / 60,
+    }
+    md = [
+        "# MIM_SLAM on real sequences (issue 18, item 7)",
+        "",
+        f"Command: `nice -n 10 .venv/bin/python benchmarks/slam3d.py --real {out}`",
+        "",
+        f"Commit {prov['commit']}, {prov['date']}; {cpu_model()}; load average {load0:.2f} at start, "
+        f"{prov['load_end']:.2f} at the end (2 cores shared with other agents); {prov['wall_min']:.1f} min.",
+        "",
+        *lines,
+    ]
+    write_text(out, "\n".join(md))
+    write_text(out.with_suffix(".json"), json.dumps({"provenance": prov, "runs": raw}, indent=1, default=float))
     print("\n".join(md))
     return 0
 
