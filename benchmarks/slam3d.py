@@ -263,12 +263,13 @@ def run_small_gicp(scans: Callable[[], Iterable[Any]], kitti: bool) -> dict[str,
     return {"poses": np.array(poses), "ms": np.array(ms[1:] or [0.0]), "result": None}
 
 
-def real_methods() -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
+def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]]:
+    """Key of the results file -> (name in the table, run)."""
     return {
-        "MIM_SLAM (3 levels, default)": lambda s, k: run_mim(s, MimSlamConfig()),
-        "MIM_SLAM (3 levels, gicp)": lambda s, k: run_mim(s, MimSlamConfig(method="gicp")),
-        "KISS-ICP": lambda s, k: run_kiss(s, k, deskew=False),
-        "small_gicp GICP (frame to frame)": run_small_gicp,
+        "mim": ("MIM_SLAM (3 levels, default: point-to-plane)", lambda s, k: run_mim(s, MimSlamConfig())),
+        "mim_gicp": ("MIM_SLAM (3 levels, method gicp)", lambda s, k: run_mim(s, MimSlamConfig(method="gicp"))),
+        "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
+        "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
     }
 
 
@@ -289,7 +290,7 @@ def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
     for name in FASTLIO:
         run = root / "lidar3d" / "fastlio_keyframes" / name
         sf = ScanFolder(run / "scans", warn_no_time=False)
-        gt = read_kitti_trajectory(run / "poses_reference_kitti.txt")
+        gt = read_kitti_trajectory(run / "poses_reference_kitti.txt").poses
         jobs.append((name.split("_20")[0], lambda sf=sf: [sf[i] for i in range(len(sf))], gt, None, False))
     for seq in ("01", "03", "05"):
         ks = KittiSequence(root / "lidar3d" / "kitti_mini" / "sequences" / seq)
@@ -298,7 +299,7 @@ def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
     for label, frames_of, gt, Tr, kitti in jobs:
         frames = frames_of()
         path = float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum())
-        for method, fn in real_methods().items():
+        for key, (method, fn) in real_methods().items():
             out = fn(lambda frames=frames: frames, kitti)
             s = scores(gt, out, Tr)
             s["path_m"] = path
@@ -309,7 +310,7 @@ def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
                 s.update({k: int(v) for k, v in j.items()})
                 s["rejected_level1"] = int(res.counts.get("level1_failures", 0))
                 s["rejected_level2"] = int(res.counts.get("level2_failures", 0))
-            raw[f"{label}/{method}"] = s
+            raw[f"{label.replace(' ', '_')}/{key}"] = s
             rej = f"{s['rejected_level1']} / {s['rejected_level2']}" if res is not None else "-"
             rec = str(j.get("frames_recovered", "-")) if res is not None else "-"
             lost = str(j.get("frames_lost", "-")) if res is not None else "-"
