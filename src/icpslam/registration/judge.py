@@ -22,9 +22,10 @@ match says about itself and about the motion, and rejects it when one of these i
   than ``deviation_sigmas`` spreads of the past corrections;
 
 Degeneracy (:mod:`~icpslam.registration.degeneracy`: the geometry leaves a direction unconstrained, as an open
-field or a corridor does) is evidence too, about the two gates above: a degenerate match slides along its weak
-direction wherever it started, so its departure from the prediction or from the other level says nothing against
-the scan; those gates do not apply to it (it is counted as degenerate), the quality gates do.
+field or a corridor does) is evidence about the disagreement gate: two registrations of a degenerate scan slide
+apart along the weak direction, so that gate does not apply to it. The deviation gate does: a wrong match held
+only by the ground is flagged degenerate too, and a rejection only costs a search in which the rejected answer
+competes with the other hypotheses.
 - ``motion``: the motion it implies is beyond what the platform can do (``max_speed``, ``max_rotation_rate``); the
   one bound that a search for a lost match (``mode="recover"``) keeps besides the quality gates.
 
@@ -403,8 +404,10 @@ class MatchJudge:
             if ev.residual_m > c.max_residual_ratio * base_res:
                 reject("residual", f"residual {ev.residual_m:.3f} m > {c.max_residual_ratio:g} x {base_res:.3f} m")
         sigmas = self._sigmas(ev.deviation_m, ev.deviation_deg, ev.spread_m, ev.spread_deg)
-        # A degenerate match slides along its weak direction: its departures are no evidence against the scan.
-        gated = mode == "track" and c.deviation_sigmas > 0 and not ev.degenerate
+        # The departure from the prediction is judged for every match, a degenerate one too: a wrong match that
+        # only the ground constrains is flagged degenerate as often as a corridor is, and a rejection costs only a
+        # search, in which the rejected answer competes (along a corridor the search's tie goes to the prediction).
+        gated = mode == "track" and c.deviation_sigmas > 0
         if gated and sigmas > c.deviation_sigmas:
             reject(
                 "deviation",
@@ -413,7 +416,8 @@ class MatchJudge:
             )
         d_sig = self._sigmas(ev.disagreement_m, ev.disagreement_deg, ev.disagreement_spread_m,
                              ev.disagreement_spread_deg)  # fmt: skip
-        if gated and d_sig > c.deviation_sigmas:
+        # Two registrations of a degenerate scan may slide apart along the weak direction: no evidence.
+        if gated and not ev.degenerate and d_sig > c.deviation_sigmas:
             reject(
                 "disagreement",
                 f"moved the other level's estimate by {ev.disagreement_m:.2f} m / {ev.disagreement_deg:.1f} deg = "

@@ -297,7 +297,10 @@ class MimSlam:
         # re-anchor) and no prior, the prediction is no motion at all and the local match started blind: searched too.
         rc = self.config.recovery
         blind = prediction.dt_prev_s is None and not prediction.from_prior and rc.enabled and rc.search_without_velocity
-        if not estimate.accepted or blind:
+        # A rejected level 1 makes level 2 suspect as well: level 2 then started from the same prediction that
+        # misled level 1, so its agreement with it is no evidence. The search decides, level 2's answer among its
+        # hypotheses.
+        if not estimate.accepted or not level1.accepted or blind:
             estimate = self._recover(scan, source, prediction, level1, estimate)
             clock.lap("recovery")
         self._count(scan, level1, level2, estimate)

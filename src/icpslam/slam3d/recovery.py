@@ -54,9 +54,11 @@ class RecoveryConfig(Config):
     )
     zero_motion: bool = cfield(True, "Also start from the previous pose (no motion since the last frame)")
     search_without_velocity: bool = cfield(
-        True,
+        False,
         "Also search when the motion model has no measured velocity (the first motion, after a re-anchor) and no "
-        "prior is given: the match then started from no motion at all",
+        "prior is given: the match then started from no motion at all. Off by default: it helps sparse 2 Hz data "
+        "(simulated sparse world, 10 s: ATE 2.09 to 0.55 m) but its fit ranking on a cloud not yet deskewed picks "
+        "worse poses elsewhere (same 10 s: 60 deg/s turns 0.14 to 0.17 m, 70 deg cone 0.19 to 0.30 m)",
     )
     global_registration: bool = cfield(
         True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
