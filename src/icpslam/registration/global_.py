@@ -49,7 +49,7 @@ class GlobalRegistrationConfig(Config):
     feature_radius: float = cfield(5.0, "Support radius of a point's FPFH", "m", gt=0)
     max_neighbors: int = cfield(40, "At most this many neighbours per normal or histogram", "points", ge=3)
     bins: int = cfield(11, "Bins per angle of the histograms (3 angles: 3 x bins features)", "bins", ge=2, le=64)
-    ransac_iterations: int = cfield(4000, "Triples of matches drawn", "triples", ge=1)
+    ransac_iterations: int = cfield(20000, "Triples of matches drawn", "triples", ge=1)
     inlier_distance: float = cfield(1.5, "A match is an inlier of a motion when it maps within this", "m", gt=0)
     edge_ratio: float = cfield(
         0.9, "A triple is kept only if each edge length in one cloud is within this ratio of the other's", "-",

@@ -48,8 +48,9 @@ class RecoveryConfig(Config):
 
     enabled: bool = cfield(True, "Search again after a rejected match (off: the frame is lost at once)")
     yaw_hypotheses_deg: tuple[float, ...] = cfield(
-        (-45.0, -20.0, 20.0, 45.0, 90.0, -90.0, 180.0),
-        "Starting points turned about the sensor's vertical axis from the prediction",
+        (-30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0, -150.0, 150.0, 180.0),
+        "Starting points turned about the sensor's vertical axis from the prediction (a 30 deg grid: every turn is "
+        "within 15 deg of a start, inside point-to-plane ICP's basin on structured scenes)",
         "deg",
     )
     zero_motion: bool = cfield(True, "Also start from the previous pose (no motion since the last frame)")
