@@ -77,7 +77,8 @@ def main() -> int:
         "provenance": {**provenance(), "load_start": load0, "load_end": load_average()},
         "frame": int(scans[k].index),
         "turn_deg": TURN_DEG,
-        "rejected_reasons": list(rej.verdict.reasons),
+        "level1_reasons": list(captured["level1"].verdict.reasons),
+        "level2_reasons": list(rej.verdict.reasons),
         "rejected_error_m": e_rej[0],
         "rejected_error_deg": e_rej[1],
         "recovered_by": frames[k].recovered if frames[k] is not None else "",
@@ -99,16 +100,20 @@ def main() -> int:
     M = captured["map"]
     P = captured["points"]
     fig, ax = plt.subplots(figsize=(7, 7))
-    near = np.linalg.norm(M[:, :2] - rec.T_world_lidar[:2, 3], axis=1) < 45
+    # Within 40 m, above the ground (the walls and poles that fix the yaw; the ground is the same everywhere).
+    centre = T_true[:3, 3]
+    near = (np.linalg.norm(M[:, :2] - centre[:2], axis=1) < 40) & (M[:, 2] > centre[2] - 1.0)
     ax.scatter(M[near, 0], M[near, 1], s=0.3, c="0.7", label="local map")
-    for T, colour, name in ((rej.T_world_lidar, "tab:red", "rejected level 2"),
+    why = "/".join(info["level1_reasons"]) or "-"
+    for T, colour, name in ((rej.T_world_lidar, "tab:red", f"level 2 from the prediction (level 1 rejected: {why})"),
                             (rec.T_world_lidar, "tab:blue", f"recovered ({info['recovered_by']})")):  # fmt: skip
         Q = se3.transform_points(T, P)
-        ax.scatter(Q[:, 0], Q[:, 1], s=0.3, c=colour, label=name)
+        keep = (np.linalg.norm(Q[:, :2] - centre[:2], axis=1) < 40) & (Q[:, 2] > centre[2] - 1.0)
+        ax.scatter(Q[keep, 0], Q[keep, 1], s=0.5, c=colour, label=name)
     ax.set_aspect("equal")
     ax.set_title(
-        f"frame {info['frame']}: prediction {TURN_DEG:g} deg off; rejected ({', '.join(info['rejected_reasons'])}) "
-        f"{e_rej[0]:.2f} m / {e_rej[1]:.1f} deg, recovered {e_rec[0]:.2f} m / {e_rec[1]:.1f} deg",
+        f"frame {info['frame']}: prediction {TURN_DEG:g} deg off; level 2 {e_rej[0]:.2f} m / {e_rej[1]:.1f} deg "
+        f"off, recovered {e_rec[0]:.2f} m / {e_rec[1]:.1f} deg off",
         fontsize=8,
     )
     ax.legend(markerscale=20, fontsize=8, loc="upper right")
