@@ -20,7 +20,7 @@ LAYERS: dict[str, int] = {
     "spatial": 2, "eval": 2, "sim": 2, "viz": 2,
     "registration": 3, "mapping": 3, "posegraph": 3,
     "slam2d": 4, "slam3d": 4, "fastslam": 4, "multirobot": 4,
-    "runs": 5,
+    "runs": 5, "ros": 5,
     "demo": 6, "experiments": 6, "report": 6, "config_reference": 6,
     "cli": 7,
 }  # fmt: skip

@@ -17,6 +17,7 @@ from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind
 from icpslam.registration import RegistrationConfig, Status, TargetCache
+from icpslam.registration.icp import METHODS
 from icpslam.registration.judge import REASONS, MatchEvidence, MatchJudge, MatchJudgeConfig, MotionSpread, surface_fit
 from icpslam.runs.slam3d import summary_rows
 from icpslam.slam3d.frontend import constant_velocity
@@ -113,7 +114,7 @@ def test_surface_fit_on_a_plane() -> None:
     cache = TargetCache()
     cfg = RegistrationConfig.create(method="point_to_plane")
     cache.bind(plane, cfg)
-    target = cache.model(plane, None, cfg)
+    target = cache.model(plane, None, METHODS[cfg.method](cfg))
     on = np.column_stack([rng.uniform(-5, 5, (500, 2)), rng.normal(0, 0.01, 500)])
     fit = surface_fit(on, target, distance=1.0, consensus_distance=0.2)
     assert fit.overlap == 1.0 and fit.residual_m < 0.02 and fit.consensus == 1.0 and fit.cost < 0.01

@@ -76,12 +76,27 @@ def map_errors(
     return MapErrors(int(est.shape[0]), rmse, arm, T)
 
 
+_EIG_FLOOR = 1e-12  # eigenvalues of a pose covariance below this fraction of its largest are round-off
+
+
 def pose_nees(est_local: FloatArray, cov: FloatArray, true_local: FloatArray) -> FloatArray:
-    """NEES (:func:`icpslam.eval.consistency.nees`, 3 dof) of each pose against the true pose in the same frame;
-    :class:`InputError` if a covariance is singular."""
+    """NEES (:func:`icpslam.eval.consistency.nees`, 3 dof) of each pose against the true pose in the same frame.
+
+    The covariance is taken in its eigenbasis with every eigenvalue raised to at least 1e-12 of the largest. When
+    the filter's weight sits on one particle, eq 8 is a spread of order 1e-18 whose smallest eigenvalues are pure
+    round-off and may come out negative: a plain solve then returned a NEES of -8e20 (Bailey reference seed 1,
+    filter seed 1, t = 227.9 s, N_eff = 1.03), or raised for an exactly singular covariance. With the floor such a
+    covariance gives a very large positive NEES, which is what its over-confidence is (all zeros: above 1e300).
+    :class:`InputError` for a NaN or inf covariance."""
     e = true_local - est_local
     e[:, 2] = wrap_angle(e[:, 2])
-    return nees(e, cov)
+    C = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(C)):
+        raise InputError("a pose covariance has NaN or inf: NEES undefined")
+    lam, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, -1, -2)))
+    lam = np.maximum(lam, np.maximum(lam[:, -1:] * _EIG_FLOOR, np.finfo(float).tiny))
+    with np.errstate(over="ignore", divide="ignore"):
+        return nees(np.einsum("nij,ni->nj", V, e), lam[:, :, None] * np.eye(3))
 
 
 def nees_band(dof: int, n_runs: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -172,7 +172,7 @@ def surface_fit(points: FloatArray, target: TargetModel, distance: float, consen
     if points.shape[0] == 0:
         return Fit(0.0, float("nan"), 0.0, 1.0)
     d, idx = target.tree.query(points, k=1, distance_upper_bound=distance)
-    near = np.flatnonzero(np.isfinite(d))
+    near = np.flatnonzero(np.isfinite(d) & (idx >= 0) & (idx < target.points.shape[0]))
     if near.size == 0:
         return Fit(0.0, float("nan"), 0.0, 1.0)
     j = idx[near]

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from icpslam.geometry import se3
 from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
 from icpslam.registration.correspondences import TargetModel
+from icpslam.registration.icp import METHODS
 from icpslam.registration.judge import MatchJudge, Verdict
 from icpslam.slam3d.config import MimSlamConfig
 from icpslam.slam3d.keyframes import KeyframeStore
@@ -142,7 +143,7 @@ def _model(cache: TargetCache, target: FloatArray, cfg: RegistrationConfig) -> T
     """The full-resolution target model (tree, normals) ``cache`` holds after a registration onto ``target`` (built
     if it has none, as after a registration that stopped before building it)."""
     cache.bind(target, cfg)
-    return cache.model(target, None, cfg)
+    return cache.model(target, None, METHODS[cfg.method](cfg))
 
 
 @dataclass(frozen=True)
