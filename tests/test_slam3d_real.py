@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from conftest import skip_unless_required
 from icpslam.cli.main import main
+from icpslam.data import data_root
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "slam3d_real.json"
 
@@ -26,8 +28,12 @@ def _run(data: Path, out: Path, *extra: str) -> dict[str, float]:
 
 
 @pytest.fixture(scope="module")
-def hku1(shared_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
-    run = shared_data / "lidar3d" / "fastlio_keyframes" / "HKU_1_bag"
+def hku1(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
+    """One run of HKU_1 through the CLI for the tests below (module scope: about 20-60 s)."""
+    root = data_root()
+    if not root.is_dir():
+        skip_unless_required(f"real datasets not found at {root} (set ICPSLAM_DATA)", "them")
+    run = root / "lidar3d" / "fastlio_keyframes" / "HKU_1_bag"
     out = tmp_path_factory.mktemp("hku1") / "run"
     return _run(run / "scans", out, "--ground-truth", str(run / "poses_reference_kitti.txt"))
 
