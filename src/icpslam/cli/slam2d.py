@@ -64,4 +64,6 @@ def slam2d(
             inp, cfg, out, relations=relations, overwrite=overwrite, progress=tick, observer=observer, bag_out=bag_out
         )
     print_table(f"icpslam slam2d: {input.name} ({cfg.mode})", ("quantity", "value"), run.summary())
+    for line in run.warnings():
+        typer.secho(f"warning: {line}", fg="yellow", err=True)
     print(f"written to {out}/ (trajectory_tum.txt, corrected.clf, map.pgm/.yaml/.png, pose_graph.g2o)")

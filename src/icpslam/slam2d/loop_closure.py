@@ -18,11 +18,18 @@ For a new keyframe c:
    ``max_refine_shift`` of the coarse pose, and ``min_overlap``: for the submap keyframe that overlaps most, the
    fraction of its points that have a point of c's scan within ``overlap_distance`` (a symmetric check: a scan
    can fit inside a bigger map and still see a different place).
-4. **Ambiguity** (windows wider than ``ambiguity_window``): the best coarse score at least
+4. **Negative evidence** (``evidence``, :mod:`icpslam.mapping.consistency`): c and the keyframes before it (at
+   least ``evidence_keyframes``, more until they cover ``evidence_travel`` of path), placed by the loop with their
+   estimated poses relative to c, against the candidate submap's occupied cells and free space: more than
+   ``max_through`` of their beams through its walls, or ``max_in_free`` of their end points in its free space,
+   rejects the loop. A look-alike place can fit one scan (a robot facing a wall sees a corner like many others)
+   but not the path that led there.
+5. **Ambiguity** (windows wider than ``ambiguity_window``): the best coarse score at least
    ``ambiguity_exclusion`` away from the match must stay below ``ambiguity_ratio`` of the best.
-5. Passed: an edge j -> c of kind ``loop`` with the registration's covariance (scaled, plus a floor) as
+6. Passed: an edge j -> c of kind ``loop`` with the registration's covariance (scaled, plus a floor) as
    information. The pipeline adds it once a second loop confirms it (``confirm``), and the optimizer puts a
-   robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map.
+   robust kernel on loop edges, so a false one that passed everything is down-weighted instead of bending the map,
+   and removes, after the final optimization, the loop edges the solution disagrees with.
 
 Every candidate is returned as a :class:`LoopCandidate2D` with its scores and the first gate that rejected it (or
 ``accepted``): the pipeline writes them all to the log.
@@ -40,6 +47,7 @@ from scipy.spatial import cKDTree
 
 from icpslam.config import Config, field
 from icpslam.geometry import se2
+from icpslam.mapping.consistency import EvidenceMap, beam_conflicts, evidence_from_scans
 from icpslam.registration import RegistrationConfig, Status, register
 from icpslam.slam2d.correlative import (
     CorrelativeConfig,
@@ -94,9 +102,9 @@ class LoopClosure2DConfig(Config):
     )
     submap_max_keyframes: int = field(20, "Largest candidate submap (nearest keyframes kept)", "keyframes", ge=1)
     skip_after_accept: int = field(
-        0,
+        1,
         "After a keyframe whose loop closure was accepted, this many keyframes are not searched (revisiting a mapped "
-        "area, every other keyframe still gets loop edges)",
+        "area, the last loop already ties the new keyframes to the map: every other keyframe still gets loop edges)",
         "keyframes",
         ge=0,
     )
@@ -156,6 +164,49 @@ class LoopClosure2DConfig(Config):
     flat_reject: bool = field(
         False, "A loop with a flat direction is rejected (gate 'flat') instead of becoming an edge weak along it"
     )
+    evidence: bool = field(
+        True,
+        "Negative evidence gate: reject a loop whose scans, placed by it, cross walls of the candidate submap or end "
+        "in its free space (see max_through, max_in_free)",
+    )
+    evidence_keyframes: int = field(
+        10,
+        "Negative evidence: the current keyframe and at least this many before it (placed relative to it by the front "
+        "end) are checked at the loop's pose against the candidate submap's occupied and free cells",
+        "keyframes",
+        ge=0,
+    )
+    evidence_travel: float = field(
+        3.0,
+        "... and more keyframes before it until they cover this much path (a robot turning on the spot makes "
+        "keyframes that see one place), at most 4 x evidence_keyframes",
+        "m",
+        ge=0,
+    )
+    evidence_resolution: float = field(0.1, "Cell size of the candidate submap's occupied / free cells", "m", gt=0)
+    evidence_margin: float = field(
+        0.2,
+        "Negative evidence tolerance: a beam must cross a wall this far before its end, an end point must lie this "
+        "far inside free space, to count as a contradiction",
+        "m",
+        gt=0,
+    )
+    max_through: float = field(
+        0.15,
+        "Largest fraction of the checked beams that may cross an occupied cell of the candidate submap (gate "
+        "'negative evidence')",
+        "-",
+        ge=0,
+        le=1,
+    )
+    max_in_free: float = field(
+        0.15,
+        "Largest fraction of the checked end points that may lie in the candidate submap's free space (gate "
+        "'negative evidence')",
+        "-",
+        ge=0,
+        le=1,
+    )
     covariance_scale: float = field(
         10.0,
         "Loop edge covariance = scale * registration covariance + floor^2 (the Hessian one is optimistic)",
@@ -186,9 +237,16 @@ class LoopCandidate2D:
     """Best coarse score away from the accepted place (searched for wide windows only)."""
     flatness: float = float("nan")
     """Largest fraction of the coarse score kept by shifting the refined pose ``flat_distance`` along a direction."""
+    through: float = float("nan")
+    """Negative evidence: fraction of the checked beams (current keyframe and the ones before it, at the loop's
+    pose) that cross an occupied cell of the candidate submap."""
+    in_free: float = float("nan")
+    """Negative evidence: fraction of their end points in the candidate submap's free space."""
     status: str = "rejected"
     gate: str = ""
     """accepted, or the first gate that rejected the candidate."""
+    pose: FloatArray | None = None
+    """T_candidate_current (x, y, theta) as ICP refined it (every candidate that reached ICP)."""
     measurement: FloatArray | None = None
     """T_candidate_current (x, y, theta) when accepted."""
     information: FloatArray | None = None
@@ -208,6 +266,11 @@ class LoopCandidate2D:
             f"shift {self.refine_shift:.3f} m"
             + (f", runner-up {self.runner_up_score:.3f}" if np.isfinite(self.runner_up_score) else "")
             + (f", flatness {self.flatness:.3f}" if np.isfinite(self.flatness) else "")
+            + (
+                f", through {self.through:.3f}, in free {self.in_free:.3f}"
+                if np.isfinite(self.through) or np.isfinite(self.in_free)
+                else ""
+            )
             + f": {self.status}"
             + (f" ({self.gate})" if self.gate else "")
             + (" [degenerate: weak direction not constrained]" if self.weak is not None and self.accepted else "")
@@ -323,29 +386,28 @@ class RelativeUncertainty:
         self.loops.append((old, new, float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), float(covariance[2, 2])))
         del self.loops[: -self.keep]
 
-    def _chain(
-        self, positions: FloatArray, lo: NDArray[np.int64], hi: NDArray[np.int64]
-    ) -> tuple[FloatArray, FloatArray]:
-        """Variance (xy, theta) of the chain segments (lo, hi] (lo <= hi), lever arms to the newest keyframe."""
+    def _prefix(self, positions: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Prefix sums (xy, theta) of the edge variances with lever arms to the newest keyframe: the variance of
+        the chain segment (lo, hi] is A[hi] - A[lo], B[hi] - B[lo]."""
         n = positions.shape[0]
         qt = np.asarray(self.qt[:n])
         qth = np.asarray(self.qth[:n])
-        rel2 = np.sum((positions - positions[-1]) ** 2, axis=1)
-        A = np.cumsum(qt + qth * rel2)
-        B = np.cumsum(qth)
-        return A[hi] - A[lo], B[hi] - B[lo]
+        d = positions - positions[-1]
+        rel2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        return np.cumsum(qt + qth * rel2), np.cumsum(qth)
 
     def to_newest(self, positions: FloatArray, last: int) -> tuple[FloatArray, FloatArray]:
         """(var_xy, var_theta) of the newest keyframe relative to keyframes 0..last."""
         c = positions.shape[0] - 1
+        A, B = self._prefix(positions)
         j = np.arange(last + 1)
-        vxy, vth = self._chain(positions, j, np.full(j.shape, c))
+        vxy, vth = A[c] - A[j], B[c] - B[j]
         for j0, k0, lxy, lth in self.loops:
             if k0 <= c and j0 <= last:
-                sxy, sth = self._chain(positions, np.array([k0]), np.array([c]))
-                bxy, bth = self._chain(positions, np.minimum(j, j0), np.maximum(j, j0))
-                vxy = np.minimum(vxy, sxy[0] + lxy + bxy)
-                vth = np.minimum(vth, sth[0] + lth + bth)
+                # c -> k0 along the chain, the loop edge k0 -> j0, then j0 -> j along the chain
+                lo, hi = np.minimum(j, j0), np.maximum(j, j0)
+                vxy = np.minimum(vxy, (A[c] - A[k0]) + lxy + (A[hi] - A[lo]))
+                vth = np.minimum(vth, (B[c] - B[k0]) + lth + (B[hi] - B[lo]))
         return vxy, vth
 
 
@@ -357,6 +419,8 @@ class _SubmapEntry:
     """Row ranges of each member keyframe's scan in ``points``."""
     rel: FloatArray
     members: tuple[int, ...]
+    evidence: EvidenceMap | None = None
+    """Occupied / free cells of the submap (built on first use by the negative-evidence gate)."""
 
 
 class LoopCloser:
@@ -482,6 +546,58 @@ class LoopCloser:
         )
         return other.score
 
+    def negative_evidence(
+        self,
+        entry: _SubmapEntry,
+        current: int,
+        pose: FloatArray,
+        clouds: Mapping[int, FloatArray],
+        poses: Mapping[int, FloatArray],
+        sensors: Mapping[int, FloatArray] | None = None,
+        travel: FloatArray | None = None,
+    ) -> tuple[float, float]:
+        """(fraction through, fraction in free space) of the beams of the keyframes up to ``current`` (the last
+        ``evidence_keyframes`` and more until they cover ``evidence_travel`` of the cumulative path ``travel``)
+        placed by the loop hypothesis ``pose`` (T_j_c) against the candidate submap (see
+        :mod:`icpslam.mapping.consistency`).
+
+        The keyframes before c keep their estimated poses relative to c (the front end's local map, accurate over
+        a few metres): a look-alike place can fit one scan, above all a short one (a robot facing a wall), but
+        the scans before it then run through the candidate submap's walls or end in its open floor.
+        """
+        cfg = self.config
+
+        def sensor(k: int) -> FloatArray:
+            return np.zeros(2) if sensors is None else np.asarray(sensors[k], dtype=float)
+
+        if entry.evidence is None:
+            origins = np.array(
+                [se2.compose_one(entry.rel[i], np.array([*sensor(k), 0.0]))[:2] for i, k in enumerate(entry.members)]
+            )
+            b = entry.bounds
+            hits = [entry.points[b[i] : b[i + 1]] for i in range(len(b) - 1)]
+            entry.evidence = evidence_from_scans(origins, hits, cfg.evidence_resolution, cfg.evidence_margin)
+        T_j_c = se2.from_xytheta(pose)
+        T_c_map = se2.inverse(se2.from_xytheta(poses[current]))
+        origin_rows: list[FloatArray] = []
+        end_rows: list[FloatArray] = []
+        first = max(0, current - cfg.evidence_keyframes)
+        if travel is not None:
+            limit = max(0, current - 4 * cfg.evidence_keyframes)
+            while first > limit and travel[current] - travel[first] < cfg.evidence_travel:
+                first -= 1
+        for k in range(first, current + 1):
+            if k not in clouds:
+                continue
+            T = T_j_c @ T_c_map @ se2.from_xytheta(poses[k])  # keyframe k in j's frame, by the loop hypothesis
+            pts = clouds[k]
+            end_rows.append(pts @ T[:2, :2].T + T[:2, 2])
+            o = T[:2, :2] @ sensor(k) + T[:2, 2]
+            origin_rows.append(np.broadcast_to(o, pts.shape))
+        bc = beam_conflicts(entry.evidence, np.vstack(origin_rows), np.vstack(end_rows), cfg.evidence_margin)
+        through, in_free, _ = bc.fractions()
+        return through, in_free
+
     def verify(
         self,
         current: int,
@@ -492,9 +608,13 @@ class LoopCloser:
         clouds: Mapping[int, FloatArray],
         poses: Mapping[int, FloatArray],
         positions: FloatArray | None = None,
+        sensors: Mapping[int, FloatArray] | None = None,
+        travel: FloatArray | None = None,
     ) -> LoopCandidate2D:
         """Coarse search, ICP and gates for the pair (candidate j, current c); ``positions`` (N, 2) of all
-        keyframes lets the candidate's submap take in other passes near it."""
+        keyframes lets the candidate's submap take in other passes near it; ``sensors`` holds each keyframe's
+        laser position in its base frame (the origin of its beams; zeros when omitted), ``travel`` the cumulative
+        path length at each keyframe (the negative evidence covers ``evidence_travel`` of it)."""
         cfg = self.config
         newest = current - cfg.min_index_gap
         base = {
@@ -523,6 +643,7 @@ class LoopCloser:
         b = entry.bounds
         overlap = max(float(seen[b[i] : b[i + 1]].mean()) for i in range(len(b) - 1) if b[i + 1] > b[i])
         scores = {
+            "pose": pose,
             "correlative_score": coarse.score,
             "fitness": res.fitness,
             "rmse": res.inlier_rmse,
@@ -555,6 +676,11 @@ class LoopCloser:
                 gate = "flat"
             elif weak_dirs is None and flat.shape[0]:
                 weak_dirs = flat
+        if not gate and cfg.evidence:
+            through, in_free = self.negative_evidence(entry, current, pose, clouds, poses, sensors, travel)
+            scores["through"], scores["in_free"] = through, in_free
+            if through > cfg.max_through or in_free > cfg.max_in_free:
+                gate = "negative evidence"
         weak = None if weak_dirs is None else weak_error_directions(weak_dirs, float(pose[2]))
         if not gate and weak is None and radius > cfg.ambiguity_window:
             runner_up = self._runner_up(entry.grid, src, guess, radius, angular, pose, coarse.score)
