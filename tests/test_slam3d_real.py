@@ -1,0 +1,70 @@
+"""CI guard of issue 18 (item 6): the README's command `icpslam slam3d DATA -o OUT` on real data, asserting the
+targets of item 7 against the peers' figures measured by `benchmarks/slam3d.py --real` (the results file names the
+commit and the load). One real keyframe sequence (HKU_1, 314 scans, about a minute on 2 cores) and the three
+kitti_mini sequences (10 frames each)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import skip_unless_required
+from icpslam.cli.main import main
+from icpslam.data import data_root
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "slam3d_real.json"
+
+
+def _peer(key: str, field: str) -> float:
+    runs = json.loads(RESULTS.read_text())["runs"]
+    return float(runs[key][field])
+
+
+def _run(data: Path, out: Path, *extra: str) -> dict[str, float]:
+    assert main(["slam3d", str(data), "-o", str(out), "--quiet", "--no-plots", *extra]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def hku1(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
+    """One run of HKU_1 through the CLI for the tests below (module scope: about 20-60 s)."""
+    root = data_root()
+    if not root.is_dir():
+        skip_unless_required(f"real datasets not found at {root} (set ICPSLAM_DATA)", "them")
+    run = root / "lidar3d" / "fastlio_keyframes" / "HKU_1_bag"
+    out = tmp_path_factory.mktemp("hku1") / "run"
+    return _run(run / "scans", out, "--ground-truth", str(run / "poses_reference_kitti.txt"))
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_fastlio_keyframes_hku1_loses_nothing_and_beats_kiss_icp(hku1: dict[str, float]) -> None:
+    assert hku1["frames_processed"] == 314 and hku1["frames_lost"] == 0
+    assert 60.0 < hku1["kitti_path_length_m"] < 67.0  # the reference's path length (63.5 m)
+    assert hku1["ate_rmse_m"] < _peer("HKU_1_bag/kiss", "ate_m")
+
+
+# Not strict: the figure is sensitive to round-off. At the merge of the compiled registration core (numba
+# backend, the default) HKU_1 measured 0.765 m (1.2 %); the same commit with the NumPy backend, whose transforms
+# agree to 1e-14 pair by pair, 0.212 m (0.33 %): the runs part at frame 57 on a three-way tie of identical poses
+# and drift apart through later loop closures.
+@pytest.mark.slow
+@pytest.mark.data
+@pytest.mark.xfail(strict=False, reason="issue 18 item 7: HKU_1 ATE below 1 % of the path not reached reliably")
+def test_fastlio_keyframes_hku1_below_one_percent_of_the_path(hku1: dict[str, float]) -> None:
+    assert hku1["ate_rmse_m"] < 0.01 * hku1["kitti_path_length_m"], hku1["ate_rmse_m"]
+
+
+# Measured on every run of benchmarks/slam3d.py --real so far: ours above small_gicp's frame-to-frame GICP on all
+# three sequences (see benchmarks/results/slam3d_real.md): the target is not reached, kept as a strict xfail so
+# that reaching it shows.
+@pytest.mark.slow
+@pytest.mark.data
+@pytest.mark.parametrize("seq", ["01", "03", "05"])
+@pytest.mark.xfail(strict=True, reason="issue 18 item 7 not reached: mean frame-to-frame error above small_gicp's")
+def test_kitti_mini_frame_to_frame_at_or_below_small_gicp(shared_data: Path, tmp_path: Path, seq: str) -> None:
+    m = _run(shared_data / "lidar3d" / "kitti_mini" / "sequences" / seq, tmp_path / seq)
+    assert m["frames_lost"] == 0
+    assert m["rpe_trans_mean_m"] <= _peer(f"kitti_mini_{seq}/small_gicp", "rpe_t_mean_m")
