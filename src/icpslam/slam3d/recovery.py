@@ -25,9 +25,11 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
@@ -47,7 +49,7 @@ class RecoveryConfig(Config):
     """The wide-basin search after a rejected match (:func:`recover`)."""
 
     enabled: bool = cfield(True, "Search again after a rejected match (off: the frame is lost at once)")
-    yaw_hypotheses_deg: tuple[float, ...] = cfield(
+    yaw_hypotheses_deg: tuple[Annotated[float, Field(ge=-180.0, le=180.0)], ...] = cfield(
         (-30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0, -150.0, 150.0, 180.0),
         "Starting points turned about the sensor's vertical axis from the prediction (a 30 deg grid: every turn is "
         "within 15 deg of a start, inside point-to-plane ICP's basin on structured scenes)",
@@ -65,7 +67,7 @@ class RecoveryConfig(Config):
         True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
     )
     voxel: float = cfield(1.0, "The scan is registered at this voxel in the search", "m", gt=0)
-    pyramid_voxel_sizes: tuple[float, ...] = cfield(
+    pyramid_voxel_sizes: tuple[Annotated[float, Field(gt=0.0, le=100.0)], ...] = cfield(
         (2.0,),
         "Coarse-to-fine levels before the search voxel (positive, decreasing; a level's pair gate is 1.5 times its "
         "voxel). Coarser levels let a start near the truth slide away in narrow places",
@@ -84,7 +86,7 @@ class RecoveryConfig(Config):
     crop_radius: float = cfield(
         80.0, "The local map is cut to this radius around the predicted position for the global start", "m", gt=0
     )
-    seed: int = cfield(0, "Seed of the RANSAC draws (one generator per run)")
+    seed: int = cfield(0, "Seed of the RANSAC draws (one generator per run)", ge=0, le=2**63 - 1)
     global_: GlobalRegistrationConfig = cfield(
         GlobalRegistrationConfig(), "FPFH features and RANSAC of the global start"
     )
