@@ -65,3 +65,32 @@ def mismatch(fig: Figure, resolve: Callable[[str], Path]) -> str | None:
     if float(expected) != float(printed):
         return f"{fig.page}:{fig.line}: the page says {fig.printed}, {fig.source} {fig.key} = {value!r} ({expected})"
     return None
+
+
+def refresh(text: str, resolve: Callable[[str], Path], sources: set[str] | None = None) -> tuple[str, int]:
+    """``text`` with every marked figure (of ``sources``, or all) rewritten to what its source now says, at the
+    printed number of decimals (thousands separators kept); returns the text and the number of figures changed.
+    For after a benchmark re-run: the sentences around a figure still need a reader's eye."""
+    changed = 0
+
+    def one(m: re.Match[str]) -> str:
+        nonlocal changed
+        source, key, printed = m.group("source"), m.group("key"), m.group("value")
+        path = resolve(source)
+        if (sources is not None and source not in sources) or not path.is_file():
+            return m.group(0)
+        try:
+            value = lookup(json.loads(path.read_text()), key)
+        except KeyError:
+            return m.group(0)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            return m.group(0)
+        bare = printed.replace(",", "")
+        decimals = len(bare.split(".")[1]) if "." in bare else 0
+        new = f"{value:,.{decimals}f}" if "," in printed else f"{value:.{decimals}f}"
+        if float(new.replace(",", "")) == float(bare):
+            return m.group(0)
+        changed += 1
+        return new + m.group(0)[m.end("value") - m.start() :]
+
+    return MARKER.sub(one, text), changed

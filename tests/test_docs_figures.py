@@ -35,3 +35,15 @@ def test_the_checker_catches_a_stale_figure(tmp_path: Path) -> None:
     stale = figures("ATE 0.071<!-- fig: r.json a.b --> m, 4<!-- fig: r.json n --> loops", "p.md")
     assert all(mismatch(f, lambda s: tmp_path / s) for f in stale)
     assert "no key" in str(mismatch(figures("1<!-- fig: r.json a.c -->", "p.md")[0], lambda s: tmp_path / s))
+
+
+def test_refresh_rewrites_stale_figures_at_their_precision(tmp_path: Path) -> None:
+    from docs_figures import refresh
+
+    (tmp_path / "r.json").write_text('{"a": {"b": 0.07149}, "n": 1234, "p": 13.6}')
+    text = "ATE 0.060<!-- fig: r.json a.b --> m, 1,000<!-- fig: r.json n --> loops, 12 %<!-- fig: r.json p -->"
+    new, changed = refresh(text, lambda s: tmp_path / s)
+    assert changed == 3
+    assert new == "ATE 0.071<!-- fig: r.json a.b --> m, 1,234<!-- fig: r.json n --> loops, 14 %<!-- fig: r.json p -->"
+    assert all(mismatch(f, lambda s: tmp_path / s) is None for f in figures(new, "p.md"))
+    assert refresh(new, lambda s: tmp_path / s) == (new, 0)
