@@ -69,3 +69,21 @@ def test_drops_are_counted_by_reason() -> None:
     assert sync.drops.counts["no_odometry_in_time"] == 2 and sync.drops.total == 6
     sync.add_scan(_pending(4.5, 6, received=5.0))  # older than the first odometry sample: dropped at once
     assert sync.ready(now=5.0) == [] and sync.drops.counts["before_first_odometry"] == 1
+
+
+def test_a_backlog_is_not_mistaken_for_missing_odometry() -> None:
+    """Behind a busy pipeline a scan may have arrived long before its odometry was read (the callback starved of
+    CPU): its odom_wait counts from the last scan handed to the pipeline, not from its arrival."""
+    sync = ScanSync(RosNodeConfig(odom_wait=1.0))
+
+    def odometry(t0: float, t1: float) -> None:
+        for t in np.arange(t0, t1 + 1e-9, 0.05):
+            sync.add_odometry(float(t), np.zeros(3))
+
+    odometry(0.0, 0.6)
+    for i in range(3):
+        sync.add_scan(_pending(0.5 + 0.5 * i, i, received=0.0))  # all three arrived at t = 0
+    assert len(sync.ready(now=10.0)) == 1 and sync.drops.total == 0  # 0.5 handed out at t = 10; 1.0 waits
+    odometry(0.65, 1.1)
+    assert len(sync.ready(now=10.5)) == 1 and sync.drops.total == 0  # 1.0 was not dropped for the backlog
+    assert sync.ready(now=12.0) == [] and sync.drops.counts["no_odometry_in_time"] == 1  # 1.5 waited > 1 s

@@ -104,6 +104,14 @@ class ScanSync:
         self.waiting_max = 0
         """The longest the queue has been (the node's backlog)."""
         self._last_seq: int | None = None
+        self.last_handout = float("-inf")
+        """Wall time a scan was last handed to the pipeline. A scan's ``odom_wait`` counts from its arrival or from
+        this, whichever is later: behind a busy pipeline a scan can have arrived long ago while the odometry callback
+        (starved of CPU on a loaded machine) is still catching up, and it must not be dropped for the backlog."""
+
+    def waited(self, p: PendingScan, now: float) -> float:
+        """How long ``p`` has waited for its odometry / transform (see ``last_handout``), in s."""
+        return now - max(p.received, self.last_handout)
 
     def add_odometry(self, stamp: float, pose: FloatArray) -> None:
         if self.odom_t and stamp <= self.odom_t[-1]:
@@ -141,7 +149,8 @@ class ScanSync:
             st = int(status[0])
             if st == 0:
                 self._made(p, poses[0], out)
-            elif (st == 1 or not self.odom_t) and not flush and now - p.received < self.cfg.odom_wait:
+                self.last_handout = now
+            elif (st == 1 or not self.odom_t) and not flush and self.waited(p, now) < self.cfg.odom_wait:
                 break  # odometry for this stamp may still come (none at all yet: the first may be in flight)
             else:
                 reason = {-1: "before_first_odometry", 1: "no_odometry_in_time", 2: "odometry_gap"}[st]

@@ -248,7 +248,7 @@ class Ros1Node:
                 return out
             except NotReadyError:
                 head = self.sync.queue[0]
-                if not flush and time.perf_counter() - head.received < self.cfg.odom_wait:
+                if not flush and self.sync.waited(head, time.perf_counter()) < self.cfg.odom_wait:
                     return out
                 self.sync.queue.popleft()
                 self.sync.drops.counts["no_laser_transform"] += 1
