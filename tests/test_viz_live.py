@@ -100,6 +100,7 @@ NEEDED = {"/slam2d/scan": 10, "/tf": 10, "/slam2d/trajectory": 3, "/slam2d/map":
 
 def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, Path]) -> None:
     import websockets  # a test dependency (pyproject's test extra): the test must run, not skip
+
     from icpslam.slam2d.observe import slam2d_observer
     from icpslam.slam2d.pipeline import run_slam2d
     from icpslam.viz.foxglove_sink import FoxgloveSink
