@@ -373,9 +373,20 @@ class Ros1Node:
 
     def _finish(self) -> tuple[bool, str]:
         """~finish: process every waiting scan, run the final optimization, publish the final map, path and
-        map -> odom (SLAM); reply with the status."""
-        with self.lock:
-            ready = self._ready(flush=True)
+        map -> odom (SLAM); reply with the status. The waiting scans first get up to ``odom_wait`` for their
+        odometry or transform: a caller that asks right after the last message was sent can be ahead of the
+        subscriber threads still delivering it (this runs on the worker thread, so scans stay in order)."""
+        deadline = time.perf_counter() + self.cfg.odom_wait
+        while True:
+            with self.lock:
+                if not self.sync.queue or time.perf_counter() >= deadline:
+                    ready = self._ready(flush=True)
+                    break
+                ready = self._ready()
+                if self.sync.queue and not ready:
+                    self.lock.wait(timeout=0.05)
+            for pending, item in ready:
+                self._process(pending, item)
         for pending, item in ready:
             self._process(pending, item)
         if isinstance(self.core, Slam2DCore) and self.core.scans and not self.finished:
