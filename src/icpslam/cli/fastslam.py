@@ -12,7 +12,7 @@ The run folder is described in :mod:`icpslam.runs.fastslam`.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -24,6 +24,20 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override any config field: KEY=VALUE (KEY may be prefixed sim., fastslam., mrclam.)."),
 ]
+
+
+def _preset_configs(name: str, set_: list[str] | None, fastslam: dict[str, Any]) -> tuple[Any, Any]:
+    """The preset's simulator and filter configs with ``--set`` applied, then the command's own filter options
+    (those given: None means the preset's)."""
+    # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
+    from icpslam.config import parse_overrides
+    from icpslam.fastslam.config import FastSLAMConfig
+    from icpslam.fastslam.presets import preset
+    from icpslam.sim.landmarks import SimConfig
+
+    ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
+    ov["fastslam"].update({key: val for key, val in fastslam.items() if val is not None})
+    return preset(name, ov["sim"], ov["fastslam"])
 
 
 @app.command("sim")
@@ -45,18 +59,11 @@ def sim_command(
     """Simulate a landmark world (Bailey's simulator) and run FastSLAM on it; metrics against the truth."""
     # Imported here, not at the top: `icpslam --help` imports every command module and must stay fast.
     from icpslam.cli.progress import fraction
-    from icpslam.config import parse_overrides
     from icpslam.console import print_table
-    from icpslam.fastslam.config import FastSLAMConfig
-    from icpslam.fastslam.presets import preset
     from icpslam.runs.fastslam import fastslam_sim
-    from icpslam.sim.landmarks import SimConfig
 
-    ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
-    for key, val in (("variant", variant), ("n_particles", particles), ("association", association)):
-        if val is not None:
-            ov["fastslam"][key] = val
-    sim_cfg, fs_cfg = preset(preset_name, ov["sim"], ov["fastslam"])
+    options = {"variant": variant, "n_particles": particles, "association": association}
+    sim_cfg, fs_cfg = _preset_configs(preset_name, set_, options)
     which = world or ("paper" if preset_name == "paper" else "webmap")
     with fraction(f"FastSLAM {fs_cfg.variant}", quiet) as cb:
         run = fastslam_sim(
@@ -117,17 +124,10 @@ def replay_command(
 ) -> None:
     """FastSLAM on exactly the controls and observations of Bailey's reference run; both scored the same way."""
     from icpslam.cli.progress import fraction
-    from icpslam.config import parse_overrides
     from icpslam.console import print_table
-    from icpslam.fastslam.config import FastSLAMConfig
-    from icpslam.fastslam.presets import preset
     from icpslam.runs.fastslam import fastslam_replay
-    from icpslam.sim.landmarks import SimConfig
 
-    ov = parse_overrides(set_, {"sim": SimConfig, "fastslam": FastSLAMConfig})
-    if particles is not None:
-        ov["fastslam"]["n_particles"] = particles
-    sim_cfg, fs_cfg = preset("bailey", ov["sim"], ov["fastslam"])
+    sim_cfg, fs_cfg = _preset_configs("bailey", set_, {"n_particles": particles})
     with fraction("FastSLAM on Bailey's inputs", quiet) as cb:
         run = fastslam_replay(reference, sim_cfg, fs_cfg, out, seed=seed, plots=plots, overwrite=overwrite, progress=cb)
     print_table("FastSLAM on the inputs of Bailey's reference run (world frame)", *run.table())
