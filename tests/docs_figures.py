@@ -48,6 +48,17 @@ def lookup(doc: Any, key: str) -> Any:
     return node
 
 
+def _finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def at_precision(value: float, printed: str) -> str:
+    """``value`` written the way ``printed`` is: its number of decimals, thousands separators if it has them."""
+    bare = printed.replace(",", "")
+    decimals = len(bare.split(".")[1]) if "." in bare else 0
+    return f"{value:,.{decimals}f}" if "," in printed else f"{value:.{decimals}f}"
+
+
 def mismatch(fig: Figure, resolve: Callable[[str], Path]) -> str | None:
     """Why ``fig`` does not say what its source says, or None when it does."""
     path = resolve(fig.source)
@@ -57,12 +68,10 @@ def mismatch(fig: Figure, resolve: Callable[[str], Path]) -> str | None:
         value = lookup(json.loads(path.read_text()), fig.key)
     except KeyError:
         return f"{fig.page}:{fig.line}: {fig.source} has no key {fig.key}"
-    printed = fig.printed.replace(",", "")
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+    if not _finite(value):
         return f"{fig.page}:{fig.line}: {fig.source} {fig.key} = {value!r} is not a finite number"
-    decimals = len(printed.split(".")[1]) if "." in printed else 0
-    expected = f"{value:.{decimals}f}"
-    if float(expected) != float(printed):
+    expected = at_precision(value, fig.printed)
+    if float(expected.replace(",", "")) != float(fig.printed.replace(",", "")):
         return f"{fig.page}:{fig.line}: the page says {fig.printed}, {fig.source} {fig.key} = {value!r} ({expected})"
     return None
 
@@ -72,23 +81,24 @@ def refresh(text: str, resolve: Callable[[str], Path], sources: set[str] | None 
     printed number of decimals (thousands separators kept); returns the text and the number of figures changed.
     For after a benchmark re-run: the sentences around a figure still need a reader's eye."""
     changed = 0
+    docs: dict[str, Any] = {}  # each source read once
 
     def one(m: re.Match[str]) -> str:
         nonlocal changed
-        source, key, printed = m.group("source"), m.group("key"), m.group("value")
+        source, printed = m.group("source"), m.group("value")
         path = resolve(source)
         if (sources is not None and source not in sources) or not path.is_file():
             return m.group(0)
+        if source not in docs:
+            docs[source] = json.loads(path.read_text())
         try:
-            value = lookup(json.loads(path.read_text()), key)
+            value = lookup(docs[source], m.group("key"))
         except KeyError:
             return m.group(0)
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        if not _finite(value):
             return m.group(0)
-        bare = printed.replace(",", "")
-        decimals = len(bare.split(".")[1]) if "." in bare else 0
-        new = f"{value:,.{decimals}f}" if "," in printed else f"{value:.{decimals}f}"
-        if float(new.replace(",", "")) == float(bare):
+        new = at_precision(value, printed)
+        if float(new.replace(",", "")) == float(printed.replace(",", "")):
             return m.group(0)
         changed += 1
         return new + m.group(0)[m.end("value") - m.start() :]
