@@ -66,15 +66,15 @@ def default_loop_registration() -> RegistrationConfig:
     """The front end's PLICP (:func:`default_frontend_registration`) with a tighter gate (0.2 m: it starts from
     the coarse search's pose) and more iterations.
 
-    A loop's weak directions carry no information (see ``accept_degenerate``). A direction counts as weak from
-    15 % of the strongest eigenvalue of the normalized Hessian on (the registration's default is 5 %), which
-    keeps corridor loops from locking two passes together along the corridor. Corridors with a few doors pass
-    even that (30 % would catch them, but then made Intel fail: too few loops kept their information); the
-    flatness test of the coarse score (``flat_ratio``) catches them instead.
+    A loop's weak directions carry no information (see ``accept_degenerate``). A direction counts as weak below
+    the registration's default share of the strongest eigenvalue of the normalized Hessian (5 %). Corridors with a
+    few doors pass that test; the flatness test of the coarse score (``flat_ratio``), the negative evidence and
+    the back end's pruning catch the loops that would lock two passes together along a corridor. (Until the
+    negative evidence existed the threshold here was 15 %: on the simulated laboratory, 4 seeds, that threw away
+    the along-corridor information of correct loops, ATE 0.052-0.059 m against 0.042-0.050 m at 5 %, with Intel
+    and ACES unchanged to 0.0003 m.)
     """
-    return default_frontend_registration().replace(
-        max_correspondence_distance=0.2, max_iterations=40, degeneracy_threshold=0.15
-    )
+    return default_frontend_registration().replace(max_correspondence_distance=0.2, max_iterations=40)
 
 
 class LoopClosure2DConfig(Config):
