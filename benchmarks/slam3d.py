@@ -268,6 +268,16 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
     return {
         "mim": ("MIM_SLAM (3 levels, default: point-to-plane)", lambda s, k: run_mim(s, MimSlamConfig())),
         "mim_gicp": ("MIM_SLAM (3 levels, method gicp)", lambda s, k: run_mim(s, MimSlamConfig(method="gicp"))),
+        # finer source voxels (the default registers a 1.5 m voxel of the scan): what the registration can do on
+        # these scans when its cost per frame is not the constraint (small_gicp registers a 0.25 m voxel)
+        "mim_gicp_s05": (
+            "MIM_SLAM (3 levels, method gicp, source_voxel 0.5 m)",
+            lambda s, k: run_mim(s, MimSlamConfig(method="gicp", source_voxel=0.5)),
+        ),
+        "mim_gicp_025": (
+            "MIM_SLAM (3 levels, method gicp, source_voxel and map_voxel 0.25 m)",
+            lambda s, k: run_mim(s, MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25)),
+        ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
     }
