@@ -272,11 +272,11 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
         # these scans when its cost per frame is not the constraint (small_gicp registers a 0.25 m voxel)
         "mim_gicp_s05": (
             "MIM_SLAM (3 levels, method gicp, source_voxel 0.5 m)",
-            lambda s, k: run_mim(s, MimSlamConfig(method="gicp", source_voxel=0.5)),
+            lambda s, k: run_mim(s, FINER["mim_gicp_s05"]),
         ),
         "mim_gicp_025": (
             "MIM_SLAM (3 levels, method gicp, source_voxel and map_voxel 0.25 m)",
-            lambda s, k: run_mim(s, MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25)),
+            lambda s, k: run_mim(s, FINER["mim_gicp_025"]),
         ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
@@ -338,6 +338,66 @@ def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
         "previous one from the last relative motion. ATE after SE(3) alignment (icpslam.eval.ate).",
         "",
     ]
+    return lines, raw
+
+
+FINER = {
+    "mim": MimSlamConfig(),
+    "mim_gicp_s05": MimSlamConfig(method="gicp", source_voxel=0.5),
+    "mim_gicp_025": MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25),
+}
+"""The default and the finer-voxel GICP configurations of the real-sequence table, for their costs elsewhere."""
+
+
+def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[str, Any]]:
+    """What the finer-voxel configurations cost on dense scans and in the stress presets: frames/s on the first
+    ``frames`` of the simulated urban 2 km sequence (HDL-64E, about 130k points per scan) and the ATE of each stress
+    preset (10 s of the sparse world, levels 1+2, as tests/test_slam3d_judge.py runs them)."""
+    from icpslam.sim.lidar3d import STRESS_PRESETS, WorldConfig, sensor_preset, stress_scenario
+
+    raw: dict[str, Any] = {}
+    ks = KittiSequence(simulate("urban", 2000.0, cache, 1))
+    assert ks.ground_truth is not None
+    urban = [ks[i] for i in range(min(frames, len(ks)))]
+    sensor = sensor_preset("hdl64e", columns=720)
+    stress: dict[str, list[Any]] = {}
+    for name in STRESS_PRESETS:
+        world = WorldConfig(preset="sparse", length=300.0, laps=1)
+        sc, kept = stress_scenario(name, sensor, length=300.0, seed=0, world=world)
+        sim = sc.simulator()
+        stress[name] = [sim.frame(k).scan for k in kept if k < 100]
+    lines = [
+        "## What the finer voxels cost elsewhere",
+        "",
+        f"Frames/s on the first {len(urban)} frames of the simulated urban 2 km sequence (HDL-64E, "
+        f"{np.median([len(f.points) for f in urban[:20]]):.0f} points per scan; the 2 km benchmark asks >= 10), "
+        "and the ATE (m) of each stress preset (10 s of the sparse world, levels 1+2, as tests/test_slam3d_judge.py "
+        "runs them; frames lost in brackets).",
+        "",
+        "| configuration | urban frames/s | urban ATE (m) | " + " | ".join(STRESS_PRESETS) + " |",
+        "|---|---|---|" + "---|" * len(STRESS_PRESETS),
+    ]
+    for key, config in FINER.items():
+        out = run_mim(lambda: urban, config)
+        s = scores(ks.ground_truth[: len(urban)], out, ks.Tr)
+        row: dict[str, Any] = {"urban_fps": s["fps"], "urban_ate_m": s["ate_m"]}
+        cells = []
+        for name, scans in stress.items():
+            slam = MimSlam(config.with_overrides({"levels": 2}))
+            for scan in scans:
+                slam.process(scan)
+            gt = np.array([scan.T_world_lidar for scan in scans])
+            E = slam.result().poses
+            ate = absolute_trajectory_error(np.linalg.inv(gt[0]) @ gt, np.linalg.inv(E[0]) @ E).rmse_m
+            lost = int(slam.result().judgement.get("frames_lost", 0))
+            row[f"stress_{name}_ate_m"] = ate
+            row[f"stress_{name}_lost"] = lost
+            cells.append(f"{ate:.3f} ({lost})")
+        raw[key] = row
+        label = real_methods()[key][0]
+        lines.append(f"| {label} | {row['urban_fps']:.1f} | {row['urban_ate_m']:.3f} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    lines.append("")
     return lines, raw
 
 
@@ -564,6 +624,9 @@ def real_main(out: Path) -> int:
     load0 = load_average()
     t0 = time.perf_counter()
     lines, raw = real_section(data_root())
+    cost_lines, cost = finer_cost_section(Path("/tmp/icpslam-bench"))
+    lines += cost_lines
+    raw["finer_cost"] = cost
     prov = {
         **provenance(),
         "load_start": load0,
