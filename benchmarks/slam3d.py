@@ -622,13 +622,14 @@ def real_main(out: Path) -> int:
     from _machine import provenance
 
     load0 = load_average()
+    start = provenance()  # at the start: the code that runs (files may change while it does)
     t0 = time.perf_counter()
     lines, raw = real_section(data_root())
     cost_lines, cost = finer_cost_section(Path("/tmp/icpslam-bench"))
     lines += cost_lines
     raw["finer_cost"] = cost
     prov = {
-        **provenance(),
+        **start,
         "load_start": load0,
         "load_end": load_average(),
         "wall_min": (time.perf_counter() - t0) / 60,
