@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,7 +13,9 @@ import pytest
 from icpslam.cli.main import main
 from icpslam.errors import ConfigError, InputError
 from icpslam.experiments import multirobot as mr
+from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.runs.folder import RunFolder
+from icpslam.sim.landmarks import SimConfig
 
 # Short runs: 45 s of the routes (72 rendezvous steps, the maps start to overlap after ~30 s), 20 particles.
 SHORT = {"max_time_s": 45.0, "n_particles": 20}
@@ -73,6 +77,24 @@ def test_interrupted_study_resumes_where_it_stopped(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="other settings"):
         mr.run_study(cfg.replace(seed=99), tmp_path, workers=0)
     assert mr.run_study(cfg.replace(seed=99), tmp_path, workers=0, restart=True).computed == 3
+
+
+def test_a_changed_filter_default_changes_the_fingerprint(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The filter config comes from a preset, not from a StudyConfig field: a library default that changes it (here
+    the importance weight's form) must change the fingerprint, so that a study folder does not resume and mix
+    trials of the two filters."""
+    sc = importlib.import_module("icpslam.experiments.multirobot.study_config")
+    cfg = mr.study_config(trials=3, settings=("paper",), methods=("plicp",), **SHORT)
+    before = cfg.fingerprint()
+    assert cfg.fingerprint() == before  # deterministic
+    plain = sc.preset
+
+    def flipped(name: str, sim: Any = None, fastslam: Any = None) -> tuple[SimConfig, FastSLAMConfig]:
+        sim_cfg, filt = plain(name, sim, fastslam)
+        return sim_cfg, filt.replace(weight_form="sampled" if filt.weight_form == "marginal" else "marginal")
+
+    monkeypatch.setattr(sc, "preset", flipped)
+    assert cfg.fingerprint() != before
 
 
 def test_trials_without_alignment_are_reported_and_the_study_completes(tmp_path: Path) -> None:

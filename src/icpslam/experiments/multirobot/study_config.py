@@ -109,8 +109,16 @@ class StudyConfig(Config):
         return self if methods == self.methods else self.replace(methods=methods)
 
     def fingerprint(self) -> str:
-        """What the results depend on: everything except the number of trials and the list of settings."""
-        doc = self.model_dump(mode="json", exclude={"trials", "settings"})
+        """What the results depend on: everything except the number of trials and the list of settings, and the
+        simulator and filter configs the study builds from its presets (a changed library default, e.g. of
+        ``FastSLAMConfig``, changes them without changing a field of this config: a study folder must not resume
+        and mix trials of the two)."""
+        sim, filt = setting_configs(self, "paper")  # the other settings only scale this one's noise
+        doc = {
+            **self.model_dump(mode="json", exclude={"trials", "settings"}),
+            "sim": sim.model_dump(mode="json"),
+            "filter": filt.model_dump(mode="json"),
+        }
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
