@@ -75,6 +75,15 @@ def _sandwich(H: FloatArray, P: FloatArray) -> FloatArray:
     return H @ P @ np.swapaxes(H, -1, -2)
 
 
+def _nll_terms(v: FloatArray, Sinv: FloatArray, logdet: FloatArray, mask: BoolArray | None) -> FloatArray:
+    """Per particle (N,): the sum over the used observations of v^T S^-1 v + log|S| + 2 log(2 pi), i.e. minus twice
+    their Gaussian log-likelihood."""
+    terms = np.einsum("nmi,nmij,nmj->nm", v, Sinv, v) + logdet + 2.0 * _LOG_2PI
+    if mask is not None:
+        terms = np.where(mask, terms, 0.0)
+    return np.asarray(terms.sum(axis=1), dtype=np.float64)
+
+
 class FastSLAM:
     """One FastSLAM filter: particles, a motion model, range-bearing noise (sigma_range m, sigma_bearing rad)."""
 
@@ -289,6 +298,17 @@ class FastSLAM:
         out[:, 2] = wrap_angle(out[:, 2])
         return out
 
+    def _innovations(
+        self, x: FloatArray, z: FloatArray, mu: FloatArray, Pc: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """At poses x (N, 3): the innovations z - h(x, mu) (N, M, 2, bearing wrapped), the inverse and log-determinant
+        of their covariance Hf Pc Hf^T + R, and the pose Jacobian Hv (N, M, 2, 3)."""
+        zhat, Hv, Hf = observation_jacobians(x[:, None, :], mu)
+        Sinv, logdet = inv2(_sandwich(Hf, Pc) + self.R)
+        v = z - zhat
+        v[..., 1] = wrap_angle(v[..., 1])
+        return v, Sinv, logdet, Hv
+
     def _sample_pose(
         self, z: FloatArray, mu: FloatArray, Pc: FloatArray, mask: BoolArray | None
     ) -> tuple[FloatArray, FloatArray]:
@@ -297,14 +317,8 @@ class FastSLAM:
         P = self.particles
         x0 = P.poses
         if self.config.variant == "fastslam1":
-            zhat, _, Hf = observation_jacobians(x0[:, None, :], mu)
-            Sinv, logdet = inv2(_sandwich(Hf, Pc) + self.R)
-            v = z - zhat
-            v[..., 1] = wrap_angle(v[..., 1])
-            terms = np.einsum("nmi,nmij,nmj->nm", v, Sinv, v) + logdet + 2.0 * _LOG_2PI
-            if mask is not None:
-                terms = np.where(mask, terms, 0.0)
-            return x0.copy(), -0.5 * terms.sum(axis=1)
+            v, Sinv, logdet, _ = self._innovations(x0, z, mu, Pc)
+            return x0.copy(), -0.5 * _nll_terms(v, Sinv, logdet, mask)
         P0 = P.pose_cov
         eye = np.eye(3)
         xi = x0
@@ -312,10 +326,7 @@ class FastSLAM:
         Sigma = P0
         mean = x0
         for it in range(self.config.proposal_iterations):
-            zhat, Hv, Hf = observation_jacobians(xi[:, None, :], mu)
-            Sinv, logdet = inv2(_sandwich(Hf, Pc) + self.R)
-            v = z - zhat
-            v[..., 1] = wrap_angle(v[..., 1])
+            v, Sinv, logdet, Hv = self._innovations(xi, z, mu, Pc)
             v_lin = v
             if it > 0:  # iterated EKF: linearise at xi, keep the prior at x0
                 dx = xi - x0
@@ -332,23 +343,14 @@ class FastSLAM:
             mean = x0 + np.einsum("nij,nj->ni", Sigma, b)
             mean[:, 2] = wrap_angle(mean[:, 2])
             if it == 0:
-                terms = np.einsum("nmi,nmij,nmj->nm", v, Sinv, v) + logdet + 2.0 * _LOG_2PI
-                if mask is not None:
-                    terms = np.where(mask, terms, 0.0)
                 _, ld = np.linalg.slogdet(IPA)
-                dlogw = -0.5 * (terms.sum(axis=1) - np.einsum("ni,nij,nj->n", b, Sigma, b) + ld)
+                dlogw = -0.5 * (_nll_terms(v, Sinv, logdet, mask) - np.einsum("ni,nij,nj->n", b, Sigma, b) + ld)
             xi = mean
         xs = self._draw(mean, Sigma) if self.config.sample_pose else mean.copy()
         if self.config.weight_form == "sampled" and self.config.sample_pose:
             # Bailey's sample_proposal.m: w *= p(z | x_s) p(x_s | x_prev) / q(x_s), evaluated at the drawn pose
-            zhat, _, Hf = observation_jacobians(xs[:, None, :], mu)
-            Sinv, logdet = inv2(_sandwich(Hf, Pc) + self.R)
-            v = z - zhat
-            v[..., 1] = wrap_angle(v[..., 1])
-            terms = np.einsum("nmi,nmij,nmj->nm", v, Sinv, v) + logdet + 2.0 * _LOG_2PI
-            if mask is not None:
-                terms = np.where(mask, terms, 0.0)
-            log_like = -0.5 * terms.sum(axis=1)
+            v, Sinv, logdet, _ = self._innovations(xs, z, mu, Pc)
+            log_like = -0.5 * _nll_terms(v, Sinv, logdet, mask)
 
             def log_gauss(d: FloatArray, C: FloatArray) -> FloatArray:
                 d = d.copy()
