@@ -16,13 +16,21 @@ from icpslam.datasets.scan_folder import ScanFolder
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind
-from icpslam.registration import RegistrationConfig, Status, TargetCache
+from icpslam.registration import RegistrationConfig, Status, TargetCache, register
 from icpslam.registration.icp import METHODS
-from icpslam.registration.judge import REASONS, MatchEvidence, MatchJudge, MatchJudgeConfig, MotionSpread, surface_fit
+from icpslam.registration.judge import (
+    REASONS,
+    MatchEvidence,
+    MatchJudge,
+    MatchJudgeConfig,
+    MotionSpread,
+    Verdict,
+    surface_fit,
+)
 from icpslam.runs.slam3d import summary_rows
 from icpslam.slam3d.frontend import constant_velocity
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
-from icpslam.slam3d.recovery import RecoveryConfig
+from icpslam.slam3d.recovery import Hypothesis, RecoveryConfig, choose
 
 # ------------------------------------------------------------------------------------------------ the judge
 
@@ -226,6 +234,55 @@ def test_a_sudden_turn_is_rejected_then_recovered() -> None:
     assert _ate(plain, scans) > 3 * _ate(slam, scans)
 
 
+def _hypothesis(label: str, cost: float, departure: float) -> Hypothesis:
+    ev = _evidence(fit_cost=cost, deviation_m=departure * 0.05, deviation_deg=0.0)
+    reg = register(np.eye(3), np.eye(3), config=RegistrationConfig(min_correspondences=3))
+    return Hypothesis(label, np.eye(4), reg, Verdict(ev))
+
+
+def test_a_wide_start_needs_a_clearly_better_fit_to_win() -> None:
+    """A yaw turn or the global start that fits slightly better than the near hypotheses (a sparse view often fits
+    a wrong turn a little better) loses to them; one that fits far better (a real turn the near starts missed)
+    wins; without near hypotheses it competes on cost alone; far_ratio 1 is the plain cost ranking."""
+    near = _hypothesis("level1", 0.33, 1.0)
+    slightly = _hypothesis("yaw-30", 0.28, 50.0)
+    clearly = _hypothesis("global", 0.15, 60.0)
+    assert choose([near, slightly], 0.03, 0.75) is near
+    assert choose([near, slightly], 0.03, 1.0) is slightly
+    assert choose([near, slightly, clearly], 0.03, 0.75) is clearly
+    assert choose([slightly, clearly], 0.03, 0.75) is clearly
+    # Ties among the near ones still go to the one closest to the prediction.
+    closer = _hypothesis("prediction", 0.34, 0.5)
+    assert choose([near, closer, slightly], 0.03, 0.75) is closer
+
+
+@pytest.mark.slow
+def test_a_blind_first_match_finds_a_large_first_motion() -> None:
+    """The sparse world at 2 Hz: the first motion is 3.0 m and 8.7 deg, the prediction no motion at all. The
+    ground's rings move with the sensor and hold a match started there at no motion (2.8 m short); the blind
+    level-1 match (coarse to fine, on the points above the ground) finds the step. Off, the old failure shows."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    sensor = sensor_preset("hdl64e", columns=720)
+    sc, kept = stress_scenario("2hz", sensor, length=300.0, seed=0, world=WorldConfig(preset="sparse", length=300.0,
+                                                                                       laps=1))  # fmt: skip
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept[:4]]
+    gt = np.array([s.T_world_lidar for s in scans])
+
+    def first_step_error(cfg: MimSlamConfig) -> float:
+        slam = MimSlam(cfg)
+        for s in scans:
+            slam.process(s)
+        E = slam.result().poses
+        D = se3.inverse(se3.inverse(gt[0]) @ gt[1]) @ (se3.inverse(E[0]) @ E[1])
+        return float(np.linalg.norm(D[:3, 3]))
+
+    assert np.linalg.norm(gt[1][:3, 3] - gt[0][:3, 3]) > 2.5
+    assert first_step_error(MimSlamConfig(levels=2)) < 0.2
+    assert first_step_error(MimSlamConfig(levels=2, blind_without_ground=False, blind_pyramid_voxel_sizes=())) > 1.0
+
+
 @pytest.mark.slow
 def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
     """A scan that fits nothing (seeded random points off the ground, stamped in sequence) passes no hypothesis:
@@ -289,7 +346,7 @@ def test_stress_preset_loses_no_frame(stress_runs: dict[str, tuple[float, float,
     assert judgement["frames_lost"] == 0, judgement
 
 
-NOT_REACHED = {"2hz", "turns60", "cone70"}
+NOT_REACHED = {"turns60", "cone70"}
 """Presets whose ATE is still above twice the regular preset's (issue 18, item 7 not reached there): strict xfails,
 so that reaching the target shows."""
 

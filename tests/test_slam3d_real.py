@@ -46,13 +46,12 @@ def test_fastlio_keyframes_hku1_loses_nothing_and_beats_kiss_icp(hku1: dict[str,
     assert hku1["ate_rmse_m"] < _peer("HKU_1_bag/kiss", "ate_m")
 
 
-# Not strict: the figure is sensitive to round-off. At the merge of the compiled registration core (numba
-# backend, the default) HKU_1 measured 0.765 m (1.2 %); the same commit with the NumPy backend, whose transforms
-# agree to 1e-14 pair by pair, 0.212 m (0.33 %): the runs part at frame 57 on a three-way tie of identical poses
-# and drift apart through later loop closures.
+# The figure is sensitive to small changes: at the merge of the compiled registration core HKU_1 measured 0.765 m
+# (1.2 %) and 0.212 m with the NumPy backend (transforms equal to 1e-14 pair by pair; the runs parted at frame 57
+# on a tie of identical poses). Since the blind first match and the near-hypothesis preference of the recovery
+# ranking it measured 0.171-0.174 m with either change alone or both (scratch runs, HKU_1 only).
 @pytest.mark.slow
 @pytest.mark.data
-@pytest.mark.xfail(strict=False, reason="issue 18 item 7: HKU_1 ATE below 1 % of the path not reached reliably")
 def test_fastlio_keyframes_hku1_below_one_percent_of_the_path(hku1: dict[str, float]) -> None:
     assert hku1["ate_rmse_m"] < 0.01 * hku1["kitti_path_length_m"], hku1["ate_rmse_m"]
 

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
@@ -105,6 +105,19 @@ class MimSlamConfig(Config):
         1.5, "Voxel of the scan that is registered (levels 1 and 2) and of a loop search's query submap", "m", gt=0
     )
     initial_threshold: float = cfield(2.0, "Correspondence distance before the adaptive threshold has data", "m", gt=0)
+    blind_pyramid_voxel_sizes: tuple[Annotated[float, Field(gt=0.0, le=100.0)], ...] = cfield(
+        (2.0,),
+        "Coarse-to-fine voxel levels of level 1 when the motion model has no measured velocity and no prior is "
+        "given (the first motion, after a re-anchor): the match starts from no motion at all, so its basin must "
+        "hold a whole gap's motion (a level of voxel v pairs within 3 v). Empty: the fine level only",
+        "m",
+    )
+    blind_without_ground: bool = cfield(
+        True,
+        "In that blind level-1 match, register the scan's points above the ground only (ground split by plane "
+        "patches): a spinning sensor's ground rings move with it, so they fit the previous scan best where the "
+        "sensor did not move and hold a match started from no motion there",
+    )
     adaptive_threshold: bool = cfield(
         True,
         "KISS-ICP's adaptive correspondence distance (3 sigma of the past corrections), kept per level: level 1 "
@@ -247,11 +260,13 @@ class MimSlamConfig(Config):
             normals_k=0,
         )
 
-    def registration(self, max_distance: float, level: int = 1) -> RegistrationConfig:
-        """Level 1's or 2's registration (Algorithm 1) with the correspondence distance ``max_distance`` (m)."""
+    def registration(self, max_distance: float, level: int = 1, blind: bool = False) -> RegistrationConfig:
+        """Level 1's or 2's registration (Algorithm 1) with the correspondence distance ``max_distance`` (m);
+        ``blind`` (a level-1 match without a measured velocity) adds ``blind_pyramid_voxel_sizes``."""
         method = self.level2_method if level == 2 and self.level2_method is not None else self.method
         return RegistrationConfig.create(
             method=method,
+            pyramid_voxel_sizes=self.blind_pyramid_voxel_sizes if blind else (),
             max_correspondence_distance=max_distance,
             kernel=self.kernel,
             kernel_scale=self.kernel_factor * max_distance,

@@ -34,7 +34,7 @@ from icpslam.slam3d.loop_closure import target_to_tangent_covariance
 from icpslam.slam3d.recovery import GlobalFeatures, RecoveryResult, recover
 from icpslam.spatial import voxel_downsample, voxel_indices
 from icpslam.spatial.deskew import deskew, twist_from_poses
-from icpslam.spatial.preprocess import PreprocessedScan
+from icpslam.spatial.preprocess import PreprocessedScan, segment_ground_patches
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -42,6 +42,8 @@ IntArray = NDArray[np.intp]
 # The world frame is the LiDAR frame of the first processed scan.
 T_WORLD_FIRST = np.eye(4)
 T_WORLD_FIRST.flags.writeable = False
+MIN_BLIND_POINTS = 100
+"""Fewest points above the ground for a blind level-1 match on them alone."""
 
 # A registration that stopped for one of these gives the estimate; otherwise the frame keeps the prediction.
 USABLE = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE)
@@ -162,6 +164,11 @@ class Prediction:
     """The gap before that, over which the constant velocity was measured (None without it)."""
     from_prior: bool = False
     """The motion is an odometry / IMU prior's."""
+
+    @property
+    def blind(self) -> bool:
+        """No measured velocity (the first motion, or after a re-anchor) and no prior: the prediction is no motion."""
+        return self.dt_prev_s is None and not self.from_prior
 
 
 @dataclass(frozen=True)
@@ -301,8 +308,9 @@ class FrontEnd:
         assert last is not None and target is not None and prediction.T_world_predicted is not None
         thr = self._threshold(self.state.level1_threshold)
         V = prediction.T_last_current
-        cfg = self.config.registration(thr, level=1)
-        r = register(source.registered, target, init=V, config=cfg, target_cache=self.state.scan_targets)
+        cfg = self.config.registration(thr, level=1, blind=prediction.blind)
+        points = self._blind_points(source) if prediction.blind else source.registered
+        r = register(points, target, init=V, config=cfg, target_cache=self.state.scan_targets)
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
@@ -491,6 +499,16 @@ class FrontEnd:
         return np.eye(4) if last is None else last[1].copy()
 
     # ------------------------------------------------------------------------------------------- helpers
+    def _blind_points(self, source: Source) -> FloatArray:
+        """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
+        all of them when fewer than a tenth of them (or than MIN_BLIND_POINTS) are left (a scan of mostly ground
+        has nothing else to match)."""
+        points = source.registered
+        if not self.config.blind_without_ground:
+            return points
+        above = points[~segment_ground_patches(points)]
+        return above if above.shape[0] >= max(MIN_BLIND_POINTS, points.shape[0] // 10) else points
+
     def _threshold(self, adaptive: AdaptiveThreshold) -> float:
         cfg = self.config
         if not cfg.adaptive_threshold:

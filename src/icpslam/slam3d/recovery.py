@@ -59,9 +59,9 @@ class RecoveryConfig(Config):
     search_without_velocity: bool = cfield(
         False,
         "Also search when the motion model has no measured velocity (the first motion, after a re-anchor) and no "
-        "prior is given: the match then started from no motion at all. Off by default: it helps sparse 2 Hz data "
-        "(simulated sparse world, 10 s: ATE 2.09 to 0.55 m) but its fit ranking on a cloud not yet deskewed picks "
-        "worse poses elsewhere (same 10 s: 60 deg/s turns 0.14 to 0.17 m, 70 deg cone 0.19 to 0.30 m)",
+        "prior is given: the match then started from no motion at all. Off by default: that match is already a "
+        "wide-basin one (MimSlamConfig.blind_pyramid_voxel_sizes, blind_without_ground), and the search's fit "
+        "ranking on a cloud not yet deskewed picked worse poses on the simulated stress presets",
     )
     global_registration: bool = cfield(
         True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
@@ -80,6 +80,16 @@ class RecoveryConfig(Config):
         "by the motion model: the one closest to the prediction wins (along a corridor the scan cannot tell)",
         "-",
         ge=0,
+        le=1,
+    )
+    far_cost_ratio: float = cfield(
+        0.75,
+        "A hypothesis from a wide start (a yaw turn, the global start) wins over the passing near ones (the rejected "
+        "answers, the prediction, the previous pose) only when its fit cost is below this fraction of theirs: a "
+        "sparse or narrow view often fits a wrong turn slightly better, a real turn the near starts missed fits "
+        "far better (1 = cost alone decides)",
+        "-",
+        gt=0,
         le=1,
     )
     max_iterations: int = cfield(20, "ICP iterations per pyramid level", "iterations", ge=1)
@@ -212,7 +222,7 @@ def recover(
     reg_cfg = config.registration()
 
     def best() -> Hypothesis | None:
-        return choose(tried, config.tie_cost)
+        return choose(tried, config.tie_cost, config.far_cost_ratio)
 
     def start(label: str, T0: FloatArray) -> None:
         r = register(src, target, init=T0, config=reg_cfg, target_cache=cache)
@@ -240,12 +250,21 @@ def recover(
     return RecoveryResult(best(), tuple(tried), (time.perf_counter() - t0) * 1e3)
 
 
-def choose(hypotheses: Sequence[Hypothesis], tie: float) -> Hypothesis | None:
+NEAR_KINDS = ("level1", "level2", "prediction", "zero_motion")
+"""Hypotheses started where the motion model put the frame (the others start from wide turns or no guess)."""
+
+
+def choose(hypotheses: Sequence[Hypothesis], tie: float, far_ratio: float = 1.0) -> Hypothesis | None:
     """The passing hypothesis with the lowest fit cost; among those within ``tie`` of it, the one closest to the
-    prediction (None when none passes)."""
+    prediction (None when none passes). With passing near hypotheses (:data:`NEAR_KINDS`), a wide start's one
+    competes only when its cost is below ``far_ratio`` times the best near cost."""
     passing = [h for h in hypotheses if h.verdict.accepted]
     if not passing:
         return None
+    near = [h for h in passing if recovery_kind(h.label) in NEAR_KINDS]
+    if near and far_ratio < 1.0:
+        bar = far_ratio * min(h.cost for h in near)
+        passing = near + [h for h in passing if recovery_kind(h.label) not in NEAR_KINDS and h.cost < bar]
     low = min(h.cost for h in passing)
     return min((h for h in passing if h.cost <= low + tie), key=lambda h: h.departure)
 
