@@ -360,12 +360,23 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
     assert ks.ground_truth is not None
     urban = [ks[i] for i in range(min(frames, len(ks)))]
     sensor = sensor_preset("hdl64e", columns=720)
-    stress: dict[str, list[Any]] = {}
-    for name in STRESS_PRESETS:
+
+    def stress_scans(name: str, seed: int) -> list[Any]:
         world = WorldConfig(preset="sparse", length=300.0, laps=1)
-        sc, kept = stress_scenario(name, sensor, length=300.0, seed=0, world=world)
+        sc, kept = stress_scenario(name, sensor, length=300.0, seed=seed, world=world)
         sim = sc.simulator()
-        stress[name] = [sim.frame(k).scan for k in kept if k < 100]
+        return [sim.frame(k).scan for k in kept if k < 100]
+
+    def stress_ate(config: MimSlamConfig, scans: list[Any]) -> tuple[float, int]:
+        slam = MimSlam(config.with_overrides({"levels": 2}))
+        for scan in scans:
+            slam.process(scan)
+        gt = np.array([scan.T_world_lidar for scan in scans])
+        E = slam.result().poses
+        ate = absolute_trajectory_error(np.linalg.inv(gt[0]) @ gt, np.linalg.inv(E[0]) @ E).rmse_m
+        return ate, int(slam.result().judgement.get("frames_lost", 0))
+
+    stress = {name: stress_scans(name, 0) for name in STRESS_PRESETS}
     lines = [
         "## What the finer voxels cost elsewhere",
         "",
@@ -383,19 +394,38 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         row: dict[str, Any] = {"urban_fps": s["fps"], "urban_ate_m": s["ate_m"]}
         cells = []
         for name, scans in stress.items():
-            slam = MimSlam(config.with_overrides({"levels": 2}))
-            for scan in scans:
-                slam.process(scan)
-            gt = np.array([scan.T_world_lidar for scan in scans])
-            E = slam.result().poses
-            ate = absolute_trajectory_error(np.linalg.inv(gt[0]) @ gt, np.linalg.inv(E[0]) @ E).rmse_m
-            lost = int(slam.result().judgement.get("frames_lost", 0))
+            ate, lost = stress_ate(config, scans)
             row[f"stress_{name}_ate_m"] = ate
             row[f"stress_{name}_lost"] = lost
             cells.append(f"{ate:.3f} ({lost})")
         raw[key] = row
         label = real_methods()[key][0]
         lines.append(f"| {label} | {row['urban_fps']:.1f} | {row['urban_ate_m']:.3f} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    # The presets above are one draw of the scenario (seed 0: the sweeps kept, the sensor's noise). The same presets
+    # over more seeds, default configuration: a figure that holds on seed 0 only is not a property of the method.
+    seeds = (0, 1, 2, 3, 4, 5)
+    lines += [
+        "",
+        f"The default configuration on the same presets over scenario seeds {seeds[0]}-{seeds[-1]} (seed 0 is the "
+        "row above): ATE (m) per seed, frames lost in brackets.",
+        "",
+        "| preset | " + " | ".join(f"seed {sd}" for sd in seeds) + " | median | within 2x of the regular preset's |",
+        "|---|" + "---|" * (len(seeds) + 2),
+    ]
+    by_seed: dict[str, list[tuple[float, int]]] = {}
+    for name in STRESS_PRESETS:
+        by_seed[name] = [stress_ate(FINER["mim"], stress[name] if sd == 0 else stress_scans(name, sd)) for sd in seeds]
+    regular = [a for a, _ in by_seed["regular"]]
+    for name, runs in by_seed.items():
+        ates = [a for a, _ in runs]
+        within = sum(a <= 2.0 * r for a, r in zip(ates, regular, strict=True))
+        raw.setdefault("seeds", {})[name] = {
+            "ate_m": ates, "lost": [n for _, n in runs], "median_ate_m": float(np.median(ates)),
+            "within_2x_regular": within,
+        }  # fmt: skip
+        cells = " | ".join(f"{a:.3f} ({n})" for a, n in runs)
+        lines.append(f"| {name} | {cells} | {np.median(ates):.3f} | {within} of {len(seeds)} |")
         print(lines[-1], flush=True)
     lines.append("")
     return lines, raw

@@ -112,6 +112,11 @@ class MimSlamConfig(Config):
         "hold a whole gap's motion (a level of voxel v pairs within 3 v). Empty: the fine level only",
         "m",
     )
+    blind_method: Method = cfield(
+        "point_to_plane",
+        "Registration method of that blind level-1 match (point-to-plane from no motion holds a 3 m / 9 deg first "
+        "step of the sparse 2 Hz preset where GICP does not)",
+    )
     blind_without_ground: bool = cfield(
         True,
         "In that blind level-1 match, register the scan's points above the ground only (ground split by plane "
@@ -262,8 +267,11 @@ class MimSlamConfig(Config):
 
     def registration(self, max_distance: float, level: int = 1, blind: bool = False) -> RegistrationConfig:
         """Level 1's or 2's registration (Algorithm 1) with the correspondence distance ``max_distance`` (m);
-        ``blind`` (a level-1 match without a measured velocity) adds ``blind_pyramid_voxel_sizes``."""
+        ``blind`` (a level-1 match without a measured velocity) uses ``blind_method`` and adds
+        ``blind_pyramid_voxel_sizes``."""
         method = self.level2_method if level == 2 and self.level2_method is not None else self.method
+        if blind:
+            method = self.blind_method
         return RegistrationConfig.create(
             method=method,
             pyramid_voxel_sizes=self.blind_pyramid_voxel_sizes if blind else (),
