@@ -65,6 +65,63 @@ def test_basin_plicp_against_point_to_point_on_landmark_maps() -> None:
     assert 0.85 * total <= ok["point_to_line"] < ok["point_to_point"]
 
 
+def _clustered_maps(seed: int, noise: float = 0.01) -> tuple[LocalMap, LocalMap]:
+    """MR.CLAM-like identified landmarks: 6 clusters of 2-3 landmarks 0.18 m apart in about 3 m x 6 m, seen in A
+    and in B = A (+) T_AB; B stores them in another order, so only the ids pair them."""
+    rng = np.random.default_rng(seed)
+    centres = np.array([[x, y] for x in (0.0, 3.0) for y in (0.0, 3.0, 6.0)]) + rng.normal(0, 0.3, (6, 2))
+    offsets = np.array([[0.0, 0.0], [0.18, 0.0], [0.09, 0.16]])
+    W = np.concatenate([c + offsets[: 2 + k % 2] for k, c in enumerate(centres)])
+    n = W.shape[0]
+    Pa = W + rng.normal(0, noise, W.shape)
+    Pb = se2.transform_points(se2.inverse(se2.from_xytheta(T_AB)), W) + rng.normal(0, noise, W.shape)
+    C = np.tile(np.eye(2) * noise**2, (n, 1, 1))
+    perm = rng.permutation(n)
+    return LocalMap(np.arange(n), Pa, C), LocalMap(perm, Pb[perm], C[perm].copy())
+
+
+def test_correspondences_by_id_on_clustered_landmarks() -> None:
+    """Nearest neighbours from a prior off by 0.5 m and 10 deg pair the wrong landmark of a 0.18 m cluster and
+    settle in wrong minima (measured: 40 and 36 of these 80 starts for point-to-line and point-to-point); the pairs by
+    id reach the truth from all of them, with both update steps."""
+    failures = {(m, a): 0 for m in ("point_to_line", "point_to_point") for a in ("nearest", "id")}
+    total = 0
+    for seed in range(5):
+        A, B = _clustered_maps(seed)
+        for d in _perturbations(0.5, 10.0):
+            total += 1
+            for method, assoc in failures:
+                cfg = MapAlignmentConfig(method=method, associate=assoc, max_distance_m=1.0)
+                res = align_maps(A, B, AlignmentEstimate(T_AB + d), cfg)
+                e = res.estimate.error(T_AB)
+                failures[method, assoc] += int(np.hypot(e[0], e[1]) > 0.05 or abs(e[2]) > np.radians(0.5))
+                if assoc == "id":
+                    assert res.updated and res.n_correspondences == len(B)
+    assert failures["point_to_line", "id"] == 0 and failures["point_to_point", "id"] == 0
+    assert failures["point_to_line", "nearest"] > total // 4 and failures["point_to_point", "nearest"] > total // 4
+
+
+def test_id_correspondences_reject_an_outlier_and_check_the_ids() -> None:
+    A, B = _clustered_maps(0)
+    moved = B.means.copy()
+    moved[0] += [3.0, 0.0]  # a misread barcode: one landmark of B far from its namesake in A
+    Bo = LocalMap(B.ids, moved, B.covs)
+    prior = AlignmentEstimate(T_AB + np.array([0.5, -0.5, np.radians(10.0)]))
+    cfg = MapAlignmentConfig(associate="id", max_distance_m=1.0)
+    first = align_maps(A, Bo, prior, cfg.replace(max_iterations=1)).estimate.error(T_AB)
+    assert np.hypot(first[0], first[1]) > 0.05  # the first update uses every id pair, the outlier too
+    res = align_maps(A, Bo, prior, cfg)
+    e = res.estimate.error(T_AB)
+    assert res.converged and res.n_correspondences == len(B) - 1  # dropped from the second iteration on
+    assert np.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < np.radians(0.5)
+    # c or fewer common ids keep the prior, as c or fewer nearest neighbours do
+    few = LocalMap(A.ids[:5], A.means[:5], A.covs[:5])
+    assert align_maps(few, B, prior, cfg).status == "too_few_correspondences"
+    twice = LocalMap(np.r_[A.ids[:-1], A.ids[0]], A.means, A.covs)  # slot numbers, not identities
+    with pytest.raises(InputError, match="ids repeat"):
+        align_maps(twice, B, prior, cfg)
+
+
 def test_c_or_fewer_correspondences_keep_the_rendezvous_estimate() -> None:
     A, B = _maps(1)
     c = 5

@@ -14,7 +14,17 @@ Table I, with a = ``max_iterations`` (10), b = ``max_distance_m`` (2 m), c = ``m
     (converged: two consecutive estimates agree, or the correspondence set repeats)
 
 If the first iteration finds c or fewer correspondences the rendezvous estimate is kept (the paper's first 27
-rendezvous steps). Eq 14 is solved exactly by the registration core's closed form
+rendezvous steps).
+
+Correspondences by identity (``associate="id"``): when the landmark ids are global (landmarks identified by a
+barcode, MR.CLAM; a simulator with known association), the pairs are the landmarks both maps hold by id instead of
+nearest neighbours. The first update uses every such pair, whatever the prior; later iterations drop the pairs
+farther apart than b under the current estimate (outlier rejection: a misread id) and repeat until the set repeats.
+The point-to-line update then pairs each landmark p of B' with its own landmark q1 of A' and takes the normal of the
+segment from q1 to q1's closest landmark of A'. Nearest neighbours need the prior within about half the landmark
+spacing; on MR.CLAM's clustered landmarks (0.18 m within a cluster) priors 9-14 deg off the maps' consistent
+transform made PLICP settle in wrong minima on 2 of Dataset6's 10 pairs, with 3-8 of 15 pairs on the wrong
+landmark on every pair. Eq 14 is solved exactly by the registration core's closed form
 (:func:`icpslam.registration.point_to_line.solve_point_to_line`) on the *original* coordinates of B', so every
 iteration yields an absolute transform.
 
@@ -66,6 +76,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 AlignMethod = Literal["point_to_line", "point_to_point", "mahalanobis"]
+Association = Literal["nearest", "id"]
 
 
 class MapAlignmentConfig(Config):
@@ -75,6 +86,12 @@ class MapAlignmentConfig(Config):
         "point_to_line",
         "update step: point_to_line (PLICP, eq 14, the paper), point_to_point (eq 13), mahalanobis (landmark "
         "covariances of eq 6)",
+    )
+    associate: Association = cfield(
+        "nearest",
+        "correspondences: nearest (Table I: each landmark of B's nearest landmark of A, K-D tree, gated by b); id: "
+        "the landmarks both maps hold by id, only for maps whose ids are global (identified landmarks), gated by b "
+        "from the second iteration on",
     )
     max_iterations: int = cfield(10, "a: maximum iterations of the update loop", "iterations", ge=1)
     max_distance_m: float = cfield(2.0, "b: correspondences farther apart than this are rejected", "m", gt=0.0)
@@ -159,14 +176,21 @@ def point_to_point_covariance(T: FloatArray, p: FloatArray, Cp: FloatArray, Cq: 
     return covariance_of_information(np.einsum("nki,nkl,nlj->ij", J, W, J))
 
 
-def _plicp_step(Pb: FloatArray, Pa_sub: FloatArray, T: FloatArray) -> tuple[FloatArray, IntArray, FloatArray] | None:
+def _plicp_step(
+    Pb: FloatArray, Pa_sub: FloatArray, T: FloatArray, partners: IntArray | None = None
+) -> tuple[FloatArray, IntArray, FloatArray] | None:
     """Table I lines 9-13: for each landmark of B' its two closest landmarks of A', the normal of their
-    segment, and the eq 14 minimiser. Returns (T_new, index in A' of each closest landmark, normals), or None
-    when the pairs cannot fix the transform."""
+    segment, and the eq 14 minimiser. With ``partners`` (index in A' of each landmark's known counterpart) q1 is
+    that counterpart and q2 the landmark of A' closest to q1. Returns (T_new, index in A' of each q1, normals), or
+    None when the pairs cannot fix the transform."""
     if Pa_sub.shape[0] < 2:
         return None
     tree = KDTree(Pa_sub)
-    _, jj = tree.query(se2.transform_points(T, Pb), k=2)
+    if partners is None:
+        _, jj = tree.query(se2.transform_points(T, Pb), k=2)
+    else:
+        _, near = tree.query(Pa_sub[partners], k=2)  # the first is q1 itself (or a landmark at the same place)
+        jj = np.column_stack([partners, np.where(near[:, 0] == partners, near[:, 1], near[:, 0])])
     q1, q2 = Pa_sub[jj[:, 0]], Pa_sub[jj[:, 1]]
     seg = q2 - q1
     length = np.hypot(seg[:, 0], seg[:, 1])
@@ -232,6 +256,16 @@ def ransac_prior(
     return Tb, int(score[best])
 
 
+def id_correspondences(ids_a: IntArray, ids_b: IntArray) -> tuple[IntArray, IntArray]:
+    """The landmarks both maps hold by id: (indices into B, indices into A), by id. Raises InputError when a map
+    holds an id twice (its ids are not identities)."""
+    for ids, what in ((ids_a, "map A"), (ids_b, "map B")):
+        if np.unique(ids).size != ids.size:
+            raise InputError(f"{what}: landmark ids repeat, so they are not identities (use associate='nearest')")
+    _, ja, ib = np.intersect1d(ids_a, ids_b, assume_unique=True, return_indices=True)
+    return ib.astype(np.intp), ja.astype(np.intp)
+
+
 def _update(
     cfg: MapAlignmentConfig,
     Pa: FloatArray,
@@ -246,7 +280,8 @@ def _update(
     point-to-line or None). Raises DegenerateGeometryError when the pairs do not fix the transform."""
     if cfg.method == "point_to_line":
         sub = np.unique(ja)
-        step = _plicp_step(Pb[ib], Pa[sub], T)
+        partners = np.searchsorted(sub, ja).astype(np.intp) if cfg.associate == "id" else None
+        step = _plicp_step(Pb[ib], Pa[sub], T, partners)
         if step is None:
             raise DegenerateGeometryError("point-to-line: the correspondences do not fix the transform")
         T_new, j1, normals = step
@@ -278,6 +313,18 @@ def align_maps(
     if Pa.shape[0] == 0 or Pb.shape[0] == 0:
         return keep("empty_map")
     tree_a = KDTree(Pa)
+    by_id = id_correspondences(np.asarray(map_a.ids), np.asarray(map_b.ids)) if cfg.associate == "id" else None
+
+    def pairs(T: FloatArray, first: bool) -> tuple[IntArray, IntArray]:
+        if by_id is None:
+            return correspondences(tree_a, se2.transform_points(T, Pb), cfg.max_distance_m)
+        ib, ja = by_id
+        if first:  # known pairs: the first update needs no prior
+            return ib, ja
+        d = np.hypot(*(se2.transform_points(T, Pb[ib]) - Pa[ja]).T)
+        keep = d <= cfg.max_distance_m
+        return ib[keep], ja[keep]
+
     T = prior.T
     inliers = 0
     if cfg.ransac:
@@ -295,7 +342,7 @@ def align_maps(
     last: tuple[IntArray, IntArray, FloatArray | None] | None = None
     while iterations < cfg.max_iterations and not converged:
         iterations += 1
-        ib, ja = correspondences(tree_a, se2.transform_points(T, Pb), cfg.max_distance_m)
+        ib, ja = pairs(T, not updated)
         if ib.size <= c:
             if not updated:
                 return keep("too_few_correspondences", iterations, int(ib.size), inliers)

@@ -9,7 +9,9 @@ For every pair (a, b):
   the pair's mean time; all events fused by their covariances. Pairs of robots that never see each other within
   the tolerance fall back to ``one_way``: every sighting (either direction) is one point known in both frames
   (:func:`~icpslam.multirobot.rendezvous.one_way_alignment`), when those points spread enough;
-- map alignment from that estimate with the final maps: PLICP (Table I) and the variants;
+- map alignment from that estimate with the final maps: PLICP (Table I) and the variants, with the
+  correspondences by barcode (``MapAlignmentConfig.associate="id"``): nearest neighbours from the rendezvous
+  estimate pair the wrong landmark of a cluster and settle in wrong minima;
 - N robots: the pairwise PLICP estimates become a pose graph over robot frames (robot 1 fixed); the frames
   merge the five maps into robot 1's frame, scored against ``Landmark_Groundtruth.dat``.
 
@@ -46,9 +48,10 @@ class MrclamAlignConfig(MultiRobotConfig):
     n_particles: int = cfield(100, "FastSLAM particles per robot", "particles", ge=1)
     seed: int = cfield(1, "seed: robot r's filter uses the Generator seeded with (seed, r)", ge=0)
     alignment: MapAlignmentConfig = cfield(
-        MapAlignmentConfig(max_distance_m=1.0),
-        "Table I options; MR.CLAM's 15 landmarks stand in 6 clusters (0.18 m apart within one) in 3 m x 9 m, so "
-        "the gate b is 1 m here instead of the paper's 2 m",
+        MapAlignmentConfig(max_distance_m=1.0, associate="id"),
+        "Table I options; MR.CLAM's landmarks carry barcodes, so the correspondences are by id (as the merge's); its "
+        "15 landmarks stand in 6 clusters (0.18 m apart within one) in 3 m x 9 m, so the gate b (outliers, and the "
+        "nearest neighbours with associate=nearest) is 1 m here instead of the paper's 2 m",
     )
     merge: MergeConfig = cfield(
         MergeConfig(associate="id", max_distance_m=0.5),
