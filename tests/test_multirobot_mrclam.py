@@ -37,12 +37,19 @@ def test_all_pairs_and_the_merged_map_on_dataset6(dataset6: Path) -> None:
     for p in res.pairs:
         if p.kind != "none":
             assert {"rendezvous", "plicp", "point_to_point", "mahalanobis", "ransac_plicp"} <= set(p.estimates)
+    # PLICP with the correspondences by barcode lands on the maps' consistent transform (the oracle: the two maps
+    # aligned on their common ids) on every pair; with nearest neighbours from the rendezvous estimate it flipped by
+    # 178-179 deg on pairs 1-2 and 1-4 and by 40 deg on 2-4 in this run (measured: 0.26 m and 4.1 deg at most by id)
+    for p in res.pairs:
+        if "plicp" in p.estimates and "oracle" in p.estimates:
+            e = p.estimates["plicp"].error(p.estimates["oracle"].x)
+            assert np.hypot(e[0], e[1]) < 0.5 and abs(e[2]) < np.radians(5.0), (p.a, p.b, e)
     # every robot connected through the pose graph, the merged map holds every landmark seen
     for method in ("rendezvous", "plicp"):
         assert res.frames[method].unconnected == ()
     for key, sc in res.merged_scores.items():
         assert sc["n_distinct_ids"] == 15, key
-        assert np.isfinite(sc["landmark_rmse_m"])
+        assert np.isfinite(sc["landmark_rmse_m"]) and sc["landmark_aligned_rmse_m"] <= sc["landmark_rmse_m"]
         if not key.endswith("_mahalanobis_association"):
             # associated by barcode: one merged landmark per physical landmark, never two fused together
             assert sc["n_landmarks"] == 15 and sc["n_duplicates"] == 0 and sc["n_wrong_merges"] == 0, key

@@ -39,6 +39,7 @@ from icpslam.datasets.landmark_log import LandmarkLog
 from icpslam.errors import DegenerateGeometryError, InputError
 from icpslam.fastslam.config import FastSLAMConfig
 from icpslam.fastslam.estimate import LocalMap
+from icpslam.fastslam.evaluate import map_errors
 from icpslam.fastslam.filter import FastSLAM
 from icpslam.fastslam.models import MotionModel
 from icpslam.fastslam.run import FastSLAMResult, QueryEstimate, run_fastslam
@@ -389,7 +390,10 @@ class PairResult:
 
 def merged_map_scores(merged: MergedMap, T_world_ref: FloatArray, truth: FloatArray) -> dict[str, float]:
     """RMSE of the merged map against the true landmarks (world frame), each merged landmark scored against the
-    true position of the landmark id most of its sources carry; counts of wrong merges and duplicates."""
+    true position of the landmark id most of its sources carry; the same after the rigid fit of the merged map onto
+    the truth (``landmark_aligned_rmse_m``: how well the maps agree with each other, without the reference robot's
+    own drift from its start frame, which no alignment of the others can remove); counts of wrong merges and
+    duplicates."""
     P = se2.transform_points(se2.from_xytheta(T_world_ref), merged.means)
     errs, wrong, ids = [], 0, []
     for k, src in enumerate(merged.sources):
@@ -401,8 +405,10 @@ def merged_map_scores(merged: MergedMap, T_world_ref: FloatArray, truth: FloatAr
         errs.append(float(np.hypot(*(P[k] - truth[ident]))))
     e = np.array(errs)
     n_ids = len(set(ids))
+    ref_map = LocalMap(np.array(ids, dtype=np.intp), merged.means, merged.covs)
     return {
         "landmark_rmse_m": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+        "landmark_aligned_rmse_m": map_errors(ref_map, T_world_ref, truth).aligned_rmse_m,
         "landmark_median_error_m": float(np.median(e)) if e.size else float("nan"),
         "n_landmarks": float(len(merged)),
         "n_distinct_ids": float(n_ids),

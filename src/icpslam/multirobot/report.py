@@ -50,8 +50,8 @@ def pairs_markdown(res: FleetResult) -> str:
     graphs = [g for g in res.frames if g != "truth"]
     lines = [
         "| pair | rendezvous from | events | " + " | ".join(f"{m} (m, deg)" for m in methods)
-        + " | pose graph: rendezvous | pose graph: plicp |",
-        "|---|---|---|" + "---|" * (len(methods) + 2),
+        + "".join(f" | pose graph: {g}" for g in graphs) + " |",
+        "|---|---|---|" + "---|" * (len(methods) + len(graphs)),
     ]  # fmt: skip
     for p in res.pairs:
         cells = []
@@ -68,13 +68,14 @@ def pairs_markdown(res: FleetResult) -> str:
         lines.append(f"| {p.a}-{p.b} | {p.kind} | {p.n_events} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "| merged map (robot 1's frame) | landmark RMSE (m) | median (m) | landmarks | distinct ids | duplicates "
-        "| wrong merges |",
-        "|---|---|---|---|---|---|---|",
+        "| merged map (robot 1's frame) | landmark RMSE (m) | median (m) | RMSE after a rigid fit (m) | landmarks "
+        "| distinct ids | duplicates | wrong merges |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for k, sc in res.merged_scores.items():
         lines.append(
             f"| frames from {k} | {sc['landmark_rmse_m']:.3f} | {sc['landmark_median_error_m']:.3f} "
+            f"| {sc['landmark_aligned_rmse_m']:.3f} "
             f"| {sc['n_landmarks']:.0f} | {sc['n_distinct_ids']:.0f} | {sc['n_duplicates']:.0f} "
             f"| {sc['n_wrong_merges']:.0f} |"
         )
