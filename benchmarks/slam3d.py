@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
+from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb, provenance
 from icpslam.data import data_root
 from icpslam.datasets.kitti import KittiSequence
 from icpslam.datasets.trajectory import read_kitti_trajectory
@@ -609,6 +609,7 @@ def main() -> int:
     loop = LoopClosure3DConfig()
     t_start = time.perf_counter()
     load0 = load_average()
+    start = provenance()  # at the start: the code that runs (files may change while it does)
     log_lines: list[str] = []
 
     def log(line: str) -> None:
@@ -622,14 +623,15 @@ def main() -> int:
         f"{args.presets} --seed {args.seed} --order {args.order}"
         + (f" --prefix {args.prefix}`" if args.prefix else "`"),
         "",
-        f"Machine: {cpu_model()}, {platform.machine()}, Python {platform.python_version()}, NumPy {np.__version__}; "
-        f"load average at start {load0:.2f} (other engineers' jobs share the 2 cores).",
+        f"Commit {start['commit']} ({start['date']}). Machine: {cpu_model()}, {platform.machine()}, Python "
+        f"{platform.python_version()}, NumPy {np.__version__}; load average at start {load0:.2f} (other engineers' "
+        "jobs share the 2 cores).",
         "",
     ]
     md += metric_section(root)
     lines, raw_mini = kitti_mini_section(root, loop)
     md += lines
-    raw: dict[str, Any] = {"kitti_mini": raw_mini}
+    raw: dict[str, Any] = {"provenance": {**start, "load_start": load0}, "kitti_mini": raw_mini}
     if not args.skip_sim:
         lines, raw_sim = sim_section(
             args.presets.split(","), args.length, args.cache, args.seed, loop, log, order, frames, runs_file
@@ -649,8 +651,6 @@ def main() -> int:
 
 
 def real_main(out: Path) -> int:
-    from _machine import provenance
-
     load0 = load_average()
     start = provenance()  # at the start: the code that runs (files may change while it does)
     t0 = time.perf_counter()
