@@ -166,6 +166,28 @@ def test_threads_give_the_single_threaded_result(method: str) -> None:
     assert np.array_equal(one.covariance, two.covariance)
 
 
+@pytest.mark.parametrize("D", [2, 3])
+@pytest.mark.parametrize("candidates", [1, 2, 3, 5])
+def test_nearest_cache_answers_as_the_tree(D: int, candidates: int) -> None:
+    """Rows moving by small and large steps (some out of reach and back): every answer of the cache, kept or searched
+    again, is the tree's nearest point within the distance, on one thread and on two."""
+    rng = np.random.default_rng(4)
+    P = rng.uniform(-10, 10, size=(2 * MIN_PARALLEL_ROWS, D))
+    tree = FastKDTree(P)
+    Q = P + rng.normal(scale=0.5, size=P.shape)
+    caches = {t: nb.NearestCache.empty(tree, Q, 0.4, 1.1, candidates) for t in (1, 2)}
+    kept = 0
+    for step, scale in enumerate([0.0, 0.001, 0.01, 0.05, 0.3, 0.002, 2.0, 0.0]):
+        Q = Q + rng.normal(scale=scale, size=Q.shape)
+        d_ref, i_ref = tree.query(Q, k=1, distance_upper_bound=0.4)
+        for t, cache in caches.items():
+            before = cache.anchor.copy()
+            d, i = cache.query(tree, Q, step == 0, t)
+            assert np.array_equal(i, i_ref) and np.array_equal(d, d_ref)
+            kept += int(np.all(cache.anchor == before, axis=1).sum()) if step else 0
+    assert kept > 0  # the cache did answer rows without a search
+
+
 def test_parallel_kernels_equal_serial_ones() -> None:
     rng = np.random.default_rng(2)
     P = _street(rng, 2 * MIN_PARALLEL_ROWS)

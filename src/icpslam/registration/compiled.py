@@ -3,9 +3,11 @@
 The NumPy implementation in the method modules stays the reference (``RegistrationConfig.backend = "numpy"``);
 these kernels compute the same quantities in loops over the pairs, without the temporaries and library calls:
 
-* ``NearestCache``: the exact nearest-neighbour cache of ``correspondences._NearestCache`` (a row keeps its nearest
-  target point while it moved less than half the gap to its second-nearest; the others are searched again in the
-  compiled tree), update and answer fused per row;
+* ``NearestCache``: an exact nearest-neighbour cache like ``correspondences._NearestCache``, with a weaker condition
+  for keeping an answer: each row keeps its ``NEAREST_CANDIDATES`` nearest target points from its last search, and
+  its nearest candidate, measured again, is still the answer while it is closer than the next candidate and than
+  every other point can have come (the last candidate's distance minus the move); the others are searched again
+  in the compiled tree, update and answer fused per row;
 * ``plicp_associate``: PLICP's ordered-scan pairing (the closer neighbouring beam, the segment checks);
 * ``solve_point_to_line``: Censi's exact PLICP step (moments, elimination of t, the Lagrange quartic, Newton polish);
 * ``plane_system`` / ``gicp_system``: the Gauss-Newton normal equations H, b of point-to-plane and GICP (with
@@ -38,6 +40,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 BLOCK = 256  # pairs per partial sum of a linear system
+NEAREST_CANDIDATES = 3  # nearest target points kept per row by the nearest-neighbour cache
 
 
 # ------------------------------------------------------------------------------------------ nearest-neighbour cache
@@ -46,95 +49,125 @@ BLOCK = 256  # pairs per partial sum of a linear system
 @njit(cache=True)
 def _nearest_block(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, blk: int,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    """The rows of block blk (fastkd.ROW_BLOCK rows): search again where the cached answer may have changed (the
-    last two answers offered first), then answer from the cache. ``idx`` holds (nearest, second nearest) per row
-    in tree order, -1 for none."""
+    """The rows of block blk (fastkd.ROW_BLOCK rows): answer from the cached candidates where that is provably the
+    tree's answer, search again (the first two candidates offered first) where it may not be. ``idx`` holds the
+    ``idx.shape[1]`` nearest target points per row at its anchor (tree order, -1 for none), ``far`` a lower bound on
+    the distance from the anchor of every other target point."""
     D = Q.shape[1]
-    stack, stack_lb, stack_off, d2, j = query_scratch(2)
+    C = idx.shape[1]
+    stack, stack_lb, stack_off, d2, j = query_scratch(C)
     for r in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, Q.shape[0])):
-        moved2 = 0.0
-        for d in range(D):
-            e = Q[r, d] - anchor[r, d]
-            moved2 += e * e
-        # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
-        if fresh or 4.0 * moved2 >= lim2[r]:
-            s0, s1 = (-1, -1) if fresh else (idx[r, 0], idx[r, 1])
-            knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, 2, bound * bound, stack,
-                     stack_lb, stack_off, d2, j, s0, s1)  # fmt: skip
-            idx[r, 0], idx[r, 1] = j[0], j[1]
-            if j[0] >= 0:
-                limit = min(math.sqrt(d2[1]), bound) - math.sqrt(d2[0])
-            else:
-                limit = 2.0 * (bound - max_dist)
-            limit -= 2.0 * margin
-            lim2[r] = limit * limit if limit > 0.0 else -1.0
+        best = -1
+        best_s = np.inf
+        known = False
+        if not fresh:
+            moved2 = 0.0
+            for d in range(D):
+                e = Q[r, d] - anchor[r, d]
+                moved2 += e * e
+            # Every other target point is now at least far - delta away (triangle inequality); the nearest
+            # candidate (its distance computed now) is the nearest point if it is closer than that and than the
+            # next candidate, both with a rounding margin (strict: no ties).
+            reach = far[r] - math.sqrt(moved2) - 2.0 * margin
+            second = np.inf
+            for c in range(C):
+                i = idx[r, c]
+                if i < 0:
+                    break
+                s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[i, d]
+                    s += e * e
+                if s < best_s:
+                    second, best_s, best = best_s, s, i
+                elif s < second:
+                    second = s
+            if best >= 0:
+                dist = math.sqrt(best_s)
+                known = dist < reach and dist < math.sqrt(second) - 2.0 * margin
+            # No candidate within max_dist and every other point beyond it: a miss, whichever is nearest.
+            if not known and reach > max_dist and (best < 0 or best_s >= max_dist * max_dist):
+                known = True
+        if not known:
+            seed0 = -1 if fresh else idx[r, 0]
+            seed1 = -1 if fresh or C < 2 else idx[r, 1]
+            knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, C, bound * bound, stack,
+                     stack_lb, stack_off, d2, j, seed0, seed1)  # fmt: skip
+            for c in range(C):
+                idx[r, c] = j[c]
+            far[r] = math.sqrt(d2[C - 1]) if j[C - 1] >= 0 else bound
             for d in range(D):
                 anchor[r, d] = Q[r, d]
-        i = idx[r, 0]
+            best = j[0]
+            best_s = np.inf
+            if best >= 0:
+                best_s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[best, d]
+                    best_s += e * e
         out_d[r] = np.inf
         out_i[r] = -1
-        if i >= 0:
-            s = 0.0
-            for d in range(D):
-                e = Q[r, d] - pts[i, d]
-                s += e * e
-            if s < max_dist * max_dist:
-                out_d[r] = math.sqrt(s)
-                out_i[r] = perm[i]
+        if best >= 0 and best_s < max_dist * max_dist:
+            out_d[r] = math.sqrt(best_s)
+            out_i[r] = perm[best]
 
 
 @njit(cache=True)
 def _nearest_serial(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in range(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, far, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
 def _nearest_parallel(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in prange(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, far, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @dataclass
 class NearestCache:
-    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the two
-    nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``lim2``, the square of how
-    far (times two) the row may move with that answer still exact (see ``correspondences._NearestCache``, the
-    same rule)."""
+    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): its
+    ``candidates`` nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``far``, a lower
+    bound on the anchor's distance to every other target point (the last candidate's distance, or ``bound``). A row
+    keeps its nearest candidate while that is provably the nearest point (see ``_nearest_block``); the others are
+    searched again."""
 
     max_dist: float
     bound: float
     margin: float
     anchor: FloatArray
     idx: IntArray
-    lim2: FloatArray
+    far: FloatArray
 
     @classmethod
-    def empty(cls, tree: FastKDTree, Q: FloatArray, max_dist: float, slack: float) -> NearestCache:
+    def empty(
+        cls, tree: FastKDTree, Q: FloatArray, max_dist: float, slack: float, candidates: int = NEAREST_CANDIDATES
+    ) -> NearestCache:
         # Far above the rounding error of the distances (~1e-16 * scale), far below any useful distance.
         scale = max(float(np.abs(tree.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
         n = Q.shape[0]
-        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q), np.empty((n, 2), np.intp), np.empty(n))
+        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q),
+                   np.empty((n, candidates), np.intp), np.empty(n))  # fmt: skip
 
     def query(self, tree: FastKDTree, Q: FloatArray, fresh: bool, n_threads: int) -> tuple[FloatArray, IntArray]:
         """Distances (inf = none) and indices (-1 = none) of the nearest target point within ``max_dist``."""
         out_d = np.empty(Q.shape[0])
         out_i = np.empty(Q.shape[0], dtype=np.intp)
         run = _nearest_parallel if parallel_rows(Q.shape[0], n_threads) else _nearest_serial
-        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.lim2, self.max_dist, self.bound, self.margin,
+        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.far, self.max_dist, self.bound, self.margin,
             fresh, out_d, out_i)  # fmt: skip
         return out_d, out_i
 
@@ -394,8 +427,8 @@ def plicp_loop(
     n = source.shape[0]
     src_w = np.empty((n, 2))
     anchor = np.empty((n, 2))
-    idx = np.empty((n, 2), np.intp)
-    lim2 = np.empty(n)
+    idx = np.empty((n, NEAREST_CANDIDATES), np.intp)
+    far = np.empty(n)
     out_d = np.empty(n)
     out_i = np.empty(n, np.intp)
     seen = np.empty(max_iterations, np.uint64)
@@ -412,7 +445,7 @@ def plicp_loop(
             src_w[i, 1] = s * x + c * y + ty
             if it == 1:
                 scale = max(scale, abs(src_w[i, 0]), abs(src_w[i, 1]))
-        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, lim2, max_dist, max_dist * slack,
+        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, far, max_dist, max_dist * slack,
                         1e-10 * scale, it == 1, out_d, out_i)  # fmt: skip
         src, j1, j2, _, q, nrm = plicp_associate(P, fwd_normal, fwd_length, src_w, out_d, out_i, max_segment)
         if src.size < min_correspondences:
@@ -539,15 +572,41 @@ def _gicp_block(
             J[0, 2], J[1, 2] = -y[1], y[0]
         m2 = 0.0
         for a in range(D):
+            for c in range(D):
+                m2 += dv[a] * M[a, c] * dv[c]
+        r_out[k] = math.sqrt(max(m2, 0.0))
+        wk = w[k]
+        if D == 3:
+            # J = [I, -hat(y)] written out: each entry the dense products' sum over the non-zero terms of J, in the
+            # dense order (the skipped terms are exact zeros and the ones exact units: the same bits, fewer flops).
+            y0, y1, y2 = y[0], y[1], y[2]
+            for a in range(3):
+                ma0, ma1, ma2 = M[a, 0], M[a, 1], M[a, 2]
+                MJ[a, 0], MJ[a, 1], MJ[a, 2] = ma0, ma1, ma2
+                MJ[a, 3] = ma1 * -y2 + ma2 * y1
+                MJ[a, 4] = ma0 * y2 + ma2 * -y0
+                MJ[a, 5] = ma0 * -y1 + ma1 * y0
+            for b in range(6):
+                g = MJ[0, b] * dv[0] + MJ[1, b] * dv[1] + MJ[2, b] * dv[2]
+                out[b, 6] += wk * g
+                if b < 3:
+                    for a in range(b + 1):
+                        out[a, b] += wk * MJ[a, b]
+                else:
+                    for a in range(3):
+                        out[a, b] += wk * MJ[a, b]
+                    out[3, b] += wk * (-y2 * MJ[1, b] + y1 * MJ[2, b])
+                    if b >= 4:
+                        out[4, b] += wk * (y2 * MJ[0, b] + -y0 * MJ[2, b])
+                    if b == 5:
+                        out[5, b] += wk * (-y1 * MJ[0, b] + y0 * MJ[1, b])
+            continue
+        for a in range(D):
             for b in range(dof):
                 s = 0.0
                 for c in range(D):
                     s += M[a, c] * J[c, b]
                 MJ[a, b] = s
-            for c in range(D):
-                m2 += dv[a] * M[a, c] * dv[c]
-        r_out[k] = math.sqrt(max(m2, 0.0))
-        wk = w[k]
         for a in range(dof):
             for b in range(a, dof):
                 s = 0.0
