@@ -49,13 +49,15 @@ NEAREST_CANDIDATES = 3  # nearest target points kept per row by the nearest-neig
 @njit(cache=True)
 def _nearest_block(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, blk: int,
-    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     """The rows of block blk (fastkd.ROW_BLOCK rows): answer from the cached candidates where that is provably the
     tree's answer, search again (the first two candidates offered first) where it may not be. ``idx`` holds the
-    ``idx.shape[1]`` nearest target points per row at its anchor (tree order, -1 for none), ``far`` a lower bound on
-    the distance from the anchor of every other target point."""
+    ``idx.shape[1]`` nearest target points per row at its anchor (tree order, -1 for none); ``limits`` per row
+    (far, free2): far, a lower bound on the distance from the anchor of every other target point, and free2, the
+    square of twice the move that keeps the first candidate the nearest without measuring the others (the gap to
+    the second, as ``correspondences._NearestCache``; -1: none)."""
     D = Q.shape[1]
     C = idx.shape[1]
     stack, stack_lb, stack_off, d2, j = query_scratch(C)
@@ -68,10 +70,19 @@ def _nearest_block(
             for d in range(D):
                 e = Q[r, d] - anchor[r, d]
                 moved2 += e * e
+            known = 4.0 * moved2 < limits[r, 1]
+        if known:
+            best = idx[r, 0]
+            if best >= 0:
+                best_s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[best, d]
+                    best_s += e * e
+        elif not fresh:
             # Every other target point is now at least far - delta away (triangle inequality); the nearest
             # candidate (its distance computed now) is the nearest point if it is closer than that and than the
             # next candidate, both with a rounding margin (strict: no ties).
-            reach = far[r] - math.sqrt(moved2) - 2.0 * margin
+            reach = limits[r, 0] - math.sqrt(moved2) - 2.0 * margin
             second = np.inf
             for c in range(C):
                 i = idx[r, c]
@@ -98,7 +109,13 @@ def _nearest_block(
                      stack_lb, stack_off, d2, j, seed0, seed1)  # fmt: skip
             for c in range(C):
                 idx[r, c] = j[c]
-            far[r] = math.sqrt(d2[C - 1]) if j[C - 1] >= 0 else bound
+            far = math.sqrt(d2[C - 1]) if j[C - 1] >= 0 else bound
+            if j[0] >= 0:
+                limit = (math.sqrt(d2[1]) if C > 1 and j[1] >= 0 else far) - math.sqrt(d2[0]) - 2.0 * margin
+            else:
+                limit = 2.0 * (bound - max_dist - 2.0 * margin)
+            limits[r, 0] = far
+            limits[r, 1] = limit * limit if limit > 0.0 else -1.0
             for d in range(D):
                 anchor[r, d] = Q[r, d]
             best = j[0]
@@ -118,30 +135,31 @@ def _nearest_block(
 @njit(cache=True)
 def _nearest_serial(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in range(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, far, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, limits, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
 def _nearest_parallel(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, far: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in prange(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, far, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, limits, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @dataclass
 class NearestCache:
     """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): its
-    ``candidates`` nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``far``, a lower
-    bound on the anchor's distance to every other target point (the last candidate's distance, or ``bound``). A row
+    ``candidates`` nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``limits``: a
+    lower bound on the anchor's distance to every other target point (the last candidate's distance, or ``bound``)
+    and the squared move that needs no measuring (see ``_nearest_block``). A row
     keeps its nearest candidate while that is provably the nearest point (see ``_nearest_block``); the others are
     searched again."""
 
@@ -150,7 +168,7 @@ class NearestCache:
     margin: float
     anchor: FloatArray
     idx: IntArray
-    far: FloatArray
+    limits: FloatArray
 
     @classmethod
     def empty(
@@ -160,14 +178,14 @@ class NearestCache:
         scale = max(float(np.abs(tree.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
         n = Q.shape[0]
         return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q),
-                   np.empty((n, candidates), np.intp), np.empty(n))  # fmt: skip
+                   np.empty((n, candidates), np.intp), np.empty((n, 2)))  # fmt: skip
 
     def query(self, tree: FastKDTree, Q: FloatArray, fresh: bool, n_threads: int) -> tuple[FloatArray, IntArray]:
         """Distances (inf = none) and indices (-1 = none) of the nearest target point within ``max_dist``."""
         out_d = np.empty(Q.shape[0])
         out_i = np.empty(Q.shape[0], dtype=np.intp)
         run = _nearest_parallel if parallel_rows(Q.shape[0], n_threads) else _nearest_serial
-        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.far, self.max_dist, self.bound, self.margin,
+        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.limits, self.max_dist, self.bound, self.margin,
             fresh, out_d, out_i)  # fmt: skip
         return out_d, out_i
 
@@ -205,6 +223,34 @@ def plane_residuals(src_w: FloatArray, src: IntArray, q: FloatArray, n: FloatArr
             s += n[k, c] * (src_w[src[k], c] - q[k, c])
         r[k] = s
     return r
+
+
+@njit(cache=True)
+def point_moments(
+    source: FloatArray, src: IntArray, q: FloatArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:  # fmt: skip
+    """Point-to-point's closed-form inputs (``alignment.rigid_align``'s eqs 3-5, pair by pair): the weighted centroids
+    of the paired source rows and target points, the cross-covariance sum w x' p'^T of the centred pairs (weights
+    normalized to sum 1) and the weight total."""
+    K, D = src.size, source.shape[1]
+    total = 0.0
+    mu_p, mu_x = np.zeros(D), np.zeros(D)
+    for k in range(K):
+        wk = w[k]
+        total += wk
+        for a in range(D):
+            mu_p[a] += wk * source[src[k], a]
+            mu_x[a] += wk * q[k, a]
+    mu_p /= total
+    mu_x /= total
+    W = np.zeros((D, D))
+    for k in range(K):
+        for a in range(D):
+            xa = (q[k, a] - mu_x[a]) * w[k]
+            for b in range(D):
+                W[a, b] += xa * (source[src[k], b] - mu_p[b])
+    W /= total
+    return mu_p, mu_x, W, total
 
 
 # ----------------------------------------------------------------------------------------------------------- PLICP
@@ -428,7 +474,7 @@ def plicp_loop(
     src_w = np.empty((n, 2))
     anchor = np.empty((n, 2))
     idx = np.empty((n, NEAREST_CANDIDATES), np.intp)
-    far = np.empty(n)
+    limits = np.empty((n, 2))
     out_d = np.empty(n)
     out_i = np.empty(n, np.intp)
     seen = np.empty(max_iterations, np.uint64)
@@ -445,7 +491,7 @@ def plicp_loop(
             src_w[i, 1] = s * x + c * y + ty
             if it == 1:
                 scale = max(scale, abs(src_w[i, 0]), abs(src_w[i, 1]))
-        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, far, max_dist, max_dist * slack,
+        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, limits, max_dist, max_dist * slack,
                         1e-10 * scale, it == 1, out_d, out_i)  # fmt: skip
         src, j1, j2, _, q, nrm = plicp_associate(P, fwd_normal, fwd_length, src_w, out_d, out_i, max_segment)
         if src.size < min_correspondences:
