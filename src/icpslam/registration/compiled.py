@@ -191,6 +191,21 @@ class NearestCache:
 
 
 @njit(cache=True)
+def transform_points(P: FloatArray, T: FloatArray) -> FloatArray:
+    """R p + t of each row of P for the homogeneous T: ``P @ R.T + t`` in one pass, without BLAS's call overhead
+    on a 3-wide product."""
+    n, D = P.shape
+    out = np.empty((n, D))
+    for i in range(n):
+        for a in range(D):
+            s = T[a, D]
+            for b in range(D):
+                s += T[a, b] * P[i, b]
+            out[i, a] = s
+    return out
+
+
+@njit(cache=True)
 def pairs_from_nearest(
     points: FloatArray, d: FloatArray, i: IntArray
 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:  # fmt: skip
@@ -530,25 +545,74 @@ def _plane_block(
     (2D: [n, perp(R p) . n]) and r = n . (R p + t - q)."""
     D = source.shape[1]
     dof = out.shape[0]
-    J = np.empty(6)
-    for k in range(start, stop):
-        i = src[k]
-        if D == 3:
+    if D == 3:
+        # The 27 sums in locals (registers) rather than in ``out`` (memory): the same additions in the same order.
+        h00, h01, h02, h03, h04, h05, g0 = out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5], out[0, 6]
+        h11, h12, h13, h14, h15, g1 = out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5], out[1, 6]
+        h22, h23, h24, h25, g2 = out[2, 2], out[2, 3], out[2, 4], out[2, 5], out[2, 6]
+        h33, h34, h35, g3 = out[3, 3], out[3, 4], out[3, 5], out[3, 6]
+        h44, h45, g4 = out[4, 4], out[4, 5], out[4, 6]
+        h55, g5 = out[5, 5], out[5, 6]
+        for k in range(start, stop):
+            i = src[k]
             p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
             y0 = T[0, 0] * p0 + T[0, 1] * p1 + T[0, 2] * p2
             y1 = T[1, 0] * p0 + T[1, 1] * p1 + T[1, 2] * p2
             y2 = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2
             n0, n1, n2 = n[k, 0], n[k, 1], n[k, 2]
             r = n0 * (y0 + T[0, 3] - q[k, 0]) + n1 * (y1 + T[1, 3] - q[k, 1]) + n2 * (y2 + T[2, 3] - q[k, 2])
-            J[0], J[1], J[2] = n0, n1, n2
-            J[3], J[4], J[5] = y1 * n2 - y2 * n1, y2 * n0 - y0 * n2, y0 * n1 - y1 * n0
-        else:
-            p0, p1 = source[i, 0], source[i, 1]
-            y0 = T[0, 0] * p0 + T[0, 1] * p1
-            y1 = T[1, 0] * p0 + T[1, 1] * p1
-            n0, n1 = n[k, 0], n[k, 1]
-            r = n0 * (y0 + T[0, 2] - q[k, 0]) + n1 * (y1 + T[1, 2] - q[k, 1])
-            J[0], J[1], J[2] = n0, n1, y0 * n1 - y1 * n0
+            j0, j1, j2 = n0, n1, n2
+            j3, j4, j5 = y1 * n2 - y2 * n1, y2 * n0 - y0 * n2, y0 * n1 - y1 * n0
+            wk = w[k]
+            wa = wk * j0
+            h00 += wa * j0
+            h01 += wa * j1
+            h02 += wa * j2
+            h03 += wa * j3
+            h04 += wa * j4
+            h05 += wa * j5
+            g0 -= wa * r
+            wa = wk * j1
+            h11 += wa * j1
+            h12 += wa * j2
+            h13 += wa * j3
+            h14 += wa * j4
+            h15 += wa * j5
+            g1 -= wa * r
+            wa = wk * j2
+            h22 += wa * j2
+            h23 += wa * j3
+            h24 += wa * j4
+            h25 += wa * j5
+            g2 -= wa * r
+            wa = wk * j3
+            h33 += wa * j3
+            h34 += wa * j4
+            h35 += wa * j5
+            g3 -= wa * r
+            wa = wk * j4
+            h44 += wa * j4
+            h45 += wa * j5
+            g4 -= wa * r
+            wa = wk * j5
+            h55 += wa * j5
+            g5 -= wa * r
+        out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5], out[0, 6] = h00, h01, h02, h03, h04, h05, g0
+        out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5], out[1, 6] = h11, h12, h13, h14, h15, g1
+        out[2, 2], out[2, 3], out[2, 4], out[2, 5], out[2, 6] = h22, h23, h24, h25, g2
+        out[3, 3], out[3, 4], out[3, 5], out[3, 6] = h33, h34, h35, g3
+        out[4, 4], out[4, 5], out[4, 6] = h44, h45, g4
+        out[5, 5], out[5, 6] = h55, g5
+        return
+    J = np.empty(6)
+    for k in range(start, stop):
+        i = src[k]
+        p0, p1 = source[i, 0], source[i, 1]
+        y0 = T[0, 0] * p0 + T[0, 1] * p1
+        y1 = T[1, 0] * p0 + T[1, 1] * p1
+        n0, n1 = n[k, 0], n[k, 1]
+        r = n0 * (y0 + T[0, 2] - q[k, 0]) + n1 * (y1 + T[1, 2] - q[k, 1])
+        J[0], J[1], J[2] = n0, n1, y0 * n1 - y1 * n0
         wk = w[k]
         for a in range(dof):
             wa = wk * J[a]

@@ -485,11 +485,15 @@ def _normals_at(
     out = np.empty((new.size, points.shape[1]))
     for blk in range(n_blocks(new.size)):
         _normals_block(points, pts, nodes, cut, new, k, blk, out)
+    D = points.shape[1]
+    # Element by element: a row-slice assignment costs more than the copy (a view per row).
     for r in range(new.size):
-        store[new[r]] = out[r]
-    res = np.empty((rows.size, points.shape[1]))
+        for d in range(D):
+            store[new[r], d] = out[r, d]
+    res = np.empty((rows.size, D))
     for r in range(rows.size):
-        res[r] = store[rows[r]]
+        for d in range(D):
+            res[r, d] = store[rows[r], d]
     return res
 
 
