@@ -53,7 +53,7 @@ def _nearest_block(
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     """The rows of block blk (fastkd.ROW_BLOCK rows): answer from the cached candidates where that is provably the
-    tree's answer, search again (the first two candidates offered first) where it may not be. ``idx`` holds the
+    tree's answer, search again (the candidates offered first) where it may not be. ``idx`` holds the
     ``idx.shape[1]`` nearest target points per row at its anchor (tree order, -1 for none); ``limits`` per row
     (far, free2): far, a lower bound on the distance from the anchor of every other target point, and free2, the
     square of twice the move that keeps the first candidate the nearest without measuring the others (the gap to
@@ -105,8 +105,9 @@ def _nearest_block(
         if not known:
             seed0 = -1 if fresh else idx[r, 0]
             seed1 = -1 if fresh or C < 2 else idx[r, 1]
+            seed2 = -1 if fresh or C < 3 else idx[r, 2]
             knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, C, bound * bound, stack,
-                     stack_lb, stack_off, d2, j, seed0, seed1)  # fmt: skip
+                     stack_lb, stack_off, d2, j, seed0, seed1, seed2)  # fmt: skip
             for c in range(C):
                 idx[r, c] = j[c]
             far = math.sqrt(d2[C - 1]) if j[C - 1] >= 0 else bound

@@ -185,14 +185,14 @@ def _insert(d2: float, i: int, k: int, out_d2: FloatArray, out_j: IntArray) -> N
 def knn_into(
     pts: FloatArray, nodes: IntArray, cut: FloatArray, q0: float, q1: float, q2: float, k: int, bound2: float,
     stack: IntArray, stack_lb: FloatArray, stack_off: FloatArray, out_d2: FloatArray, out_j: IntArray,
-    seed0: int = -1, seed1: int = -1,
+    seed0: int = -1, seed1: int = -1, seed2: int = -1,
 ) -> None:  # fmt: skip
     """The k nearest tree-order points to (q0, q1[, q2]) strictly closer than sqrt(bound2): squared distances
     ascending in ``out_d2`` (inf where fewer were found) and tree-order indices in ``out_j`` (-1).
 
     Depth first, nearer child first, with nanoflann's incremental bound (Arya & Mount 1993): each pending subtree
     carries the squared per-axis offsets of q from its region, and their sum, a lower bound on any distance in it.
-    ``seed0``, ``seed1`` (tree-order indices, -1: none; distinct) are candidates offered first, e.g. the last
+    ``seed0``, ``seed1``, ``seed2`` (tree-order indices, -1: none; distinct) are candidates offered first, e.g. the last
     answer of a query that moved a little: they tighten the bound from the start, the answer is the same.
     """
     D = pts.shape[1]
@@ -200,7 +200,7 @@ def knn_into(
         out_d2[m] = np.inf
         out_j[m] = -1
     worst = bound2
-    seeded = seed0 >= 0 or seed1 >= 0
+    seeded = seed0 >= 0 or seed1 >= 0 or seed2 >= 0
     if seed0 >= 0:
         d2 = _dist2(pts, seed0, q0, q1, q2)
         if d2 < worst:
@@ -211,6 +211,12 @@ def knn_into(
         d2 = _dist2(pts, seed1, q0, q1, q2)
         if d2 < worst:
             _insert(d2, seed1, k, out_d2, out_j)
+            if out_j[k - 1] >= 0:
+                worst = out_d2[k - 1]
+    if seed2 >= 0:
+        d2 = _dist2(pts, seed2, q0, q1, q2)
+        if d2 < worst:
+            _insert(d2, seed2, k, out_d2, out_j)
             if out_j[k - 1] >= 0:
                 worst = out_d2[k - 1]
     stack[0] = 0
@@ -251,7 +257,7 @@ def knn_into(
                 e2 = q2 - pts[i, 2]
                 d2 += e2 * e2
             if d2 < worst:
-                if seeded and (i == seed0 or i == seed1):
+                if seeded and (i == seed0 or i == seed1 or i == seed2):
                     continue
                 _insert(d2, i, k, out_d2, out_j)
                 if out_j[k - 1] >= 0:
