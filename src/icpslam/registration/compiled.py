@@ -633,99 +633,132 @@ def _gicp_block(
     gicp.regularize_plane); r_out[k] = sqrt(d^T M d)."""
     D = source.shape[1]
     dof = out.shape[0]
-    J = np.zeros((3, 6))
-    MJ = np.empty((3, 6))
-    M = np.empty((3, 3))
-    y = np.empty(3)
-    dv = np.empty(3)
-    rn = np.empty(3)
     f = 1.0 - eps
-    for k in range(start, stop):
-        i = src[k]
-        for a in range(D):
-            s = 0.0
-            t = 0.0
-            for b in range(D):
-                s += T[a, b] * source[i, b]
-                t += T[a, b] * n_src[i, b]
-            y[a] = s
-            rn[a] = t
-            dv[a] = q[k, a] - (s + T[a, D])
-        nt = n_tgt[k]
-        if D == 3:
+    if D == 3:
+        # In scalars, J = [I, -hat(y)] written out: each sum is the dense products' (the 2D code below) over the
+        # non-zero terms of J in the dense order (the skipped terms are exact zeros, the others exact units):
+        # the same bits in fewer operations.
+        for k in range(start, stop):
+            i = src[k]
+            p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
+            s0, s1, s2 = n_src[i, 0], n_src[i, 1], n_src[i, 2]
+            y0 = T[0, 0] * p0 + T[0, 1] * p1 + T[0, 2] * p2
+            rn0 = T[0, 0] * s0 + T[0, 1] * s1 + T[0, 2] * s2
+            dv0 = q[k, 0] - (y0 + T[0, 3])
+            y1 = T[1, 0] * p0 + T[1, 1] * p1 + T[1, 2] * p2
+            rn1 = T[1, 0] * s0 + T[1, 1] * s1 + T[1, 2] * s2
+            dv1 = q[k, 1] - (y1 + T[1, 3])
+            y2 = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2
+            rn2 = T[2, 0] * s0 + T[2, 1] * s1 + T[2, 2] * s2
+            dv2 = q[k, 2] - (y2 + T[2, 3])
+            nt0, nt1, nt2 = n_tgt[k, 0], n_tgt[k, 1], n_tgt[k, 2]
             # C = C_q + R C_p R^T = 2 I - f (n_q n_q^T + (R n_p)(R n_p)^T); M = C^-1 by cofactors (SPD, eig >= 2 eps).
-            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
-            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
-            c02 = -f * (nt[0] * nt[2] + rn[0] * rn[2])
-            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
-            c12 = -f * (nt[1] * nt[2] + rn[1] * rn[2])
-            c22 = 2.0 - f * (nt[2] * nt[2] + rn[2] * rn[2])
+            c00 = 2.0 - f * (nt0 * nt0 + rn0 * rn0)
+            c01 = -f * (nt0 * nt1 + rn0 * rn1)
+            c02 = -f * (nt0 * nt2 + rn0 * rn2)
+            c11 = 2.0 - f * (nt1 * nt1 + rn1 * rn1)
+            c12 = -f * (nt1 * nt2 + rn1 * rn2)
+            c22 = 2.0 - f * (nt2 * nt2 + rn2 * rn2)
             A_ = c11 * c22 - c12 * c12
             B_ = c02 * c12 - c01 * c22
             C_ = c01 * c12 - c02 * c11
             det = c00 * A_ + c01 * B_ + c02 * C_
-            M[0, 0], M[0, 1], M[0, 2] = A_ / det, B_ / det, C_ / det
-            M[1, 1], M[1, 2] = (c00 * c22 - c02 * c02) / det, (c01 * c02 - c00 * c12) / det
-            M[2, 2] = (c00 * c11 - c01 * c01) / det
-            M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
-            # J = [I, -hat(R p)]
-            J[0, 0] = J[1, 1] = J[2, 2] = 1.0
-            J[0, 4], J[0, 5] = y[2], -y[1]
-            J[1, 3], J[1, 5] = -y[2], y[0]
-            J[2, 3], J[2, 4] = y[1], -y[0]
-        else:
-            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
-            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
-            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
-            det = c00 * c11 - c01 * c01
-            M[0, 0], M[1, 1], M[0, 1], M[1, 0] = c11 / det, c00 / det, -c01 / det, -c01 / det
-            J[0, 0] = J[1, 1] = 1.0
-            J[0, 2], J[1, 2] = -y[1], y[0]
+            m00, m01, m02 = A_ / det, B_ / det, C_ / det
+            m11, m12 = (c00 * c22 - c02 * c02) / det, (c01 * c02 - c00 * c12) / det
+            m22 = (c00 * c11 - c01 * c01) / det
+            m2 = dv0 * m00 * dv0
+            m2 += dv0 * m01 * dv1
+            m2 += dv0 * m02 * dv2
+            m2 += dv1 * m01 * dv0
+            m2 += dv1 * m11 * dv1
+            m2 += dv1 * m12 * dv2
+            m2 += dv2 * m02 * dv0
+            m2 += dv2 * m12 * dv1
+            m2 += dv2 * m22 * dv2
+            r_out[k] = math.sqrt(max(m2, 0.0))
+            wk = w[k]
+            mj03 = m01 * -y2 + m02 * y1
+            mj04 = m00 * y2 + m02 * -y0
+            mj05 = m00 * -y1 + m01 * y0
+            mj13 = m11 * -y2 + m12 * y1
+            mj14 = m01 * y2 + m12 * -y0
+            mj15 = m01 * -y1 + m11 * y0
+            mj23 = m12 * -y2 + m22 * y1
+            mj24 = m02 * y2 + m22 * -y0
+            mj25 = m02 * -y1 + m12 * y0
+            out[0, 6] += wk * (m00 * dv0 + m01 * dv1 + m02 * dv2)
+            out[0, 0] += wk * m00
+            out[1, 6] += wk * (m01 * dv0 + m11 * dv1 + m12 * dv2)
+            out[0, 1] += wk * m01
+            out[1, 1] += wk * m11
+            out[2, 6] += wk * (m02 * dv0 + m12 * dv1 + m22 * dv2)
+            out[0, 2] += wk * m02
+            out[1, 2] += wk * m12
+            out[2, 2] += wk * m22
+            out[3, 6] += wk * (mj03 * dv0 + mj13 * dv1 + mj23 * dv2)
+            out[0, 3] += wk * mj03
+            out[1, 3] += wk * mj13
+            out[2, 3] += wk * mj23
+            out[3, 3] += wk * (-y2 * mj13 + y1 * mj23)
+            out[4, 6] += wk * (mj04 * dv0 + mj14 * dv1 + mj24 * dv2)
+            out[0, 4] += wk * mj04
+            out[1, 4] += wk * mj14
+            out[2, 4] += wk * mj24
+            out[3, 4] += wk * (-y2 * mj14 + y1 * mj24)
+            out[4, 4] += wk * (y2 * mj04 + -y0 * mj24)
+            out[5, 6] += wk * (mj05 * dv0 + mj15 * dv1 + mj25 * dv2)
+            out[0, 5] += wk * mj05
+            out[1, 5] += wk * mj15
+            out[2, 5] += wk * mj25
+            out[3, 5] += wk * (-y2 * mj15 + y1 * mj25)
+            out[4, 5] += wk * (y2 * mj05 + -y0 * mj25)
+            out[5, 5] += wk * (-y1 * mj05 + y0 * mj15)
+        return
+    J = np.zeros((2, 3))
+    MJ = np.empty((2, 3))
+    M = np.empty((2, 2))
+    y = np.empty(2)
+    dv = np.empty(2)
+    rn = np.empty(2)
+    for k in range(start, stop):
+        i = src[k]
+        for a in range(2):
+            s = 0.0
+            t = 0.0
+            for b in range(2):
+                s += T[a, b] * source[i, b]
+                t += T[a, b] * n_src[i, b]
+            y[a] = s
+            rn[a] = t
+            dv[a] = q[k, a] - (s + T[a, 2])
+        nt = n_tgt[k]
+        c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
+        c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
+        c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
+        det = c00 * c11 - c01 * c01
+        M[0, 0], M[1, 1], M[0, 1], M[1, 0] = c11 / det, c00 / det, -c01 / det, -c01 / det
+        J[0, 0] = J[1, 1] = 1.0
+        J[0, 2], J[1, 2] = -y[1], y[0]
         m2 = 0.0
-        for a in range(D):
-            for c in range(D):
+        for a in range(2):
+            for c in range(2):
                 m2 += dv[a] * M[a, c] * dv[c]
         r_out[k] = math.sqrt(max(m2, 0.0))
         wk = w[k]
-        if D == 3:
-            # J = [I, -hat(y)] written out: each entry the dense products' sum over the non-zero terms of J, in the
-            # dense order (the skipped terms are exact zeros and the ones exact units: the same bits, fewer flops).
-            y0, y1, y2 = y[0], y[1], y[2]
-            for a in range(3):
-                ma0, ma1, ma2 = M[a, 0], M[a, 1], M[a, 2]
-                MJ[a, 0], MJ[a, 1], MJ[a, 2] = ma0, ma1, ma2
-                MJ[a, 3] = ma1 * -y2 + ma2 * y1
-                MJ[a, 4] = ma0 * y2 + ma2 * -y0
-                MJ[a, 5] = ma0 * -y1 + ma1 * y0
-            for b in range(6):
-                g = MJ[0, b] * dv[0] + MJ[1, b] * dv[1] + MJ[2, b] * dv[2]
-                out[b, 6] += wk * g
-                if b < 3:
-                    for a in range(b + 1):
-                        out[a, b] += wk * MJ[a, b]
-                else:
-                    for a in range(3):
-                        out[a, b] += wk * MJ[a, b]
-                    out[3, b] += wk * (-y2 * MJ[1, b] + y1 * MJ[2, b])
-                    if b >= 4:
-                        out[4, b] += wk * (y2 * MJ[0, b] + -y0 * MJ[2, b])
-                    if b == 5:
-                        out[5, b] += wk * (-y1 * MJ[0, b] + y0 * MJ[1, b])
-            continue
-        for a in range(D):
+        for a in range(2):
             for b in range(dof):
                 s = 0.0
-                for c in range(D):
+                for c in range(2):
                     s += M[a, c] * J[c, b]
                 MJ[a, b] = s
         for a in range(dof):
             for b in range(a, dof):
                 s = 0.0
-                for c in range(D):
+                for c in range(2):
                     s += J[c, a] * MJ[c, b]
                 out[a, b] += wk * s
             s = 0.0
-            for c in range(D):
+            for c in range(2):
                 s += MJ[c, a] * dv[c]
             out[a, dof] += wk * s
 
