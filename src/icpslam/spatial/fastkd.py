@@ -201,24 +201,13 @@ def knn_into(
         out_j[m] = -1
     worst = bound2
     seeded = seed0 >= 0 or seed1 >= 0 or seed2 >= 0
-    if seed0 >= 0:
-        d2 = _dist2(pts, seed0, q0, q1, q2)
-        if d2 < worst:
-            _insert(d2, seed0, k, out_d2, out_j)
-            if out_j[k - 1] >= 0:
-                worst = out_d2[k - 1]
-    if seed1 >= 0:
-        d2 = _dist2(pts, seed1, q0, q1, q2)
-        if d2 < worst:
-            _insert(d2, seed1, k, out_d2, out_j)
-            if out_j[k - 1] >= 0:
-                worst = out_d2[k - 1]
-    if seed2 >= 0:
-        d2 = _dist2(pts, seed2, q0, q1, q2)
-        if d2 < worst:
-            _insert(d2, seed2, k, out_d2, out_j)
-            if out_j[k - 1] >= 0:
-                worst = out_d2[k - 1]
+    for seed in (seed0, seed1, seed2):
+        if seed >= 0:
+            d2 = _dist2(pts, seed, q0, q1, q2)
+            if d2 < worst:
+                _insert(d2, seed, k, out_d2, out_j)
+                if out_j[k - 1] >= 0:
+                    worst = out_d2[k - 1]
     stack[0] = 0
     stack_lb[0] = 0.0
     for d in range(D):
