@@ -388,6 +388,7 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         "| configuration | urban frames/s | urban ATE (m) | " + " | ".join(STRESS_PRESETS) + " |",
         "|---|---|---|" + "---|" * len(STRESS_PRESETS),
     ]
+    default_seed0: dict[str, tuple[float, int]] = {}
     for key, config in FINER.items():
         out = run_mim(lambda: urban, config)
         s = scores(ks.ground_truth[: len(urban)], out, ks.Tr)
@@ -395,6 +396,8 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         cells = []
         for name, scans in stress.items():
             ate, lost = stress_ate(config, scans)
+            if key == "mim":
+                default_seed0[name] = (ate, lost)  # seed 0 of the table over seeds below
             row[f"stress_{name}_ate_m"] = ate
             row[f"stress_{name}_lost"] = lost
             cells.append(f"{ate:.3f} ({lost})")
@@ -415,7 +418,9 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
     ]
     by_seed: dict[str, list[tuple[float, int]]] = {}
     for name in STRESS_PRESETS:
-        by_seed[name] = [stress_ate(FINER["mim"], stress[name] if sd == 0 else stress_scans(name, sd)) for sd in seeds]
+        by_seed[name] = [
+            default_seed0[name] if sd == 0 else stress_ate(FINER["mim"], stress_scans(name, sd)) for sd in seeds
+        ]
     regular = [a for a, _ in by_seed["regular"]]
     for name, runs in by_seed.items():
         ates = [a for a, _ in runs]

@@ -296,7 +296,7 @@ class MimSlam:
         # A rejected match is never kept: searched again. Without a measured velocity (the first motion, or after a
         # re-anchor) and no prior, the prediction is no motion at all and the local match started blind: searched too.
         rc = self.config.recovery
-        blind = prediction.dt_prev_s is None and not prediction.from_prior and rc.enabled and rc.search_without_velocity
+        blind = prediction.blind and rc.enabled and rc.search_without_velocity
         # A rejected level 1 makes level 2 suspect as well: level 2 then started from the same prediction that
         # misled level 1, so its agreement with it is no evidence. The search decides, level 2's answer among its
         # hypotheses.
