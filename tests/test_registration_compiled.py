@@ -101,6 +101,35 @@ def test_compiled_normals_equal_lapack_ones(D: int) -> None:
     assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-12)
 
 
+def test_smallest_eigenvector_closed_form_and_jacobi() -> None:
+    """Planes take the closed form, near-ties of the two smallest eigenvalues Jacobi's sweeps; both give LAPACK's
+    eigenvector (up to its sign) to rounding over the eigenvalue gap."""
+    from icpslam.spatial.fastkd import _smallest_eigenvector_closed, smallest_eigenvector
+
+    rng = np.random.default_rng(8)
+    A, V, out, closed = np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3)
+    spectra = {
+        (1e-4, 0.3, 1.0): True,
+        (0.01, 0.9, 1.0): True,
+        (1e-3, 1.0 - 1e-9, 1.0): True,  # a disc: the two largest tie
+        (1e-3, 1e-3 + 1e-7, 1.0): False,  # a line: the two smallest tie
+        (0.2, 0.21, 1.0): False,
+    }
+    for (l0, l1, l2), use_closed in spectra.items():
+        for _ in range(50):
+            Qr, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+            scale = 10.0 ** rng.uniform(-3, 3)
+            C = (Qr * (scale * np.array([l0, l1, l2]))) @ Qr.T
+            C = 0.5 * (C + C.T)
+            ref = np.linalg.eigh(C)[1][:, 0]
+            assert _smallest_eigenvector_closed(C, closed) is use_closed
+            smallest_eigenvector(C, A, V, out)
+            assert abs(np.linalg.norm(out) - 1.0) < 1e-14
+            assert np.linalg.norm(out - np.sign(out @ ref) * ref) < 1e-13 / (l1 - l0)
+            if use_closed:
+                assert np.array_equal(out, closed)
+
+
 def test_lazy_normals_fill_only_the_rows_asked() -> None:
     P = _street(np.random.default_rng(3), 1500)
     tree = FastKDTree(P)
@@ -164,6 +193,28 @@ def test_threads_give_the_single_threaded_result(method: str) -> None:
     assert one.iterations == two.iterations and one.n_correspondences == two.n_correspondences
     assert np.array_equal(one.T_target_source, two.T_target_source)
     assert np.array_equal(one.covariance, two.covariance)
+
+
+@pytest.mark.parametrize("D", [2, 3])
+@pytest.mark.parametrize("candidates", [1, 2, 3, 5])
+def test_nearest_cache_answers_as_the_tree(D: int, candidates: int) -> None:
+    """Rows moving by small and large steps (some out of reach and back): every answer of the cache, kept or searched
+    again, is the tree's nearest point within the distance, on one thread and on two."""
+    rng = np.random.default_rng(4)
+    P = rng.uniform(-10, 10, size=(2 * MIN_PARALLEL_ROWS, D))
+    tree = FastKDTree(P)
+    Q = P + rng.normal(scale=0.5, size=P.shape)
+    caches = {t: nb.NearestCache.empty(tree, Q, 0.4, 1.1, candidates) for t in (1, 2)}
+    kept = 0
+    for step, scale in enumerate([0.0, 0.001, 0.01, 0.05, 0.3, 0.002, 2.0, 0.0]):
+        Q = Q + rng.normal(scale=scale, size=Q.shape)
+        d_ref, i_ref = tree.query(Q, k=1, distance_upper_bound=0.4)
+        for t, cache in caches.items():
+            before = cache.anchor.copy()
+            d, i = cache.query(tree, Q, step == 0, t)
+            assert np.array_equal(i, i_ref) and np.array_equal(d, d_ref)
+            kept += int(np.all(cache.anchor == before, axis=1).sum()) if step else 0
+    assert kept > 0  # the cache did answer rows without a search
 
 
 def test_parallel_kernels_equal_serial_ones() -> None:

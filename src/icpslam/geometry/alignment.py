@@ -53,6 +53,14 @@ def rigid_align(
     Pc = P - mu_p  # eq 4
     Xc = X - mu_x
     W = (Xc * w[:, None]).T @ Pc  # eq 5 (weighted): sum w_i x'_i p'_i^T
+    return rigid_from_moments(mu_p, mu_x, W)
+
+
+def rigid_from_moments(mu_p: FloatArray, mu_x: FloatArray, W: FloatArray) -> FloatArray:
+    """Eq 6: T_target_source from the weighted centroids ``mu_p`` (source), ``mu_x`` (target) and the cross-covariance
+    W = sum w_i x'_i p'_i^T of the centred pairs (weights summing to 1), as :func:`rigid_align` computes them.
+    Raises :class:`DegenerateGeometryError` when W does not fix a rotation."""
+    D = mu_p.shape[0]
     U, S, Vt = np.linalg.svd(W)
     scale = max(float(S[0]), np.finfo(float).tiny)
     # Rank test: in 2D one non-zero singular value suffices; in 3D two are needed (collinear sets spin freely).

@@ -3,9 +3,11 @@
 The NumPy implementation in the method modules stays the reference (``RegistrationConfig.backend = "numpy"``);
 these kernels compute the same quantities in loops over the pairs, without the temporaries and library calls:
 
-* ``NearestCache``: the exact nearest-neighbour cache of ``correspondences._NearestCache`` (a row keeps its nearest
-  target point while it moved less than half the gap to its second-nearest; the others are searched again in the
-  compiled tree), update and answer fused per row;
+* ``NearestCache``: an exact nearest-neighbour cache like ``correspondences._NearestCache``, with a weaker condition
+  for keeping an answer: each row keeps its ``NEAREST_CANDIDATES`` nearest target points from its last search, and
+  its nearest candidate, measured again, is still the answer while it is closer than the next candidate and than
+  every other point can have come (the last candidate's distance minus the move); the others are searched again
+  in the compiled tree, update and answer fused per row;
 * ``plicp_associate``: PLICP's ordered-scan pairing (the closer neighbouring beam, the segment checks);
 * ``solve_point_to_line``: Censi's exact PLICP step (moments, elimination of t, the Lagrange quartic, Newton polish);
 * ``plane_system`` / ``gicp_system``: the Gauss-Newton normal equations H, b of point-to-plane and GICP (with
@@ -38,6 +40,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 BLOCK = 256  # pairs per partial sum of a linear system
+NEAREST_CANDIDATES = 3  # nearest target points kept per row by the nearest-neighbour cache
 
 
 # ------------------------------------------------------------------------------------------ nearest-neighbour cache
@@ -46,97 +49,161 @@ BLOCK = 256  # pairs per partial sum of a linear system
 @njit(cache=True)
 def _nearest_block(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray, blk: int,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
-    """The rows of block blk (fastkd.ROW_BLOCK rows): search again where the cached answer may have changed (the
-    last two answers offered first), then answer from the cache. ``idx`` holds (nearest, second nearest) per row
-    in tree order, -1 for none."""
+    """The rows of block blk (fastkd.ROW_BLOCK rows): answer from the cached candidates where that is provably the
+    tree's answer, search again (the candidates offered first) where it may not be. ``idx`` holds the
+    ``idx.shape[1]`` nearest target points per row at its anchor (tree order, -1 for none); ``limits`` per row
+    (far, free2): far, a lower bound on the distance from the anchor of every other target point, and free2, the
+    square of twice the move that keeps the first candidate the nearest without measuring the others (the gap to
+    the second, as ``correspondences._NearestCache``; -1: none)."""
     D = Q.shape[1]
-    stack, stack_lb, stack_off, d2, j = query_scratch(2)
+    C = idx.shape[1]
+    stack, stack_lb, stack_off, d2, j = query_scratch(C)
     for r in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, Q.shape[0])):
-        moved2 = 0.0
-        for d in range(D):
-            e = Q[r, d] - anchor[r, d]
-            moved2 += e * e
-        # A row that moved by delta keeps its answer if 2 delta < limit (triangle inequality, strict: no ties).
-        if fresh or 4.0 * moved2 >= lim2[r]:
-            s0, s1 = (-1, -1) if fresh else (idx[r, 0], idx[r, 1])
-            knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, 2, bound * bound, stack,
-                     stack_lb, stack_off, d2, j, s0, s1)  # fmt: skip
-            idx[r, 0], idx[r, 1] = j[0], j[1]
+        best = -1
+        best_s = np.inf
+        known = False
+        if not fresh:
+            moved2 = 0.0
+            for d in range(D):
+                e = Q[r, d] - anchor[r, d]
+                moved2 += e * e
+            known = 4.0 * moved2 < limits[r, 1]
+        if known:
+            best = idx[r, 0]
+            if best >= 0:
+                best_s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[best, d]
+                    best_s += e * e
+        elif not fresh:
+            # Every other target point is now at least far - delta away (triangle inequality); the nearest
+            # candidate (its distance computed now) is the nearest point if it is closer than that and than the
+            # next candidate, both with a rounding margin (strict: no ties).
+            reach = limits[r, 0] - math.sqrt(moved2) - 2.0 * margin
+            second = np.inf
+            for c in range(C):
+                i = idx[r, c]
+                if i < 0:
+                    break
+                s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[i, d]
+                    s += e * e
+                if s < best_s:
+                    second, best_s, best = best_s, s, i
+                elif s < second:
+                    second = s
+            if best >= 0:
+                dist = math.sqrt(best_s)
+                known = dist < reach and dist < math.sqrt(second) - 2.0 * margin
+            # No candidate within max_dist and every other point beyond it: a miss, whichever is nearest.
+            if not known and reach > max_dist and (best < 0 or best_s >= max_dist * max_dist):
+                known = True
+        if not known:
+            seed0 = -1 if fresh else idx[r, 0]
+            seed1 = -1 if fresh or C < 2 else idx[r, 1]
+            seed2 = -1 if fresh or C < 3 else idx[r, 2]
+            knn_into(pts, nodes, cut, Q[r, 0], Q[r, 1], Q[r, 2] if D == 3 else 0.0, C, bound * bound, stack,
+                     stack_lb, stack_off, d2, j, seed0, seed1, seed2)  # fmt: skip
+            for c in range(C):
+                idx[r, c] = j[c]
+            far = math.sqrt(d2[C - 1]) if j[C - 1] >= 0 else bound
             if j[0] >= 0:
-                limit = min(math.sqrt(d2[1]), bound) - math.sqrt(d2[0])
+                limit = (math.sqrt(d2[1]) if C > 1 and j[1] >= 0 else far) - math.sqrt(d2[0]) - 2.0 * margin
             else:
-                limit = 2.0 * (bound - max_dist)
-            limit -= 2.0 * margin
-            lim2[r] = limit * limit if limit > 0.0 else -1.0
+                limit = 2.0 * (bound - max_dist - 2.0 * margin)
+            limits[r, 0] = far
+            limits[r, 1] = limit * limit if limit > 0.0 else -1.0
             for d in range(D):
                 anchor[r, d] = Q[r, d]
-        i = idx[r, 0]
+            best = j[0]
+            best_s = np.inf
+            if best >= 0:
+                best_s = 0.0
+                for d in range(D):
+                    e = Q[r, d] - pts[best, d]
+                    best_s += e * e
         out_d[r] = np.inf
         out_i[r] = -1
-        if i >= 0:
-            s = 0.0
-            for d in range(D):
-                e = Q[r, d] - pts[i, d]
-                s += e * e
-            if s < max_dist * max_dist:
-                out_d[r] = math.sqrt(s)
-                out_i[r] = perm[i]
+        if best >= 0 and best_s < max_dist * max_dist:
+            out_d[r] = math.sqrt(best_s)
+            out_i[r] = perm[best]
 
 
 @njit(cache=True)
 def _nearest_serial(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in range(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, limits, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
 def _nearest_parallel(
     pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, points: FloatArray, Q: FloatArray,
-    anchor: FloatArray, idx: IntArray, lim2: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
+    anchor: FloatArray, idx: IntArray, limits: FloatArray, max_dist: float, bound: float, margin: float, fresh: bool,
     out_d: FloatArray, out_i: IntArray,
 ) -> None:  # fmt: skip
     for blk in prange(n_blocks(Q.shape[0])):
-        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, lim2, max_dist, bound, margin, fresh,
+        _nearest_block(pts, perm, nodes, cut, points, Q, blk, anchor, idx, limits, max_dist, bound, margin, fresh,
                        out_d, out_i)  # fmt: skip
 
 
 @dataclass
 class NearestCache:
-    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): the two
-    nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``lim2``, the square of how
-    far (times two) the row may move with that answer still exact (see ``correspondences._NearestCache``, the
-    same rule)."""
+    """Per query row, from its last tree search at ``anchor`` (within ``bound`` = slack * ``max_dist``): its
+    ``candidates`` nearest target points ``idx`` (in the tree's order, -1: none within the bound) and ``limits``: a
+    lower bound on the anchor's distance to every other target point (the last candidate's distance, or ``bound``)
+    and the squared move that needs no measuring (see ``_nearest_block``). A row
+    keeps its nearest candidate while that is provably the nearest point (see ``_nearest_block``); the others are
+    searched again."""
 
     max_dist: float
     bound: float
     margin: float
     anchor: FloatArray
     idx: IntArray
-    lim2: FloatArray
+    limits: FloatArray
 
     @classmethod
-    def empty(cls, tree: FastKDTree, Q: FloatArray, max_dist: float, slack: float) -> NearestCache:
+    def empty(
+        cls, tree: FastKDTree, Q: FloatArray, max_dist: float, slack: float, candidates: int = NEAREST_CANDIDATES
+    ) -> NearestCache:
         # Far above the rounding error of the distances (~1e-16 * scale), far below any useful distance.
         scale = max(float(np.abs(tree.points).max()), float(np.abs(Q).max()) if Q.size else 0.0, 1.0)
         n = Q.shape[0]
-        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q), np.empty((n, 2), np.intp), np.empty(n))
+        return cls(max_dist, max_dist * slack, 1e-10 * scale, np.empty_like(Q),
+                   np.empty((n, candidates), np.intp), np.empty((n, 2)))  # fmt: skip
 
     def query(self, tree: FastKDTree, Q: FloatArray, fresh: bool, n_threads: int) -> tuple[FloatArray, IntArray]:
         """Distances (inf = none) and indices (-1 = none) of the nearest target point within ``max_dist``."""
         out_d = np.empty(Q.shape[0])
         out_i = np.empty(Q.shape[0], dtype=np.intp)
         run = _nearest_parallel if parallel_rows(Q.shape[0], n_threads) else _nearest_serial
-        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.lim2, self.max_dist, self.bound, self.margin,
+        run(*tree.arrays, tree.points, Q, self.anchor, self.idx, self.limits, self.max_dist, self.bound, self.margin,
             fresh, out_d, out_i)  # fmt: skip
         return out_d, out_i
+
+
+@njit(cache=True)
+def transform_points(P: FloatArray, T: FloatArray) -> FloatArray:
+    """R p + t of each row of P for the homogeneous T: ``P @ R.T + t`` in one pass, without BLAS's call overhead
+    on a 3-wide product."""
+    n, D = P.shape
+    out = np.empty((n, D))
+    for i in range(n):
+        for a in range(D):
+            s = T[a, D]
+            for b in range(D):
+                s += T[a, b] * P[i, b]
+            out[i, a] = s
+    return out
 
 
 @njit(cache=True)
@@ -172,6 +239,34 @@ def plane_residuals(src_w: FloatArray, src: IntArray, q: FloatArray, n: FloatArr
             s += n[k, c] * (src_w[src[k], c] - q[k, c])
         r[k] = s
     return r
+
+
+@njit(cache=True)
+def point_moments(
+    source: FloatArray, src: IntArray, q: FloatArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:  # fmt: skip
+    """Point-to-point's closed-form inputs (``alignment.rigid_align``'s eqs 3-5, pair by pair): the weighted centroids
+    of the paired source rows and target points, the cross-covariance sum w x' p'^T of the centred pairs (weights
+    normalized to sum 1) and the weight total."""
+    K, D = src.size, source.shape[1]
+    total = 0.0
+    mu_p, mu_x = np.zeros(D), np.zeros(D)
+    for k in range(K):
+        wk = w[k]
+        total += wk
+        for a in range(D):
+            mu_p[a] += wk * source[src[k], a]
+            mu_x[a] += wk * q[k, a]
+    mu_p /= total
+    mu_x /= total
+    W = np.zeros((D, D))
+    for k in range(K):
+        for a in range(D):
+            xa = (q[k, a] - mu_x[a]) * w[k]
+            for b in range(D):
+                W[a, b] += xa * (source[src[k], b] - mu_p[b])
+    W /= total
+    return mu_p, mu_x, W, total
 
 
 # ----------------------------------------------------------------------------------------------------------- PLICP
@@ -394,8 +489,8 @@ def plicp_loop(
     n = source.shape[0]
     src_w = np.empty((n, 2))
     anchor = np.empty((n, 2))
-    idx = np.empty((n, 2), np.intp)
-    lim2 = np.empty(n)
+    idx = np.empty((n, NEAREST_CANDIDATES), np.intp)
+    limits = np.empty((n, 2))
     out_d = np.empty(n)
     out_i = np.empty(n, np.intp)
     seen = np.empty(max_iterations, np.uint64)
@@ -412,7 +507,7 @@ def plicp_loop(
             src_w[i, 1] = s * x + c * y + ty
             if it == 1:
                 scale = max(scale, abs(src_w[i, 0]), abs(src_w[i, 1]))
-        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, lim2, max_dist, max_dist * slack,
+        _nearest_serial(pts, perm, nodes, cut, P, src_w, anchor, idx, limits, max_dist, max_dist * slack,
                         1e-10 * scale, it == 1, out_d, out_i)  # fmt: skip
         src, j1, j2, _, q, nrm = plicp_associate(P, fwd_normal, fwd_length, src_w, out_d, out_i, max_segment)
         if src.size < min_correspondences:
@@ -451,25 +546,74 @@ def _plane_block(
     (2D: [n, perp(R p) . n]) and r = n . (R p + t - q)."""
     D = source.shape[1]
     dof = out.shape[0]
-    J = np.empty(6)
-    for k in range(start, stop):
-        i = src[k]
-        if D == 3:
+    if D == 3:
+        # The 27 sums in locals (registers) rather than in ``out`` (memory): the same additions in the same order.
+        h00, h01, h02, h03, h04, h05, g0 = out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5], out[0, 6]
+        h11, h12, h13, h14, h15, g1 = out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5], out[1, 6]
+        h22, h23, h24, h25, g2 = out[2, 2], out[2, 3], out[2, 4], out[2, 5], out[2, 6]
+        h33, h34, h35, g3 = out[3, 3], out[3, 4], out[3, 5], out[3, 6]
+        h44, h45, g4 = out[4, 4], out[4, 5], out[4, 6]
+        h55, g5 = out[5, 5], out[5, 6]
+        for k in range(start, stop):
+            i = src[k]
             p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
             y0 = T[0, 0] * p0 + T[0, 1] * p1 + T[0, 2] * p2
             y1 = T[1, 0] * p0 + T[1, 1] * p1 + T[1, 2] * p2
             y2 = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2
             n0, n1, n2 = n[k, 0], n[k, 1], n[k, 2]
             r = n0 * (y0 + T[0, 3] - q[k, 0]) + n1 * (y1 + T[1, 3] - q[k, 1]) + n2 * (y2 + T[2, 3] - q[k, 2])
-            J[0], J[1], J[2] = n0, n1, n2
-            J[3], J[4], J[5] = y1 * n2 - y2 * n1, y2 * n0 - y0 * n2, y0 * n1 - y1 * n0
-        else:
-            p0, p1 = source[i, 0], source[i, 1]
-            y0 = T[0, 0] * p0 + T[0, 1] * p1
-            y1 = T[1, 0] * p0 + T[1, 1] * p1
-            n0, n1 = n[k, 0], n[k, 1]
-            r = n0 * (y0 + T[0, 2] - q[k, 0]) + n1 * (y1 + T[1, 2] - q[k, 1])
-            J[0], J[1], J[2] = n0, n1, y0 * n1 - y1 * n0
+            j0, j1, j2 = n0, n1, n2
+            j3, j4, j5 = y1 * n2 - y2 * n1, y2 * n0 - y0 * n2, y0 * n1 - y1 * n0
+            wk = w[k]
+            wa = wk * j0
+            h00 += wa * j0
+            h01 += wa * j1
+            h02 += wa * j2
+            h03 += wa * j3
+            h04 += wa * j4
+            h05 += wa * j5
+            g0 -= wa * r
+            wa = wk * j1
+            h11 += wa * j1
+            h12 += wa * j2
+            h13 += wa * j3
+            h14 += wa * j4
+            h15 += wa * j5
+            g1 -= wa * r
+            wa = wk * j2
+            h22 += wa * j2
+            h23 += wa * j3
+            h24 += wa * j4
+            h25 += wa * j5
+            g2 -= wa * r
+            wa = wk * j3
+            h33 += wa * j3
+            h34 += wa * j4
+            h35 += wa * j5
+            g3 -= wa * r
+            wa = wk * j4
+            h44 += wa * j4
+            h45 += wa * j5
+            g4 -= wa * r
+            wa = wk * j5
+            h55 += wa * j5
+            g5 -= wa * r
+        out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5], out[0, 6] = h00, h01, h02, h03, h04, h05, g0
+        out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5], out[1, 6] = h11, h12, h13, h14, h15, g1
+        out[2, 2], out[2, 3], out[2, 4], out[2, 5], out[2, 6] = h22, h23, h24, h25, g2
+        out[3, 3], out[3, 4], out[3, 5], out[3, 6] = h33, h34, h35, g3
+        out[4, 4], out[4, 5], out[4, 6] = h44, h45, g4
+        out[5, 5], out[5, 6] = h55, g5
+        return
+    J = np.empty(6)
+    for k in range(start, stop):
+        i = src[k]
+        p0, p1 = source[i, 0], source[i, 1]
+        y0 = T[0, 0] * p0 + T[0, 1] * p1
+        y1 = T[1, 0] * p0 + T[1, 1] * p1
+        n0, n1 = n[k, 0], n[k, 1]
+        r = n0 * (y0 + T[0, 2] - q[k, 0]) + n1 * (y1 + T[1, 2] - q[k, 1])
+        J[0], J[1], J[2] = n0, n1, y0 * n1 - y1 * n0
         wk = w[k]
         for a in range(dof):
             wa = wk * J[a]
@@ -489,73 +633,132 @@ def _gicp_block(
     gicp.regularize_plane); r_out[k] = sqrt(d^T M d)."""
     D = source.shape[1]
     dof = out.shape[0]
-    J = np.zeros((3, 6))
-    MJ = np.empty((3, 6))
-    M = np.empty((3, 3))
-    y = np.empty(3)
-    dv = np.empty(3)
-    rn = np.empty(3)
     f = 1.0 - eps
-    for k in range(start, stop):
-        i = src[k]
-        for a in range(D):
-            s = 0.0
-            t = 0.0
-            for b in range(D):
-                s += T[a, b] * source[i, b]
-                t += T[a, b] * n_src[i, b]
-            y[a] = s
-            rn[a] = t
-            dv[a] = q[k, a] - (s + T[a, D])
-        nt = n_tgt[k]
-        if D == 3:
+    if D == 3:
+        # In scalars, J = [I, -hat(y)] written out: each sum is the dense products' (the 2D code below) over the
+        # non-zero terms of J in the dense order (the skipped terms are exact zeros, the others exact units):
+        # the same bits in fewer operations.
+        for k in range(start, stop):
+            i = src[k]
+            p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
+            s0, s1, s2 = n_src[i, 0], n_src[i, 1], n_src[i, 2]
+            y0 = T[0, 0] * p0 + T[0, 1] * p1 + T[0, 2] * p2
+            rn0 = T[0, 0] * s0 + T[0, 1] * s1 + T[0, 2] * s2
+            dv0 = q[k, 0] - (y0 + T[0, 3])
+            y1 = T[1, 0] * p0 + T[1, 1] * p1 + T[1, 2] * p2
+            rn1 = T[1, 0] * s0 + T[1, 1] * s1 + T[1, 2] * s2
+            dv1 = q[k, 1] - (y1 + T[1, 3])
+            y2 = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2
+            rn2 = T[2, 0] * s0 + T[2, 1] * s1 + T[2, 2] * s2
+            dv2 = q[k, 2] - (y2 + T[2, 3])
+            nt0, nt1, nt2 = n_tgt[k, 0], n_tgt[k, 1], n_tgt[k, 2]
             # C = C_q + R C_p R^T = 2 I - f (n_q n_q^T + (R n_p)(R n_p)^T); M = C^-1 by cofactors (SPD, eig >= 2 eps).
-            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
-            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
-            c02 = -f * (nt[0] * nt[2] + rn[0] * rn[2])
-            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
-            c12 = -f * (nt[1] * nt[2] + rn[1] * rn[2])
-            c22 = 2.0 - f * (nt[2] * nt[2] + rn[2] * rn[2])
+            c00 = 2.0 - f * (nt0 * nt0 + rn0 * rn0)
+            c01 = -f * (nt0 * nt1 + rn0 * rn1)
+            c02 = -f * (nt0 * nt2 + rn0 * rn2)
+            c11 = 2.0 - f * (nt1 * nt1 + rn1 * rn1)
+            c12 = -f * (nt1 * nt2 + rn1 * rn2)
+            c22 = 2.0 - f * (nt2 * nt2 + rn2 * rn2)
             A_ = c11 * c22 - c12 * c12
             B_ = c02 * c12 - c01 * c22
             C_ = c01 * c12 - c02 * c11
             det = c00 * A_ + c01 * B_ + c02 * C_
-            M[0, 0], M[0, 1], M[0, 2] = A_ / det, B_ / det, C_ / det
-            M[1, 1], M[1, 2] = (c00 * c22 - c02 * c02) / det, (c01 * c02 - c00 * c12) / det
-            M[2, 2] = (c00 * c11 - c01 * c01) / det
-            M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
-            # J = [I, -hat(R p)]
-            J[0, 0] = J[1, 1] = J[2, 2] = 1.0
-            J[0, 4], J[0, 5] = y[2], -y[1]
-            J[1, 3], J[1, 5] = -y[2], y[0]
-            J[2, 3], J[2, 4] = y[1], -y[0]
-        else:
-            c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
-            c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
-            c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
-            det = c00 * c11 - c01 * c01
-            M[0, 0], M[1, 1], M[0, 1], M[1, 0] = c11 / det, c00 / det, -c01 / det, -c01 / det
-            J[0, 0] = J[1, 1] = 1.0
-            J[0, 2], J[1, 2] = -y[1], y[0]
+            m00, m01, m02 = A_ / det, B_ / det, C_ / det
+            m11, m12 = (c00 * c22 - c02 * c02) / det, (c01 * c02 - c00 * c12) / det
+            m22 = (c00 * c11 - c01 * c01) / det
+            m2 = dv0 * m00 * dv0
+            m2 += dv0 * m01 * dv1
+            m2 += dv0 * m02 * dv2
+            m2 += dv1 * m01 * dv0
+            m2 += dv1 * m11 * dv1
+            m2 += dv1 * m12 * dv2
+            m2 += dv2 * m02 * dv0
+            m2 += dv2 * m12 * dv1
+            m2 += dv2 * m22 * dv2
+            r_out[k] = math.sqrt(max(m2, 0.0))
+            wk = w[k]
+            mj03 = m01 * -y2 + m02 * y1
+            mj04 = m00 * y2 + m02 * -y0
+            mj05 = m00 * -y1 + m01 * y0
+            mj13 = m11 * -y2 + m12 * y1
+            mj14 = m01 * y2 + m12 * -y0
+            mj15 = m01 * -y1 + m11 * y0
+            mj23 = m12 * -y2 + m22 * y1
+            mj24 = m02 * y2 + m22 * -y0
+            mj25 = m02 * -y1 + m12 * y0
+            out[0, 6] += wk * (m00 * dv0 + m01 * dv1 + m02 * dv2)
+            out[0, 0] += wk * m00
+            out[1, 6] += wk * (m01 * dv0 + m11 * dv1 + m12 * dv2)
+            out[0, 1] += wk * m01
+            out[1, 1] += wk * m11
+            out[2, 6] += wk * (m02 * dv0 + m12 * dv1 + m22 * dv2)
+            out[0, 2] += wk * m02
+            out[1, 2] += wk * m12
+            out[2, 2] += wk * m22
+            out[3, 6] += wk * (mj03 * dv0 + mj13 * dv1 + mj23 * dv2)
+            out[0, 3] += wk * mj03
+            out[1, 3] += wk * mj13
+            out[2, 3] += wk * mj23
+            out[3, 3] += wk * (-y2 * mj13 + y1 * mj23)
+            out[4, 6] += wk * (mj04 * dv0 + mj14 * dv1 + mj24 * dv2)
+            out[0, 4] += wk * mj04
+            out[1, 4] += wk * mj14
+            out[2, 4] += wk * mj24
+            out[3, 4] += wk * (-y2 * mj14 + y1 * mj24)
+            out[4, 4] += wk * (y2 * mj04 + -y0 * mj24)
+            out[5, 6] += wk * (mj05 * dv0 + mj15 * dv1 + mj25 * dv2)
+            out[0, 5] += wk * mj05
+            out[1, 5] += wk * mj15
+            out[2, 5] += wk * mj25
+            out[3, 5] += wk * (-y2 * mj15 + y1 * mj25)
+            out[4, 5] += wk * (y2 * mj05 + -y0 * mj25)
+            out[5, 5] += wk * (-y1 * mj05 + y0 * mj15)
+        return
+    J = np.zeros((2, 3))
+    MJ = np.empty((2, 3))
+    M = np.empty((2, 2))
+    y = np.empty(2)
+    dv = np.empty(2)
+    rn = np.empty(2)
+    for k in range(start, stop):
+        i = src[k]
+        for a in range(2):
+            s = 0.0
+            t = 0.0
+            for b in range(2):
+                s += T[a, b] * source[i, b]
+                t += T[a, b] * n_src[i, b]
+            y[a] = s
+            rn[a] = t
+            dv[a] = q[k, a] - (s + T[a, 2])
+        nt = n_tgt[k]
+        c00 = 2.0 - f * (nt[0] * nt[0] + rn[0] * rn[0])
+        c01 = -f * (nt[0] * nt[1] + rn[0] * rn[1])
+        c11 = 2.0 - f * (nt[1] * nt[1] + rn[1] * rn[1])
+        det = c00 * c11 - c01 * c01
+        M[0, 0], M[1, 1], M[0, 1], M[1, 0] = c11 / det, c00 / det, -c01 / det, -c01 / det
+        J[0, 0] = J[1, 1] = 1.0
+        J[0, 2], J[1, 2] = -y[1], y[0]
         m2 = 0.0
-        for a in range(D):
-            for b in range(dof):
-                s = 0.0
-                for c in range(D):
-                    s += M[a, c] * J[c, b]
-                MJ[a, b] = s
-            for c in range(D):
+        for a in range(2):
+            for c in range(2):
                 m2 += dv[a] * M[a, c] * dv[c]
         r_out[k] = math.sqrt(max(m2, 0.0))
         wk = w[k]
+        for a in range(2):
+            for b in range(dof):
+                s = 0.0
+                for c in range(2):
+                    s += M[a, c] * J[c, b]
+                MJ[a, b] = s
         for a in range(dof):
             for b in range(a, dof):
                 s = 0.0
-                for c in range(D):
+                for c in range(2):
                     s += J[c, a] * MJ[c, b]
                 out[a, b] += wk * s
             s = 0.0
-            for c in range(D):
+            for c in range(2):
                 s += MJ[c, a] * dv[c]
             out[a, dof] += wk * s
 

@@ -93,15 +93,22 @@ class _LevelResult:
     message: str
 
 
+def _transformed(method: IcpMethod, points: FloatArray, T: FloatArray) -> FloatArray:
+    """T applied to the rows of ``points`` (compiled for the numba backend)."""
+    if method.compiled:
+        return nb.transform_points(points, T)
+    D = points.shape[1]
+    return points @ T[:D, :D].T + T[:D, D]
+
+
 def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float) -> _LevelResult:
     cfg = method.config
     use_repeat = method.closed_form and cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
     # Hashes of every correspondence set seen: a repeat means a fixed point (period 1) or a limit cycle between
     # sets (period > 1, as CSM also detects); either way the closed-form iteration can make no more progress.
     seen: dict[int, int] = {}
-    D = source.shape[1]
     for it in range(1, cfg.max_iterations + 1):
-        src_w = source @ T[:D, :D].T + T[:D, D]
+        src_w = _transformed(method, source, T)
         m = method.associate(model, src_w, max_dist)
         if cfg.reject_duplicates:
             m = reject_duplicates(m)
@@ -310,7 +317,7 @@ def _finish(
     T = res.T
     D = src.shape[1]
     iterations = sum(level_iters)
-    src_w = src @ T[:D, :D].T + T[:D, D]
+    src_w = _transformed(impl, src, T)
     m: Matches = impl.associate(model, src_w, cfg.max_correspondence_distance)
     if cfg.reject_duplicates:
         m = reject_duplicates(m)

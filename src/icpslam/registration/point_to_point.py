@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from icpslam.geometry.alignment import rigid_align
+from icpslam.errors import DegenerateGeometryError
+from icpslam.geometry.alignment import rigid_align, rigid_from_moments
+from icpslam.registration import compiled as nb
 from icpslam.registration.base import FloatArray, IcpMethod
 from icpslam.registration.correspondences import Matches
 from icpslam.registration.linearize import point_jacobians
@@ -23,6 +25,13 @@ class PointToPoint(IcpMethod):
 
     def solve(self, source: FloatArray, src_w: FloatArray, m: Matches, w: FloatArray, T: FloatArray) -> FloatArray:
         # eq 2 minimised in closed form over the pairs (p_i, x_i): T_target_source directly.
+        if self.compiled:
+            # The moments in one compiled pass over the pairs (no gathered copies, no per-iteration input checks:
+            # the loop hands over finite points and at least min_correspondences >= 3 pairs), then the same SVD step.
+            mu_p, mu_x, W, total = nb.point_moments(source, m.src, m.q, w)
+            if not total > 0:
+                raise DegenerateGeometryError("all weights are zero")
+            return rigid_from_moments(mu_p, mu_x, W)
         return rigid_align(source[m.src], m.q, w)
 
     def information(

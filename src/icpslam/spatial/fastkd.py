@@ -185,14 +185,14 @@ def _insert(d2: float, i: int, k: int, out_d2: FloatArray, out_j: IntArray) -> N
 def knn_into(
     pts: FloatArray, nodes: IntArray, cut: FloatArray, q0: float, q1: float, q2: float, k: int, bound2: float,
     stack: IntArray, stack_lb: FloatArray, stack_off: FloatArray, out_d2: FloatArray, out_j: IntArray,
-    seed0: int = -1, seed1: int = -1,
+    seed0: int = -1, seed1: int = -1, seed2: int = -1,
 ) -> None:  # fmt: skip
     """The k nearest tree-order points to (q0, q1[, q2]) strictly closer than sqrt(bound2): squared distances
     ascending in ``out_d2`` (inf where fewer were found) and tree-order indices in ``out_j`` (-1).
 
     Depth first, nearer child first, with nanoflann's incremental bound (Arya & Mount 1993): each pending subtree
     carries the squared per-axis offsets of q from its region, and their sum, a lower bound on any distance in it.
-    ``seed0``, ``seed1`` (tree-order indices, -1: none; distinct) are candidates offered first, e.g. the last
+    ``seed0``, ``seed1``, ``seed2`` (tree-order indices, -1: none; distinct) are candidates offered first, e.g. the last
     answer of a query that moved a little: they tighten the bound from the start, the answer is the same.
     """
     D = pts.shape[1]
@@ -200,19 +200,14 @@ def knn_into(
         out_d2[m] = np.inf
         out_j[m] = -1
     worst = bound2
-    seeded = seed0 >= 0 or seed1 >= 0
-    if seed0 >= 0:
-        d2 = _dist2(pts, seed0, q0, q1, q2)
-        if d2 < worst:
-            _insert(d2, seed0, k, out_d2, out_j)
-            if out_j[k - 1] >= 0:
-                worst = out_d2[k - 1]
-    if seed1 >= 0:
-        d2 = _dist2(pts, seed1, q0, q1, q2)
-        if d2 < worst:
-            _insert(d2, seed1, k, out_d2, out_j)
-            if out_j[k - 1] >= 0:
-                worst = out_d2[k - 1]
+    seeded = seed0 >= 0 or seed1 >= 0 or seed2 >= 0
+    for seed in (seed0, seed1, seed2):
+        if seed >= 0:
+            d2 = _dist2(pts, seed, q0, q1, q2)
+            if d2 < worst:
+                _insert(d2, seed, k, out_d2, out_j)
+                if out_j[k - 1] >= 0:
+                    worst = out_d2[k - 1]
     stack[0] = 0
     stack_lb[0] = 0.0
     for d in range(D):
@@ -251,7 +246,7 @@ def knn_into(
                 e2 = q2 - pts[i, 2]
                 d2 += e2 * e2
             if d2 < worst:
-                if seeded and (i == seed0 or i == seed1):
+                if seeded and (i == seed0 or i == seed1 or i == seed2):
                     continue
                 _insert(d2, i, k, out_d2, out_j)
                 if out_j[k - 1] >= 0:
@@ -328,15 +323,75 @@ def _rotate(A: FloatArray, V: FloatArray, p: int, q: int) -> bool:
     return True
 
 
+# Below this eigenvalue gap (lambda_mid - lambda_min, relative to the largest eigenvalue) the closed form gives way to
+# Jacobi's sweeps: the cubic's angle is then ill-conditioned (a line-like neighbourhood). 3-5 % of KITTI's 1 m points.
+_CLOSED_FORM_GAP = 0.05
+
+
+@njit(cache=True, inline="always")
+def _smallest_eigenvector_closed(C: FloatArray, out: FloatArray) -> bool:
+    """The smallest eigenvector of the symmetric 3x3 ``C`` in closed form, into ``out``; False (``out`` untouched)
+    when the two smallest eigenvalues are too close for it (:data:`_CLOSED_FORM_GAP`).
+
+    Eigenvalues by the trigonometric solution of the characteristic cubic (Smith 1961): lambda_k = q + 2 p
+    cos(phi + 2 pi k / 3) with 3 phi = acos(det((C - q I) / p) / 2). The acos loses digits near +-1, but the
+    smallest eigenvalue (k = 1) is insensitive to phi near -1 (two largest close: a disc) and near +1 the two
+    smallest are close (a line), which is left to Jacobi. The smallest is polished by Newton steps; the eigenvector
+    is the largest cross product of two rows of C - lambda I (their common normal: an adjugate column, error
+    ~ eps |C| / gap)."""
+    c00, c01, c02, c11, c12, c22 = C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]
+    q = (c00 + c11 + c22) / 3.0
+    a00, a11, a22 = c00 - q, c11 - q, c22 - q
+    p2 = (a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (c01 * c01 + c02 * c02 + c12 * c12)) / 6.0
+    if not p2 > 0.0:
+        return False
+    p = math.sqrt(p2)
+    det = a00 * (a11 * a22 - c12 * c12) - c01 * (c01 * a22 - c12 * c02) + c02 * (c01 * c12 - a11 * c02)
+    half = min(max(det / (2.0 * p2 * p), -1.0), 1.0)
+    phi = math.acos(half) / 3.0
+    lam_max = q + 2.0 * p * math.cos(phi)
+    lam = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    for _ in range(2):  # Newton on det(C - lambda I): KITTI's normals then agree with LAPACK's to 4e-15, not 2e-14
+        b00, b11, b22 = c00 - lam, c11 - lam, c22 - lam
+        f = b00 * (b11 * b22 - c12 * c12) - c01 * (c01 * b22 - c12 * c02) + c02 * (c01 * c12 - b11 * c02)
+        df = -((b11 * b22 - c12 * c12) + (b00 * b22 - c02 * c02) + (b00 * b11 - c01 * c01))
+        if df == 0.0:
+            break
+        lam -= f / df
+    lam_mid = 3.0 * q - lam - lam_max
+    if not lam_mid - lam > _CLOSED_FORM_GAP * max(abs(lam_max), 1e-300):
+        return False
+    b00, b11, b22 = c00 - lam, c11 - lam, c22 - lam
+    # Cross products of the rows (b00, c01, c02), (c01, b11, c12), (c02, c12, b22) of C - lambda I.
+    x0, x1, x2 = c01 * c12 - c02 * b11, c02 * c01 - b00 * c12, b00 * b11 - c01 * c01
+    y0, y1, y2 = c01 * b22 - c02 * c12, c02 * c02 - b00 * b22, b00 * c12 - c01 * c02
+    z0, z1, z2 = b11 * b22 - c12 * c12, c12 * c02 - c01 * b22, c01 * c12 - b11 * c02
+    nx, ny, nz = x0 * x0 + x1 * x1 + x2 * x2, y0 * y0 + y1 * y1 + y2 * y2, z0 * z0 + z1 * z1 + z2 * z2
+    if nx >= ny and nx >= nz:
+        v0, v1, v2, n2 = x0, x1, x2, nx
+    elif ny >= nz:
+        v0, v1, v2, n2 = y0, y1, y2, ny
+    else:
+        v0, v1, v2, n2 = z0, z1, z2, nz
+    if not n2 > 0.0:
+        return False
+    inv = 1.0 / math.sqrt(n2)
+    out[0], out[1], out[2] = v0 * inv, v1 * inv, v2 * inv
+    return True
+
+
 @njit(cache=True, inline="always")
 def smallest_eigenvector(C: FloatArray, A: FloatArray, V: FloatArray, out: FloatArray) -> None:
     """Unit eigenvector of the smallest eigenvalue of the symmetric 2x2 or 3x3 ``C`` into ``out`` (``A``, ``V``:
-    3x3 scratch). 2D in closed form (the angle of the eigenvectors), 3D by cyclic Jacobi sweeps until a sweep
+    3x3 scratch). 2D in closed form (the angle of the eigenvectors); 3D in closed form where the two smallest
+    eigenvalues are well apart (``_smallest_eigenvector_closed``), otherwise by cyclic Jacobi sweeps until a sweep
     finds every off-diagonal entry below rounding (quadratic convergence: 3-5 sweeps)."""
     D = C.shape[0]
     if D == 2:
         phi = 0.5 * math.atan2(2.0 * C[0, 1], C[0, 0] - C[1, 1])
         out[0], out[1] = -math.sin(phi), math.cos(phi)
+        return
+    if _smallest_eigenvector_closed(C, out):
         return
     for i in range(3):
         for j in range(3):
@@ -425,11 +480,15 @@ def _normals_at(
     out = np.empty((new.size, points.shape[1]))
     for blk in range(n_blocks(new.size)):
         _normals_block(points, pts, nodes, cut, new, k, blk, out)
+    D = points.shape[1]
+    # Element by element: a row-slice assignment costs more than the copy (a view per row).
     for r in range(new.size):
-        store[new[r]] = out[r]
-    res = np.empty((rows.size, points.shape[1]))
+        for d in range(D):
+            store[new[r], d] = out[r, d]
+    res = np.empty((rows.size, D))
     for r in range(rows.size):
-        res[r] = store[rows[r]]
+        for d in range(D):
+            res[r, d] = store[rows[r], d]
     return res
 
 
