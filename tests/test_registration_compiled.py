@@ -260,3 +260,19 @@ def test_warm_up_compiles_every_kernel() -> None:
     nb.warm_up()
     for fn in (nb._nearest_serial, nb._nearest_parallel, nb._plane_serial, nb._gicp_parallel, nb.plicp_associate):
         assert fn.signatures, fn
+
+
+def test_transformed_points_compiled_in_3d_and_numpy_bits_in_2d() -> None:
+    """The compiled transform agrees with NumPy's product in 3D; 2D keeps NumPy's product to the bit (the 2D
+    pipeline's discrete decisions follow 1e-15 differences, so its answers must not move with the backend)."""
+    from icpslam.registration.base import IcpMethod
+    from icpslam.registration.icp import _transformed
+
+    rng = np.random.default_rng(5)
+    method = IcpMethod(RegistrationConfig(backend="numba"))
+    P3 = rng.normal(0.0, 20.0, (500, 3))
+    T3 = se3.exp(rng.normal(0.0, 0.5, 6))
+    np.testing.assert_allclose(_transformed(method, P3, T3), P3 @ T3[:3, :3].T + T3[:3, 3], rtol=0, atol=1e-12)
+    P2 = rng.normal(0.0, 20.0, (361, 2))
+    T2 = from_xytheta([1.3, -0.7, 0.4])
+    assert np.array_equal(_transformed(method, P2, T2), P2 @ T2[:2, :2].T + T2[:2, 2])

@@ -94,10 +94,14 @@ class _LevelResult:
 
 
 def _transformed(method: IcpMethod, points: FloatArray, T: FloatArray) -> FloatArray:
-    """T applied to the rows of ``points`` (compiled for the numba backend)."""
-    if method.compiled:
-        return nb.transform_points(points, T)
+    """T applied to the rows of ``points`` (compiled for the numba backend in 3D).
+
+    2D stays on NumPy's product: the compiled pass rounds differently (1e-15), and the 2D pipeline's discrete
+    decisions (loop closures, map checks) follow such differences, so its answers would move; a 2D scan's few
+    hundred points gain little from it."""
     D = points.shape[1]
+    if method.compiled and D == 3:
+        return nb.transform_points(points, T)
     return points @ T[:D, :D].T + T[:D, D]
 
 
