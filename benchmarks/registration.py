@@ -431,6 +431,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--old-src", type=Path, default=None, help="src/ of another checkout for the start-up timings")
     ap.add_argument("--pipelines", action="store_true", help="also the three pipelines, old (--old-src) and new")
     args = ap.parse_args(argv)
+    if args.old_src is not None and not (args.old_src / "icpslam" / "__init__.py").is_file():
+        # A checkout's root instead of its src/ would silently import this checkout's package as the "old" one.
+        ap.error(f"--old-src {args.old_src}: no icpslam/__init__.py in it (give the src/ folder of the old checkout)")
+    if args.pipelines and args.old_src is None:
+        ap.error("--pipelines needs --old-src")
     from icpslam.registration.compiled import warm_up
 
     warm_up()  # compile (once per install) or load the kernels before anything is timed
