@@ -10,8 +10,9 @@ the LiDAR frame (T = Tr^-1 P Tr).
 
 Threads: small_gicp at 1 and 2 threads (its ``num_threads``), ours (the compiled backend) at ``n_threads`` 1 and 2
 (normals, correspondence search and linear systems of large clouds), Open3D at 1 OpenMP thread (OMP_NUM_THREADS=1
-is set before it is imported: it has no per-call thread setting). The two backends are timed too: ``numpy`` (the
-reference path, what the core was before the compiled kernels) beside ``numba``.
+is set before it is imported: it has no per-call thread setting); every thread of the process is pinned to one core
+for the 1-thread rows and to two for the 2-thread rows, and the engines take turns pair by pair. The two backends
+are timed too: ``numpy`` (the reference path, what the core was before the compiled kernels) beside ``numba``.
 
 PLICP: every laserazos pair (778 x 2 sets, 361 beams) matched with the PLICP settings of ``icpslam experiment
 laserazos`` (no restarts: tuning found they do not help PLICP); the fastest of ``--repeats`` runs per pair, median
@@ -41,9 +42,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # Open3D: one OpenMP thread (read when it loads)
 
@@ -90,6 +93,30 @@ def best_of(fn: Callable[[], tuple[FloatArray, int]], repeats: int) -> tuple[flo
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     return best * 1e3, best_cpu * 1e3, T, it
+
+
+@contextmanager
+def pinned(cores: list[int]) -> Iterator[None]:
+    """The process on ``cores`` only (all allowed cores again afterwards): a 1-thread row then runs on one core
+    whatever threads a library starts by itself (Open3D's CPU time exceeded its wall time with OMP_NUM_THREADS=1)."""
+    if not cores or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    allowed = os.sched_getaffinity(0)
+
+    def every_thread(cpus: set[int]) -> None:
+        # Every thread of the process: pools that exist already (OpenMP, numba) keep their own affinity otherwise.
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except OSError:  # a thread that ended meanwhile
+                pass
+
+    every_thread(set(cores))
+    try:
+        yield
+    finally:
+        every_thread(allowed)
 
 
 def ours(
@@ -180,7 +207,7 @@ def machine_info() -> list[str]:
     ]
 
 
-def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> list[str]:
+def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:
     pairs = kp.load_kitti_pairs(voxel)
     engines: list[tuple[str, str, int, Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]]] = []
     for threads in (1, 2):
@@ -199,20 +226,26 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
     for method in ("point_to_plane", "gicp", "point_to_point"):
         engines.append(("icpslam numpy", method, 1, ours(method, 1, "numpy")))
     rows: dict[tuple[str, str, int], Row] = {}
+    unique: dict[tuple[str, str, int], Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]] = {}
     for engine, method, threads, fn in engines:
-        key = (engine, method, threads)
-        if key in rows:
-            continue
-        row = Row(engine, method, threads, [], [], [], [], [])
-        for p in pairs:
-            ms, cpu, T, it = best_of(lambda p=p, fn=fn: fn(p.source, p.target), repeats)  # type: ignore[misc]
+        unique.setdefault((engine, method, threads), fn)
+    for key in unique:
+        rows[key] = Row(key[0], key[1], key[2], [], [], [], [], [])
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    # Pair by pair, every engine in turn: a change of the machine's load then hits all engines alike, where
+    # engine after engine it moved the ratios by several percent between runs.
+    for p in pairs:
+        for (engine, method, threads), fn in unique.items():
+            with pinned(cores[:threads]):
+                ms, cpu, T, it = best_of(lambda p=p, fn=fn: fn(p.source, p.target), repeats)  # type: ignore[misc]
             et, er = kp.pose_error(p.T_target_source_gt, T)
+            row = rows[(engine, method, threads)]
             row.ms.append(ms)
             row.cpu_ms.append(cpu)
             row.t_err.append(et)
             row.r_err.append(er)
             row.iterations.append(it)
-        rows[key] = row
+    for (engine, method, threads), row in rows.items():
         log(
             f"kitti {engine} {method} {threads}t: median {row.median_ms:.1f} ms, "
             f"t err median {np.median(row.t_err):.4f} m"
@@ -239,10 +272,26 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
         ("gicp", 1, "icpslam numpy"),
         ("point_to_point", 1, "icpslam numpy"),
     ]
+    raw: dict[str, Any] = {
+        f"{method}_{threads}t": {
+            engine: {
+                "median_ms": r.median_ms,
+                "median_cpu_ms": float(np.median(r.cpu_ms)),
+                "median_t_err_cm": float(100 * np.median(r.t_err)),
+                "median_r_err_deg": float(np.median(r.r_err)),
+                "mean_iterations": float(np.mean(r.iterations)) if min(r.iterations) >= 0 else None,
+            }
+            for (engine, m, t), r in rows.items()
+            if (m, t) == (method, threads)
+        }
+        for (_, method, threads) in rows
+    }
     for method, threads, peer in order:
         mine, theirs = rows[("icpslam", method, threads)], rows[(peer, method, threads)]
         ratio = float(np.median(np.array(mine.ms) / np.array(theirs.ms)))
         cpu_ratio = float(np.median(np.array(mine.cpu_ms) / np.array(theirs.cpu_ms)))
+        raw[f"{method}_{threads}t"][f"ratio_vs_{peer.replace(' ', '_')}"] = ratio
+        raw[f"{method}_{threads}t"][f"cpu_ratio_vs_{peer.replace(' ', '_')}"] = cpu_ratio
         for r, rat, crat in ((mine, f"{ratio:.2f}x", f"{cpu_ratio:.2f}x"), (theirs, "", "")):
             its = f"{np.mean(r.iterations):.1f}" if min(r.iterations) >= 0 else "n/a"
             lines.append(
@@ -256,9 +305,11 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> lis
         "the process CPU time of the fastest run (all threads summed): on a shared machine it is closer to the "
         "unloaded wall time of a single-threaded run than the wall time is; for 2 threads it also counts OpenMP's "
         'spin-waiting. "icpslam" is the compiled backend (the default), "icpslam numpy" the NumPy / SciPy '
-        "reference path; the engines run one after the other over all pairs, in the order of the first table.",
+        "reference path. The engines take turns pair by pair (so a change of load hits them alike); for the 1-thread "
+        "rows every thread of the process is pinned to one core (a library's own thread pools included), for the "
+        "2-thread rows to two.",
     ]
-    return lines
+    return lines, raw
 
 
 def csm_skip_reason() -> str:
@@ -271,7 +322,7 @@ def csm_skip_reason() -> str:
     )
 
 
-def plicp_section(repeats: int, log: Callable[[str], None]) -> list[str]:
+def plicp_section(repeats: int, log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:
     reg: RegistrationConfig = lz.LaserazosConfig().point_to_line
     lines = [
         "Every pair of both sets, the PLICP settings of `icpslam experiment laserazos` (ordered target, 1 m, no "
@@ -285,6 +336,7 @@ def plicp_section(repeats: int, log: Callable[[str], None]) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     cfg = lz.LaserazosConfig()
+    raw: dict[str, Any] = {}
     backends = ("numba", "numpy")
     for name in lz.PAIR_FILES:
         pairs = read_laserazos_pairs(lz.pair_file(name))
@@ -314,12 +366,18 @@ def plicp_section(repeats: int, log: Callable[[str], None]) -> list[str]:
         for b in backends:
             med = float(np.median(ms[b]))
             log(f"plicp {name} {b}: median {med:.3f} ms, success {100 * np.mean(ok[b]):.1f} %")
+            raw.setdefault(name, {})[b] = {
+                "median_ms": med,
+                "success_pct": float(100 * np.mean(ok[b])),
+                "csm_readme_ms": csm,
+                "ratio_vs_csm_readme": med / csm,
+            }
             lines.append(
                 f"| {name} | {b} | {pairs.theta.size} | {med:.2f} | {np.percentile(ms[b], 90):.2f} "
                 f"| {np.median(cpu[b]):.2f} | {np.mean(its[b]):.1f} | {100 * np.mean(ok[b]):.1f} % | {csm:.2f} "
                 f"| {med / csm:.2f}x |"
             )
-    return lines
+    return lines, raw
 
 
 def _python(src: Path | None, code: str, env: dict[str, str] | None = None) -> tuple[float, str]:
@@ -332,7 +390,7 @@ def _python(src: Path | None, code: str, env: dict[str, str] | None = None) -> t
     return time.perf_counter() - t0, out.stdout
 
 
-def startup_section(old_src: Path | None, repeats: int, log: Callable[[str], None]) -> list[str]:
+def startup_section(old_src: Path | None, repeats: int, log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:
     """``icpslam --version`` and a first PLICP registration in fresh processes (median of ``repeats``)."""
     version = "import sys; sys.argv = ['icpslam', '--version']; from icpslam.cli.main import main; main()"
     first = (
@@ -366,7 +424,7 @@ def startup_section(old_src: Path | None, repeats: int, log: Callable[[str], Non
     for what, v in times.items():
         log(f"start-up {what}: {np.median(v):.3f} s")
         lines.append(f"| {what} | {np.median(v):.3f} | {min(v):.3f} |")
-    return lines
+    return lines, {what: float(np.median(v)) for what, v in times.items()}
 
 
 def _cli(src: Path | None, args: list[str]) -> float:
@@ -396,7 +454,7 @@ PIPELINES: dict[str, tuple[str, list[str], tuple[str, ...]]] = {
 }  # fmt: skip
 
 
-def pipelines_section(old_src: Path, log: Callable[[str], None]) -> list[str]:
+def pipelines_section(old_src: Path, log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:
     """Each pipeline with the old checkout and this one, one after the other, in fresh processes."""
     from icpslam.data import data_root
 
@@ -408,6 +466,7 @@ def pipelines_section(old_src: Path, log: Callable[[str], None]) -> list[str]:
         "| pipeline | checkout | wall s | load (1 min) | metrics |",
         "|---|---|---|---|---|",
     ]
+    raw: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (what, args, keys) in PIPELINES.items():
             for label, src in (("old", old_src), ("new", None)):
@@ -418,7 +477,12 @@ def pipelines_section(old_src: Path, log: Callable[[str], None]) -> list[str]:
                 shown = ", ".join(f"{k} {metrics[k]:.5g}" for k in keys if metrics.get(k) is not None)
                 log(f"pipeline {name} {label}: {wall:.1f} s {shown}")
                 lines.append(f"| {what} | {label} | {wall:.1f} | {load:.2f} | {shown or '-'} |")
-    return lines
+                raw.setdefault(name, {})[label] = {
+                    "wall_s": wall,
+                    "load_1min": load,
+                    **{k: metrics.get(k) for k in keys},
+                }
+    return lines, raw
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -444,28 +508,37 @@ def main(argv: list[str] | None = None) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
+    prov = provenance()  # at the start: the commit whose code runs
     lines = [
         "# Registration benchmark: icpslam beside small_gicp, Open3D and CSM",
         "",
         f"Command: `.venv/bin/python benchmarks/registration.py --repeats {args.repeats} --voxel {args.voxel:g}"
         f"{' --old-src OLD' if args.old_src else ''}{' --pipelines' if args.pipelines else ''}` (`make bench`); "
-        f"commit {provenance()['commit']}.",
+        f"commit {prov['commit']}.",
         "",
         *machine_info(),
         "",
     ]
+    raw: dict[str, Any] = {"provenance": prov}
     if not args.skip_kitti:
-        lines += ["## KITTI consecutive pairs (3D)", "", *kitti_section(args.repeats, args.voxel, log), ""]
+        part, raw["kitti"] = kitti_section(args.repeats, args.voxel, log)
+        lines += ["## KITTI consecutive pairs (3D)", "", *part, ""]
     if not args.skip_plicp:
-        lines += ["## PLICP on laserazos pairs (2D, 361 beams)", "", *plicp_section(args.repeats, log), ""]
-    lines += ["## Start-up", "", *startup_section(args.old_src, 5, log), ""]
+        part, raw["plicp"] = plicp_section(args.repeats, log)
+        lines += ["## PLICP on laserazos pairs (2D, 361 beams)", "", *part, ""]
+    part, raw["startup_s"] = startup_section(args.old_src, 5, log)
+    lines += ["## Start-up", "", *part, ""]
     if args.pipelines and args.old_src is not None:
-        lines += ["## The pipelines end to end, old and new", "", *pipelines_section(args.old_src, log), ""]
-    lines.append(f"Total benchmark time {time.perf_counter() - t0:.0f} s.")
+        part, raw["pipelines"] = pipelines_section(args.old_src, log)
+        lines += ["## The pipelines end to end, old and new", "", *part, ""]
+    raw["total_s"] = time.perf_counter() - t0
+    lines.append(f"Total benchmark time {raw['total_s']:.0f} s.")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from icpslam.outputs import write_text
 
     write_text(args.out, "\n".join(lines) + "\n")
+    # The figures the docs quote come from this file (tests/test_docs_figures.py).
+    write_text(args.out.with_suffix(".json"), json.dumps(raw, indent=1, sort_keys=True) + "\n")
     print("\n".join(lines))
     return 0
 
