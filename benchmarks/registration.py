@@ -95,6 +95,11 @@ def best_of(fn: Callable[[], tuple[FloatArray, int]], repeats: int) -> tuple[flo
     return best * 1e3, best_cpu * 1e3, T, it
 
 
+def json_key(name: str) -> str:
+    """A results-file key the docs' figure markers can name (no spaces, dots, colons or brackets)."""
+    return "".join(c if c.isalnum() or c in "_-" else "_" for c in name).strip("_")
+
+
 @contextmanager
 def pinned(cores: list[int]) -> Iterator[None]:
     """The process on ``cores`` only (all allowed cores again afterwards): a 1-thread row then runs on one core
@@ -274,7 +279,7 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tup
     ]
     raw: dict[str, Any] = {
         f"{method}_{threads}t": {
-            engine: {
+            json_key(engine): {
                 "median_ms": r.median_ms,
                 "median_cpu_ms": float(np.median(r.cpu_ms)),
                 "median_t_err_cm": float(100 * np.median(r.t_err)),
@@ -290,8 +295,8 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tup
         mine, theirs = rows[("icpslam", method, threads)], rows[(peer, method, threads)]
         ratio = float(np.median(np.array(mine.ms) / np.array(theirs.ms)))
         cpu_ratio = float(np.median(np.array(mine.cpu_ms) / np.array(theirs.cpu_ms)))
-        raw[f"{method}_{threads}t"][f"ratio_vs_{peer.replace(' ', '_')}"] = ratio
-        raw[f"{method}_{threads}t"][f"cpu_ratio_vs_{peer.replace(' ', '_')}"] = cpu_ratio
+        raw[f"{method}_{threads}t"][f"ratio_vs_{json_key(peer)}"] = ratio
+        raw[f"{method}_{threads}t"][f"cpu_ratio_vs_{json_key(peer)}"] = cpu_ratio
         for r, rat, crat in ((mine, f"{ratio:.2f}x", f"{cpu_ratio:.2f}x"), (theirs, "", "")):
             its = f"{np.mean(r.iterations):.1f}" if min(r.iterations) >= 0 else "n/a"
             lines.append(
@@ -366,7 +371,7 @@ def plicp_section(repeats: int, log: Callable[[str], None]) -> tuple[list[str], 
         for b in backends:
             med = float(np.median(ms[b]))
             log(f"plicp {name} {b}: median {med:.3f} ms, success {100 * np.mean(ok[b]):.1f} %")
-            raw.setdefault(name, {})[b] = {
+            raw.setdefault(json_key(name), {})[b] = {
                 "median_ms": med,
                 "success_pct": float(100 * np.mean(ok[b])),
                 "csm_readme_ms": csm,
@@ -424,7 +429,7 @@ def startup_section(old_src: Path | None, repeats: int, log: Callable[[str], Non
     for what, v in times.items():
         log(f"start-up {what}: {np.median(v):.3f} s")
         lines.append(f"| {what} | {np.median(v):.3f} | {min(v):.3f} |")
-    return lines, {what: float(np.median(v)) for what, v in times.items()}
+    return lines, {json_key(what): float(np.median(v)) for what, v in times.items()}
 
 
 def _cli(src: Path | None, args: list[str]) -> float:
