@@ -10,9 +10,9 @@ the LiDAR frame (T = Tr^-1 P Tr).
 
 Threads: small_gicp at 1 and 2 threads (its ``num_threads``), ours (the compiled backend) at ``n_threads`` 1 and 2
 (normals, correspondence search and linear systems of large clouds), Open3D at 1 OpenMP thread (OMP_NUM_THREADS=1
-is set before it is imported: it has no per-call thread setting); every thread of the process is pinned to one core
-for the 1-thread rows and to two for the 2-thread rows, and the engines take turns pair by pair. The two backends
-are timed too: ``numpy`` (the reference path, what the core was before the compiled kernels) beside ``numba``.
+is set, and it runs in a process of its own pinned to one core: it starts threads of its own regardless), and the
+engines take turns pair by pair. The two backends are timed too: ``numpy`` (the reference path, what the core was
+before the compiled kernels) beside ``numba``.
 
 PLICP: every laserazos pair (778 x 2 sets, 361 beams) matched with the PLICP settings of ``icpslam experiment
 laserazos`` (no restarts: tuning found they do not help PLICP); the fastest of ``--repeats`` runs per pair, median
@@ -42,8 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -100,30 +99,6 @@ def json_key(name: str) -> str:
     return "".join(c if c.isalnum() or c in "_-" else "_" for c in name).strip("_")
 
 
-@contextmanager
-def pinned(cores: list[int]) -> Iterator[None]:
-    """The process on ``cores`` only (all allowed cores again afterwards): a 1-thread row then runs on one core
-    whatever threads a library starts by itself (Open3D's CPU time exceeded its wall time with OMP_NUM_THREADS=1)."""
-    if not cores or not hasattr(os, "sched_setaffinity"):
-        yield
-        return
-    allowed = os.sched_getaffinity(0)
-
-    def every_thread(cpus: set[int]) -> None:
-        # Every thread of the process: pools that exist already (OpenMP, numba) keep their own affinity otherwise.
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-            except OSError:  # a thread that ended meanwhile
-                pass
-
-    every_thread(set(cores))
-    try:
-        yield
-    finally:
-        every_thread(allowed)
-
-
 def ours(
     method: str, threads: int, backend: str = "numba"
 ) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]:
@@ -160,7 +135,12 @@ def small_gicp_runner(kind: str, threads: int) -> Callable[[FloatArray, FloatArr
     return run
 
 
-def open3d_runner(kind: str) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]:
+def _open3d_worker(conn: Any, kind: str, repeats: int) -> None:
+    """Open3D in a process of its own, pinned to one core: it starts threads of its own whatever OMP_NUM_THREADS
+    says (its CPU time exceeded its wall time in this process), and pinning threads inside the benchmark's own
+    process upset the other libraries' OpenMP pools. Answers (wall ms, CPU ms, T, -1) per (source, target)."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -172,13 +152,35 @@ def open3d_runner(kind: str) -> Callable[[FloatArray, FloatArray], tuple[FloatAr
         s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
         if kind == "point_to_plane":
             t.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(NEIGHBORS))
-            est = reg.TransformationEstimationPointToPlane()
+            est: Any = reg.TransformationEstimationPointToPlane()
         else:
             est = reg.TransformationEstimationPointToPoint()
         res = reg.registration_icp(s, t, MAX_DIST, np.eye(4), est, criteria)
         return np.asarray(res.transformation), -1  # Open3D does not report its iteration count
 
-    return run
+    while (job := conn.recv()) is not None:
+        conn.send(best_of(lambda job=job: run(*job), repeats))  # type: ignore[misc]
+
+
+class Open3DWorker:
+    """The parent's side of :func:`_open3d_worker`: timings measured in the pinned process."""
+
+    def __init__(self, kind: str, repeats: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_open3d_worker, args=(child, kind, repeats), daemon=True)
+        self.proc.start()
+
+    def time(self, src: FloatArray, tgt: FloatArray) -> tuple[float, float, FloatArray, int]:
+        self.conn.send((src, tgt))
+        out: tuple[float, float, FloatArray, int] = self.conn.recv()
+        return out
+
+    def close(self) -> None:
+        self.conn.send(None)
+        self.proc.join(timeout=30)
 
 
 def machine_info() -> list[str]:
@@ -214,7 +216,8 @@ def machine_info() -> list[str]:
 
 def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tuple[list[str], dict[str, Any]]:
     pairs = kp.load_kitti_pairs(voxel)
-    engines: list[tuple[str, str, int, Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]]] = []
+    # (engine, method, threads, run): run(source, target) -> (T, iterations); Open3D's -> its timed best_of.
+    engines: list[tuple[str, str, int, Callable[[FloatArray, FloatArray], Any]]] = []
     for threads in (1, 2):
         engines += [
             ("icpslam", "point_to_plane", threads, ours("point_to_plane", threads)),
@@ -222,26 +225,28 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tup
             ("icpslam", "gicp", threads, ours("gicp", threads)),
             ("small_gicp", "gicp", threads, small_gicp_runner("GICP", threads)),
         ]
+    workers = {kind: Open3DWorker(kind, repeats) for kind in ("point_to_point", "point_to_plane")}
     engines += [
         ("icpslam", "point_to_point", 1, ours("point_to_point", 1)),
-        ("open3d", "point_to_point", 1, open3d_runner("point_to_point")),
+        ("open3d", "point_to_point", 1, workers["point_to_point"].time),
         ("icpslam", "point_to_plane", 1, ours("point_to_plane", 1)),
-        ("open3d", "point_to_plane", 1, open3d_runner("point_to_plane")),
+        ("open3d", "point_to_plane", 1, workers["point_to_plane"].time),
     ]
     for method in ("point_to_plane", "gicp", "point_to_point"):
         engines.append(("icpslam numpy", method, 1, ours(method, 1, "numpy")))
     rows: dict[tuple[str, str, int], Row] = {}
-    unique: dict[tuple[str, str, int], Callable[[FloatArray, FloatArray], tuple[FloatArray, int]]] = {}
+    unique: dict[tuple[str, str, int], Callable[[FloatArray, FloatArray], Any]] = {}
     for engine, method, threads, fn in engines:
         unique.setdefault((engine, method, threads), fn)
     for key in unique:
         rows[key] = Row(key[0], key[1], key[2], [], [], [], [], [])
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     # Pair by pair, every engine in turn: a change of the machine's load then hits all engines alike, where
     # engine after engine it moved the ratios by several percent between runs.
     for p in pairs:
         for (engine, method, threads), fn in unique.items():
-            with pinned(cores[:threads]):
+            if engine == "open3d":
+                ms, cpu, T, it = fn(p.source, p.target)  # timed in its pinned process
+            else:
                 ms, cpu, T, it = best_of(lambda p=p, fn=fn: fn(p.source, p.target), repeats)  # type: ignore[misc]
             et, er = kp.pose_error(p.T_target_source_gt, T)
             row = rows[(engine, method, threads)]
@@ -250,6 +255,8 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tup
             row.t_err.append(et)
             row.r_err.append(er)
             row.iterations.append(it)
+    for w in workers.values():
+        w.close()
     for (engine, method, threads), row in rows.items():
         log(
             f"kitti {engine} {method} {threads}t: median {row.median_ms:.1f} ms, "
@@ -310,9 +317,9 @@ def kitti_section(repeats: int, voxel: float, log: Callable[[str], None]) -> tup
         "the process CPU time of the fastest run (all threads summed): on a shared machine it is closer to the "
         "unloaded wall time of a single-threaded run than the wall time is; for 2 threads it also counts OpenMP's "
         'spin-waiting. "icpslam" is the compiled backend (the default), "icpslam numpy" the NumPy / SciPy '
-        "reference path. The engines take turns pair by pair (so a change of load hits them alike); for the 1-thread "
-        "rows every thread of the process is pinned to one core (a library's own thread pools included), for the "
-        "2-thread rows to two.",
+        "reference path. The engines take turns pair by pair (so a change of load hits them alike). Open3D runs in a "
+        "process of its own pinned to one core (it starts threads whatever OMP_NUM_THREADS says); its times are "
+        "measured there.",
     ]
     return lines, raw
 
