@@ -369,6 +369,24 @@ def test_stress_preset_ate_within_twice_the_regular(
     assert ate <= 2.0 * regular_ate, (name, ate, regular_ate)
 
 
+@pytest.mark.slow
+def test_continuous_time_holds_the_turning_preset(stress_runs: dict[str, tuple[float, float, dict[str, int]]]) -> None:
+    """turns60 is limited by the deskew (the yaw rate reverses every second): the rigid registration of sweeps
+    deskewed with the last motion (``continuous_time: off``) against the default, which estimates each sweep's
+    twist with its pose. Measured on seed 0: 0.142 m against 0.032 m."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    world = WorldConfig(preset="sparse", length=300.0, laps=1)
+    sc, kept = stress_scenario("turns60", sensor_preset("hdl64e", columns=720), length=300.0, seed=0, world=world)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+    slam = MimSlam(MimSlamConfig(levels=2, continuous_time="off"))
+    for s in scans:
+        slam.process(s)
+    rigid = _ate(slam, scans)
+    assert stress_runs["turns60"][0] < 0.5 * rigid, (stress_runs["turns60"][0], rigid)
+
+
 # ------------------------------------------------------------------------------------- metrics and summary
 
 

@@ -93,6 +93,16 @@ class _LevelResult:
     message: str
 
 
+def pairs(method: IcpMethod, model: TargetModel, src_w: FloatArray, max_dist: float) -> tuple[Matches, FloatArray]:
+    """The pairs of the transformed source ``src_w`` and their residuals: nearest target within ``max_dist``,
+    duplicates rejected and trimmed as the method's config says."""
+    cfg = method.config
+    m = method.associate(model, src_w, max_dist)
+    if cfg.reject_duplicates:
+        m = reject_duplicates(m)
+    return trim(m, method.residuals(m, src_w), cfg.trim_fraction)
+
+
 def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float) -> _LevelResult:
     cfg = method.config
     use_repeat = method.closed_form and cfg.kernel == "none" and cfg.stop_on_repeated_correspondences
@@ -102,11 +112,7 @@ def _iterate(method: IcpMethod, source: FloatArray, model: TargetModel, T: Float
     D = source.shape[1]
     for it in range(1, cfg.max_iterations + 1):
         src_w = source @ T[:D, :D].T + T[:D, D]
-        m = method.associate(model, src_w, max_dist)
-        if cfg.reject_duplicates:
-            m = reject_duplicates(m)
-        r = method.residuals(m, src_w)
-        m, r = trim(m, r, cfg.trim_fraction)
+        m, r = pairs(method, model, src_w, max_dist)
         if len(m) < cfg.min_correspondences:
             return _LevelResult(
                 T,
@@ -311,11 +317,7 @@ def _finish(
     D = src.shape[1]
     iterations = sum(level_iters)
     src_w = src @ T[:D, :D].T + T[:D, D]
-    m: Matches = impl.associate(model, src_w, cfg.max_correspondence_distance)
-    if cfg.reject_duplicates:
-        m = reject_duplicates(m)
-    r = impl.residuals(m, src_w)
-    m, r = trim(m, r, cfg.trim_fraction)
+    m, r = pairs(impl, model, src_w, cfg.max_correspondence_distance)
     if len(m) < max(cfg.min_correspondences, 3 if D == 2 else 6) or res.status is Status.TOO_FEW_CORRESPONDENCES:
         return _failed(
             T,

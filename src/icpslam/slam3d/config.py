@@ -40,6 +40,7 @@ from icpslam.slam3d.recovery import RecoveryConfig
 from icpslam.spatial.preprocess import PreprocessConfig
 
 DeskewMode = Literal["auto", "off", "azimuth"]
+ContinuousTime = Literal["off", "level2", "both"]
 
 # Dynamic Covariance Scaling on loop edges with Phi = 1000 (on the loop's chi^2): a loop whose residual is within
 # about sqrt(1000) ~ 32 of its own sigmas keeps most of its weight, so a true closure after meters of drift (the
@@ -99,6 +100,37 @@ class MimSlamConfig(Config):
         "set it for handheld or aerial sensors, whose tilt changes quickly",
         "frames",
         ge=1,
+    )
+    continuous_time: ContinuousTime = cfield(
+        "level2",
+        "Estimate each sweep's twist with its pose (continuous-time ICP, as CT-ICP): every point placed by the pose "
+        "at its own time, T_stamp exp(t_i xi), so a sweep is deskewed with its own motion instead of the motion "
+        "before it, and the twist is tied to the previous pose by constant velocity. level2: at level 2 (the local "
+        "map); both: at levels 1 and 2 (level 1 costs about as much again); off: rigid registrations of sweeps "
+        "deskewed with the last motion. Only scans with per-point times",
+    )
+    ct_point_sigma: float = cfield(
+        0.1,
+        "Continuous time: standard deviation of a point-to-plane residual, which weighs the points against the "
+        "twist's constant-velocity prior",
+        "m",
+        gt=0,
+    )
+    ct_acceleration: float = cfield(
+        0.5,
+        "Continuous time: spread of the linear acceleration in the twist's prior, whose standard deviation is this "
+        "times the time from the middle of the gap since the previous frame to the middle of the sweep. Small on "
+        "purpose: one sweep's distortion hardly tells its speed (on 2 Hz sparse scans against a perfect map it "
+        "pulled the lateral speed 0.5-1 m/s off), so the speed follows the poses",
+        "m/s^2",
+        gt=0,
+    )
+    ct_angular_acceleration: float = cfield(
+        200.0,
+        "Continuous time: spread of the angular acceleration, as ct_acceleration; wide, since a sweep's distortion "
+        "fixes its rotation rate well (about 1 deg/s on the 60 deg/s stress preset)",
+        "deg/s^2",
+        gt=0,
     )
     map_voxel: float = cfield(0.5, "Voxel of the clouds kept (previous scan, keyframes, local map)", "m", gt=0)
     source_voxel: float = cfield(

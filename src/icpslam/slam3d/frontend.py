@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from icpslam.geometry import se3
 from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
+from icpslam.registration.continuous import MotionPrior, SweepRegistration, register_sweep
 from icpslam.registration.correspondences import TargetModel
 from icpslam.registration.icp import METHODS
 from icpslam.registration.judge import MatchJudge, Verdict
@@ -211,6 +212,8 @@ class LevelEstimate:
     """The wide-basin search that gave this estimate (:mod:`icpslam.slam3d.recovery`), if one ran."""
     lost: bool = False
     """No match passed: the estimate is the prediction and the pipeline re-anchors."""
+    twist: FloatArray | None = None
+    """The sweep's own twist (v, omega per second) when the level estimated it (``continuous_time``)."""
 
     @property
     def accepted(self) -> bool:
@@ -248,6 +251,8 @@ class FrontEndState:
     """The recovery search's target models and the local map's FPFH (kept while the map is unchanged)."""
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     """The recovery's RANSAC draws (seeded from ``recovery.seed``)."""
+    sweep_twist: FloatArray | None = None
+    """The previous sweep's own twist (``continuous_time``), None when it was not estimated."""
 
     @property
     def last(self) -> tuple[float, FloatArray] | None:
@@ -285,6 +290,9 @@ class FrontEnd:
         dt_prev = last[0] - s.recent[-2][0] if len(s.recent) >= 2 else None
         if dt > 0 and T_prior_last_current is not None:
             twist = twist_from_poses(np.eye(4), V, dt)
+        elif s.sweep_twist is not None:
+            # The previous sweep's own twist: one sweep closer to this one than the motion up to its stamp.
+            twist = s.sweep_twist
         elif len(s.recent) >= 2:
             # The last frame's motion, its tilt rates averaged (deskew_twist), ending at the previous frame.
             twist = self._twist(last[1], last[0], ago=1)
@@ -310,17 +318,23 @@ class FrontEnd:
         V = prediction.T_last_current
         cfg = self.config.registration(thr, level=1, blind=prediction.blind)
         points = self._blind_points(source) if prediction.blind else source.registered
-        r = register(points, target, init=V, config=cfg, target_cache=self.state.scan_targets)
+        sweep_twist, evidence_points = None, source.registered
+        if self._continuous(source, 1) and prediction.twist is not None and not prediction.blind:
+            ct = self._register_sweep(source, target, V, np.eye(4), prediction, prediction.twist, cfg,
+                                      self.state.scan_targets)  # fmt: skip
+            r, evidence_points, sweep_twist = ct.registration, ct.points, ct.twist
+        else:
+            r = register(points, target, init=V, config=cfg, target_cache=self.state.scan_targets)
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
         ev = self.state.judge1.evidence(
-            r, se3.transform_points(r.T_target_source, source.registered),
+            r, se3.transform_points(r.T_target_source, evidence_points),
             _model(self.state.scan_targets, target, cfg), dt=prediction.dt_s, dt_prev=prediction.dt_prev_s,
             T_motion=r.T_target_source, T_deviation=se3.inverse(V) @ r.T_target_source,
         )  # fmt: skip
         verdict = self.state.judge1.judge(ev)
-        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r)
+        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r, twist=sweep_twist)
 
     def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
         """Level 2: Algorithm 1 of the source onto the local map from level 1's pose (from the prediction when the
@@ -336,16 +350,27 @@ class FrontEnd:
             points = deskewed(source.points[source.index], source.times[source.index], twist)
             self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
-        thr = self._threshold(self.state.level2_threshold)
-        cfg = self.config.registration(thr, level=2)
-        r = register(points, local, init=start, config=cfg, target_cache=self.state.map_targets)
-        if r.status in USABLE:
-            T = r.T_target_source
-            out = LevelEstimate(r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr)
-        else:
-            out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
         last = self.state.last
         assert last is not None
+        thr = self._threshold(self.state.level2_threshold)
+        cfg = self.config.registration(thr, level=2)
+        sweep_twist = None
+        if self._continuous(source, 2) and twist is not None:
+            # The sweep's twist estimated with its pose, tied to the previous pose by constant velocity; started
+            # from level 1's estimate of it, or the previous sweep's, or the motion just measured.
+            guess = next(g for g in (level1.twist if level1.accepted else None, self.state.sweep_twist, twist)
+                         if g is not None)  # fmt: skip
+            ct = self._register_sweep(source, local, start, last[1], prediction, guess, cfg, self.state.map_targets)
+            r, points, sweep_twist = ct.registration, ct.points, ct.twist
+        else:
+            r = register(points, local, init=start, config=cfg, target_cache=self.state.map_targets)
+        if r.status in USABLE:
+            T = r.T_target_source
+            out = LevelEstimate(
+                r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr, twist=sweep_twist
+            )
+        else:
+            out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
         # The levels' agreement is evidence only when level 1 fixed every direction (a degenerate one slides).
         agree_with_level1 = level1.accepted and level1.status is not Status.DEGENERATE
         ev = self.state.judge2.evidence(
@@ -455,11 +480,15 @@ class FrontEnd:
         if source.times is not None:
             # The motion just estimated ends at this scan: the previous scan and the keyframes then carry the
             # registration's estimate rather than the prediction's, which keeps the deskew of the next scans from
-            # feeding back on itself.
+            # feeding back on itself. That motion is the previous sweep's (sweeps are stamped at their start): it
+            # deskews the first scan; this sweep's own twist, when the level estimated it, deskews this one.
             post = self._twist(T, stamp)
+            self._deskew_first_keyframe(post)
+            if estimate.twist is not None:
+                post = estimate.twist
             if post is not None:
                 cloud = deskewed(source.points, source.times, post)
-                self._deskew_first_keyframe(post)
+        s.sweep_twist = estimate.twist
         s.first_raw = None
         if math.isfinite(estimate.fitness_score):
             s.scores.append(estimate.fitness_score)
@@ -499,6 +528,28 @@ class FrontEnd:
         return np.eye(4) if last is None else last[1].copy()
 
     # ------------------------------------------------------------------------------------------- helpers
+    def _continuous(self, source: Source, level: int) -> bool:
+        """Whether level ``level`` estimates the sweep's twist with its pose (``continuous_time``; per-point times)."""
+        mode = self.config.continuous_time
+        return source.times is not None and (mode == "both" or (mode == "level2" and level == 2))
+
+    def _register_sweep(
+        self, source: Source, target: FloatArray, init: FloatArray, T_previous: FloatArray, prediction: Prediction,
+        guess: FloatArray, cfg: RegistrationConfig, cache: TargetCache,
+    ) -> SweepRegistration:  # fmt: skip
+        """The registered points onto ``target`` in continuous time (:func:`register_sweep`) from ``init`` and the
+        twist ``guess``, tied by constant velocity to ``T_previous`` (the previous pose in the target's frame)."""
+        assert source.times is not None
+        times = source.times[source.index]
+        c = self.config
+        prior = MotionPrior.from_acceleration(
+            T_previous, prediction.dt_s, float(np.max(times, initial=0.0)), c.ct_acceleration,
+            math.radians(c.ct_angular_acceleration),
+        )  # fmt: skip
+        return register_sweep(
+            source.points[source.index], times, target, init, guess, prior, cfg, c.ct_point_sigma, target_cache=cache
+        )
+
     def _blind_points(self, source: Source) -> FloatArray:
         """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
         all of them when fewer than a tenth of them (or than MIN_BLIND_POINTS) are left (a scan of mostly ground

@@ -1,0 +1,113 @@
+"""Continuous-time registration of one sweep (icpslam.registration.continuous): pose and twist together."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from icpslam.errors import InputError
+from icpslam.geometry import se3
+from icpslam.registration import RegistrationConfig, register
+from icpslam.registration.continuous import MotionPrior, register_sweep
+from icpslam.spatial.deskew import deskew
+
+SPAN = 0.1  # s, one sweep
+
+
+def _world(rng: np.random.Generator) -> np.ndarray:
+    """A walled yard: a floor, four walls and a few pillars (every direction constrained)."""
+    floor = np.column_stack([rng.uniform(-25, 25, (6000, 2)), np.full(6000, -1.8)])
+    walls = []
+    for axis, pos in ((0, -20.0), (0, 22.0), (1, -18.0), (1, 16.0)):
+        w = np.column_stack([rng.uniform(-25, 25, 2500), rng.uniform(-1.8, 4.0, 2500)])
+        walls.append(np.insert(w, axis, pos, axis=1))
+    pillars = []
+    for cx, cy in ((6.0, 4.0), (-7.0, 5.0), (3.0, -8.0), (-5.0, -6.0), (12.0, -3.0)):
+        a, z = rng.uniform(0, 2 * np.pi, 800), rng.uniform(-1.8, 4.0, 800)
+        pillars.append(np.column_stack([cx + 0.4 * np.cos(a), cy + 0.4 * np.sin(a), z]))
+    return np.vstack([floor, *walls, *pillars])
+
+
+def _sweep(
+    world: np.ndarray, T_b: np.ndarray, xi: np.ndarray, rng: np.random.Generator, n: int = 4000
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` world points measured by a sensor spinning once over SPAN while it moves at the body twist ``xi``
+    from ``T_b``: each point at the time its azimuth comes round, in the sensor frame of that instant."""
+    pick = world[rng.choice(world.shape[0], n, replace=False)]
+    local = se3.transform_points(se3.inverse(T_b), pick)
+    t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
+    T_t = T_b @ se3.exp(t[:, None] * xi[None, :])
+    T_inv = se3.inverse(T_t)
+    raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3]
+    return raw + rng.normal(0.0, 0.01, raw.shape), t
+
+
+def _end_error(T_b: np.ndarray, xi: np.ndarray, T_true: np.ndarray, xi_true: np.ndarray) -> float:
+    E = se3.inverse(T_true @ se3.exp(SPAN * xi_true)) @ (T_b @ se3.exp(SPAN * xi))
+    return float(np.linalg.norm(E[:3, 3]) + 10.0 * se3.rotation_angle(E[:3, :3]))  # m + rad at 10 m
+
+
+def test_continuous_time_recovers_a_turning_sweep_that_rigid_deskew_bends() -> None:
+    """A sensor entering a turn: 8 m/s, yaw rate 60 deg/s, while the motion before the sweep turned at 30 deg/s.
+    The rigid registration of the sweep deskewed with that earlier twist (the constant-velocity deskew) ends up
+    off; the continuous-time estimate recovers the rate and the end pose."""
+    rng = np.random.default_rng(7)
+    world = _world(rng)
+    xi_true = np.array([8.0, 0.0, 0.0, 0.0, 0.0, math.radians(60.0)])
+    xi_before = np.array([8.0, 0.0, 0.0, 0.0, 0.0, math.radians(30.0)])
+    T_b = se3.exp(np.array([1.0, -2.0, 0.0, 0.0, 0.0, 0.3]))
+    raw, t = _sweep(world, T_b, xi_true, rng)
+    init = T_b @ se3.exp(np.array([0.15, -0.1, 0.02, 0.0, 0.0, 0.01]))
+    cfg = RegistrationConfig.create(
+        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
+        max_iterations=30,
+    )  # fmt: skip
+
+    rigid = register(deskew(raw, t, xi_before, reference="stamp"), world, init=init, config=cfg)
+    rigid_error = _end_error(rigid.T_target_source, xi_before, T_b, xi_true)
+
+    # The previous frame: one sweep earlier, at the earlier twist.
+    prior = MotionPrior.from_acceleration(
+        T_b @ se3.exp(-SPAN * xi_before), SPAN, SPAN, acceleration=1.0, angular_acceleration=math.radians(200.0)
+    )
+    ct = register_sweep(raw, t, world, init, xi_before, prior, cfg, point_sigma=0.05)
+    ct_error = _end_error(ct.registration.T_target_source, ct.twist, T_b, xi_true)
+
+    assert ct.registration.valid
+    assert rigid_error > 0.3  # the bent sweep: the constant-velocity deskew is visibly wrong here
+    assert ct_error < 0.25 * rigid_error, (ct_error, rigid_error)
+    assert abs(math.degrees(ct.twist[5]) - 60.0) < 3.0, np.degrees(ct.twist[3:])
+    E = se3.inverse(T_b) @ ct.registration.T_target_source
+    assert np.linalg.norm(E[:3, 3]) < 0.05 and math.degrees(se3.rotation_angle(E[:3, :3])) < 0.2
+    # The points come back deskewed with the estimated twist.
+    np.testing.assert_allclose(ct.points, deskew(raw, t, ct.twist, reference="stamp"))
+
+
+def test_the_prior_holds_the_twist_where_the_sweep_says_nothing() -> None:
+    """On a flat floor alone the points fix height, roll and pitch (and their rates), but neither x, y, yaw nor
+    the speed and the yaw rate: there the estimate keeps the constant-velocity relation of the prior (the twist
+    is the motion from the previous pose to this one over its gap), the rates the floor fixes come out true."""
+    rng = np.random.default_rng(3)
+    floor = np.column_stack([rng.uniform(-25, 25, (20000, 2)), np.full(20000, -1.8)])
+    xi = np.array([5.0, 0.0, 0.0, 0.0, 0.0, 0.2])
+    raw, t = _sweep(floor, np.eye(4), xi, rng, n=3000)
+    cfg = RegistrationConfig.create(method="point_to_plane", max_correspondence_distance=1.0, max_iterations=20)
+    T_previous = se3.exp(-0.1 * xi)
+    prior = MotionPrior.from_acceleration(T_previous, 0.1, SPAN, 1.0, math.radians(100.0))
+    ct = register_sweep(raw, t, floor, np.eye(4), np.zeros(6), prior, cfg, point_sigma=0.05)
+    implied = se3.log(se3.inverse(T_previous) @ ct.registration.T_target_source) / 0.1
+    np.testing.assert_allclose(ct.twist[[0, 1, 5]], implied[[0, 1, 5]], atol=0.02)
+    np.testing.assert_allclose(ct.twist[[2, 3, 4]], 0.0, atol=0.02)
+    assert abs(ct.registration.T_target_source[2, 3]) < 0.02
+
+
+def test_bad_sweep_input_is_refused() -> None:
+    P = np.zeros((10, 3))
+    prior = MotionPrior.from_acceleration(np.eye(4), 0.1, SPAN, 1.0, 1.0)
+    cfg = RegistrationConfig()
+    with pytest.raises(InputError, match="times"):
+        register_sweep(P, np.zeros(9), P, np.eye(4), np.zeros(6), prior, cfg, 0.1)
+    with pytest.raises(InputError, match="must be > 0"):
+        register_sweep(P, np.zeros(10), P, np.eye(4), np.zeros(6), prior, cfg, 0.0)
