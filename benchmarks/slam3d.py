@@ -547,10 +547,15 @@ def sim_rows(presets: list[str], runs: dict[str, Any], length: float) -> list[st
 
 def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop: LoopClosure3DConfig,
                 log: Callable[[str], None], order: list[str], frames: dict[str, int | None],
-                runs_file: Path) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
+                runs_file: Path, commit: str) -> tuple[list[str], dict[str, Any]]:  # fmt: skip
     """Every (preset, method) in priority order: method-major, so the most important rows of both presets come
-    first; each finished run is stored in ``runs_file`` at once (a restart skips it)."""
-    runs: dict[str, Any] = json.loads(runs_file.read_text()) if runs_file.is_file() else {}
+    first; each finished run is stored in ``runs_file`` at once with the commit that made it (a restart on the same
+    commit skips it). Runs of other commits are run again, or left out of the table: a results file names one
+    commit, so every row in it must come from that commit's code."""
+    stored: dict[str, Any] = json.loads(runs_file.read_text()) if runs_file.is_file() else {}
+    runs = {k: v for k, v in stored.items() if v.get("commit") == commit and not commit.endswith("+dirty")}
+    if len(runs) < len(stored):
+        log(f"{len(stored) - len(runs)} stored runs of other commits in {runs_file} are not reused")
     seqs = {}
     for preset in presets:
         seqs[preset] = simulate(preset, length, cache, seed)
@@ -563,9 +568,11 @@ def sim_section(presets: list[str], length: float, cache: Path, seed: int, loop:
                 continue
             log(f"{time.strftime('%H:%M:%S')} start {key} frames={frames.get(name)}")
             s = run_one(preset, name, seqs[preset], frames.get(name), loop)
+            s["commit"] = commit
             runs[key] = s
+            stored[key] = s
             tmp = runs_file.with_suffix(".tmp")
-            tmp.write_text(json.dumps(runs, indent=1, default=float))
+            tmp.write_text(json.dumps(stored, indent=1, default=float))
             tmp.replace(runs_file)
             log(f"  {key}: {json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in s.items()})}")
     for key, s in runs.items():
@@ -639,7 +646,16 @@ def main() -> int:
     raw: dict[str, Any] = {"provenance": {**start, "load_start": load0}, "kitti_mini": raw_mini}
     if not args.skip_sim:
         lines, raw_sim = sim_section(
-            args.presets.split(","), args.length, args.cache, args.seed, loop, log, order, frames, runs_file
+            args.presets.split(","),
+            args.length,
+            args.cache,
+            args.seed,
+            loop,
+            log,
+            order,
+            frames,
+            runs_file,
+            str(start["commit"]),
         )
         md += lines
         raw["sim"] = raw_sim
