@@ -408,30 +408,39 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
     # The presets above are one draw of the scenario (seed 0: the sweeps kept, the sensor's noise). The same presets
     # over more seeds, default configuration: a figure that holds on seed 0 only is not a property of the method.
     seeds = (0, 1, 2, 3, 4, 5)
-    lines += [
-        "",
-        f"The default configuration on the same presets over scenario seeds {seeds[0]}-{seeds[-1]} (seed 0 is the "
-        "row above): ATE (m) per seed, frames lost in brackets.",
-        "",
-        "| preset | " + " | ".join(f"seed {sd}" for sd in seeds) + " | median | within 2x of the regular preset's |",
-        "|---|" + "---|" * (len(seeds) + 2),
-    ]
-    by_seed: dict[str, list[tuple[float, int]]] = {}
-    for name in STRESS_PRESETS:
-        by_seed[name] = [
-            default_seed0[name] if sd == 0 else stress_ate(FINER["mim"], stress_scans(name, sd)) for sd in seeds
+    rigid = FINER["mim"].with_overrides({"continuous_time": "off"})
+    for table, config, what in (
+        ("seeds", FINER["mim"], "The default configuration"),
+        ("seeds_rigid", rigid, "The same with `continuous_time: off` (the rigid deskew of every sweep)"),
+    ):
+        lines += [
+            "",
+            f"{what} on the same presets over scenario seeds {seeds[0]}-{seeds[-1]}"
+            + (" (seed 0 is the row above)" if table == "seeds" else "")
+            + ": ATE (m) per seed, frames lost in brackets.",
+            "",
+            "| preset | "
+            + " | ".join(f"seed {sd}" for sd in seeds)
+            + " | median | within 2x of the regular preset's |",
+            "|---|" + "---|" * (len(seeds) + 2),
         ]
-    regular = [a for a, _ in by_seed["regular"]]
-    for name, runs in by_seed.items():
-        ates = [a for a, _ in runs]
-        within = sum(a <= 2.0 * r for a, r in zip(ates, regular, strict=True))
-        raw.setdefault("seeds", {})[name] = {
-            "ate_m": ates, "lost": [n for _, n in runs], "median_ate_m": float(np.median(ates)),
-            "within_2x_regular": within,
-        }  # fmt: skip
-        cells = " | ".join(f"{a:.3f} ({n})" for a, n in runs)
-        lines.append(f"| {name} | {cells} | {np.median(ates):.3f} | {within} of {len(seeds)} |")
-        print(lines[-1], flush=True)
+        by_seed: dict[str, list[tuple[float, int]]] = {}
+        for name in STRESS_PRESETS:
+            by_seed[name] = [
+                default_seed0[name] if sd == 0 and table == "seeds" else stress_ate(config, stress_scans(name, sd))
+                for sd in seeds
+            ]
+        regular = [a for a, _ in by_seed["regular"]]
+        for name, runs in by_seed.items():
+            ates = [a for a, _ in runs]
+            within = sum(a <= 2.0 * r for a, r in zip(ates, regular, strict=True))
+            raw.setdefault(table, {})[name] = {
+                "ate_m": ates, "lost": [n for _, n in runs], "median_ate_m": float(np.median(ates)),
+                "within_2x_regular": within,
+            }  # fmt: skip
+            cells = " | ".join(f"{a:.3f} ({n})" for a, n in runs)
+            lines.append(f"| {name} | {cells} | {np.median(ates):.3f} | {within} of {len(seeds)} |")
+            print(lines[-1], flush=True)
     lines.append("")
     return lines, raw
 
