@@ -42,6 +42,9 @@ def figures(text: str, page: str) -> list[Figure]:
 def lookup(doc: Any, key: str) -> Any:
     node = doc
     for part in key.split("."):
+        if isinstance(node, list) and part.isdigit() and int(part) < len(node):
+            node = node[int(part)]  # a list's element by its index: runs.x.ate_m.3
+            continue
         if not isinstance(node, dict) or part not in node:
             raise KeyError(part)
         node = node[part]

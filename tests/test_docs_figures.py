@@ -29,9 +29,12 @@ def test_figure_equals_its_results_file(fig: Figure) -> None:
 
 
 def test_the_checker_catches_a_stale_figure(tmp_path: Path) -> None:
-    (tmp_path / "r.json").write_text('{"a": {"b": 0.06049}, "n": 3}')
-    ok = figures("ATE 0.060<!-- fig: r.json a.b --> m, 3<!-- fig: r.json n --> loops", "p.md")
-    assert [mismatch(f, lambda s: tmp_path / s) for f in ok] == [None, None]
+    (tmp_path / "r.json").write_text('{"a": {"b": 0.06049}, "n": 3, "l": [0.5, 0.25]}')
+    ok = figures(
+        "ATE 0.060<!-- fig: r.json a.b --> m, 3<!-- fig: r.json n --> loops, 0.25<!-- fig: r.json l.1 -->", "p.md"
+    )
+    assert [mismatch(f, lambda s: tmp_path / s) for f in ok] == [None, None, None]
+    assert "no key" in str(mismatch(figures("0.5<!-- fig: r.json l.2 -->", "p.md")[0], lambda s: tmp_path / s))
     stale = figures("ATE 0.071<!-- fig: r.json a.b --> m, 4<!-- fig: r.json n --> loops", "p.md")
     assert all(mismatch(f, lambda s: tmp_path / s) for f in stale)
     assert "no key" in str(mismatch(figures("1<!-- fig: r.json a.c -->", "p.md")[0], lambda s: tmp_path / s))
