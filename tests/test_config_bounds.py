@@ -80,3 +80,20 @@ def test_the_scan_found_the_fields() -> None:
     assert ("StudyConfig", "max_time_s") in names  # an optional field
     assert len(names) > 300
     assert set(SIGNED) <= names
+
+
+def test_yaml_words_that_read_as_booleans_stay_the_choices_they_name() -> None:
+    """`--set continuous_time=off` and `deskew: off` in a config file: YAML 1.1 reads `off` as False; a choice of
+    strings holding that word gets the word back, and a field that is not a choice still refuses the boolean."""
+    from icpslam.config import parse_overrides
+    from icpslam.errors import ConfigError
+    from icpslam.slam3d.config import MimSlamConfig
+
+    changes = parse_overrides(["continuous_time=off", "deskew=off"], {"mim": MimSlamConfig})["mim"]
+    cfg = MimSlamConfig().with_overrides(changes)
+    assert (cfg.continuous_time, cfg.deskew) == ("off", "off")
+    assert MimSlamConfig.create(continuous_time=False).continuous_time == "off"
+    with pytest.raises(ConfigError):
+        MimSlamConfig.create(continuous_time=True)  # no choice reads as True
+    with pytest.raises(ConfigError):
+        MimSlamConfig.create(method=False)

@@ -11,7 +11,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -110,6 +110,20 @@ def _range_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
     return out
 
 
+# YAML 1.1 (PyYAML, `--set` values and config files) reads these words as booleans.
+_YAML_WORDS = {True: ("on", "yes", "true", "y"), False: ("off", "no", "false", "n")}
+
+
+def _yaml_word(annotation: Any, value: bool) -> Any:
+    """A boolean that YAML made of a choice's word (`deskew: off`, `--set continuous_time=off`): the choice, when
+    the field is a choice of strings holding one of the words YAML reads as that boolean; else the boolean."""
+    choices = get_args(annotation) if get_origin(annotation) is Literal else ()
+    for word in _YAML_WORDS[value]:
+        if word in choices:
+            return word
+    return value
+
+
 class Config(BaseModel):
     """Base of every icpslam configuration object.
 
@@ -139,6 +153,8 @@ class Config(BaseModel):
             info = cls.model_fields.get(name)
             if info is not None and isinstance(info.default, Config) and isinstance(value, dict):
                 out[name] = _deep_merge(info.default.model_dump(), value)
+            elif info is not None and isinstance(value, bool):
+                out[name] = _yaml_word(info.annotation, value)
         return out
 
     @classmethod
