@@ -48,6 +48,11 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # Open3D: one OpenMP thread (read when it loads)
+# The engines take turns pair by pair, so an OpenMP pool that spins while it waits (the default) keeps the cores
+# from the next library's threads: interleaved, both libraries' 2-thread rows took longer than their 1-thread ones
+# (first 6 KITTI pairs, point-to-plane: ours 50.8 / 38.1 ms, small_gicp 57.9 / 51.8 ms; passive: 29.4 / 37.6 and
+# 27.6 / 48.6 ms). Passive waiting (threads sleep between parallel regions) applies to both libraries' pools alike.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
 
