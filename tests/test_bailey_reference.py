@@ -227,3 +227,118 @@ def test_replay_of_reference_seed1_is_as_accurate_as_the_reference(seed1: Path) 
     for r in reps:
         assert abs(int(r.metrics["n_resamples"]) - s["number_of_resamples"]) <= 0.05 * s["number_of_resamples"]
         assert r.reference_metrics["landmark_rmse_m"] == pytest.approx(s["landmark_rmse_unaligned_m"], rel=1e-9)
+
+
+def _bailey_fastslam2(ref, n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
+    """Bailey and Nieto's fastslam2_sim.m loop written out particle by particle with explicit inverses (predict.m,
+    sample_proposal.m, feature_update.m, add_feature.m, resample_particles.m with stratified_resample.m), on the
+    reference's inputs. It draws from ``rng`` in the order our filter does (one (n, 3) normal block per update, n
+    uniforms per resampling), so both see the same random numbers. Returns poses, landmark means, weights."""
+    from icpslam.geometry.se2 import wrap_angle
+
+    Q = np.diag([0.3**2, np.radians(3.0) ** 2])
+    R = np.diag([0.1**2, np.radians(1.0) ** 2])
+    B, dt = 4.0, 0.025
+    xv, Pv, w = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.full(n, 1.0 / n)
+    xf, Pf = np.zeros((n, ref.n_landmarks, 2)), np.zeros((n, ref.n_landmarks, 2, 2))
+    known = np.zeros(ref.n_landmarks, dtype=bool)
+
+    def gauss(v: np.ndarray, S: np.ndarray) -> float:
+        return float(np.exp(-0.5 * v @ np.linalg.solve(S, v)) / np.sqrt(np.linalg.det(2 * np.pi * S)))
+
+    def predicted(x: np.ndarray, m: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        dx, dy = m - x[:2]
+        d2 = dx * dx + dy * dy
+        d = np.sqrt(d2)
+        Hv = np.array([[-dx / d, -dy / d, 0.0], [dy / d2, -dx / d2, -1.0]])
+        Hf = -Hv[:, :2]
+        return np.array([d, np.arctan2(dy, dx) - x[2]]), Hv, Hf @ P @ Hf.T + R
+
+    def innovation(z: np.ndarray, zp: np.ndarray) -> np.ndarray:
+        v = z - zp
+        v[1] = wrap_angle(v[1])
+        return v
+
+    for k in range(1, ref.dt.size + 1):
+        V, G = ref.controls[k - 1]
+        for i in range(n):  # predict.m
+            a = G + xv[i, 2]
+            Gv = np.array([[1, 0, -V * dt * np.sin(a)], [0, 1, V * dt * np.cos(a)], [0, 0, 1]])
+            Gu = np.array(
+                [[dt * np.cos(a), -V * dt * np.sin(a)], [dt * np.sin(a), V * dt * np.cos(a)],
+                 [dt * np.sin(G) / B, V * dt * np.cos(G) / B]]
+            )  # fmt: skip
+            Pv[i] = Gv @ Pv[i] @ Gv.T + Gu @ Q @ Gu.T
+            xv[i] = [xv[i, 0] + V * dt * np.cos(a), xv[i, 1] + V * dt * np.sin(a), xv[i, 2] + V * dt * np.sin(G) / B]
+            xv[i, 2] = wrap_angle(xv[i, 2])
+        rows = np.flatnonzero(ref.obs_step == k)
+        zf = [(int(ref.obs_ids[r]), ref.obs_z[r]) for r in rows if known[ref.obs_ids[r]]]
+        zn = [(int(ref.obs_ids[r]), ref.obs_z[r]) for r in rows if not known[ref.obs_ids[r]]]
+        if zf:
+            noise = rng.standard_normal((n, 3))
+            for i in range(n):  # sample_proposal.m: one observation at a time, each at the refined mean
+                x, P = xv[i].copy(), Pv[i].copy()
+                for j, z in zf:
+                    zp, Hv, S = predicted(x, xf[i, j], Pf[i, j])
+                    P = np.linalg.inv(Hv.T @ np.linalg.inv(S) @ Hv + np.linalg.inv(P))
+                    x = x + P @ Hv.T @ np.linalg.inv(S) @ innovation(z, zp)
+                xs = x + np.linalg.cholesky(P) @ noise[i]
+                xs[2] = wrap_angle(xs[2])
+                like = np.prod([gauss(innovation(z, predicted(xs, xf[i, j], Pf[i, j])[0]),
+                                      predicted(xs, xf[i, j], Pf[i, j])[2]) for j, z in zf])  # fmt: skip
+                d0, d1 = xv[i] - xs, x - xs
+                d0[2], d1[2] = wrap_angle(d0[2]), wrap_angle(d1[2])
+                w[i] *= like * gauss(d0, Pv[i]) / gauss(d1, P)
+                xv[i], Pv[i] = xs, 0.0
+                for j, z in zf:  # feature_update.m: EKF of each landmark at the sampled pose
+                    zp, Hv, S = predicted(xs, xf[i, j], Pf[i, j])
+                    K = Pf[i, j] @ -Hv[:, :2].T @ np.linalg.inv(S)
+                    xf[i, j] = xf[i, j] + K @ innovation(z, zp)
+                    Pf[i, j] = Pf[i, j] - K @ S @ K.T
+            w = w / w.sum()
+            if 1.0 / np.sum(w**2) < 0.75 * n:  # resample_particles.m, stratified_resample.m
+                c = np.cumsum(w)
+                c[-1] = 1.0
+                keep = np.minimum(np.searchsorted(c, (np.arange(n) + rng.random(n)) / n, side="right"), n - 1)
+                xv, Pv, xf, Pf, w = xv[keep], Pv[keep], xf[keep], Pf[keep], np.full(n, 1.0 / n)
+        if zn:
+            if not zf:  # the pose is drawn from its prediction
+                noise = rng.standard_normal((n, 3))
+                for i in range(n):
+                    xv[i] = xv[i] + np.linalg.cholesky(Pv[i]) @ noise[i]
+                    xv[i, 2] = wrap_angle(xv[i, 2])
+                    Pv[i] = 0.0
+            for i in range(n):  # add_feature.m
+                for j, (r, b) in zn:
+                    c, s = np.cos(xv[i, 2] + b), np.sin(xv[i, 2] + b)
+                    xf[i, j] = [xv[i, 0] + r * c, xv[i, 1] + r * s]
+                    Gz = np.array([[c, -r * s], [s, r * c]])
+                    Pf[i, j] = Gz @ R @ Gz.T
+            known[[j for j, _ in zn]] = True
+    return xv, xf, w, known
+
+
+def test_bailey_configuration_is_his_fastslam2_step_by_step(small: Path) -> None:
+    """The bailey_algorithm preset (proposal="sequential", proposal_iterations=1, weight_form="sampled",
+    resampler="stratified"; here without jitter) is Bailey's fastslam2_sim.m: fed the same random numbers on the
+    reference's first 400 steps (44 scans, 26 with two re-observed landmarks, 12 resamplings), poses, maps and
+    weights agree to round-off. The joint proposal (our default) linearises both observations at one pose and does
+    not."""
+    from icpslam.fastslam import run_fastslam
+
+    ref = read_bailey_reference(small)
+    n = 20
+    xv, xf, w, known = _bailey_fastslam2(ref, n, np.random.default_rng(5))
+    for over, equal in (({}, True), ({"proposal": "joint"}, False)):
+        sim_cfg, fs_cfg = preset("bailey_algorithm", None, {**over, "n_particles": n, "pose_jitter": 0})
+        res = run_fastslam(
+            reference_log(ref), fs_cfg, bicycle_model(sim_cfg), sim_cfg.sigma_range_m, sim_cfg.sigma_bearing_rad,
+            np.random.default_rng(5),
+        )  # fmt: skip
+        P = res.filter.particles
+        assert res.n_resamples >= 3
+        np.testing.assert_array_equal(P.lm_exists[0], known)
+        gap = max(np.abs(P.poses - xv).max(), np.abs(P.lm_mean[:, known] - xf[:, known]).max())
+        assert (gap < 1e-9) if equal else (gap > 1e-6), (over, gap)
+        if equal:
+            np.testing.assert_allclose(P.weights(), w, rtol=1e-7, atol=1e-12)

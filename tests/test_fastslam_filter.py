@@ -175,6 +175,33 @@ def test_batch_proposal_and_weight_equal_the_sequential_update_over_the_observat
         np.testing.assert_allclose(xs[n], x, atol=1e-9)
 
 
+def test_sequential_proposal_relinearises_at_each_observation(rng: np.random.Generator) -> None:
+    """proposal="sequential" (Bailey's sample_proposal.m) refines the proposal one observation at a time with the
+    Jacobians and innovation at the mean left by the ones before it; its marginal weight is the product of the
+    predictive likelihoods N(v_i; 0, Hv_i Sigma_{i-1} Hv_i^T + S_i) there. With a wide pose covariance this differs
+    from the joint proposal linearised at the prediction."""
+    fs, mu, Pc = _random_fastslam2(rng, 5, 3)
+    P = fs.particles
+    z = np.array([[12.0, 0.3], [14.0, 0.5], [9.0, -0.2]])
+    joint = fs._sample_pose(z[None], mu, Pc, None)
+    fs.config = fs.config.replace(proposal="sequential")
+    xs, dlogw = fs._sample_pose(z[None], mu, Pc, None)
+    for n in range(5):
+        x, Sig, logw = P.poses[n].copy(), P.pose_cov[n].copy(), 0.0
+        for i in range(3):
+            zhat, Hv, Hf = observation_jacobians(x[None], mu[n, i][None])
+            S = Hf[0] @ Pc[n, i] @ Hf[0].T + fs.R
+            v = z[i] - zhat[0]
+            v[1] = wrap_angle(v[1])
+            logw += multivariate_normal(np.zeros(2), Hv[0] @ Sig @ Hv[0].T + S).logpdf(v)
+            Sig = np.linalg.inv(np.linalg.inv(Sig) + Hv[0].T @ np.linalg.inv(S) @ Hv[0])
+            x = x + Sig @ Hv[0].T @ np.linalg.inv(S) @ v
+            x[2] = wrap_angle(x[2])
+        assert dlogw[n] == pytest.approx(logw, rel=1e-9)
+        np.testing.assert_allclose(xs[n], x, atol=1e-9)
+    assert np.abs(xs - joint[0]).max() > 1e-3 and np.abs(dlogw - joint[1]).max() > 1e-3
+
+
 def test_sampled_weight_is_bailey_form_and_equals_the_marginal_when_the_model_is_nearly_linear(
     rng: np.random.Generator,
 ) -> None:

@@ -43,7 +43,7 @@ def _preset_configs(name: str, set_: list[str] | None, fastslam: dict[str, Any])
 @app.command("sim")
 def sim_command(
     out: o.Out,
-    preset_name: Annotated[str, typer.Option("--preset", help="bailey or paper.")] = "bailey",
+    preset_name: Annotated[str, typer.Option("--preset", help="bailey, bailey_algorithm or paper.")] = "bailey",
     variant: Annotated[str | None, typer.Option(help="fastslam1 or fastslam2 (default: the preset's).")] = None,
     particles: Annotated[int | None, typer.Option(min=1, help="Number of particles (default: the preset's).")] = None,
     association: Annotated[str | None, typer.Option(help="known or unknown (default: the preset's).")] = None,
@@ -117,6 +117,12 @@ def replay_command(
         typer.Option(min=1, help="Number of particles (default: the bailey preset's, as in the reference runs)."),
     ] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the filter's random stream.")] = 1,
+    preset_name: Annotated[
+        str,
+        typer.Option(
+            "--preset", help="bailey (configfile.m's values) or bailey_algorithm (also his filter's choices)."
+        ),
+    ] = "bailey",
     set_: SetOpt = None,
     plots: o.Plots = True,
     overwrite: o.Overwrite = False,
@@ -127,7 +133,7 @@ def replay_command(
     from icpslam.console import print_table
     from icpslam.runs.fastslam import fastslam_replay
 
-    sim_cfg, fs_cfg = _preset_configs("bailey", set_, {"n_particles": particles})
+    sim_cfg, fs_cfg = _preset_configs(preset_name, set_, {"n_particles": particles})
     with fraction("FastSLAM on Bailey's inputs", quiet) as cb:
         run = fastslam_replay(reference, sim_cfg, fs_cfg, out, seed=seed, plots=plots, overwrite=overwrite, progress=cb)
     print_table("FastSLAM on the inputs of Bailey's reference run (world frame)", *run.table())

@@ -41,6 +41,11 @@ class FastSLAMConfig(Config):
     proposal_iterations: int = field(
         3, "relinearisations of the FastSLAM 2.0 proposal (1 = EKF, >1 = iterated EKF)", ge=1, le=10
     )
+    proposal: Literal["joint", "sequential"] = field(
+        "joint",
+        "FastSLAM 2.0 proposal: joint = all observations of a scan linearised at one pose; sequential = one "
+        "observation at a time, each at the proposal mean of the ones before it (Bailey's sample_proposal.m)",
+    )
     weight_form: Literal["marginal", "sampled"] = field(
         "marginal", "FastSLAM 2.0 weight: marginal likelihood, or p(z|x)p(x|x_prev)/q(x) at the drawn pose (Bailey)"
     )

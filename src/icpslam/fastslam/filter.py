@@ -13,11 +13,15 @@ Observation (:meth:`FastSLAM.update`, one scan of M range-bearing observations):
 - 2.0 proposal, in information form over all associated observations at once (Montemerlo et al. 2003, eqs
   for the proposal; batched): A = sum_m Hv^T S_m^-1 Hv, b = sum_m Hv^T S_m^-1 v_m with S_m = Hf P_m Hf^T + R,
   Sigma = (P^-1 + A)^-1 = (I + P A)^-1 P (no inverse of the possibly singular prediction covariance P),
-  mean = x + Sigma b; the pose is drawn from N(mean, Sigma);
+  mean = x + Sigma b; the pose is drawn from N(mean, Sigma). ``proposal="sequential"`` applies the same step to one
+  observation at a time, each linearised at the mean left by the ones before it (Bailey's sample_proposal.m; the
+  same proposal as the joint one to first order);
 - importance weight: the likelihood of the scan with the pose marginalised, N(v; 0, H P H^T + blockdiag(S_m)),
   evaluated in closed form with the same A and b (matrix determinant lemma and Woodbury):
   log w += -1/2 [sum_m (v_m^T S_m^-1 v_m + log det 2 pi S_m) - b^T Sigma b + log det(I + P A)].
-  For 1.0 (P = 0) this is the product of the per-landmark likelihoods N(v_m; 0, S_m);
+  For 1.0 (P = 0) this is the product of the per-landmark likelihoods N(v_m; 0, S_m); sequentially, the product
+  of each observation's predictive likelihood. ``weight_form="sampled"``: Bailey's p(z|x_s) p(x_s|x) / q(x_s) at
+  the drawn pose x_s instead;
 - landmark EKF updates at the sampled pose, new landmarks from the inverse observation model with covariance
   Gz R Gz^T;
 - weights are kept as logarithms (no underflow to 0/0 on long runs); when N_eff = 1 / sum w^2 drops below
@@ -321,8 +325,43 @@ class FastSLAM:
             return x0.copy(), -0.5 * _nll_terms(v, Sinv, logdet, mask)
         P0 = P.pose_cov
         eye = np.eye(3)
+        if self.config.proposal == "joint":
+            mean, Sigma, dlogw = self._proposal(x0, P0, z, mu, Pc, mask)
+        else:
+            # Bailey's sample_proposal.m: one observation at a time, each linearised at the proposal mean left by
+            # the ones before it; the marginal weight is the product of the predictive likelihoods.
+            mean, Sigma, dlogw = x0, P0, np.zeros(P.n)
+            for m in range(mu.shape[1]):
+                zm = z[:, m : m + 1]
+                mask_m = None if mask is None else mask[:, m : m + 1]
+                mean, Sigma, dl = self._proposal(mean, Sigma, zm, mu[:, m : m + 1], Pc[:, m : m + 1], mask_m)
+                dlogw = dlogw + dl
+        xs = self._draw(mean, Sigma) if self.config.sample_pose else mean.copy()
+        if self.config.weight_form == "sampled" and self.config.sample_pose:
+            # Bailey's sample_proposal.m: w *= p(z | x_s) p(x_s | x_prev) / q(x_s), evaluated at the drawn pose
+            v, Sinv, logdet, _ = self._innovations(xs, z, mu, Pc)
+            log_like = -0.5 * _nll_terms(v, Sinv, logdet, mask)
+
+            def log_gauss(d: FloatArray, C: FloatArray) -> FloatArray:
+                d = d.copy()
+                d[:, 2] = wrap_angle(d[:, 2])
+                Cj = C + self.config.pose_jitter * eye
+                sol = np.linalg.solve(Cj, d[..., None])[..., 0]
+                _, ld = np.linalg.slogdet(Cj)
+                return -0.5 * (np.einsum("ni,ni->n", d, sol) + ld + 3 * _LOG_2PI)
+
+            dlogw = log_like + log_gauss(xs - x0, P0) - log_gauss(xs - mean, Sigma)
+        return xs, dlogw
+
+    def _proposal(
+        self, x0: FloatArray, P0: FloatArray, z: FloatArray, mu: FloatArray, Pc: FloatArray, mask: BoolArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """FastSLAM 2.0 proposal N(mean, Sigma) (N, 3), (N, 3, 3) from the prior N(x0, P0) and observations z
+        (1|N, M, 2) of landmarks (mu, Pc), in information form, relinearised ``proposal_iterations`` times (iterated
+        EKF); and the log marginal likelihood of z (N,) at the first linearisation (module docstring)."""
+        eye = np.eye(3)
         xi = x0
-        dlogw = np.zeros(P.n)
+        dlogw = np.zeros(x0.shape[0])
         Sigma = P0
         mean = x0
         for it in range(self.config.proposal_iterations):
@@ -346,22 +385,7 @@ class FastSLAM:
                 _, ld = np.linalg.slogdet(IPA)
                 dlogw = -0.5 * (_nll_terms(v, Sinv, logdet, mask) - np.einsum("ni,nij,nj->n", b, Sigma, b) + ld)
             xi = mean
-        xs = self._draw(mean, Sigma) if self.config.sample_pose else mean.copy()
-        if self.config.weight_form == "sampled" and self.config.sample_pose:
-            # Bailey's sample_proposal.m: w *= p(z | x_s) p(x_s | x_prev) / q(x_s), evaluated at the drawn pose
-            v, Sinv, logdet, _ = self._innovations(xs, z, mu, Pc)
-            log_like = -0.5 * _nll_terms(v, Sinv, logdet, mask)
-
-            def log_gauss(d: FloatArray, C: FloatArray) -> FloatArray:
-                d = d.copy()
-                d[:, 2] = wrap_angle(d[:, 2])
-                Cj = C + self.config.pose_jitter * eye
-                sol = np.linalg.solve(Cj, d[..., None])[..., 0]
-                _, ld = np.linalg.slogdet(Cj)
-                return -0.5 * (np.einsum("ni,ni->n", d, sol) + ld + 3 * _LOG_2PI)
-
-            dlogw = log_like + log_gauss(xs - x0, P0) - log_gauss(xs - mean, Sigma)
-        return xs, dlogw
+        return mean, Sigma, dlogw
 
     def _landmark_update(
         self, xs: FloatArray, z: FloatArray, mu: FloatArray, Pc: FloatArray
