@@ -21,6 +21,7 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,7 @@ from icpslam.fastslam.evaluate import (
     to_world,
 )
 from icpslam.fastslam.models import propagate
-from icpslam.fastslam.presets import bicycle_model, preset
+from icpslam.fastslam.presets import BAILEY_ALGORITHM, bicycle_model, preset
 from icpslam.fastslam.replay import ReplayResult, replay
 from icpslam.sim.landmarks import bailey_world, simulate
 
@@ -415,10 +416,20 @@ def mrclam() -> list[str]:
     return rows
 
 
+# The filter configurations of the weight section: the default, Bailey's weight alone, and every choice of Bailey's
+# fastslam2_sim.m at once (the bailey_algorithm preset: his algorithm step by step).
+WEIGHT_CONFIGS: dict[str, Mapping[str, object]] = {
+    "marginal": {"weight_form": "marginal"},
+    "sampled": {"weight_form": "sampled"},
+    "bailey": BAILEY_ALGORITHM,
+}
+
+
 def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
     """FastSLAM 2.0's two importance weights on the reference's identical inputs: the marginal likelihood (ours,
-    the default) and Bailey's p(z|x) p(x|x_prev) / q(x) at the drawn pose (``weight_form="sampled"``), each over
-    filter seeds 1..n_seeds, against the reference's one run."""
+    the default) and Bailey's p(z|x) p(x|x_prev) / q(x) at the drawn pose (``weight_form="sampled"``), and Bailey's
+    whole algorithm (the ``bailey_algorithm`` preset), each over filter seeds 1..n_seeds, against the reference's one
+    run."""
     from icpslam.data import data_path
 
     sim_cfg, fs_cfg = preset("bailey")
@@ -431,8 +442,8 @@ def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
     results: dict[str, object] = {}
     for folder in sorted(data_path("multirobot", "bailey_reference").glob("seed*")):
         ref = read_bailey_reference(folder)
-        for form in ("marginal", "sampled"):
-            cfg = fs_cfg.model_copy(update={"weight_form": form})
+        for form, update in WEIGHT_CONFIGS.items():
+            cfg = fs_cfg.replace(**update)
             reps = [replay(ref, cfg, sim_cfg, np.random.default_rng(f)) for f in range(1, n_seeds + 1)]
             rm = reps[0].reference_metrics
             runs = [r.metrics for r in reps]
@@ -541,12 +552,15 @@ def main() -> int:
         n_w = 4 if args.quick else 20
         w_rows, w_results = weight_forms(n_w)
         parts += [
-            "## The importance weight of FastSLAM 2.0: marginal likelihood or Bailey's form",
+            "## The importance weight of FastSLAM 2.0: marginal likelihood, Bailey's form, Bailey's algorithm",
             "",
             f"Both on the reference's identical inputs (bailey preset, 100 particles), filter seeds 1-{n_w}. "
             "`marginal` (the default): the scan's likelihood with the pose marginalised, N(v; 0, H P H^T + S). "
             "`sampled`: Bailey's sample_proposal.m, p(z|x_s) p(x_s|x_prev) / q(x_s) at the drawn pose x_s (the "
-            "same value for a linear model). The percentile is the share of our runs below the reference's figure.",
+            "same value for a linear model). `bailey`: every choice of Bailey's fastslam2_sim.m (sequential "
+            "proposal linearised once per observation, the sampled weight, stratified resampling), which reproduces "
+            "his filter step by step when fed the same random numbers (tests/test_bailey_reference.py). The "
+            "percentile is the share of our runs below the reference's figure.",
             "",
             *w_rows,
             "",
