@@ -475,10 +475,11 @@ def main() -> int:
     cmd = "`.venv/bin/python benchmarks/fastslam.py" + (" --quick" if args.quick else "")
     cmd += ("" if args.sections == ap.get_default("sections") else f" --sections {args.sections}") + "`"
     load0 = load_average()
+    start = provenance()  # at the start: the code that runs (the tree may change while it does)
     parts = [
         "# FastSLAM benchmark",
         "",
-        f"Command: {cmd}. Commit: {provenance()['commit']}. Machine: {machine()}. 1-minute load average at the start: "
+        f"Command: {cmd}. Commit: {start['commit']}. Machine: {machine()}. 1-minute load average at the start: "
         f"{load0:.1f} (the machine is shared: wall times grow with the load).",
         "",
         "Reference: Bailey and Nieto's MATLAB FastSLAM 2.0 on the same configuration under GNU Octave 7.3 on this kind "
@@ -566,7 +567,7 @@ def main() -> int:
             "",
         ]
         json_out = args.out.with_suffix(".json")
-        json_out.write_text(json.dumps({"provenance": provenance(), "filter_seeds": n_w, **w_results}, indent=2))
+        json_out.write_text(json.dumps({"provenance": start, "filter_seeds": n_w, **w_results}, indent=2))
     if "mrclam" in sections:
         parts += [
             "## MR.CLAM Dataset6, per robot (FastSLAM 2.0, MrclamConfig defaults, filter seed = robot number)",
