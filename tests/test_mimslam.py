@@ -346,3 +346,14 @@ def test_run_config_round_trips_and_old_layout_is_refused(
     with pytest.raises(ConfigError, match=r"old layout.*MimSlamConfig\.loop.*MimSlamConfig\.optimizer"):
         load_config(old)
     assert main(["slam3d", str(tmp_path), "--config", str(old), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+
+
+def test_continuous_time_only_for_consecutive_sweeps(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    """Frames three sweeps apart (the fixture keeps every third) are registered rigidly whatever continuous_time
+    says (ct_max_gap_sweeps = 1.5); with the gate opened, level 2 estimates their twists and the answer moves."""
+    scans = sim_loop[0][:8]
+    off = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="off"))
+    gated = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2"))
+    np.testing.assert_array_equal(gated.poses, off.poses)
+    opened = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", ct_max_gap_sweeps=10.0))
+    assert not np.array_equal(opened.poses, off.poses)

@@ -109,6 +109,15 @@ class MimSlamConfig(Config):
         "map); both: at levels 1 and 2 (level 1 costs about as much again); off: rigid registrations of sweeps "
         "deskewed with the last motion. Only scans with per-point times",
     )
+    ct_max_gap_sweeps: float = cfield(
+        1.5,
+        "Continuous time only for consecutive sweeps: when the time since the previous frame exceeds this many "
+        "sweep durations (a sweep's largest point time), the frame is registered rigidly. The twist leans on its "
+        "constant-velocity tie to the previous pose, which is loose across a gap; on every third simulated sweep "
+        "(0.3 s apart) continuous time did worse than the rigid deskew",
+        "sweeps",
+        gt=0,
+    )
     ct_point_sigma: float = cfield(
         0.1,
         "Continuous time: standard deviation of a point-to-plane residual, which weighs the points against the "

@@ -319,7 +319,7 @@ class FrontEnd:
         cfg = self.config.registration(thr, level=1, blind=prediction.blind)
         points = self._blind_points(source) if prediction.blind else source.registered
         sweep_twist, evidence_points = None, source.registered
-        if self._continuous(source, 1) and prediction.twist is not None and not prediction.blind:
+        if self._continuous(source, 1, prediction) and prediction.twist is not None and not prediction.blind:
             ct = self._register_sweep(source, target, V, np.eye(4), prediction, prediction.twist, cfg,
                                       self.state.scan_targets)  # fmt: skip
             r, evidence_points, sweep_twist = ct.registration, ct.points, ct.twist
@@ -355,7 +355,7 @@ class FrontEnd:
         thr = self._threshold(self.state.level2_threshold)
         cfg = self.config.registration(thr, level=2)
         sweep_twist = None
-        if self._continuous(source, 2) and twist is not None:
+        if self._continuous(source, 2, prediction) and twist is not None:
             # The sweep's twist estimated with its pose, tied to the previous pose by constant velocity; started
             # from level 1's estimate of it, or the previous sweep's, or the motion just measured.
             guess = next(g for g in (level1.twist if level1.accepted else None, self.state.sweep_twist, twist)
@@ -528,10 +528,19 @@ class FrontEnd:
         return np.eye(4) if last is None else last[1].copy()
 
     # ------------------------------------------------------------------------------------------- helpers
-    def _continuous(self, source: Source, level: int) -> bool:
-        """Whether level ``level`` estimates the sweep's twist with its pose (``continuous_time``; per-point times)."""
+    def _continuous(self, source: Source, level: int, prediction: Prediction) -> bool:
+        """Whether level ``level`` estimates the sweep's twist with its pose (``continuous_time``; per-point times;
+        consecutive sweeps: the time since the previous frame at most ``ct_max_gap_sweeps`` sweep durations)."""
         mode = self.config.continuous_time
-        return source.times is not None and (mode == "both" or (mode == "level2" and level == 2))
+        if source.times is None or not (mode == "both" or (mode == "level2" and level == 2)):
+            return False
+        # The twist leans on its constant-velocity tie to the previous pose (one sweep hardly tells its speed).
+        # Across frames several sweeps apart that tie is loose, and measured it did worse than the rigid deskew:
+        # every third simulated sweep (0.3 s apart, 0.1 s sweeps), ATE 0.0178 against 0.0122 m (tests/
+        # test_mimslam.py's sequence) and 0.116 against 0.085 m (docs/quickstart-3d.md's).
+        span = float(np.max(source.times[source.index], initial=0.0))
+        gap = prediction.dt_s
+        return not (span > 0.0 and math.isfinite(gap) and gap > self.config.ct_max_gap_sweeps * span)
 
     def _register_sweep(
         self, source: Source, target: FloatArray, init: FloatArray, T_previous: FloatArray, prediction: Prediction,
