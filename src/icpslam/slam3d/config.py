@@ -114,7 +114,8 @@ class MimSlamConfig(Config):
         "Continuous time only for consecutive sweeps: when the time since the previous frame exceeds this many "
         "sweep durations (a sweep's largest point time), the frame is registered rigidly. The twist leans on its "
         "constant-velocity tie to the previous pose, which is loose across a gap; on every third simulated sweep "
-        "(0.3 s apart) continuous time did worse than the rigid deskew",
+        "(0.3 s apart) continuous time did worse than the rigid deskew. A sensor that covers a sector only (the 70 deg "
+        "cone preset) has a short largest point time and falls back to rigid at its full rate",
         "sweeps",
         gt=0,
     )
