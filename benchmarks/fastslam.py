@@ -436,8 +436,8 @@ def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
     rows = [
         "| reference seed | weight | "
         + " | ".join(f"{label}: ours median / reference (its percentile)" for _, label in _PCT_KEYS)
-        + " |",
-        "|---|---|" + "---|" * len(_PCT_KEYS),
+        + f" | per-scan median NEES: first half's median / in the band (<= {NEES_HI:.2f}) until (s) |",
+        "|---|---|" + "---|" * (len(_PCT_KEYS) + 1),
     ]
     results: dict[str, object] = {}
     for folder in sorted(data_path("multirobot", "bailey_reference").glob("seed*")):
@@ -453,6 +453,18 @@ def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
                 cells.append(f"{np.median(v):.2f} / {rm[k]:.2f} ({100.0 * np.mean(v < rm[k]):.0f} %)")
                 results[f"seed{ref.seed}_{form}_{k}_median"] = float(np.median(v))
                 results[f"seed{ref.seed}_{form}_{k}_reference_percentile"] = float(100.0 * np.mean(v < rm[k]))
+            # The consistency target of issue 22 (as the replay section scores it): the median over the filter
+            # seeds of each scan's NEES, below the 95 % band's upper bound for the first half of the run. The
+            # reference recorded no covariance, so Bailey's algorithm is scored through our transcription of it.
+            log = reps[0].log
+            t_scan = log.t[log.scan_step]
+            ne_med = np.median(np.array([_nees_per_scan(r) for r in reps]), axis=0)
+            over = np.flatnonzero(ne_med > NEES_HI)
+            until = float(t_scan[over[0]]) if over.size else float(log.t[-1])
+            half_median = float(np.median(ne_med[t_scan <= 0.5 * log.t[-1]]))
+            cells.append(f"{_fmt(half_median)} / {until:.1f} of {log.t[-1]:.0f}")
+            results[f"seed{ref.seed}_{form}_nees_first_half_median"] = half_median
+            results[f"seed{ref.seed}_{form}_nees_in_band_until_s"] = until
             rows.append(f"| {ref.seed} | {form} | " + " | ".join(cells) + " |")
             print(rows[-1], flush=True)
     return rows, results
@@ -561,7 +573,10 @@ def main() -> int:
             "same value for a linear model). `bailey`: every choice of Bailey's fastslam2_sim.m (sequential "
             "proposal linearised once per observation, the sampled weight, stratified resampling), which reproduces "
             "his filter step by step when fed the same random numbers (tests/test_bailey_reference.py). The "
-            "percentile is the share of our runs below the reference's figure.",
+            "percentile is the share of our runs below the reference's figure. The last column is issue 22's "
+            "consistency target as the replay section scores it (each scan's NEES, median over the filter seeds, "
+            "at most the 95 % band's upper bound for the first half of the run); the reference recorded no "
+            "covariance, so its algorithm is scored through the `bailey` rows.",
             "",
             *w_rows,
             "",
