@@ -357,3 +357,22 @@ def test_continuous_time_only_for_consecutive_sweeps(sim_loop: tuple[list[LidarS
     np.testing.assert_array_equal(gated.poses, off.poses)
     opened = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", ct_max_gap_sweeps=10.0))
     assert not np.array_equal(opened.poses, off.poses)
+
+
+def test_continuous_time_counts_a_sector_sensors_sweeps() -> None:
+    """The gate's unit is the sensor's sweep period, not the span of the points' times: a 70 deg forward cone keeps
+    a fifth of each turn (times 0.04-0.06 s of a 0.1 s sweep), and its consecutive sweeps (0.1 s apart) are
+    registered in continuous time; told that a sweep lasts 0.02 s, the same frames are five sweeps apart: rigid."""
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    cone = {"cone_deg": 70.0, "elevation_min_deg": -35.0, "elevation_max_deg": 35.0, "elevation_split_deg": None}
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, **cone)
+    sim = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0).simulator()
+    scans = [sim.frame(k).scan for k in range(6)]
+    times = scans[1].times
+    assert times is not None and np.ptp(times) < 0.03 and 0.1 > 1.5 * np.max(times)  # the old gate's rigid case
+    off = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="off"))
+    ct = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2"))
+    assert not np.array_equal(ct.poses, off.poses)
+    short = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", sweep_period=0.02))
+    np.testing.assert_array_equal(short.poses, off.poses)

@@ -90,7 +90,14 @@ class MimSlamConfig(Config):
     deskew: DeskewMode = cfield(
         "auto", "auto: deskew scans that carry per-point times; azimuth: estimate times from the azimuth; off"
     )
-    sweep_period: float = cfield(0.1, "Sweep duration used with deskew='azimuth'", "s", gt=0)
+    sweep_period: float = cfield(
+        0.1,
+        "The sensor's sweep duration (one turn of a spinning LiDAR; 0.1 s at 10 Hz): the span of the azimuth time "
+        "estimate (deskew='azimuth') and the unit of ct_max_gap_sweeps (a sweep's own point times span longer "
+        "ones)",
+        "s",
+        gt=0,
+    )
     deskew_tilt_window: int = cfield(
         10,
         "Frames over which the deskew twist's roll and pitch rates (about the sensor's x and y axes) are averaged; "
@@ -112,10 +119,12 @@ class MimSlamConfig(Config):
     ct_max_gap_sweeps: float = cfield(
         1.5,
         "Continuous time only for consecutive sweeps: when the time since the previous frame exceeds this many "
-        "sweep durations (a sweep's largest point time), the frame is registered rigidly. The twist leans on its "
-        "constant-velocity tie to the previous pose, which is loose across a gap; on every third simulated sweep "
-        "(0.3 s apart) continuous time did worse than the rigid deskew. A sensor that covers a sector only (the 70 deg "
-        "cone preset) has a short largest point time and falls back to rigid at its full rate",
+        "sweep durations (sweep_period, or the span of the sweep's point times when longer), the frame is "
+        "registered rigidly. The twist leans on its constant-velocity tie to the previous pose, which is loose "
+        "across a gap; on every third simulated sweep (0.3 s apart) continuous time did worse than the rigid "
+        "deskew. The sweep period, not the points' time span, is the unit: a sensor that covers a sector only (the "
+        "70 deg cone preset, points over a fifth of the sweep) or times centred on the stamp (deskew='azimuth', "
+        "half a sweep either side) still counts its consecutive sweeps as such",
         "sweeps",
         gt=0,
     )

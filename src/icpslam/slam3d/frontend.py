@@ -530,7 +530,8 @@ class FrontEnd:
     # ------------------------------------------------------------------------------------------- helpers
     def _continuous(self, source: Source, level: int, prediction: Prediction) -> bool:
         """Whether level ``level`` estimates the sweep's twist with its pose (``continuous_time``; per-point times;
-        consecutive sweeps: the time since the previous frame at most ``ct_max_gap_sweeps`` sweep durations)."""
+        consecutive sweeps: the time since the previous frame at most ``ct_max_gap_sweeps`` sweep durations, a
+        sweep lasting ``sweep_period`` or its points' time span when longer)."""
         mode = self.config.continuous_time
         if source.times is None or not (mode == "both" or (mode == "level2" and level == 2)):
             return False
@@ -538,9 +539,14 @@ class FrontEnd:
         # Across frames several sweeps apart that tie is loose, and measured it did worse than the rigid deskew:
         # every third simulated sweep (0.3 s apart, 0.1 s sweeps), ATE 0.0178 against 0.0122 m (tests/
         # test_mimslam.py's sequence) and 0.116 against 0.085 m (docs/quickstart-3d.md's).
-        span = float(np.max(source.times[source.index], initial=0.0))
+        # The unit is the sensor's sweep period: the points' time span is shorter for a sensor that keeps a sector
+        # of its turn (the 70 deg cone preset: a fifth of it, so its consecutive sweeps looked like gaps) and half
+        # for times centred on the stamp (deskew='azimuth'); a span longer than sweep_period is a slower sensor's.
+        times = source.times[source.index]
+        span = float(np.ptp(times)) if times.size else 0.0
+        sweep = max(self.config.sweep_period, span)
         gap = prediction.dt_s
-        return not (span > 0.0 and math.isfinite(gap) and gap > self.config.ct_max_gap_sweeps * span)
+        return not (math.isfinite(gap) and gap > self.config.ct_max_gap_sweeps * sweep)
 
     def _register_sweep(
         self, source: Source, target: FloatArray, init: FloatArray, T_previous: FloatArray, prediction: Prediction,
