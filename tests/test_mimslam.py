@@ -350,7 +350,7 @@ def test_run_config_round_trips_and_old_layout_is_refused(
 
 def test_continuous_time_only_for_consecutive_sweeps(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
     """Frames three sweeps apart (the fixture keeps every third) are registered rigidly whatever continuous_time
-    says (ct_max_gap_sweeps = 1.5); with the gate opened, level 2 estimates their twists and the answer moves."""
+    says (ct_max_gap_sweeps = 2.5); with the gate opened, level 2 estimates their twists and the answer moves."""
     scans = sim_loop[0][:8]
     off = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="off"))
     gated = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2"))
@@ -376,3 +376,18 @@ def test_continuous_time_counts_a_sector_sensors_sweeps() -> None:
     assert not np.array_equal(ct.poses, off.poses)
     short = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", sweep_period=0.02))
     np.testing.assert_array_equal(short.poses, off.poses)
+
+
+def test_continuous_time_for_every_second_sweep() -> None:
+    """Frames two sweeps apart are within the default gate (2.5 sweeps): level 2 estimates their twists, and the
+    answer moves from the rigid one; a gate of 1.5 sweeps registers them rigidly."""
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, elevation_split_deg=None)
+    sim = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0).simulator()
+    scans = [sim.frame(k).scan for k in range(0, 12, 2)]
+    off = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="off"))
+    ct = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2"))
+    assert not np.array_equal(ct.poses, off.poses)
+    narrow = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", ct_max_gap_sweeps=1.5))
+    np.testing.assert_array_equal(narrow.poses, off.poses)

@@ -538,7 +538,9 @@ class FrontEnd:
         # The twist leans on its constant-velocity tie to the previous pose (one sweep hardly tells its speed).
         # Across frames several sweeps apart that tie is loose, and measured it did worse than the rigid deskew:
         # every third simulated sweep (0.3 s apart, 0.1 s sweeps), ATE 0.0178 against 0.0122 m (tests/
-        # test_mimslam.py's sequence) and 0.116 against 0.085 m (docs/quickstart-3d.md's).
+        # test_mimslam.py's sequence) and 0.116 against 0.085 m (docs/quickstart-3d.md's); on every second sweep
+        # it still did better (the same world, 60 frames at levels 1+2: 0.0105 against 0.0122 m; the demo's 3D
+        # run 0.0453 against 0.0604 m), hence the default of 2.5 sweeps.
         # The unit is the sensor's sweep period: the points' time span is shorter for a sensor that keeps a sector
         # of its turn (the 70 deg cone preset: a fifth of it, so its consecutive sweeps looked like gaps) and half
         # for times centred on the stamp (deskew='azimuth'); a span longer than sweep_period is a slower sensor's.
