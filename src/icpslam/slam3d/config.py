@@ -123,9 +123,9 @@ class MimSlamConfig(Config):
         "registered rigidly. The twist leans on its constant-velocity tie to the previous pose, which is loose "
         "across a gap; on every third simulated sweep (0.3 s apart) continuous time did worse than the rigid "
         "deskew, on every second one better (urban world, 32 beams: ATE 0.0155 against 0.0123 m, and 0.0105 "
-        "against 0.0122 m). The sweep period, not the points' time span, is the unit: a sensor that covers a sector only (the "
-        "70 deg cone preset, points over a fifth of the sweep) or times centred on the stamp (deskew='azimuth', "
-        "half a sweep either side) still counts its consecutive sweeps as such",
+        "against 0.0122 m). The sweep period, not the points' time span, is the unit: a sensor that covers a "
+        "sector only (the 70 deg cone preset, points over a fifth of the sweep) or times centred on the stamp "
+        "(deskew='azimuth', half a sweep either side) still counts its consecutive sweeps as such",
         "sweeps",
         gt=0,
     )
