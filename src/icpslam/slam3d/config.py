@@ -93,8 +93,8 @@ class MimSlamConfig(Config):
     sweep_period: float = cfield(
         0.1,
         "The sensor's sweep duration (one turn of a spinning LiDAR; 0.1 s at 10 Hz): the span of the azimuth time "
-        "estimate (deskew='azimuth') and the unit of ct_max_gap_sweeps (a sweep's own point times span longer "
-        "ones)",
+        "estimate (deskew='azimuth') and the unit of ct_max_gap_sweeps (or the span of a sweep's own point times "
+        "when that is longer)",
         "s",
         gt=0,
     )

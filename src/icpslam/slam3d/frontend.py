@@ -530,7 +530,7 @@ class FrontEnd:
     # ------------------------------------------------------------------------------------------- helpers
     def _continuous(self, source: Source, level: int, prediction: Prediction) -> bool:
         """Whether level ``level`` estimates the sweep's twist with its pose (``continuous_time``; per-point times;
-        consecutive sweeps: the time since the previous frame at most ``ct_max_gap_sweeps`` sweep durations, a
+        nearby sweeps: the time since the previous frame at most ``ct_max_gap_sweeps`` sweep durations, a
         sweep lasting ``sweep_period`` or its points' time span when longer)."""
         mode = self.config.continuous_time
         if source.times is None or not (mode == "both" or (mode == "level2" and level == 2)):
