@@ -357,3 +357,43 @@ def test_continuous_time_only_for_consecutive_sweeps(sim_loop: tuple[list[LidarS
     np.testing.assert_array_equal(gated.poses, off.poses)
     opened = run_mim_slam(scans, MimSlamConfig(levels=2, continuous_time="level2", ct_max_gap_sweeps=10.0))
     assert not np.array_equal(opened.poses, off.poses)
+
+
+def test_level2_refinement_is_seeded_and_off_by_default(sim_loop: tuple[list[LidarScan], np.ndarray]) -> None:
+    """level2_refine_points: GICP of a random subset of the kept points after level 2, drawn with a generator seeded
+    by level2_refine_seed (the same seed, the same poses; another seed, other draws); 0 (the default) is level 2
+    alone. The subset must be smaller than the kept cloud for the seed to matter (about 3k points here)."""
+    scans, gt = sim_loop
+    scans, gt = scans[:8], gt[:8]
+    base = run_mim_slam(scans, MimSlamConfig(levels=2))
+    np.testing.assert_array_equal(
+        base.poses, run_mim_slam(scans, MimSlamConfig(levels=2, level2_refine_points=0)).poses
+    )
+    cfg = MimSlamConfig(levels=2, level2_refine_points=500)
+    a, b = run_mim_slam(scans, cfg), run_mim_slam(scans, cfg)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    other = run_mim_slam(scans, cfg.with_overrides({"level2_refine_seed": 1}))
+    assert not np.array_equal(other.poses, a.poses)
+    for res in (a, other):
+        assert res.judgement.get("frames_lost", 0) == 0
+        assert absolute_trajectory_error(gt, res.poses).rmse_m < 0.05
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("seq", ["01", "03", "05"])
+def test_level2_refinement_lowers_the_kitti_frame_to_frame_error(shared_data: Path, seq: str) -> None:
+    """On real KITTI frames the fine refinement (8000 of the 0.25 m kept points) lowers the mean frame-to-frame
+    translation error of the default on every kitti_mini sequence. Measured (m, default -> refined, seed 0): 01
+    0.0462 -> 0.0339, 03 0.0274 -> 0.0241, 05 0.0179 -> 0.0085 (small_gicp GICP: 0.0395, 0.0239, 0.0091; the seed
+    moves the refined figures by up to 0.006, 0.0003 and 0.001: benchmarks/results/kitti_fine.md)."""
+    from icpslam.datasets.kitti import KittiSequence
+
+    ks = KittiSequence(shared_data / "lidar3d" / "kitti_mini" / "sequences" / seq)
+    assert ks.ground_truth is not None
+    frames = [ks[i] for i in range(len(ks))]
+    errors = []
+    for cfg in (MimSlamConfig(), MimSlamConfig(map_voxel=0.25, level2_refine_points=8000)):
+        res = run_mim_slam(frames, cfg)
+        assert res.judgement.get("frames_lost", 0) == 0
+        errors.append(relative_pose_error(ks.ground_truth, res.poses).translation_m.mean)
+    assert errors[1] < errors[0]

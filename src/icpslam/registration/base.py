@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -12,6 +13,17 @@ from icpslam.registration.correspondences import Matches, TargetModel, nearest
 from icpslam.spatial.fastkd import resolve_threads
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class SourceSupport:
+    """The denser cloud a subsampled source was drawn from: ``source[i] == points[rows[i]]``. A method that
+    describes each source point by its neighbourhood (GICP's covariances) searches that neighbourhood here: among a
+    sparse subset (one point per 1.5 m voxel) the k nearest neighbours lie metres apart and describe no surface."""
+
+    points: FloatArray
+    rows: IntArray
 
 
 class IcpMethod:
@@ -35,8 +47,9 @@ class IcpMethod:
         """A target model for this method's backend and threads."""
         return TargetModel(cloud, self.config.normal_neighbors, self.threads, compiled=self.compiled)
 
-    def prepare(self, model: TargetModel, source: FloatArray) -> None:
-        """Per-registration precomputation (normals, covariances)."""
+    def prepare(self, model: TargetModel, source: FloatArray, support: SourceSupport | None = None) -> None:
+        """Per-registration precomputation (normals, covariances); ``support`` is the cloud ``source`` was drawn
+        from (None: ``source`` itself), for methods that use the source's neighbourhoods."""
 
     def associate(self, model: TargetModel, src_w: FloatArray, max_dist: float) -> Matches:
         return nearest(model, src_w, max_dist)

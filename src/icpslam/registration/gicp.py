@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from icpslam.registration import compiled as nb
-from icpslam.registration.base import FloatArray, IcpMethod
+from icpslam.registration.base import FloatArray, IcpMethod, SourceSupport
 from icpslam.registration.correspondences import Matches, TargetModel, nearest
 from icpslam.registration.linearize import apply_increment, point_jacobians, solve_normal_equations
 from icpslam.spatial.fastkd import FastKDTree
@@ -72,20 +72,24 @@ def _gauss_newton_system(J: FloatArray, MJ: FloatArray, d: FloatArray, w: FloatA
 class Gicp(IcpMethod):
     name = "gicp"
 
-    def prepare(self, model: TargetModel, source: FloatArray) -> None:
+    def prepare(self, model: TargetModel, source: FloatArray, support: SourceSupport | None = None) -> None:
+        # Each source point's covariance over its neighbours in the cloud it was drawn from (``support``), else
+        # in the source itself.
+        cloud = source if support is None else support.points
+        rows = np.arange(source.shape[0]) if support is None else support.rows
         if self.compiled:
             # Plane-regularized covariances I - (1 - eps) n n^T from the PCA normals: the source's all at once, the
             # target's where pairs need them (TargetModel.normals_at); built inside the compiled system.
             model.normals_at(np.empty(0, dtype=np.intp))
-            k = min(self.config.normal_neighbors, source.shape[0])
-            if source.shape[0] < source.shape[1] or k < source.shape[1]:
-                estimate_covariances(source, k=self.config.normal_neighbors)  # raises the reference's InputError
-            self._n_src = FastKDTree(source).normals(np.arange(source.shape[0]), k, self.threads)
+            k = min(self.config.normal_neighbors, cloud.shape[0])
+            if cloud.shape[0] < cloud.shape[1] or k < cloud.shape[1]:
+                estimate_covariances(cloud, k=self.config.normal_neighbors)  # raises the reference's InputError
+            self._n_src = FastKDTree(cloud).normals(rows, k, self.threads)
             return
         eps = self.config.gicp_epsilon
         # The target's eigen-decomposition is shared with its normals (degeneracy analysis).
         self._C_tgt = regularize_plane(model.covariances, eps, model.eigen[1])
-        cov_src, _ = estimate_covariances(source, k=self.config.normal_neighbors, workers=self.config.workers)
+        cov_src, _ = estimate_covariances(cloud, k=self.config.normal_neighbors, workers=self.config.workers, rows=rows)
         self._C_src = regularize_plane(cov_src, eps)
 
     def _mahalanobis(self, m: Matches, T: FloatArray) -> FloatArray:

@@ -22,7 +22,7 @@ from threadpoolctl import ThreadpoolController
 from icpslam.errors import ConfigError, DegenerateGeometryError, InputError
 from icpslam.registration import compiled as nb
 from icpslam.registration import degeneracy as degen
-from icpslam.registration.base import IcpMethod
+from icpslam.registration.base import IcpMethod, SourceSupport
 from icpslam.registration.config import Method, RegistrationConfig
 from icpslam.registration.correspondences import _SEARCH_SLACK, Matches, TargetModel, reject_duplicates, trim
 from icpslam.registration.covariance import censi_covariance, hessian_covariance
@@ -61,6 +61,21 @@ def _as_cloud(points: ArrayLike, name: str) -> FloatArray:
             "drop invalid returns before registering"
         )
     return np.ascontiguousarray(P)
+
+
+def _as_support(support: SourceSupport, src: FloatArray) -> SourceSupport:
+    """``support`` checked against the source it says it holds (finite points of the source's dimension, one row
+    per source point, ``points[rows] == source``)."""
+    P = _as_cloud(support.points, "source support")
+    rows = np.asarray(support.rows)
+    if P.shape[1] != src.shape[1] or rows.shape != (src.shape[0],) or not np.issubdtype(rows.dtype, np.integer):
+        raise InputError(
+            f"source support: {src.shape[0]} source rows into ({P.shape[0]}, {src.shape[1]}) points expected, got "
+            f"rows of shape {rows.shape} ({rows.dtype}) into points of shape {P.shape}"
+        )
+    if rows.size and (rows.min() < 0 or rows.max() >= P.shape[0] or not np.array_equal(P[rows], src)):
+        raise InputError("source support: points[rows] must be the source points themselves")
+    return SourceSupport(P, rows.astype(np.intp, copy=False))
 
 
 def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
@@ -177,6 +192,7 @@ def register(
     init: ArrayLike | None = None,
     config: RegistrationConfig | None = None,
     target_cache: TargetCache | None = None,
+    source_support: SourceSupport | None = None,
 ) -> Registration:
     """Register ``source`` onto ``target``: the transform T_target_source with p_target = T p_source.
 
@@ -185,6 +201,8 @@ def register(
     :class:`~icpslam.errors.InputError`; a registration that runs but fails is returned with its ``status``
     (too_few_correspondences, max_iterations, diverged, degenerate) and ``valid`` False. ``target_cache`` keeps
     the target's KD-trees and normals for the next call with the same target (see :class:`TargetCache`).
+    ``source_support``: the denser cloud ``source`` was drawn from (``source == support.points[support.rows]``),
+    where GICP computes the source's covariances at full resolution (pyramid levels use their own points).
     """
     cfg = config or RegistrationConfig()
     if method is not None and method != cfg.method:
@@ -200,6 +218,7 @@ def register(
     if D not in impl.dims:
         raise InputError(f"method {cfg.method} works in {' or '.join(f'{d}D' for d in impl.dims)}, got {D}D clouds")
     T = _as_init(init, D)
+    support = None if source_support is None else _as_support(source_support, src)
     if min(src.shape[0], tgt.shape[0]) < cfg.min_correspondences:
         return _failed(
             T,
@@ -210,7 +229,7 @@ def register(
     if _loop_compiled(cfg, D):
         return _register_loop(impl, src, tgt, T)  # no BLAS inside: no thread limit to set
     with _THREADS.limit(limits=cfg.blas_threads, user_api="blas"):
-        return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False))
+        return _register(impl, src, tgt, T, target_cache or TargetCache(copy_target=False), support)
 
 
 @dataclass
@@ -293,7 +312,10 @@ def _register_loop(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatAr
     return _finish(impl, src, model, _LevelResult(T_end, iters, status, message), (iters,))
 
 
-def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache) -> Registration:
+def _register(
+    impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, cache: TargetCache,
+    support: SourceSupport | None = None,
+) -> Registration:  # fmt: skip
     cfg = impl.config
     tgt = cache.bind(tgt, cfg)
     level_iters: list[int] = []
@@ -312,7 +334,7 @@ def _register(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatArray, 
             T = res_l.T
     model = cache.model(tgt, None, impl)
     try:
-        impl.prepare(model, src)
+        impl.prepare(model, src, support)
     except InputError as exc:
         return _failed(T, Status.DEGENERATE, str(exc), cfg.method)
     res = _iterate(impl, src, model, T, cfg.max_correspondence_distance)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from icpslam.registration import compiled as nb
-from icpslam.registration.base import FloatArray, IcpMethod
+from icpslam.registration.base import FloatArray, IcpMethod, SourceSupport
 from icpslam.registration.correspondences import Matches, TargetModel, nearest
 from icpslam.registration.linearize import apply_increment, normal_jacobians, solve_normal_equations
 
@@ -17,7 +17,7 @@ from icpslam.registration.linearize import apply_increment, normal_jacobians, so
 class PointToPlane(IcpMethod):
     name = "point_to_plane"
 
-    def prepare(self, model: TargetModel, source: FloatArray) -> None:
+    def prepare(self, model: TargetModel, source: FloatArray, support: SourceSupport | None = None) -> None:
         # Only checks that the target can have normals: they are computed where pairs need them.
         model.normals_at(np.empty(0, dtype=np.intp))
 

@@ -146,6 +146,17 @@ class MimSlamConfig(Config):
     source_voxel: float = cfield(
         1.5, "Voxel of the scan that is registered (levels 1 and 2) and of a loop search's query submap", "m", gt=0
     )
+    level2_refine_points: int = cfield(
+        0,
+        "After level 2, refine its pose with plane-to-plane GICP of up to this many of the scan's kept points (a "
+        "seeded random subset of the map_voxel cloud; all of them when fewer) onto the local map; 0: off. Level 2 "
+        "registers one point per source_voxel, cheap but coarse: on real KITTI frames 8000 points with map_voxel "
+        "0.25 m bring the mean frame-to-frame error to small_gicp GICP's, at about 2.5 times the cost per frame of a "
+        "dense (130k-point) scan (benchmarks/results/kitti_fine.md)",
+        "points",
+        ge=0,
+    )
+    level2_refine_seed: int = cfield(0, "Seed of level2_refine_points' random subsets", ge=0)
     initial_threshold: float = cfield(2.0, "Correspondence distance before the adaptive threshold has data", "m", gt=0)
     blind_pyramid_voxel_sizes: tuple[Annotated[float, Field(gt=0.0, le=100.0)], ...] = cfield(
         (2.0,),

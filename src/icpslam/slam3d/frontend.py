@@ -24,7 +24,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpslam.geometry import se3
-from icpslam.registration import AdaptiveThreshold, Registration, RegistrationConfig, Status, TargetCache, register
+from icpslam.registration import (
+    AdaptiveThreshold,
+    Registration,
+    RegistrationConfig,
+    SourceSupport,
+    Status,
+    TargetCache,
+    register,
+)
 from icpslam.registration.continuous import MotionPrior, SweepRegistration, register_sweep
 from icpslam.registration.correspondences import TargetModel
 from icpslam.registration.icp import METHODS
@@ -251,6 +259,8 @@ class FrontEndState:
     """The recovery search's target models and the local map's FPFH (kept while the map is unchanged)."""
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     """The recovery's RANSAC draws (seeded from ``recovery.seed``)."""
+    refine_rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    """The draws of level 2's fine refinement (seeded from ``level2_refine_seed``)."""
     sweep_twist: FloatArray | None = None
     """The previous sweep's own twist (``continuous_time``), None when it was not estimated."""
 
@@ -273,6 +283,7 @@ class FrontEnd:
             judge1=MatchJudge(config.judge),
             judge2=MatchJudge(config.judge),
             rng=np.random.default_rng(config.recovery.seed),
+            refine_rng=np.random.default_rng(config.level2_refine_seed),
         )
 
     def predict(self, stamp: float, T_prior_last_current: FloatArray | None) -> Prediction:
@@ -324,7 +335,14 @@ class FrontEnd:
                                       self.state.scan_targets)  # fmt: skip
             r, evidence_points, sweep_twist = ct.registration, ct.points, ct.twist
         else:
-            r = register(points, target, init=V, config=cfg, target_cache=self.state.scan_targets)
+            # GICP's source covariances over the kept cloud the registered points were drawn from (not blind: its
+            # points above the ground are no rows of it).
+            support = (
+                SourceSupport(source.cloud, source.index) if cfg.method == "gicp" and not prediction.blind else None
+            )
+            r = register(
+                points, target, init=V, config=cfg, target_cache=self.state.scan_targets, source_support=support
+            )
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
@@ -342,18 +360,23 @@ class FrontEnd:
         prediction and, when level 1 was accepted, for its agreement with level 1."""
         assert prediction.T_world_predicted is not None
         start = level1.T_world_lidar if level1.accepted else prediction.T_world_predicted
-        points = source.registered
+        points, cloud = source.registered, source.cloud
         twist = None if source.times is None else self._twist(start, stamp)
+        thr = self._threshold(self.state.level2_threshold)
+        cfg = self.config.registration(thr, level=2)
         if source.times is not None and twist is not None:
             # Level 1 measured this scan's motion: deskew the source again with it before level 2 (the
-            # prediction's twist is wrong wherever the motion changes, e.g. entering a turn).
-            points = deskewed(source.points[source.index], source.times[source.index], twist)
+            # prediction's twist is wrong wherever the motion changes, e.g. entering a turn). GICP's source
+            # covariances need the whole kept cloud deskewed alike (SourceSupport).
+            if cfg.method == "gicp":
+                cloud = deskewed(source.points, source.times, twist)
+                points = cloud[source.index]
+            else:
+                points = deskewed(source.points[source.index], source.times[source.index], twist)
             self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
         last = self.state.last
         assert last is not None
-        thr = self._threshold(self.state.level2_threshold)
-        cfg = self.config.registration(thr, level=2)
         sweep_twist = None
         if self._continuous(source, 2, prediction) and twist is not None:
             # The sweep's twist estimated with its pose, tied to the previous pose by constant velocity; started
@@ -363,7 +386,14 @@ class FrontEnd:
             ct = self._register_sweep(source, local, start, last[1], prediction, guess, cfg, self.state.map_targets)
             r, points, sweep_twist = ct.registration, ct.points, ct.twist
         else:
-            r = register(points, local, init=start, config=cfg, target_cache=self.state.map_targets)
+            support = SourceSupport(cloud, source.index) if cfg.method == "gicp" else None
+            r = register(
+                points, local, init=start, config=cfg, target_cache=self.state.map_targets, source_support=support
+            )
+        if r.status in USABLE and self.config.level2_refine_points > 0:
+            refined = self._refine(source, local, r, sweep_twist if sweep_twist is not None else twist, thr)
+            if refined is not None:
+                r, points = refined
         if r.status in USABLE:
             T = r.T_target_source
             out = LevelEstimate(
@@ -558,6 +588,29 @@ class FrontEnd:
         return register_sweep(
             source.points[source.index], times, target, init, guess, prior, cfg, c.ct_point_sigma, target_cache=cache
         )
+
+    def _refine(
+        self, source: Source, local: FloatArray, coarse: Registration, twist: FloatArray | None, threshold: float
+    ) -> tuple[Registration, FloatArray] | None:
+        """Level 2's fine refinement (``level2_refine_points``): plane-to-plane GICP (Segal et al. 2009) of up to
+        that many of the scan's kept points, a random subset drawn with the state's seeded generator, onto the local
+        map from level 2's pose, with level 2's correspondence distance; the points deskewed with the level's final
+        twist (the sweep's own under continuous time), their covariances over the whole kept cloud. Level 2
+        registers one point per ``source_voxel`` so that it stays cheap on dense scans; on real KITTI frames the
+        frame-to-frame error then stays above small_gicp's, which registers every 0.25 m voxel with GICP (the
+        measurements are in benchmarks/results/kitti_fine.md). Returns the registration and the points, or None
+        when it failed (level 2's result stays)."""
+        cloud = source.cloud if twist is None or source.times is None else deskewed(source.points, source.times, twist)
+        rows = np.arange(cloud.shape[0])
+        n = self.config.level2_refine_points
+        if rows.size > n:
+            rows = np.sort(self.state.refine_rng.choice(rows.size, size=n, replace=False))
+        cfg = self.config.registration(threshold, level=2).replace(method="gicp")
+        r = register(
+            cloud[rows], local, init=coarse.T_target_source, config=cfg, target_cache=self.state.map_targets,
+            source_support=SourceSupport(cloud, rows),
+        )  # fmt: skip
+        return (r, cloud[rows]) if r.status in USABLE else None
 
     def _blind_points(self, source: Source) -> FloatArray:
         """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
