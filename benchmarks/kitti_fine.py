@@ -7,7 +7,9 @@ frames/s. This script measures, in one run, for each configuration below:
 1. the mean frame-to-frame translation error (RPE over consecutive frames) on kitti_mini 01, 03 and 05 (10 real
    HDL-64E frames each, no per-point time), next to small_gicp GICP frame to frame with its ``align`` defaults and
    with the neighbouring voxel sizes and pair gates (how much its own figure moves);
-2. frames/s on the first ``--frames`` frames of the cached simulated urban and sparse 2 km sequences (HDL-64E, about
+2. the ATE of the real FAST-LIO keyframe sequences (HKU_MB 95 m, HKU_1 63.5 m; issue 18 asks below 1 % of the
+   path) for a few of them;
+3. frames/s on the first ``--frames`` frames of the cached simulated urban and sparse 2 km sequences (HDL-64E, about
    130k points per scan; ``benchmarks/slam3d.py`` simulates them into the cache), every configuration side by side
    in this run with the default first and again last (the machine is shared: the two default rows bound the drift
    of the load).
@@ -43,7 +45,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "method gicp, source_voxel 0.5": {"method": "gicp", "source_voxel": 0.5},
     "method gicp, source_voxel 0.25, map_voxel 0.25": {"method": "gicp", "source_voxel": 0.25, "map_voxel": 0.25},
     "map_voxel 0.25": {"map_voxel": 0.25},
+    "level2_refine_points 4000 (map_voxel 0.5)": {"level2_refine_points": 4000},
     "level2_refine_points 8000 (map_voxel 0.5)": {"level2_refine_points": 8000},
+    "level2_refine_points 8000 (map_voxel 0.5), seed 1": {"level2_refine_points": 8000, "level2_refine_seed": 1},
     "map_voxel 0.25, level2_refine_points 4000": {"map_voxel": 0.25, "level2_refine_points": 4000},
     "map_voxel 0.25, level2_refine_points 8000": REFINE,
     "map_voxel 0.25, level2_refine_points 8000, seed 1": {**REFINE, "level2_refine_seed": 1},
@@ -54,7 +58,16 @@ SPEED = [
     "method gicp",
     "method gicp, source_voxel 0.25, map_voxel 0.25",
     "map_voxel 0.25",
+    "level2_refine_points 4000 (map_voxel 0.5)",
+    "level2_refine_points 8000 (map_voxel 0.5)",
     "map_voxel 0.25, level2_refine_points 4000",
+    "map_voxel 0.25, level2_refine_points 8000",
+]
+FASTLIO = {"HKU_MB": "HKU_MB_2020-09-20-13-34-51_bag", "HKU_1": "HKU_1_bag"}
+FASTLIO_CONFIGS = [
+    "default",
+    "method gicp, source_voxel 0.5",
+    "level2_refine_points 8000 (map_voxel 0.5)",
     "map_voxel 0.25, level2_refine_points 8000",
 ]
 
@@ -74,7 +87,7 @@ def small_gicp_errors(frames: list[Any], gt: np.ndarray, resolution: float, gate
             V = np.asarray(res.T_target_source)
             poses.append(poses[-1] @ V)
         prev = P
-    return float(scores(gt, {"poses": np.array(poses), "ms": np.zeros(1), "result": None}, None)["rpe_t_mean_m"])
+    return float(scores(gt, {"poses": np.array(poses), "ms": np.ones(1), "result": None}, None)["rpe_t_mean_m"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,6 +129,34 @@ def main(argv: list[str] | None = None) -> int:
         if (res, gate) == (0.25, 1.0):
             label = "small_gicp GICP (its defaults: 0.25 m voxels, 1 m gate): the target"
         md.append(f"| {label} | " + " | ".join(f"{errs[s]:.4f}" for s in SEQUENCES) + " | |")
+        print(md[-1], flush=True)
+    from icpslam.datasets.scan_folder import ScanFolder
+    from icpslam.datasets.trajectory import read_kitti_trajectory
+
+    md += [
+        "",
+        "## FAST-LIO keyframe sequences: ATE (m) against the reference, and ms per frame (median)",
+        "",
+        "| configuration | " + " | ".join(f"{k} ATE | {k} ms" for k in FASTLIO) + " |",
+        "|---|" + "---|---|" * len(FASTLIO),
+    ]
+    fl_root = data_root() / "lidar3d" / "fastlio_keyframes"
+    fl = {}
+    for key, folder in FASTLIO.items():
+        sf = ScanFolder(fl_root / folder / "scans", warn_no_time=False)
+        fl[key] = (
+            [sf[i] for i in range(len(sf))],
+            read_kitti_trajectory(fl_root / folder / "poses_reference_kitti.txt").poses,
+        )
+    raw["fastlio"] = {}
+    for name in FASTLIO_CONFIGS:
+        cells = []
+        for key, (scans_fl, gt_fl) in fl.items():
+            out = run_mim(lambda scans_fl=scans_fl: scans_fl, MimSlamConfig(**CONFIGS[name]))
+            s = scores(gt_fl, out, None)
+            raw["fastlio"].setdefault(name, {})[key] = {"ate_m": s["ate_m"], "ms_median": s["ms_median"]}
+            cells += [f"{s['ate_m']:.3f}", f"{s['ms_median']:.0f}"]
+        md.append(f"| {name} | " + " | ".join(cells) + " |")
         print(md[-1], flush=True)
     md += [
         "",
