@@ -150,10 +150,10 @@ class MimSlamConfig(Config):
         0,
         "After level 2, refine its pose with plane-to-plane GICP of up to this many of the scan's kept points (a "
         "seeded random subset of the map_voxel cloud; all of them when fewer) onto the local map; 0: off. Level 2 "
-        "registers one point per source_voxel, cheap but coarse. 8000 points: on kitti_mini and the FAST-LIO "
-        "keyframes the error drops by a quarter to two thirds, at about 1.5 times the time per frame of a dense "
-        "(130k-point) scan; with map_voxel 0.25 kitti_mini comes within 0.2 mm of small_gicp GICP's, at 2.5 times "
-        "(benchmarks/results/kitti_fine.md)",
+        "registers one point per source_voxel, cheap but coarse. 8000 points: kitti_mini's frame-to-frame error "
+        "12-40 % lower, the FAST-LIO keyframes' ATE 57-70 % lower, at 1.3-1.7 times the time per frame of a dense "
+        "(130k-point) scan; with map_voxel 0.25 kitti_mini comes within 0.2 mm of small_gicp GICP's, at 2.1-2.6 "
+        "times (benchmarks/results/kitti_fine.md)",
         "points",
         ge=0,
     )
