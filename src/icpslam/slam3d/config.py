@@ -156,6 +156,18 @@ class MimSlamConfig(Config):
     source_voxel: float = cfield(
         1.5, "Voxel of the scan that is registered (levels 1 and 2) and of a loop search's query submap", "m", gt=0
     )
+    level2_refine_points: int = cfield(
+        0,
+        "After level 2, refine its pose with plane-to-plane GICP of up to this many of the scan's kept points (a "
+        "seeded random subset of the map_voxel cloud; all of them when fewer) onto the local map; 0: off. Level 2 "
+        "registers one point per source_voxel, cheap but coarse. 8000 points: kitti_mini's frame-to-frame error "
+        "12-40 % lower, the FAST-LIO keyframes' ATE 57-70 % lower, at 1.3-1.7 times the time per frame of a dense "
+        "(130k-point) scan; with map_voxel 0.25 kitti_mini comes within 0.2 mm of small_gicp GICP's, at 2.1-2.6 "
+        "times (benchmarks/results/kitti_fine.md)",
+        "points",
+        ge=0,
+    )
+    level2_refine_seed: int = cfield(0, "Seed of level2_refine_points' random subsets", ge=0)
     initial_threshold: float = cfield(2.0, "Correspondence distance before the adaptive threshold has data", "m", gt=0)
     blind_pyramid_voxel_sizes: tuple[Annotated[float, Field(gt=0.0, le=100.0)], ...] = cfield(
         (2.0,),
