@@ -263,8 +263,8 @@ def run_small_gicp(scans: Callable[[], Iterable[Any]], kitti: bool) -> dict[str,
     return {"poses": np.array(poses), "ms": np.array(ms[1:] or [0.0]), "result": None}
 
 
-def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]]:
-    """Key of the results file -> (name in the table, run)."""
+def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any] | None]]]:
+    """Key of the results file -> (name in the table, run); a run returns None for a sequence it does not apply to."""
     return {
         "mim": ("MIM_SLAM (3 levels, default: point-to-plane)", lambda s, k: run_mim(s, MimSlamConfig())),
         "mim_gicp": ("MIM_SLAM (3 levels, method gicp)", lambda s, k: run_mim(s, MimSlamConfig(method="gicp"))),
@@ -277,6 +277,12 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
         "mim_gicp_025": (
             "MIM_SLAM (3 levels, method gicp, source_voxel and map_voxel 0.25 m)",
             lambda s, k: run_mim(s, FINER["mim_gicp_025"]),
+        ),
+        # KITTI's .bin sweeps carry no per-point time: times from each point's azimuth (continuous time at level 2
+        # then estimates each sweep's twist). Only on KITTI: the FAST-LIO keyframes are a Livox cone's, deskewed.
+        "mim_azimuth": (
+            "MIM_SLAM (3 levels, deskew azimuth; KITTI only)",
+            lambda s, k: run_mim(s, MimSlamConfig(deskew="azimuth")) if k else None,
         ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
@@ -311,6 +317,8 @@ def real_section(root: Path) -> tuple[list[str], dict[str, Any]]:
         path = float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum())
         for key, (method, fn) in real_methods().items():
             out = fn(lambda frames=frames: frames, kitti)
+            if out is None:  # a method for other sequences only
+                continue
             s = scores(gt, out, Tr)
             s["path_m"] = path
             s["ate_pct"] = 100.0 * s["ate_m"] / path
