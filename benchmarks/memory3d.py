@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb
+from _machine import cpu_model, current_rss_mb, load_average, peak_rss_mb, provenance
 from icpslam.datasets.lidar import open_lidar
 from icpslam.eval.ate import absolute_trajectory_error
 from icpslam.outputs import markdown_table, write_text
@@ -102,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=None, help="a KITTI sequence directory instead of the simulation")
     ap.add_argument("--every", type=int, default=200, help="memory sample every n frames")
     args = ap.parse_args(argv)
+    start = provenance()  # at the start: the commit whose code the run measures
     load0 = load_average()
     seq_dir = args.data or simulate(args.preset, args.length, args.cache, args.seed, args.stride)
     r = run(seq_dir, args.every)
@@ -138,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# MIM_SLAM memory on a long run",
         "",
-        f"Command: `{cmd}`. Sequence: {what}. Machine: {cpu_model()}, {platform.machine()}, Python "
+        f"Command: `{cmd}`. Commit {start['commit']} ({start['date']}). Sequence: {what}. Machine: {cpu_model()}, "
+        f"{platform.machine()}, Python "
         f"{platform.python_version()}, NumPy {np.__version__}; load average {load0:.1f} at the start, {load1:.1f} at "
         "the end. Default MIM_SLAM configuration (3 levels).",
         "",
@@ -149,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     ]
     RESULTS.mkdir(parents=True, exist_ok=True)
     write_text(RESULTS / "memory3d.md", "\n".join(lines))
-    write_text(RESULTS / "memory3d.json", json.dumps({"command": cmd, "sequence": what, **r}, indent=1))
+    write_text(
+        RESULTS / "memory3d.json", json.dumps({"provenance": start, "command": cmd, "sequence": what, **r}, indent=1)
+    )
     print("\n".join(lines))
     return 0
 
