@@ -94,7 +94,9 @@ def test_viz_options_are_checked(
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
-# messages the client must receive per channel (the map is throttled to one every 0.3 s of a run of about 2 s)
+# messages the client must receive per channel. The sink sends the map and the trajectory every frame here
+# (periods 0): throttled by wall time, an idle machine ran the 150 scans in about 0.25 s and sent the map once, as
+# its channel was first advertised, before the client's subscription to it arrived, so the client got none.
 NEEDED = {"/slam2d/scan": 10, "/tf": 10, "/slam2d/trajectory": 3, "/slam2d/map": 1}
 
 
@@ -108,7 +110,7 @@ def test_foxglove_websocket_client_receives_the_channels(lab: tuple[Laser2DLog, 
 
     log, _ = lab
     part = Laser2DLog(log.scans[:150], log.report, log.odometry)
-    sink = FoxgloveSink(port=free_port(), map_period=0.3, track_period=0.1)
+    sink = FoxgloveSink(port=free_port(), map_period=0.0, track_period=0.0)
     go = threading.Event()
     received: Counter[str] = Counter()
     advertised: dict[int, str] = {}
