@@ -19,6 +19,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -197,6 +198,13 @@ class Source:
     @property
     def registered(self) -> FloatArray:
         return self.cloud[self.index]
+
+    @cached_property
+    def time_span(self) -> float:
+        """Span (s) of the registered points' times; 0 without times (asked by levels 1 and 2 alike)."""
+        if self.times is None or self.index.size == 0:
+            return 0.0
+        return float(np.ptp(self.times[self.index]))
 
 
 @dataclass(frozen=True)
@@ -574,9 +582,7 @@ class FrontEnd:
         # The unit is the sensor's sweep period: the points' time span is shorter for a sensor that keeps a sector
         # of its turn (the 70 deg cone preset: a fifth of it, so its consecutive sweeps looked like gaps) and half
         # for times centred on the stamp (deskew='azimuth'); a span longer than sweep_period is a slower sensor's.
-        times = source.times[source.index]
-        span = float(np.ptp(times)) if times.size else 0.0
-        sweep = max(self.config.sweep_period, span)
+        sweep = max(self.config.sweep_period, source.time_span)
         gap = prediction.dt_s
         return not (math.isfinite(gap) and gap > self.config.ct_max_gap_sweeps * sweep)
 
@@ -614,11 +620,12 @@ class FrontEnd:
         if rows.size > n:
             rows = np.sort(self.state.refine_rng.choice(rows.size, size=n, replace=False))
         cfg = self.config.registration(threshold, level=2).replace(method="gicp")
+        points = cloud[rows]
         r = register(
-            cloud[rows], local, init=coarse.T_target_source, config=cfg, target_cache=self.state.map_targets,
+            points, local, init=coarse.T_target_source, config=cfg, target_cache=self.state.map_targets,
             source_support=SourceSupport(cloud, rows),
         )  # fmt: skip
-        return (r, cloud[rows]) if r.status in USABLE else None
+        return (r, points) if r.status in USABLE else None
 
     def _blind_points(self, source: Source) -> FloatArray:
         """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
