@@ -164,6 +164,12 @@ def _nees_per_scan(rep: ReplayResult) -> np.ndarray:
     return pose_nees(res.scan_pose, res.scan_pose_cov, to_local(log.start_pose, log.true_poses[res.scan_step]))
 
 
+def _in_band_until(t_scan: np.ndarray, nees: np.ndarray, t_end: float) -> float:
+    """The time (s) of the first scan whose NEES is above the 95 % band's upper bound (``t_end`` if none is)."""
+    over = np.flatnonzero(nees > NEES_HI)
+    return float(t_scan[over[0]]) if over.size else float(t_end)
+
+
 def _fmt(v: float) -> str:
     return "-" if not math.isfinite(v) else (f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.2f}")
 
@@ -325,8 +331,7 @@ def replay_side_by_side(
         pr = path_errors(ref.estimate_best, ref.true_poses)[0]
         rows += ["", *_diagnostics(ref, reps, pe, pr), ""]
         tables += rows
-        over = np.flatnonzero(ne_med > NEES_HI)
-        until = float(t_scan[over[0]]) if over.size else float(log.t[-1])
+        until = _in_band_until(t_scan, ne_med, log.t[-1])
         targets.append(
             f"| {ref.seed} | {med['landmark_rmse_m']:.2f} / {rm['landmark_rmse_m']:.2f} "
             f"({'met' if med['landmark_rmse_m'] <= rm['landmark_rmse_m'] else 'not met'}) | "
@@ -459,8 +464,7 @@ def weight_forms(n_seeds: int) -> tuple[list[str], dict[str, object]]:
             log = reps[0].log
             t_scan = log.t[log.scan_step]
             ne_med = np.median(np.array([_nees_per_scan(r) for r in reps]), axis=0)
-            over = np.flatnonzero(ne_med > NEES_HI)
-            until = float(t_scan[over[0]]) if over.size else float(log.t[-1])
+            until = _in_band_until(t_scan, ne_med, log.t[-1])
             half_median = float(np.median(ne_med[t_scan <= 0.5 * log.t[-1]]))
             cells.append(f"{_fmt(half_median)} / {until:.1f} of {log.t[-1]:.0f}")
             results[f"seed{ref.seed}_{form}_nees_first_half_median"] = half_median
