@@ -280,9 +280,15 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
         ),
         # KITTI's .bin sweeps carry no per-point time: times from each point's azimuth (continuous time at level 2
         # then estimates each sweep's twist). Only on KITTI: the FAST-LIO keyframes are a Livox cone's, deskewed.
+        # Since the KITTI reader marks its scans raw spinning sweeps, the default does this on KITTI (deskew auto):
+        # this row equals the default there; "deskew off" is the default before.
         "mim_azimuth": (
             "MIM_SLAM (3 levels, deskew azimuth; KITTI only)",
             lambda s, k: run_mim(s, MimSlamConfig(deskew="azimuth")) if k else None,
+        ),
+        "mim_deskew_off": (
+            "MIM_SLAM (3 levels, deskew off; KITTI only)",
+            lambda s, k: run_mim(s, MimSlamConfig(deskew="off")) if k else None,
         ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),

@@ -86,6 +86,32 @@ RINGS_DIR = "velodyne_rings"  # uint16 per point: laser index, 0 = lowest beam
 LABELS_DIR = "labels"  # uint32 per point, SemanticKITTI layout: class in the low 16 bits, instance in the high 16
 
 
+# KITTI's HDL-64E scans carry a known error of the vertical-angle calibration: every beam points about 0.205 deg
+# higher than the .bin coordinates say. IMLS-SLAM (Deschaud, "IMLS-SLAM: scan-to-model matching based on 3D data",
+# ICRA 2018) found it, and CT-ICP's and KISS-ICP's KITTI loaders (CorrectKITTIScan in KISS-ICP's preprocessing)
+# rotate each point up by that angle about the horizontal axis perpendicular to its azimuth. A property of that
+# recording, not of the layout: a simulated sequence in the same layout has exact angles.
+KITTI_VERTICAL_OFFSET_DEG = 0.205
+
+
+def correct_vertical_angle(points: ArrayLike, angle_deg: float) -> FloatArray:
+    """``points`` (N, 3) each rotated by ``angle_deg`` in its own vertical plane (about the horizontal axis
+    perpendicular to its azimuth; positive raises it): the elevation grows by the angle, azimuth and range stay.
+    A point on the vertical axis (no azimuth) is left as it is."""
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InputError(f"points must be (N, 3), got shape {P.shape}")
+    r = np.hypot(P[:, 0], P[:, 1])
+    a = np.radians(angle_deg)
+    r_new = r * np.cos(a) - P[:, 2] * np.sin(a)
+    out = np.empty_like(P)
+    scale = np.divide(r_new, r, out=np.ones_like(r), where=r > 0)
+    out[:, 0] = P[:, 0] * scale
+    out[:, 1] = P[:, 1] * scale
+    out[:, 2] = np.where(r > 0, r * np.sin(a) + P[:, 2] * np.cos(a), P[:, 2])
+    return out
+
+
 def is_kitti_sequence(path: Path) -> bool:
     """A KITTI sequence folder (holds ``velodyne/``) or its ``velodyne/`` folder beside calib.txt/times.txt."""
     p = Path(path)
@@ -151,6 +177,16 @@ class KittiSequence(FileSequence):
     names, so a pose or time file covering the whole sequence works with an excerpt of its scans.
 
     The world frame of ``T_world_lidar`` is the LiDAR frame of frame 0 of the whole sequence (not of ``start``).
+
+    ``raw_sweep``: the scans are KITTI's own HDL-64E recording, one turn each, without per-point times and not
+    motion-compensated: every scan says so (:attr:`LidarScan.raw_spinning_sweep`, from which MIM_SLAM's
+    ``deskew: auto`` estimates times from the azimuth). None (default) decides from the folder: a folder with
+    icpslam's per-point time sidecar (``velodyne_times/``, which the simulator always writes) is not KITTI's
+    recording; any other is. ``vertical_correction_deg`` rotates every point up by that angle about the horizontal
+    axis perpendicular to its azimuth (:func:`correct_vertical_angle`); pass :data:`KITTI_VERTICAL_OFFSET_DEG` for
+    KITTI's known calibration error. It is off by default: on kitti_mini it moved MIM_SLAM's mean frame-to-frame
+    error by as much as the same angle with the opposite sign did (benchmarks/results/kitti_raw.md), so those
+    27 steps do not show that it helps.
     """
 
     def __init__(
@@ -164,8 +200,16 @@ class KittiSequence(FileSequence):
         poses: str | Path | bool | None = None,
         poses_frame: str = "cam0",
         nan_policy: NanPolicy = "drop",
+        raw_sweep: bool | None = None,
+        vertical_correction_deg: float = 0.0,
     ) -> None:
         self.dir = _sequence_dir(Path(path), sequence)
+        self.raw_sweep = not self.has_point_times if raw_sweep is None else bool(raw_sweep)
+        if not np.isfinite(vertical_correction_deg) or abs(vertical_correction_deg) > 5.0:
+            raise InputError(
+                f"vertical_correction_deg must be a finite angle of at most 5 deg, got {vertical_correction_deg!r}"
+            )
+        self.vertical_correction_deg = float(vertical_correction_deg)
         self.name = self.dir.name
         self.source = str(self.dir)
         self.nan_policy: NanPolicy = nan_policy
@@ -253,8 +297,11 @@ class KittiSequence(FileSequence):
         t = take(times)
         r = take(rings)
         lab = take(labels)
+        P = raw[:, :3].astype(np.float64)
+        if self.vertical_correction_deg:
+            P = correct_vertical_angle(P, self.vertical_correction_deg)
         return LidarScan(
-            points=raw[:, :3].astype(np.float64),
+            points=P,
             stamp=float(self._stamps[i]),
             index=int(self._ids[i]),
             times=None if t is None else t.astype(np.float64),
@@ -264,6 +311,7 @@ class KittiSequence(FileSequence):
             T_world_lidar=None if self._gt is None else self._gt[i].copy(),
             source=str(f),
             skipped_nonfinite=skipped,
+            raw_spinning_sweep=self.raw_sweep and t is None,
         )
 
 

@@ -70,6 +70,11 @@ class LidarScan:
     source: str = ""
     skipped_nonfinite: int = 0
     meta: Mapping[str, Any] = field(default_factory=dict)
+    raw_spinning_sweep: bool = False
+    """The reader knows the points to be one turn of a spinning sensor as it recorded them, stored without
+    per-point times and not motion-compensated (KITTI's HDL-64E ``.bin`` scans): their times follow from each
+    point's azimuth, so MIM_SLAM's ``deskew: auto`` estimates them (:func:`icpslam.spatial.deskew.azimuth_times`).
+    False for a cloud whose reader cannot tell (a PCD keyframe may already be deskewed)."""
 
     def __post_init__(self) -> None:
         P = self.points

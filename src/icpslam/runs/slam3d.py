@@ -439,7 +439,11 @@ def slam3d(
         # The reader warns for every scan without per-point times: once is enough, in the log.
         warnings.simplefilter("ignore", NoPointTimeWarning)
         first = seq[0]
-        if first.times is None:
+        if first.times is None and first.raw_spinning_sweep and config.deskew == "auto":
+            lines.append(
+                f"{first.source or data}: raw spinning sweeps without per-point time: times estimated from the azimuth"
+            )
+        elif first.times is None and config.deskew != "azimuth":
             lines.append(f"{first.source or data}: the scans carry no per-point time: they are not deskewed")
         result, frames, wall = slam3d_run(
             seq, config, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer

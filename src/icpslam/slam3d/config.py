@@ -70,7 +70,7 @@ class Steps:
 
 
 # The values of `deskew` as the shared preprocessing's `point_times`.
-_POINT_TIMES: dict[str, Literal["scan", "azimuth", "none"]] = {"auto": "scan", "off": "none", "azimuth": "azimuth"}
+_POINT_TIMES: dict[str, Literal["auto", "azimuth", "none"]] = {"auto": "auto", "off": "none", "azimuth": "azimuth"}
 
 
 class MimSlamConfig(Config):
@@ -88,7 +88,10 @@ class MimSlamConfig(Config):
     min_range: float = cfield(1.5, "Drop points closer than this (the vehicle itself)", "m", ge=0)
     max_range: float = cfield(100.0, "Drop points farther than this (above min_range)", "m", gt=0)
     deskew: DeskewMode = cfield(
-        "auto", "auto: deskew scans that carry per-point times; azimuth: estimate times from the azimuth; off"
+        "auto",
+        "auto: deskew scans that carry per-point times, and estimate them from the azimuth for scans their reader "
+        "marks raw spinning sweeps (KITTI's .bin scans; not the simulator's KITTI-layout folders, which carry times, "
+        "nor PCD keyframes); azimuth: estimate them for every scan without times; off",
     )
     sweep_period: float = cfield(
         0.1,

@@ -263,7 +263,7 @@ def segment_ground(
 # ---------------------------------------------------------------------------------------------- the chain
 
 
-PointTimes = Literal["scan", "azimuth", "none"]
+PointTimes = Literal["scan", "auto", "azimuth", "none"]
 
 
 class PreprocessConfig(Config):
@@ -276,7 +276,9 @@ class PreprocessConfig(Config):
     point_times: PointTimes = cfield(
         "scan",
         "Per-point times, kept with the points (PreprocessedScan.times) and used to deskew: scan = as recorded (none "
-        "when the scan has none or one of its finite points has a non-finite time); azimuth = as recorded, else "
+        "when the scan has none or one of its finite points has a non-finite time); auto = as recorded, else "
+        "estimated from the azimuth when the reader marks the scan a raw spinning sweep (LidarScan."
+        "raw_spinning_sweep: KITTI's .bin scans), else none; azimuth = as recorded, else "
         "estimated from each point's azimuth for a sensor spinning once per sweep_period, 0 when it faces forward "
         "(where KITTI's stamps are taken); none = ignored",
     )
@@ -316,7 +318,8 @@ def per_point_times(
     times = None if scan.times is None else np.asarray(scan.times, dtype=float)[finite]
     if times is not None and not np.all(np.isfinite(times)):
         times = None
-    if times is None and config.point_times == "azimuth" and points.shape[0]:
+    estimate = config.point_times == "azimuth" or (config.point_times == "auto" and scan.raw_spinning_sweep)
+    if times is None and estimate and points.shape[0]:
         # Relative to the middle of the sweep: KITTI's stamps are taken when the sensor faces forward.
         times = azimuth_times(points, config.sweep_period) - 0.5 * config.sweep_period
     return times
