@@ -126,3 +126,15 @@ def test_azimuth_times_estimate_the_firing_times() -> None:
     err = np.minimum(err, sensor.period - err)  # the seam behind the vehicle wraps around
     # raw points keep their firing azimuth, so the estimate is right to a fraction of a column
     assert err.max() < 0.51 * sensor.period / sensor.columns
+
+
+def test_deskew_of_a_pure_translation_and_of_negative_times(rng: np.random.Generator) -> None:
+    """No rotation: each point moves by s v; times either side of the reference (a sweep stamped mid-turn)."""
+    P = rng.normal(size=(400, 3)) * 20
+    t = rng.uniform(-0.05, 0.05, 400)
+    v = np.array([8.0, -1.0, 0.3])
+    out = deskew(P, t, np.concatenate([v, np.zeros(3)]), reference=0.0, max_poses=10**6)
+    np.testing.assert_allclose(out, P + t[:, None] * v, atol=1e-12)
+    xi = np.array([8.0, -1.0, 0.3, 0.1, -0.2, 1.5])
+    out = deskew(P, t, xi, reference=0.0, max_poses=10**6)
+    np.testing.assert_allclose(out, np.einsum("nij,nj->ni", se3.exp(t[:, None] * xi), np.c_[P, np.ones(400)])[:, :3])

@@ -70,3 +70,23 @@ def test_normals_of_a_plane_and_a_line(rng: np.random.Generator) -> None:
     jump = np.array([[0.0, 1.0], [0.1, 1.0], [5.0, 5.0]])
     _, ok3 = scan_normals(jump, max_gap=0.5)
     assert ok3.tolist() == [True, True, False]
+
+
+def test_voxel_indices_number_voxels_by_first_appearance(rng: np.random.Generator) -> None:
+    """The hashed voxel numbering against a plain-Python one, on clouds with many points per voxel (copies of one
+    cloud shifted by less than a voxel, as a merged local map is), in 2D and 3D."""
+    from icpslam.spatial import voxel_indices
+
+    base = rng.normal(size=(3000, 3)) * np.array([40.0, 40.0, 3.0])
+    clouds = [np.vstack([base + 0.05 * i for i in range(4)]), base[:, :2], rng.uniform(-1, 1, (500, 3))]
+    for P, voxel in zip(clouds, (0.25, 0.1, 2.0), strict=True):
+        first, inverse = voxel_indices(P, voxel)
+        seen: dict[tuple[int, ...], int] = {}
+        want_first, want_inverse = [], []
+        for i, key in enumerate(map(tuple, np.floor(P / voxel).astype(np.int64).tolist())):
+            if key not in seen:
+                seen[key] = len(seen)
+                want_first.append(i)
+            want_inverse.append(seen[key])
+        np.testing.assert_array_equal(first, want_first)
+        np.testing.assert_array_equal(inverse, want_inverse)

@@ -19,6 +19,7 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import InputError
@@ -88,9 +89,34 @@ def deskew(
         k = np.minimum(((dt - lo) / width).astype(np.intp), max_poses - 1)
         uniq = np.asarray(lo + (np.arange(max_poses) + 0.5) * width, dtype=float)
         inv = k
-    T = se3.exp(uniq[:, None] * xi[None, :])  # (K, 4, 4)
-    R = T[:, :3, :3][inv]
-    return np.einsum("nij,nj->ni", R, P) + T[:, :3, 3][inv]
+    # Every pose is exp(s xi) for one twist xi = (v, omega): with K = hat(omega) and theta = |omega| |s|,
+    # R(s) = I + A s K + B s^2 K^2 and its translation J(s omega) v s = s v + B s^2 K v + C s^3 K^2 v (A, B, C:
+    # se3.exp_coefficients). So each point needs omega x p and omega x (omega x p), computed once, and three
+    # scalars of its pose: no 3x3 matrix per pose or per point (a MIM_SLAM frame deskews seven times; this took
+    # 3.3 ms -> about 1 ms on 19k points with 2034 distinct times).
+    v, w = xi[:3], xi[3:]
+    A, B, C = se3.exp_coefficients(np.linalg.norm(w) * np.abs(uniq))
+    a, b, c = A * uniq, B * uniq**2, C * uniq**3
+    wv = np.cross(w, v)
+    shift = uniq[:, None] * v + b[:, None] * wv + c[:, None] * np.cross(w, wv)
+    return _move_points(P, w, a, b, shift, np.ascontiguousarray(inv, dtype=np.intp))
+
+
+@njit(cache=True)
+def _move_points(
+    P: FloatArray, w: FloatArray, a: FloatArray, b: FloatArray, shift: FloatArray, pose: NDArray[np.intp]
+) -> FloatArray:  # pragma: no cover (compiled)
+    """p + a (w x p) + b (w x (w x p)) + shift for each point, with its pose's a, b and shift."""
+    out = np.empty_like(P)
+    for i in range(P.shape[0]):
+        k = pose[i]
+        x, y, z = P[i, 0], P[i, 1], P[i, 2]
+        cx, cy, cz = w[1] * z - w[2] * y, w[2] * x - w[0] * z, w[0] * y - w[1] * x
+        dx, dy, dz = w[1] * cz - w[2] * cy, w[2] * cx - w[0] * cz, w[0] * cy - w[1] * cx
+        out[i, 0] = x + a[k] * cx + b[k] * dx + shift[k, 0]
+        out[i, 1] = y + a[k] * cy + b[k] * dy + shift[k, 1]
+        out[i, 2] = z + a[k] * cz + b[k] * dz + shift[k, 2]
+    return out
 
 
 def deskew_scan(scan: LidarScan, twist: ArrayLike, reference: Reference = "start", max_poses: int = 2048) -> LidarScan:
