@@ -4,8 +4,8 @@ KITTI's vertical-angle correction do to the mean frame-to-frame error (issue 18,
 For each angle of :func:`icpslam.datasets.kitti.correct_vertical_angle` (0; KITTI's 0.205 deg of IMLS-SLAM and
 KISS-ICP; and -0.205 deg, the same change with the wrong sign, as a control: a correction that helps should beat
 it), the mean frame-to-frame translation error on kitti_mini 01/03/05 of MIM_SLAM's default, of ``deskew: off``
-(the default before the flag) and of a finer level 2, next to small_gicp GICP frame to frame (its ``align``
-defaults; the issue's target is its figure on the uncorrected scans).
+(the default before the flag) and of two finer level-2 configurations, next to small_gicp GICP frame to frame
+(its ``align`` defaults; the issue's target is its figure on the uncorrected scans).
 
     nice -n 10 .venv/bin/python benchmarks/kitti_raw.py [--out benchmarks/results/kitti_raw.md]
 """
@@ -30,6 +30,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "default (deskew auto: azimuth times)": {},
     "deskew off": {"deskew": "off"},
     "map_voxel 0.25, level2_refine_points 4000": {"map_voxel": 0.25, "level2_refine_points": 4000},
+    "map_voxel 0.25, level2_refine_points 8000": {"map_voxel": 0.25, "level2_refine_points": 8000},
 }
 
 
