@@ -28,24 +28,48 @@ def voxel_indices(points: ArrayLike, voxel_size: float) -> tuple[IntArray, IntAr
         raise InputError(f"voxel_size must be a positive finite length (m), got {voxel_size}")
     if P.shape[0] == 0:
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    if not np.all(np.isfinite(P)):
+    # Pack the integer voxel coordinates into one int64 key (each axis gets 21 bits in 3D, 31 in 2D), compiled:
+    # NumPy's floor, cast, per-axis minimum and shifts made five passes over the points and cost as much as the
+    # hashing below.
+    flat, status = _packed_keys(np.ascontiguousarray(P), float(voxel_size), 63 // P.shape[1])
+    if status == 1:
         raise InputError("voxel downsampling: points contain NaN or inf")
-    keys = np.floor(P / voxel_size).astype(np.int64)
-    # Column by column: NumPy's axis-0 reduction of an (N, 3) array is ten times slower than three 1-D ones.
-    keys -= np.array([keys[:, d].min() for d in range(P.shape[1])], dtype=np.int64)
-    # Pack the integer voxel coordinates into one int64 key (each axis gets 21 bits in 3D, 31 in 2D).
-    bits = 63 // P.shape[1]
-    if np.any(keys >= (1 << bits)):
+    if status == 2:
         raise InputError("voxel grid too fine for the extent of the cloud (more than 2^21 voxels per axis)")
-    flat = keys[:, 0].copy()
-    for d in range(1, P.shape[1]):
-        flat = (flat << bits) | keys[:, d]
     # A hash table numbers the voxels by first appearance in one pass ("first" mode keeps the input order). It
     # replaced np.unique's sort of the keys and the argsort that renumbered its voxels, where a MIM_SLAM frame with
-    # map_voxel 0.25 m spent about a quarter of its time (the scan's and the local map's downsampling): a 131k-point
-    # scan at 0.25 m takes 4.0 ms instead of 8.8; a 0.5M-point merged local map about as long as before (45 ms).
+    # map_voxel 0.25 m spent about a quarter of its time (the scan's and the local map's downsampling). With the
+    # compiled keys, a 131k-point scan at 0.25 m took 7.2 ms instead of 24.8, a 0.5M-point merged local map 107
+    # instead of 129 (one run each on the loaded machine, load about 4).
     first, inverse = _first_by_hashing(flat)
     return first, inverse
+
+
+@njit(cache=True)
+def _packed_keys(P: FloatArray, voxel: float, bits: int) -> tuple[NDArray[np.int64], int]:  # pragma: no cover
+    """Each point's voxel coordinates floor(p / voxel), less their minimum over the cloud, packed ``bits`` per
+    axis into one int64; status 0, or 1 for a non-finite point, 2 for an axis spanning 2^bits voxels or more."""
+    n, dims = P.shape
+    lo = np.full(dims, np.inf)
+    hi = np.full(dims, -np.inf)
+    for i in range(n):
+        for d in range(dims):
+            c = P[i, d]
+            if not np.isfinite(c):
+                return np.empty(0, dtype=np.int64), 1
+            k = np.floor(c / voxel)
+            lo[d] = min(lo[d], k)
+            hi[d] = max(hi[d], k)
+    for d in range(dims):
+        if hi[d] - lo[d] >= 2.0**bits:
+            return np.empty(0, dtype=np.int64), 2
+    flat = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        key = np.int64(0)
+        for d in range(dims):
+            key = (key << bits) | np.int64(np.floor(P[i, d] / voxel) - lo[d])
+        flat[i] = key
+    return flat, 0
 
 
 @njit(cache=True)
