@@ -70,23 +70,14 @@ def so3_log(R: ArrayLike) -> FloatArray:
     return xyz * scale[..., None]
 
 
-def exp_coefficients(theta: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The scalars of the SE(3) exponential at rotation angles ``theta`` (rad, >= 0): A = sin(t) / t,
-    B = (1 - cos t) / t^2, C = (t - sin t) / t^3, so that R = I + A K + B K^2 and the left Jacobian
-    J = I + B K + C K^2 for K = hat(omega), |omega| = theta."""
-    theta = np.asarray(theta, dtype=float)
-    A, B = _sinc_terms(theta)
+def _left_jacobian(w: FloatArray) -> FloatArray:
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = hat(w)
+    _, B = _sinc_terms(theta)
     small = theta < _SERIES
     ts = np.where(small, 1.0, theta)
     t2 = theta**2
     C = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0 - t2**3 / 362880.0, (ts - np.sin(ts)) / ts**3)
-    return A, B, C
-
-
-def _left_jacobian(w: FloatArray) -> FloatArray:
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = hat(w)
-    _, B, C = exp_coefficients(theta)
     return np.eye(3) + B * K + C * (K @ K)
 
 

@@ -89,33 +89,26 @@ def deskew(
         k = np.minimum(((dt - lo) / width).astype(np.intp), max_poses - 1)
         uniq = np.asarray(lo + (np.arange(max_poses) + 0.5) * width, dtype=float)
         inv = k
-    # Every pose is exp(s xi) for one twist xi = (v, omega): with K = hat(omega) and theta = |omega| |s|,
-    # R(s) = I + A s K + B s^2 K^2 and its translation J(s omega) v s = s v + B s^2 K v + C s^3 K^2 v (A, B, C:
-    # se3.exp_coefficients). So each point needs omega x p and omega x (omega x p), computed once, and three
-    # scalars of its pose: no 3x3 matrix per pose or per point (a MIM_SLAM frame deskews seven times; this took
-    # 3.3 ms -> about 1 ms on 19k points with 2034 distinct times).
-    v, w = xi[:3], xi[3:]
-    A, B, C = se3.exp_coefficients(np.linalg.norm(w) * np.abs(uniq))
-    a, b, c = A * uniq, B * uniq**2, C * uniq**3
-    wv = np.cross(w, v)
-    shift = uniq[:, None] * v + b[:, None] * wv + c[:, None] * np.cross(w, wv)
-    return _move_points(P, w, a, b, shift, np.ascontiguousarray(inv, dtype=np.intp))
+    T = se3.exp(uniq[:, None] * xi[None, :])  # (K, 4, 4)
+    # Each point moved by its pose in a compiled loop instead of gathering a 3x3 matrix per point for einsum (3.3
+    # -> 2.0 ms on 19k points with 2034 distinct times). The sums are taken in the order NumPy 2.4's einsum takes
+    # them, so the points are the same to the bit as before: building the poses from three scalars instead of
+    # se3.exp was faster again but moved points by rounding (under 1e-10 m), and that changed the chaotic cone70
+    # stress preset's ATE on all six seeds (median 2.50 m against 1.15 m) and turns60's on one.
+    return _move_points(P, np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), inv)
 
 
 @njit(cache=True)
 def _move_points(
-    P: FloatArray, w: FloatArray, a: FloatArray, b: FloatArray, shift: FloatArray, pose: NDArray[np.intp]
+    P: FloatArray, R: FloatArray, t: FloatArray, pose: NDArray[np.intp]
 ) -> FloatArray:  # pragma: no cover (compiled)
-    """p + a (w x p) + b (w x (w x p)) + shift for each point, with its pose's a, b and shift."""
+    """R_k p + t_k for each point p, with k = pose[p]."""
     out = np.empty_like(P)
     for i in range(P.shape[0]):
         k = pose[i]
         x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        cx, cy, cz = w[1] * z - w[2] * y, w[2] * x - w[0] * z, w[0] * y - w[1] * x
-        dx, dy, dz = w[1] * cz - w[2] * cy, w[2] * cx - w[0] * cz, w[0] * cy - w[1] * cx
-        out[i, 0] = x + a[k] * cx + b[k] * dx + shift[k, 0]
-        out[i, 1] = y + a[k] * cy + b[k] * dy + shift[k, 1]
-        out[i, 2] = z + a[k] * cz + b[k] * dz + shift[k, 2]
+        for r in range(3):
+            out[i, r] = (R[k, r, 0] * x + R[k, r, 2] * z) + R[k, r, 1] * y + t[k, r]
     return out
 
 
