@@ -56,13 +56,15 @@ def test_fastlio_keyframes_hku1_below_one_percent_of_the_path(hku1: dict[str, fl
     assert hku1["ate_rmse_m"] < 0.01 * hku1["kitti_path_length_m"], hku1["ate_rmse_m"]
 
 
-# Measured on every run of benchmarks/slam3d.py --real so far: ours above small_gicp's frame-to-frame GICP on all
-# three sequences (see benchmarks/results/slam3d_real.md): the target is not reached, kept as a strict xfail so
-# that reaching it shows.
+# Ours above small_gicp's frame-to-frame GICP on 03 and 05 (benchmarks/results/kitti_raw.md): not reached there,
+# kept as a strict xfail so that reaching it shows. 01 is met since the KITTI reader marks its scans raw sweeps
+# (azimuth times under deskew auto): 0.0250 against 0.0395 m.
+_NOT_REACHED = pytest.mark.xfail(strict=True, reason="issue 18 item 7 not reached: error above small_gicp's")
+
+
 @pytest.mark.slow
 @pytest.mark.data
-@pytest.mark.parametrize("seq", ["01", "03", "05"])
-@pytest.mark.xfail(strict=True, reason="issue 18 item 7 not reached: mean frame-to-frame error above small_gicp's")
+@pytest.mark.parametrize("seq", ["01", pytest.param("03", marks=_NOT_REACHED), pytest.param("05", marks=_NOT_REACHED)])
 def test_kitti_mini_frame_to_frame_at_or_below_small_gicp(shared_data: Path, tmp_path: Path, seq: str) -> None:
     m = _run(shared_data / "lidar3d" / "kitti_mini" / "sequences" / seq, tmp_path / seq)
     assert m["frames_lost"] == 0
