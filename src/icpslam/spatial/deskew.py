@@ -19,6 +19,7 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from icpslam.errors import InputError
@@ -89,8 +90,26 @@ def deskew(
         uniq = np.asarray(lo + (np.arange(max_poses) + 0.5) * width, dtype=float)
         inv = k
     T = se3.exp(uniq[:, None] * xi[None, :])  # (K, 4, 4)
-    R = T[:, :3, :3][inv]
-    return np.einsum("nij,nj->ni", R, P) + T[:, :3, 3][inv]
+    # Each point moved by its pose in a compiled loop instead of gathering a 3x3 matrix per point for einsum (3.3
+    # -> 2.0 ms on 19k points with 2034 distinct times). The sums are taken in the order NumPy 2.4's einsum takes
+    # them, so the points are the same to the bit as before: building the poses from three scalars instead of
+    # se3.exp was faster again but moved points by rounding (under 1e-10 m), and that changed the chaotic cone70
+    # stress preset's ATE on all six seeds (median 2.50 m against 1.15 m) and turns60's on one.
+    return _move_points(P, np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), inv)
+
+
+@njit(cache=True)
+def _move_points(
+    P: FloatArray, R: FloatArray, t: FloatArray, pose: NDArray[np.intp]
+) -> FloatArray:  # pragma: no cover (compiled)
+    """R_k p + t_k for each point p, with k = pose[p]."""
+    out = np.empty_like(P)
+    for i in range(P.shape[0]):
+        k = pose[i]
+        x, y, z = P[i, 0], P[i, 1], P[i, 2]
+        for r in range(3):
+            out[i, r] = (R[k, r, 0] * x + R[k, r, 2] * z) + R[k, r, 1] * y + t[k, r]
+    return out
 
 
 def deskew_scan(scan: LidarScan, twist: ArrayLike, reference: Reference = "start", max_poses: int = 2048) -> LidarScan:
