@@ -284,6 +284,32 @@ def test_a_blind_first_match_finds_a_large_first_motion() -> None:
 
 
 @pytest.mark.slow
+def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> None:
+    """The sparse world's drop20 draw of seed 3 starts where little but the ground constrains x, y and yaw (every
+    match degenerate there), and the ground's rings, moving with the sensor, pull the horizontal motion towards
+    none: the whole scan's matches kept the first 0.6 m steps 0.15-0.17 m short, the four-sweep gap after them
+    multiplied that speed error, and the pose was 0.87 m off after 0.6 s (the seed's ATE 0.175 m). With x, y and
+    yaw from the points above the ground (``degenerate_above_ground``) it stays within 0.1 m."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    sensor = sensor_preset("hdl64e", columns=720)
+    world = WorldConfig(preset="sparse", length=300.0, laps=1)
+    sc, kept = stress_scenario("drop20", sensor, length=300.0, seed=3, world=world)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept[:6]]
+    gt = np.array([se3.inverse(scans[0].T_world_lidar) @ s.T_world_lidar for s in scans])
+    assert scans[3].stamp - scans[2].stamp > 0.35  # the gap after the first steps
+
+    def worst_position_error(cfg: MimSlamConfig) -> float:
+        slam = MimSlam(cfg)
+        E = np.array([slam.process(s).T_world_lidar for s in scans])
+        return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
+
+    assert worst_position_error(MimSlamConfig(levels=2)) < 0.1
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.5
+
+
+@pytest.mark.slow
 def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
     """A scan that fits nothing (seeded random points off the ground, stamped in sequence) passes no hypothesis:
     the frame is marked lost, logged, its keyframe's odometry edge carries the platform's motion limits as stds,
@@ -367,6 +393,39 @@ def test_stress_preset_ate_within_twice_the_regular(
     ate = stress_runs[name][0]
     regular_ate = stress_runs["regular"][0]
     assert ate <= 2.0 * regular_ate, (name, ate, regular_ate)
+
+
+SEED3 = ["regular", "drop20", "turns60"]
+
+
+@pytest.fixture(scope="module")
+def seed3_ates() -> dict[str, float]:
+    """ATE of the regular, drop20 and turns60 presets on scenario seed 3 (10 s of the sparse world, levels 1+2):
+    the draw whose start is degenerate
+    (:func:`test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground`)."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    sensor = sensor_preset("hdl64e", columns=720)
+    out = {}
+    for name in SEED3:
+        world = WorldConfig(preset="sparse", length=300.0, laps=1)
+        sc, kept = stress_scenario(name, sensor, length=300.0, seed=3, world=world)
+        sim = sc.simulator()
+        scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+        slam = MimSlam(MimSlamConfig(levels=2))
+        for s in scans:
+            slam.process(s)
+        out[name] = _ate(slam, scans)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SEED3[1:])
+def test_a_degenerate_start_stays_within_twice_the_regular(seed3_ates: dict[str, float], name: str) -> None:
+    """Seed 3's degenerate start: drop20 and turns60 were 0.175 m against the regular preset's 0.045 m (the first
+    steps' speed error multiplied by the gaps and turns); with the horizontal motion from the structure above the
+    ground both are within twice the regular preset's."""
+    assert seed3_ates[name] <= 2.0 * seed3_ates["regular"], seed3_ates
 
 
 @pytest.mark.slow

@@ -187,6 +187,13 @@ class MimSlamConfig(Config):
         "patches): a spinning sensor's ground rings move with it, so they fit the previous scan best where the "
         "sensor did not move and hold a match started from no motion there",
     )
+    degenerate_above_ground: bool = cfield(
+        True,
+        "When a level-1 or level-2 match is degenerate in x, y or yaw, register the scan's points above the ground "
+        "again from its answer and take x, y and yaw from them, z, roll and pitch from the whole scan (LeGO-LOAM's "
+        "two-step optimization): a spinning sensor's ground rings move with it and pull a weakly constrained "
+        "horizontal motion towards none",
+    )
     adaptive_threshold: bool = cfield(
         True,
         "KISS-ICP's adaptive correspondence distance (3 sigma of the past corrections), kept per level: level 1 "

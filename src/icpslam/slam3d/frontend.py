@@ -54,6 +54,8 @@ T_WORLD_FIRST = np.eye(4)
 T_WORLD_FIRST.flags.writeable = False
 MIN_BLIND_POINTS = 100
 """Fewest points above the ground for a blind level-1 match on them alone."""
+HORIZONTAL = frozenset(("x", "y", "yaw"))
+"""The axes the ground leaves to the structure above it (:meth:`FrontEnd._horizontal_above_ground`)."""
 
 # A registration that stopped for one of these gives the estimate; otherwise the frame keeps the prediction.
 USABLE = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE)
@@ -351,6 +353,8 @@ class FrontEnd:
             r = register(
                 points, target, init=V, config=cfg, target_cache=self.state.scan_targets, source_support=support
             )
+        if not prediction.blind:
+            r = self._horizontal_above_ground(r, evidence_points, target, cfg, self.state.scan_targets)
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
@@ -402,6 +406,7 @@ class FrontEnd:
             refined = self._refine(source, local, r, sweep_twist if sweep_twist is not None else twist, thr)
             if refined is not None:
                 r, points = refined
+        r = self._horizontal_above_ground(r, points, local, cfg, self.state.map_targets)
         if r.status in USABLE:
             T = r.T_target_source
             out = LevelEstimate(
@@ -626,6 +631,38 @@ class FrontEnd:
             source_support=SourceSupport(cloud, rows),
         )  # fmt: skip
         return (r, points) if r.status in USABLE else None
+
+    def _horizontal_above_ground(
+        self, r: Registration, points: FloatArray, target: FloatArray, cfg: RegistrationConfig, cache: TargetCache
+    ) -> Registration:
+        """A degenerate match's x, y and yaw from the points above the ground alone (``degenerate_above_ground``),
+        its z, roll and pitch kept: LeGO-LOAM's two-step optimization (Shan & Englot, IROS 2018, Sec. III-D: the
+        ground fixes z, roll, pitch, the other features x, y, yaw). A spinning sensor's ground rings move with it,
+        so the rings of a sparse scan pair with the target's rings at the same range: a ground point's PCA normal
+        over a ring's nearly collinear neighbours tilts towards the sensor, and that pulls the horizontal motion
+        towards none. Where little else constrains it (the weak axes of a degenerate match) this held the first
+        0.60 m step of a sparse scene at 0.43-0.47 m even when started from the truth (drop20 seed 3); the points
+        above the ground alone, from the same start, came within 2 cm. ``points`` are the registered points as
+        the registration saw them (deskewed), ``r`` the level's answer; unchanged when it is not degenerate in x,
+        y or yaw, when fewer than MIN_BLIND_POINTS of the points are above the ground, or when the
+        second registration fails or does not fix one of the weak x, y, yaw more."""
+        if not (self.config.degenerate_above_ground and r.status is Status.DEGENERATE):
+            return r
+        weak = HORIZONTAL & set(r.degenerate_axes)
+        if not weak:
+            return r
+        above = points[~segment_ground_patches(points)]
+        if above.shape[0] < MIN_BLIND_POINTS:
+            return r
+        if cfg.method == "gicp":  # GICP's source covariances want the whole cloud: point-to-plane on the subset
+            cfg = cfg.replace(method="point_to_plane")
+        step = register(above, target, init=r.T_target_source, config=cfg, target_cache=cache)
+        # The structure above the ground must fix a horizontal axis the whole scan left weak: there the weakness
+        # was relative, the ground's z, roll and pitch outweighing the rest. Where it leaves the same axes weak
+        # (a narrow view: the 70 deg cone's scans are half above the ground), it says no more than the scan.
+        if step.status not in USABLE or not HORIZONTAL & set(step.degenerate_axes) < weak:
+            return r
+        return dataclasses.replace(r, T_target_source=planar(step.T_target_source, r.T_target_source))
 
     def _blind_points(self, source: Source) -> FloatArray:
         """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
