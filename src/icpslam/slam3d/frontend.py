@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -353,17 +353,22 @@ class FrontEnd:
             r = register(
                 points, target, init=V, config=cfg, target_cache=self.state.scan_targets, source_support=support
             )
-        if not prediction.blind:
-            r = self._horizontal_above_ground(r, evidence_points, target, cfg, self.state.scan_targets)
+
+        def judged(r: Registration) -> Verdict:
+            ev = self.state.judge1.evidence(
+                r, se3.transform_points(r.T_target_source, evidence_points),
+                _model(self.state.scan_targets, target, cfg), dt=prediction.dt_s, dt_prev=prediction.dt_prev_s,
+                T_motion=r.T_target_source, T_deviation=se3.inverse(V) @ r.T_target_source,
+            )  # fmt: skip
+            return self.state.judge1.judge(ev)
+
+        verdict = judged(r)
+        if verdict.accepted and not prediction.blind:
+            r, verdict = self._horizontal_above_ground(r, verdict, evidence_points, target, cfg,
+                                                       self.state.scan_targets, judged)  # fmt: skip
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
-        ev = self.state.judge1.evidence(
-            r, se3.transform_points(r.T_target_source, evidence_points),
-            _model(self.state.scan_targets, target, cfg), dt=prediction.dt_s, dt_prev=prediction.dt_prev_s,
-            T_motion=r.T_target_source, T_deviation=se3.inverse(V) @ r.T_target_source,
-        )  # fmt: skip
-        verdict = self.state.judge1.judge(ev)
         return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r, twist=sweep_twist)
 
     def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
@@ -406,7 +411,22 @@ class FrontEnd:
             refined = self._refine(source, local, r, sweep_twist if sweep_twist is not None else twist, thr)
             if refined is not None:
                 r, points = refined
-        r = self._horizontal_above_ground(r, points, local, cfg, self.state.map_targets)
+        # The levels' agreement is evidence only when level 1 fixed every direction (a degenerate one slides).
+        agree_with_level1 = level1.accepted and level1.status is not Status.DEGENERATE
+        T_predicted = prediction.T_world_predicted
+
+        def judged(r: Registration) -> Verdict:
+            ev = self.state.judge2.evidence(
+                r, se3.transform_points(r.T_target_source, points), _model(self.state.map_targets, local, cfg),
+                dt=prediction.dt_s, dt_prev=prediction.dt_prev_s, T_motion=se3.inverse(last[1]) @ r.T_target_source,
+                T_deviation=se3.inverse(T_predicted) @ r.T_target_source,
+                T_disagreement=se3.inverse(level1.T_world_lidar) @ r.T_target_source if agree_with_level1 else None,
+            )  # fmt: skip
+            return self.state.judge2.judge(ev)
+
+        verdict = judged(r)
+        if verdict.accepted and r.status in USABLE:
+            r, verdict = self._horizontal_above_ground(r, verdict, points, local, cfg, self.state.map_targets, judged)
         if r.status in USABLE:
             T = r.T_target_source
             out = LevelEstimate(
@@ -414,15 +434,7 @@ class FrontEnd:
             )
         else:
             out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
-        # The levels' agreement is evidence only when level 1 fixed every direction (a degenerate one slides).
-        agree_with_level1 = level1.accepted and level1.status is not Status.DEGENERATE
-        ev = self.state.judge2.evidence(
-            r, se3.transform_points(r.T_target_source, points), _model(self.state.map_targets, local, cfg),
-            dt=prediction.dt_s, dt_prev=prediction.dt_prev_s, T_motion=se3.inverse(last[1]) @ r.T_target_source,
-            T_deviation=se3.inverse(prediction.T_world_predicted) @ r.T_target_source,
-            T_disagreement=se3.inverse(level1.T_world_lidar) @ r.T_target_source if agree_with_level1 else None,
-        )  # fmt: skip
-        out = dataclasses.replace(out, verdict=self.state.judge2.judge(ev), registration=r)
+        out = dataclasses.replace(out, verdict=verdict, registration=r)
         correction = se3.inverse(start) @ out.T_world_lidar
         self.state.level2_threshold.update(correction, prediction.T_last_current)
         return out
@@ -633,8 +645,9 @@ class FrontEnd:
         return (r, points) if r.status in USABLE else None
 
     def _horizontal_above_ground(
-        self, r: Registration, points: FloatArray, target: FloatArray, cfg: RegistrationConfig, cache: TargetCache
-    ) -> Registration:
+        self, r: Registration, verdict: Verdict, points: FloatArray, target: FloatArray, cfg: RegistrationConfig,
+        cache: TargetCache, judged: Callable[[Registration], Verdict],
+    ) -> tuple[Registration, Verdict]:  # fmt: skip
         """A degenerate match's x, y and yaw from the points above the ground alone (``degenerate_above_ground``),
         its z, roll and pitch kept: LeGO-LOAM's two-step optimization (Shan & Englot, IROS 2018, Sec. III-D: the
         ground fixes z, roll, pitch, the other features x, y, yaw). A spinning sensor's ground rings move with it,
@@ -643,17 +656,18 @@ class FrontEnd:
         towards none. Where little else constrains it (the weak axes of a degenerate match) this held the first
         0.60 m step of a sparse scene at 0.43-0.47 m even when started from the truth (drop20 seed 3); the points
         above the ground alone, from the same start, came within 2 cm. ``points`` are the registered points as
-        the registration saw them (deskewed), ``r`` the level's answer; unchanged when it is not degenerate in x,
+        the registration saw them (deskewed), ``r`` the level's accepted answer and ``verdict`` its judgement,
+        ``judged`` the level's judge; returns the answer and its judgement, unchanged when it is not degenerate in x,
         y or yaw, when fewer than MIN_BLIND_POINTS of the points are above the ground, or when the
         second registration fails or does not fix one of the weak x, y, yaw more."""
         if not (self.config.degenerate_above_ground and r.status is Status.DEGENERATE):
-            return r
+            return r, verdict
         weak = HORIZONTAL & set(r.degenerate_axes)
         if not weak:
-            return r
+            return r, verdict
         above = points[~segment_ground_patches(points)]
         if above.shape[0] < MIN_BLIND_POINTS:
-            return r
+            return r, verdict
         if cfg.method == "gicp":  # GICP's source covariances want the whole cloud: point-to-plane on the subset
             cfg = cfg.replace(method="point_to_plane")
         step = register(above, target, init=r.T_target_source, config=cfg, target_cache=cache)
@@ -661,8 +675,12 @@ class FrontEnd:
         # was relative, the ground's z, roll and pitch outweighing the rest. Where it leaves the same axes weak
         # (a narrow view: the 70 deg cone's scans are half above the ground), it says no more than the scan.
         if step.status not in USABLE or not HORIZONTAL & set(step.degenerate_axes) < weak:
-            return r
-        return dataclasses.replace(r, T_target_source=planar(step.T_target_source, r.T_target_source))
+            return r, verdict
+        split = dataclasses.replace(r, T_target_source=planar(step.T_target_source, r.T_target_source))
+        # Only an accepted match is split, and the split is judged as the match was (a match that started from a
+        # wrong prediction can converge above the ground to a wrong minimum near it: a 60 deg turn did).
+        checked = judged(split)
+        return (split, checked) if checked.accepted else (r, verdict)
 
     def _blind_points(self, source: Source) -> FloatArray:
         """The registered points of a blind level-1 match: those above the ground (``blind_without_ground``), or
