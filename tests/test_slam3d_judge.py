@@ -297,7 +297,8 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
     sc, kept = stress_scenario("drop20", sensor, length=300.0, seed=3, world=world)
     sim = sc.simulator()
     scans = [sim.frame(k).scan for k in kept[:6]]
-    gt = np.array([se3.inverse(scans[0].T_world_lidar) @ s.T_world_lidar for s in scans])
+    gt = np.array([s.T_world_lidar for s in scans])
+    gt = np.linalg.inv(gt[0]) @ gt
     assert scans[3].stamp - scans[2].stamp > 0.35  # the gap after the first steps
 
     def worst_position_error(cfg: MimSlamConfig) -> float:
@@ -340,21 +341,28 @@ def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
 STRESS_SWEEPS = 100  # 10 s of the sparse world at 6 m/s: 60 m
 
 
+def _stress_run(name: str, seed: int) -> tuple[MimSlam, list[LidarScan]]:
+    """The default pipeline (levels 1+2) over 10 s of stress preset ``name``'s draw ``seed`` of the sparse world."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    world = WorldConfig(preset="sparse", length=300.0, laps=1)
+    sc, kept = stress_scenario(name, sensor_preset("hdl64e", columns=720), length=300.0, seed=seed, world=world)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+    slam = MimSlam(MimSlamConfig(levels=2))
+    for s in scans:
+        slam.process(s)
+    return slam, scans
+
+
 @pytest.fixture(scope="module")
 def stress_runs() -> dict[str, tuple[float, float, dict[str, int]]]:
     """Each stress preset over the same 10 s of the same route: (ATE, path length, judgement counts)."""
-    from icpslam.sim.lidar3d import STRESS_PRESETS, WorldConfig, sensor_preset, stress_scenario
+    from icpslam.sim.lidar3d import STRESS_PRESETS
 
-    sensor = sensor_preset("hdl64e", columns=720)
     out = {}
     for name in STRESS_PRESETS:
-        world = WorldConfig(preset="sparse", length=300.0, laps=1)
-        sc, kept = stress_scenario(name, sensor, length=300.0, seed=0, world=world)
-        sim = sc.simulator()
-        scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
-        slam = MimSlam(MimSlamConfig(levels=2))
-        for s in scans:
-            slam.process(s)
+        slam, scans = _stress_run(name, seed=0)
         gt = np.array([s.T_world_lidar for s in scans])
         path = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
         out[name] = (_ate(slam, scans), path, slam.result().judgement)
@@ -401,19 +409,7 @@ def test_a_degenerate_start_stays_within_twice_the_regular() -> None:
     drop20 was 0.175 m against the regular preset's 0.045 m (the first steps' speed error multiplied by a
     four-sweep gap); with the horizontal motion from the structure above the ground it is within twice the
     regular preset's over the 10 s."""
-    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
-
-    sensor = sensor_preset("hdl64e", columns=720)
-    ates = {}
-    for name in ("regular", "drop20"):
-        world = WorldConfig(preset="sparse", length=300.0, laps=1)
-        sc, kept = stress_scenario(name, sensor, length=300.0, seed=3, world=world)
-        sim = sc.simulator()
-        scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
-        slam = MimSlam(MimSlamConfig(levels=2))
-        for s in scans:
-            slam.process(s)
-        ates[name] = _ate(slam, scans)
+    ates = {name: _ate(*_stress_run(name, seed=3)) for name in ("regular", "drop20")}
     assert ates["drop20"] <= 2.0 * ates["regular"], ates
 
 
