@@ -289,7 +289,7 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
     match degenerate there), and the ground's rings, moving with the sensor, pull the horizontal motion towards
     none: the whole scan's matches kept the first 0.6 m steps 0.15-0.17 m short, the four-sweep gap after them
     multiplied that speed error, and the pose was 0.87 m off after 0.6 s (the seed's ATE 0.175 m). With x, y and
-    yaw from the points above the ground (``degenerate_above_ground``) it stays within 0.1 m."""
+    yaw from the points above the ground (``degenerate_above_ground``, off by default) it stays within 0.1 m."""
     from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
 
     sensor = sensor_preset("hdl64e", columns=720)
@@ -306,8 +306,8 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
         E = np.array([slam.process(s).T_world_lidar for s in scans])
         return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
 
-    assert worst_position_error(MimSlamConfig(levels=2)) < 0.1
-    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.5
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=True)) < 0.1
+    assert worst_position_error(MimSlamConfig(levels=2)) > 0.5
 
 
 @pytest.mark.slow
@@ -341,15 +341,16 @@ def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
 STRESS_SWEEPS = 100  # 10 s of the sparse world at 6 m/s: 60 m
 
 
-def _stress_run(name: str, seed: int) -> tuple[MimSlam, list[LidarScan]]:
-    """The default pipeline (levels 1+2) over 10 s of stress preset ``name``'s draw ``seed`` of the sparse world."""
+def _stress_run(name: str, seed: int, config: MimSlamConfig | None = None) -> tuple[MimSlam, list[LidarScan]]:
+    """The pipeline (``config``, default: the default levels 1+2) over 10 s of stress preset ``name``'s draw ``seed``
+    of the sparse world."""
     from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
 
     world = WorldConfig(preset="sparse", length=300.0, laps=1)
     sc, kept = stress_scenario(name, sensor_preset("hdl64e", columns=720), length=300.0, seed=seed, world=world)
     sim = sc.simulator()
     scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
-    slam = MimSlam(MimSlamConfig(levels=2))
+    slam = MimSlam(config or MimSlamConfig(levels=2))
     for s in scans:
         slam.process(s)
     return slam, scans
@@ -407,9 +408,10 @@ def test_stress_preset_ate_within_twice_the_regular(
 def test_a_degenerate_start_stays_within_twice_the_regular() -> None:
     """Seed 3's degenerate start (:func:`test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground`):
     drop20 was 0.175 m against the regular preset's 0.045 m (the first steps' speed error multiplied by a
-    four-sweep gap); with the horizontal motion from the structure above the ground it is within twice the
-    regular preset's over the 10 s."""
-    ates = {name: _ate(*_stress_run(name, seed=3)) for name in ("regular", "drop20")}
+    four-sweep gap); with the horizontal motion from the structure above the ground (``degenerate_above_ground``, not
+    the default) it is within twice the regular preset's over the 10 s."""
+    cfg = MimSlamConfig(levels=2, degenerate_above_ground=True)
+    ates = {name: _ate(*_stress_run(name, seed=3, config=cfg)) for name in ("regular", "drop20")}
     assert ates["drop20"] <= 2.0 * ates["regular"], ates
 
 

@@ -188,11 +188,12 @@ class MimSlamConfig(Config):
         "sensor did not move and hold a match started from no motion there",
     )
     degenerate_above_ground: bool = cfield(
-        True,
+        False,
         "When a level-1 or level-2 match is degenerate in x, y or yaw, register the scan's points above the ground "
         "again from its answer and take x, y and yaw from them, z, roll and pitch from the whole scan (LeGO-LOAM's "
         "two-step optimization): a spinning sensor's ground rings move with it and pull a weakly constrained "
-        "horizontal motion towards none",
+        "horizontal motion towards none. Off by default: it fixes the stress presets' degenerate starts but raised the "
+        "2 km sparse sequence's ATE from 0.021 to 0.028 m",
     )
     adaptive_threshold: bool = cfield(
         True,
