@@ -284,6 +284,33 @@ def test_a_blind_first_match_finds_a_large_first_motion() -> None:
 
 
 @pytest.mark.slow
+def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> None:
+    """The sparse world's drop20 draw of seed 3 starts where little but the ground constrains x, y and yaw (every
+    match degenerate there), and the ground's rings, moving with the sensor, pull the horizontal motion towards
+    none: the whole scan's matches kept the first 0.6 m steps 0.15-0.17 m short, the four-sweep gap after them
+    multiplied that speed error, and the pose was 0.87 m off after 0.6 s (the seed's ATE 0.175 m). With x, y and
+    yaw from the points above the ground (``degenerate_above_ground``, off by default) it stays within 0.1 m."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    sensor = sensor_preset("hdl64e", columns=720)
+    world = WorldConfig(preset="sparse", length=300.0, laps=1)
+    sc, kept = stress_scenario("drop20", sensor, length=300.0, seed=3, world=world)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept[:6]]
+    gt = np.array([s.T_world_lidar for s in scans])
+    gt = np.linalg.inv(gt[0]) @ gt
+    assert scans[3].stamp - scans[2].stamp > 0.35  # the gap after the first steps
+
+    def worst_position_error(cfg: MimSlamConfig) -> float:
+        slam = MimSlam(cfg)
+        E = np.array([slam.process(s).T_world_lidar for s in scans])
+        return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
+
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=True)) < 0.1
+    assert worst_position_error(MimSlamConfig(levels=2)) > 0.5
+
+
+@pytest.mark.slow
 def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
     """A scan that fits nothing (seeded random points off the ground, stamped in sequence) passes no hypothesis:
     the frame is marked lost, logged, its keyframe's odometry edge carries the platform's motion limits as stds,
@@ -314,21 +341,29 @@ def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
 STRESS_SWEEPS = 100  # 10 s of the sparse world at 6 m/s: 60 m
 
 
+def _stress_run(name: str, seed: int, config: MimSlamConfig | None = None) -> tuple[MimSlam, list[LidarScan]]:
+    """The pipeline (``config``, default: the default levels 1+2) over 10 s of stress preset ``name``'s draw ``seed``
+    of the sparse world."""
+    from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
+
+    world = WorldConfig(preset="sparse", length=300.0, laps=1)
+    sc, kept = stress_scenario(name, sensor_preset("hdl64e", columns=720), length=300.0, seed=seed, world=world)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+    slam = MimSlam(config or MimSlamConfig(levels=2))
+    for s in scans:
+        slam.process(s)
+    return slam, scans
+
+
 @pytest.fixture(scope="module")
 def stress_runs() -> dict[str, tuple[float, float, dict[str, int]]]:
     """Each stress preset over the same 10 s of the same route: (ATE, path length, judgement counts)."""
-    from icpslam.sim.lidar3d import STRESS_PRESETS, WorldConfig, sensor_preset, stress_scenario
+    from icpslam.sim.lidar3d import STRESS_PRESETS
 
-    sensor = sensor_preset("hdl64e", columns=720)
     out = {}
     for name in STRESS_PRESETS:
-        world = WorldConfig(preset="sparse", length=300.0, laps=1)
-        sc, kept = stress_scenario(name, sensor, length=300.0, seed=0, world=world)
-        sim = sc.simulator()
-        scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
-        slam = MimSlam(MimSlamConfig(levels=2))
-        for s in scans:
-            slam.process(s)
+        slam, scans = _stress_run(name, seed=0)
         gt = np.array([s.T_world_lidar for s in scans])
         path = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
         out[name] = (_ate(slam, scans), path, slam.result().judgement)
@@ -367,6 +402,17 @@ def test_stress_preset_ate_within_twice_the_regular(
     ate = stress_runs[name][0]
     regular_ate = stress_runs["regular"][0]
     assert ate <= 2.0 * regular_ate, (name, ate, regular_ate)
+
+
+@pytest.mark.slow
+def test_a_degenerate_start_stays_within_twice_the_regular() -> None:
+    """Seed 3's degenerate start (:func:`test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground`):
+    drop20 was 0.175 m against the regular preset's 0.045 m (the first steps' speed error multiplied by a
+    four-sweep gap); with the horizontal motion from the structure above the ground (``degenerate_above_ground``, not
+    the default) it is within twice the regular preset's over the 10 s."""
+    cfg = MimSlamConfig(levels=2, degenerate_above_ground=True)
+    ates = {name: _ate(*_stress_run(name, seed=3, config=cfg)) for name in ("regular", "drop20")}
+    assert ates["drop20"] <= 2.0 * ates["regular"], ates
 
 
 @pytest.mark.slow
