@@ -258,7 +258,8 @@ def test_compiled_bad_input_and_config() -> None:
 
 def test_warm_up_compiles_every_kernel() -> None:
     nb.warm_up()
-    for fn in (nb._nearest_serial, nb._nearest_parallel, nb._plane_serial, nb._gicp_parallel, nb.plicp_associate):
+    for fn in (nb._nearest_serial, nb._nearest_parallel, nb._plane_serial, nb._gicp_parallel, nb.plicp_associate,
+               nb.gauss_newton_loop, nb.gauss_newton_step, nb.pose_delta_3d):  # fmt: skip
         assert fn.signatures, fn
 
 

@@ -28,8 +28,12 @@ from numpy.typing import NDArray
 
 from icpslam.spatial.fastkd import (
     MIN_PARALLEL_ROWS,
+    PRANGE_ONLY,
     ROW_BLOCK,
     FastKDTree,
+    _normals_at,
+    _normals_block,
+    _unknown_rows,
     knn_into,
     n_blocks,
     parallel_rows,
@@ -860,6 +864,166 @@ def gicp_system(
     return H, b, r
 
 
+# ------------------------------------------------------ point-to-plane and GICP in 3D: the whole Gauss-Newton loop
+
+# On KITTI-sized clouds (4,000 points, 6-8 iterations) the Python between the kernels above (transform, pairing,
+# the 6x6 eigh, so3_exp, the pose change: some 20 calls per iteration) was 15-19 % of a registration and all of it
+# serial. ``gauss_newton_loop`` runs ``icp._iterate``'s loop for these two methods in compiled code, on the same
+# kernels (the nearest cache's blocks, ``pairs_from_nearest``, ``fastkd.normals_at``'s blocks, those of
+# ``plane_system`` / ``gicp_system``) with the same parallel thresholds and the same stopping rules; its prange loops
+# are its own (see ``fastkd.PRANGE_ONLY``).
+
+LOOP_METHODS = {"point_to_plane": 0, "gicp": 1}
+"""The methods ``gauss_newton_loop`` runs, and their codes there."""
+
+
+@njit(cache=True)
+def gauss_newton_step(H: FloatArray, g: FloatArray, T: FloatArray, rcond: float = 1e-12) -> FloatArray:
+    """``linearize.apply_increment(T, linearize.solve_normal_equations(H, g, rcond))`` in 3D: the minimum-norm
+    solution of H delta = g (eigen-directions below rcond times the largest left unchanged), then t += dt and
+    R = Exp(dtheta) R (Rodrigues, with se3._sinc_terms' forms)."""
+    evals, evecs = np.linalg.eigh(H)
+    cutoff = rcond * max(evals[5], 0.0)
+    delta = np.zeros(6)
+    for c in range(6):
+        if evals[c] > cutoff:
+            s = 0.0
+            for a in range(6):
+                s += evecs[a, c] * g[a]
+            s /= evals[c]
+            for a in range(6):
+                delta[a] += evecs[a, c] * s
+    w0, w1, w2 = delta[3], delta[4], delta[5]
+    theta = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if theta < 1e-150:
+        A, B = 1.0, 0.5
+    else:
+        A = math.sin(theta) / theta
+        h = math.sin(theta / 2.0) / theta
+        B = 2.0 * h * h
+    # Exp(w) = I + A [w]x + B [w]x^2, with [w]x^2 = w w^T - |w|^2 I.
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    KK = _product3(K, K, False)
+    Rd = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            Rd[a, b] = (1.0 if a == b else 0.0) + A * K[a, b] + B * KK[a, b]
+    out = np.eye(4)
+    out[:3, :3] = _product3(Rd, T, False)
+    for a in range(3):
+        out[a, 3] = T[a, 3] + delta[a]
+    return out
+
+
+@njit(cache=True, inline="always")
+def _product3(A: FloatArray, B: FloatArray, transpose: bool) -> FloatArray:
+    """A[:3, :3] @ B[:3, :3] (B^T with ``transpose``), each entry summed in index order."""
+    out = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            s = 0.0
+            for c in range(3):
+                s += A[a, c] * (B[b, c] if transpose else B[c, b])
+            out[a, b] = s
+    return out
+
+
+@njit(cache=True)
+def pose_delta_3d(T_new: FloatArray, T_old: FloatArray) -> tuple[float, float]:
+    """``linearize.pose_delta`` in 3D: |t_new - t_old| and the angle of R_new R_old^T (atan2 of the skew part's
+    norm and the trace's cosine, as se3.rotation_angle)."""
+    e0, e1, e2 = T_new[0, 3] - T_old[0, 3], T_new[1, 3] - T_old[1, 3], T_new[2, 3] - T_old[2, 3]
+    R = _product3(T_new, T_old, True)
+    cos_d = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0
+    s0, s1, s2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), math.atan2(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) / 2.0, cos_d)
+
+
+@njit(cache=True, parallel=PRANGE_ONLY)
+def gauss_newton_loop(
+    pts: FloatArray, perm: IntArray, nodes: IntArray, cut: FloatArray, P: FloatArray, known: NDArray[np.bool_],
+    store: FloatArray, normal_neighbors: int, source: FloatArray, n_src: FloatArray, T0: FloatArray, method: int,
+    eps: float, max_dist: float, bound: float, margin: float, anchor: FloatArray, idx: IntArray, limits: FloatArray,
+    kernel: int, kernel_scale: float, max_iterations: int, translation_tolerance: float, rotation_tolerance: float,
+    min_correspondences: int, parallel: bool,
+) -> tuple[FloatArray, int, int, int, int]:  # fmt: skip
+    """``icp._iterate`` for point-to-plane (``method`` 0) or GICP (1, source normals ``n_src`` per source row) on
+    the 3D target ``P`` (its tree arrays first; ``known`` / ``store``: its lazily filled normals over
+    ``normal_neighbors`` points, as ``fastkd.normals_at`` fills them) from ``T0``: (T, iterations, status code,
+    reason, pairs of the last association), codes as :func:`plicp_loop`'s (no repeat rule: these are Gauss-Newton
+    methods). The nearest cache (``anchor``, ``idx``, ``limits``, ``bound``, ``margin``: a ``NearestCache``'s
+    arrays, filled here) is searched afresh at the first iteration. ``parallel``: threads allowed; each batch then
+    runs its blocks in parallel from ``fastkd.MIN_PARALLEL_ROWS`` rows, as the kernels' Python wrappers decide (the
+    same blocks either way: the same bits)."""
+    n = source.shape[0]
+    out_d = np.empty(n)
+    out_i = np.empty(n, np.intp)
+    T = T0.copy()
+    for it in range(1, max_iterations + 1):
+        src_w = transform_points(source, T)
+        fresh = it == 1
+        if parallel and n >= MIN_PARALLEL_ROWS:
+            for blk in prange(n_blocks(n)):
+                _nearest_block(pts, perm, nodes, cut, P, src_w, blk, anchor, idx, limits, max_dist, bound, margin,
+                               fresh, out_d, out_i)  # fmt: skip
+        else:
+            for blk in range(n_blocks(n)):
+                _nearest_block(pts, perm, nodes, cut, P, src_w, blk, anchor, idx, limits, max_dist, bound, margin,
+                               fresh, out_d, out_i)  # fmt: skip
+        src, tgt, dist, q = pairs_from_nearest(P, out_d, out_i)
+        K = src.size
+        if K < min_correspondences:
+            return T, it - 1, 2, 2, K
+        par = parallel and K >= MIN_PARALLEL_ROWS
+        if par:  # fastkd.normals_at: the new rows first, in parallel when there are many
+            new = _unknown_rows(tgt, known)
+            if new.size:
+                fresh_n = np.empty((new.size, 3))
+                if new.size >= MIN_PARALLEL_ROWS:
+                    for blk in prange(n_blocks(new.size)):
+                        _normals_block(P, pts, nodes, cut, new, normal_neighbors, blk, fresh_n)
+                else:
+                    for blk in range(n_blocks(new.size)):
+                        _normals_block(P, pts, nodes, cut, new, normal_neighbors, blk, fresh_n)
+                for r in range(new.size):
+                    for d in range(3):
+                        store[new[r], d] = fresh_n[r, d]
+        nrm = _normals_at(P, pts, nodes, cut, tgt, normal_neighbors, known, store)
+        if kernel != 0:
+            # The method's residuals (PointToPlane.residuals, Gicp.residuals) under the robust kernel.
+            w = _kernel_weights(kernel, plane_residuals(src_w, src, q, nrm) if method == 0 else dist, kernel_scale)
+            if not np.any(w > 0):
+                return T, it - 1, 2, 3, K
+        else:
+            w = np.ones(K)
+        n_parts = max((K + BLOCK - 1) // BLOCK, 1)
+        parts = np.zeros((n_parts, 6, 7))
+        r_out = np.empty(K)
+        if par:
+            for blk in prange(n_parts):
+                stop = min((blk + 1) * BLOCK, K)
+                if method == 0:
+                    _plane_block(source, T, src, q, nrm, w, blk * BLOCK, stop, parts[blk])
+                else:
+                    _gicp_block(source, T, src, q, n_src, nrm, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+        else:
+            for blk in range(n_parts):
+                stop = min((blk + 1) * BLOCK, K)
+                if method == 0:
+                    _plane_block(source, T, src, q, nrm, w, blk * BLOCK, stop, parts[blk])
+                else:
+                    _gicp_block(source, T, src, q, n_src, nrm, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+        H, g = _sum_blocks(parts)
+        T_new = gauss_newton_step(H, g, T)
+        if not np.all(np.isfinite(T_new)):
+            return T, it, 3, 4, K
+        dt, dr = pose_delta_3d(T_new, T)
+        T = T_new
+        if dt < translation_tolerance and dr < rotation_tolerance:
+            return T, it, 0, 0, K
+    return T, max_iterations, 1, 0, 0
+
+
 def warm_up(n_threads: int = 2) -> None:
     """Compile (or load from the cache) every kernel here and in ``spatial.fastkd``, 2D and 3D, serial and
     parallel, so that the first registration does not pay it."""
@@ -879,6 +1043,11 @@ def warm_up(n_threads: int = 2) -> None:
             cache.query(tree, P, True, t)
             plane_system(P, np.eye(D + 1), src, P, nrm, np.ones(K), t)
             gicp_system(P, np.eye(D + 1), src, P, nrm, nrm, np.ones(K), 1e-3, t)
+        if D == 3:  # the whole 3D loop (one compilation covers both methods, serial and parallel)
+            nn = NearestCache.empty(tree, P, 1.0, 1.1)
+            gauss_newton_loop(*tree.arrays, P, np.zeros(K, np.bool_), np.zeros_like(P), 10, P, nrm, np.eye(4), 0, 1e-3,
+                              1.0, nn.bound, nn.margin, nn.anchor, nn.idx, nn.limits, 1, 0.1, 2, 1e-6,
+                              1e-6, 6, True)  # fmt: skip
     P2 = np.column_stack([np.cos(np.linspace(0, 3, 50)), np.sin(np.linspace(0, 3, 50))])
     seg = P2[1:] - P2[:-1]
     length = np.sqrt((seg**2).sum(1))

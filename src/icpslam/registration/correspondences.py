@@ -38,7 +38,7 @@ class TargetModel:
     _known: NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.tree = FastKDTree(self.points) if self.compiled else KDTree(self.points)
+        self.tree = FastKDTree(self.points, workers=self.workers) if self.compiled else KDTree(self.points)
 
     def query_nearest(self, queries: FloatArray, max_dist: float) -> tuple[FloatArray, IntArray]:
         """Exact nearest target point of each query row within ``max_dist`` (strictly closer), as
@@ -62,6 +62,24 @@ class TargetModel:
             c = self._nn = _NearestCache.search(self, Q, max_dist)
             return c.answer(Q)
         return c.update(self, Q)
+
+    def compiled_nearest_cache(self, queries: FloatArray, max_dist: float) -> nb.NearestCache:
+        """An empty compiled nearest cache for the rows ``queries`` (their first positions) within ``max_dist``,
+        installed as this model's: a compiled loop fills it (its first search is fresh), and later
+        :meth:`query_nearest` calls on the same rows and distance reuse its answers."""
+        assert isinstance(self.tree, FastKDTree)
+        cc = self._nn_compiled = nb.NearestCache.empty(self.tree, queries, max_dist, _SEARCH_SLACK)
+        return cc
+
+    def normal_store(self) -> tuple[NDArray[np.bool_], FloatArray] | None:
+        """The compiled backend's lazily filled normals (flags of the rows computed, their normals), for compiled
+        loops to fill as :meth:`normals_at` does; None when :meth:`normals_at` answers otherwise (the NumPy
+        backend, or the full eigen-decomposition already computed) or before its first call."""
+        if "eigen" in self.__dict__ or not isinstance(self.tree, FastKDTree):
+            return None
+        if self._known is None or self._some_normals is None:
+            return None
+        return self._known, self._some_normals
 
     def forget_queries(self) -> None:
         """Drop the nearest-neighbour answers of the last query rows (before the model serves another source)."""

@@ -84,13 +84,18 @@ class Gicp(IcpMethod):
             k = min(self.config.normal_neighbors, cloud.shape[0])
             if cloud.shape[0] < cloud.shape[1] or k < cloud.shape[1]:
                 estimate_covariances(cloud, k=self.config.normal_neighbors)  # raises the reference's InputError
-            self._n_src = FastKDTree(cloud).normals(rows, k, self.threads)
+            self._n_src = FastKDTree(cloud, workers=self.threads).normals(rows, k, self.threads)
             return
         eps = self.config.gicp_epsilon
         # The target's eigen-decomposition is shared with its normals (degeneracy analysis).
         self._C_tgt = regularize_plane(model.covariances, eps, model.eigen[1])
         cov_src, _ = estimate_covariances(cloud, k=self.config.normal_neighbors, workers=self.config.workers, rows=rows)
         self._C_src = regularize_plane(cov_src, eps)
+
+    @property
+    def source_normals(self) -> FloatArray:
+        """The compiled backend's source normals (one per source row) of the last :meth:`prepare`."""
+        return self._n_src
 
     def _mahalanobis(self, m: Matches, T: FloatArray) -> FloatArray:
         D = T.shape[0] - 1

@@ -33,7 +33,7 @@ from icpslam.registration.point_to_line import PointToLine
 from icpslam.registration.point_to_plane import PointToPlane
 from icpslam.registration.point_to_point import PointToPoint
 from icpslam.registration.result import Registration, Status
-from icpslam.spatial.fastkd import FastKDTree
+from icpslam.spatial.fastkd import MIN_PARALLEL_ROWS, FastKDTree, parallel_rows
 from icpslam.spatial.preprocess import finite_mask
 from icpslam.spatial.voxel import voxel_downsample
 
@@ -300,16 +300,68 @@ def _register_loop(impl: IcpMethod, src: FloatArray, tgt: FloatArray, T: FloatAr
         cfg.kernel_scale, cfg.max_iterations, cfg.translation_tolerance, cfg.rotation_tolerance,
         cfg.min_correspondences, cfg.kernel == "none" and cfg.stop_on_repeated_correspondences,
     )  # fmt: skip
+    res = _loop_result(cfg, T_end, iters, code, reason, period, pairs, cfg.max_correspondence_distance)
+    return _finish(impl, src, model, res, (iters,))
+
+
+def _loop_result(
+    cfg: RegistrationConfig, T: FloatArray, iters: int, code: int, reason: int, period: int, pairs: int,
+    max_dist: float,
+) -> _LevelResult:  # fmt: skip
+    """The :class:`_LevelResult` of a compiled loop (``plicp_loop``, ``gauss_newton_loop``): its status code and
+    reason as :func:`_iterate`'s status and message."""
     status = Status(nb.PLICP_LOOP_STATUS[code])
     message = {
         0: "step below tolerance" if status is Status.CONVERGED else f"no convergence in {cfg.max_iterations}",
         1: "correspondence set " + ("repeated" if period == 1 else f"cycled with period {period}"),
-        2: f"{pairs} pairs within {cfg.max_correspondence_distance:g} m at iteration {iters + 1}, "
-        f"need {cfg.min_correspondences}",
+        2: f"{pairs} pairs within {max_dist:g} m at iteration {iters + 1}, need {cfg.min_correspondences}",
         3: "robust kernel gave every pair weight 0",
         4: "the step produced a non-finite transform",
     }[reason]
-    return _finish(impl, src, model, _LevelResult(T_end, iters, status, message), (iters,))
+    return _LevelResult(T, iters, status, message)
+
+
+def _fused(impl: IcpMethod, model: TargetModel) -> bool:
+    """Whether a level's :func:`_iterate` runs in :func:`compiled.gauss_newton_loop`: point-to-plane or GICP on 3D
+    clouds with the numba backend, every pair kept (no duplicate rejection or trimming), the target's normals in the
+    compiled store."""
+    cfg = impl.config
+    return (
+        impl.compiled
+        and model.dim == 3
+        and cfg.method in nb.LOOP_METHODS
+        and not cfg.reject_duplicates
+        and cfg.trim_fraction >= 1.0
+        and model.normal_store() is not None
+    )
+
+
+def _iterate_fused(
+    impl: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float
+) -> _LevelResult:
+    """:func:`_iterate` in compiled code (:func:`compiled.gauss_newton_loop`); the loop's nearest cache stays the
+    model's, so :func:`_finish` answers most rows from it."""
+    cfg = impl.config
+    store = model.normal_store()
+    assert store is not None and isinstance(model.tree, FastKDTree)
+    known, normals = store
+    cc = model.compiled_nearest_cache(_transformed(impl, source, T), max_dist)
+    n_src = impl.source_normals if isinstance(impl, Gicp) else np.empty((0, 3))
+    T_end, iters, code, reason, pairs = nb.gauss_newton_loop(
+        *model.tree.arrays, model.points, known, normals, min(cfg.normal_neighbors, model.points.shape[0]), source,
+        n_src, np.ascontiguousarray(T), nb.LOOP_METHODS[cfg.method], cfg.gicp_epsilon, max_dist, cc.bound, cc.margin,
+        cc.anchor, cc.idx, cc.limits, nb.KERNEL_CODES[cfg.kernel], cfg.kernel_scale, cfg.max_iterations,
+        cfg.translation_tolerance, cfg.rotation_tolerance, cfg.min_correspondences,
+        parallel_rows(MIN_PARALLEL_ROWS, impl.threads),
+    )  # fmt: skip
+    return _loop_result(cfg, T_end, iters, code, reason, 0, pairs, max_dist)
+
+
+def _level(impl: IcpMethod, source: FloatArray, model: TargetModel, T: FloatArray, max_dist: float) -> _LevelResult:
+    """One level's iteration: compiled whole where :func:`_fused` allows, else :func:`_iterate`."""
+    if _fused(impl, model):
+        return _iterate_fused(impl, source, model, T, max_dist)
+    return _iterate(impl, source, model, T, max_dist)
 
 
 def _register(
@@ -328,7 +380,7 @@ def _register(
         model_l = cache.model(tgt, voxel, impl)
         impl.prepare(model_l, s_l)
         dist = max(cfg.max_correspondence_distance, cfg.pyramid_distance_factor * voxel)
-        res_l = _iterate(impl, s_l, model_l, T, dist)
+        res_l = _level(impl, s_l, model_l, T, dist)
         level_iters.append(res_l.iterations)
         if res_l.status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             T = res_l.T
@@ -337,7 +389,7 @@ def _register(
         impl.prepare(model, src, support)
     except InputError as exc:
         return _failed(T, Status.DEGENERATE, str(exc), cfg.method)
-    res = _iterate(impl, src, model, T, cfg.max_correspondence_distance)
+    res = _level(impl, src, model, T, cfg.max_correspondence_distance)
     level_iters.append(res.iterations)
     return _finish(impl, src, model, res, tuple(level_iters))
 

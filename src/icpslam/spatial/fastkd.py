@@ -22,6 +22,7 @@ them all ahead of use.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -39,6 +40,14 @@ LEAF_SIZE = 16
 # cores are shared).
 MIN_PARALLEL_ROWS = 1024
 ROW_BLOCK = 64  # rows per task of a batch (serial and parallel drivers alike)
+# numba's parallel transforms for functions that only want their prange loops: the others (array expressions,
+# allocations, reductions) would turn small operations into parallel regions, each costing more than its work.
+# A function with threads of its own runs its prange loops itself rather than calling the parallel drivers: a cached
+# serial function calling a cached parallel one can crash when loaded from the cache (numba issue 8578).
+PRANGE_ONLY: Any = {  # Any: numba's type stubs take only a bool (numba itself also takes these options)
+    "prange": True, "comprehension": False, "reduction": False, "inplace_binop": False, "setitem": False,
+    "numpy": False, "stencil": False, "fusion": False,
+}  # fmt: skip
 _STACK = 128  # depth-first stack of a query: the tree depth is at most log2(n) + 1 < 64 levels, two entries each
 
 
@@ -85,6 +94,83 @@ def _select(perm: IntArray, pts: FloatArray, lo: int, hi: int, kth: int, dim: in
             return
 
 
+@njit(cache=True, inline="always")
+def _bounding_box(points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray) -> None:
+    """box[0] = smallest, box[1] = largest coordinates of the points perm[lo:hi]."""
+    box[0, :] = np.inf
+    box[1, :] = -np.inf
+    for i in range(lo, hi):
+        for d in range(points.shape[1]):
+            v = points[perm[i], d]
+            box[0, d] = min(box[0, d], v)
+            box[1, d] = max(box[1, d], v)
+
+
+@njit(cache=True, inline="always")
+def _split_node(
+    points: FloatArray, perm: IntArray, lo: int, hi: int, leaf_size: int, box: FloatArray, left_box: FloatArray,
+    right_box: FloatArray,
+) -> tuple[int, int]:  # fmt: skip
+    """Split the node of perm[lo:hi] (bounding box ``box``) at the median along the longest side of its box
+    (perm[lo:hi] reordered): (axis, mid), the children's boxes into ``left_box``, ``right_box`` (whose entries along
+    the axis are the node's cut); axis -1 for a leaf (at most ``leaf_size`` points, or all equal)."""
+    D = points.shape[1]
+    dim = 0
+    for d in range(1, D):
+        if box[1, d] - box[0, d] > box[1, dim] - box[0, dim]:
+            dim = d
+    if hi - lo <= leaf_size or box[1, dim] - box[0, dim] <= 0.0:
+        return -1, 0
+    mid = lo + (hi - lo) // 2
+    _select(perm, points, lo, hi, mid, dim)
+    # The children's boxes in the scans that find the cut (the child then needs no pass of its own).
+    _bounding_box(points, perm, lo, mid, left_box)
+    _bounding_box(points, perm, mid, hi, right_box)
+    return dim, mid
+
+
+@njit(cache=True, inline="always")
+def _capacity(n: int, leaf_size: int) -> int:
+    """An upper bound on the node count of a tree on n points (every leaf holds at least half a leaf)."""
+    return 2 * (n // max((leaf_size + 1) // 2, 1) + 1) + 1
+
+
+@njit(cache=True)
+def _build_nodes(
+    points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray, leaf_size: int, nodes: IntArray,
+    cut: FloatArray, base: int,
+) -> int:  # fmt: skip
+    """The subtree of perm[lo:hi] (bounding box ``box``), depth first (left child first), into ``nodes`` / ``cut``
+    (its root in row 0, each node's children numbered when it is split, child ids stored plus ``base``); returns its
+    node count."""
+    D = points.shape[1]
+    boxes = np.empty((nodes.shape[0] + 2, 2, D))  # + 2: the children views of the last node (a leaf)
+    boxes[0] = box
+    nodes[0, 0], nodes[0, 1] = lo, hi
+    count = 1
+    stack = np.empty(_STACK, dtype=np.intp)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        left, right = count, count + 1
+        dim, mid = _split_node(points, perm, nodes[node, 0], nodes[node, 1], leaf_size, boxes[node], boxes[left],
+                               boxes[right])  # fmt: skip
+        if dim < 0:
+            nodes[node, 2] = nodes[node, 3] = nodes[node, 4] = -1
+            continue
+        count += 2
+        nodes[left, 0], nodes[left, 1] = nodes[node, 0], mid
+        nodes[right, 0], nodes[right, 1] = mid, nodes[node, 1]
+        nodes[node, 2], nodes[node, 3], nodes[node, 4] = left + base, right + base, dim
+        cut[node, 0], cut[node, 1] = boxes[left, 1, dim], boxes[right, 0, dim]
+        stack[top] = right
+        stack[top + 1] = left
+        top += 2
+    return count
+
+
 @njit(cache=True)
 def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
     """Tree arrays: the points in tree order, their original rows, per node (lo, hi, left, right, split axis) with
@@ -94,57 +180,123 @@ def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, In
     Each node splits at the median along the longest side of its points' bounding box."""
     n, D = points.shape
     perm = np.arange(n)
-    half = max((leaf_size + 1) // 2, 1)
-    max_nodes = 2 * (n // half + 1) + 1
+    max_nodes = _capacity(n, leaf_size)
     nodes = np.empty((max_nodes, 5), dtype=np.intp)
     cut = np.zeros((max_nodes, 2))
-    lo_box = np.empty(D)
-    hi_box = np.empty(D)
-    nodes[0, 0], nodes[0, 1] = 0, n
-    count = 1
-    stack = np.empty(_STACK, dtype=np.intp)
-    stack[0] = 0
-    top = 1
-    while top > 0:
-        top -= 1
-        node = stack[top]
-        lo, hi = nodes[node, 0], nodes[node, 1]
-        lo_box[:] = np.inf
-        hi_box[:] = -np.inf
-        for i in range(lo, hi):
-            for d in range(D):
-                v = points[perm[i], d]
-                lo_box[d] = min(lo_box[d], v)
-                hi_box[d] = max(hi_box[d], v)
-        dim = 0
-        for d in range(1, D):
-            if hi_box[d] - lo_box[d] > hi_box[dim] - lo_box[dim]:
-                dim = d
-        if hi - lo <= leaf_size or hi_box[dim] - lo_box[dim] <= 0.0:
-            nodes[node, 2] = nodes[node, 3] = nodes[node, 4] = -1
-            continue
-        mid = lo + (hi - lo) // 2
-        _select(perm, points, lo, hi, mid, dim)
-        left_max = -np.inf
-        for i in range(lo, mid):
-            left_max = max(left_max, points[perm[i], dim])
-        right_min = np.inf
-        for i in range(mid, hi):
-            right_min = min(right_min, points[perm[i], dim])
-        left, right = count, count + 1
-        count += 2
-        nodes[left, 0], nodes[left, 1] = lo, mid
-        nodes[right, 0], nodes[right, 1] = mid, hi
-        nodes[node, 2], nodes[node, 3], nodes[node, 4] = left, right, dim
-        cut[node, 0], cut[node, 1] = left_max, right_min
-        stack[top] = right
-        stack[top + 1] = left
-        top += 2
+    box = np.empty((2, D))
+    _bounding_box(points, perm, 0, n, box)
+    count = _build_nodes(points, perm, 0, n, box, leaf_size, nodes, cut, 0)
     ordered = np.empty((n, D))
     for i in range(n):
         for d in range(D):
             ordered[i, d] = points[perm[i], d]
     return ordered, perm, nodes[:count].copy(), cut[:count].copy()
+
+
+@njit(cache=True, parallel=PRANGE_ONLY)
+def _build_split(
+    points: FloatArray, leaf_size: int, levels: int
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:  # fmt: skip
+    """:func:`_build`'s arrays, to the bit, with the subtrees below the first ``levels`` levels built in parallel.
+
+    The nodes of the first levels are split here (breadth first), the subtrees below them in parallel
+    (disjoint ranges of perm, the same splits as the serial build), then the nodes are numbered
+    in the serial build's order (depth first, left child first, children numbered when their parent is split)."""
+    n, D = points.shape
+    perm = np.arange(n)
+    n_top = (1 << levels) - 1  # nodes above the subtrees' roots
+    sub_lo = np.empty(1 << levels, np.intp)
+    sub_hi = np.empty(1 << levels, np.intp)
+    sub_box = np.empty((1 << levels, 2, D))
+    top_nodes = np.empty((n_top, 5), np.intp)
+    top_cut = np.zeros((n_top, 2))
+    top_box = np.empty((n_top, 2, D))
+    child_box = np.empty((2, 2, D))
+    depth = np.zeros(n_top, np.intp)
+    _bounding_box(points, perm, 0, n, top_box[0])
+    top_nodes[0, 0], top_nodes[0, 1] = 0, n
+    count, n_sub, q = 1, 0, 0
+    while q < count:
+        a, b = top_nodes[q, 0], top_nodes[q, 1]
+        dim, mid = _split_node(points, perm, a, b, leaf_size, top_box[q], child_box[0], child_box[1])
+        if dim < 0:
+            top_nodes[q, 2] = top_nodes[q, 3] = top_nodes[q, 4] = -1
+        else:
+            top_nodes[q, 4] = dim
+            top_cut[q, 0], top_cut[q, 1] = child_box[0, 1, dim], child_box[1, 0, dim]
+            for side in range(2):
+                c_lo, c_hi = (a, mid) if side == 0 else (mid, b)
+                if depth[q] + 1 < levels:
+                    top_nodes[count, 0], top_nodes[count, 1] = c_lo, c_hi
+                    top_box[count] = child_box[side]
+                    depth[count] = depth[q] + 1
+                    top_nodes[q, 2 + side] = count
+                    count += 1
+                else:  # a subtree's root: -2 - its index until its row is known
+                    sub_lo[n_sub], sub_hi[n_sub] = c_lo, c_hi
+                    sub_box[n_sub] = child_box[side]
+                    top_nodes[q, 2 + side] = -2 - n_sub
+                    n_sub += 1
+        q += 1
+    offset = np.empty(n_sub + 1, np.intp)
+    offset[0] = n_top
+    for f in range(n_sub):
+        offset[f + 1] = offset[f] + _capacity(sub_hi[f] - sub_lo[f], leaf_size)
+    tmp_nodes = np.empty((offset[n_sub], 5), np.intp)
+    tmp_cut = np.zeros((offset[n_sub], 2))
+    for t in range(count):
+        for c in range(5):
+            v = top_nodes[t, c]
+            tmp_nodes[t, c] = offset[-2 - v] if (c == 2 or c == 3) and v <= -2 else v
+        tmp_cut[t, 0], tmp_cut[t, 1] = top_cut[t, 0], top_cut[t, 1]
+    # The subtrees below, one task each: disjoint ranges of perm and of the node arrays.
+    for f in prange(n_sub):
+        a, b = offset[f], offset[f + 1]
+        _build_nodes(points, perm, sub_lo[f], sub_hi[f], sub_box[f], leaf_size, tmp_nodes[a:b], tmp_cut[a:b], a)
+    # Number the nodes as the serial build does.
+    new_id = np.full(offset[n_sub], -1, np.intp)
+    new_id[0] = 0
+    total = 1
+    stack = np.empty(_STACK, dtype=np.intp)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        t = stack[top]
+        if tmp_nodes[t, 2] >= 0:
+            new_id[tmp_nodes[t, 2]], new_id[tmp_nodes[t, 3]] = total, total + 1
+            total += 2
+            stack[top] = tmp_nodes[t, 3]
+            stack[top + 1] = tmp_nodes[t, 2]
+            top += 2
+    nodes = np.empty((total, 5), np.intp)
+    cut = np.zeros((total, 2))
+    for t in range(offset[n_sub]):
+        u = new_id[t]
+        if u < 0:
+            continue
+        nodes[u, 0], nodes[u, 1], nodes[u, 4] = tmp_nodes[t, 0], tmp_nodes[t, 1], tmp_nodes[t, 4]
+        leaf = tmp_nodes[t, 2] < 0
+        nodes[u, 2] = -1 if leaf else new_id[tmp_nodes[t, 2]]
+        nodes[u, 3] = -1 if leaf else new_id[tmp_nodes[t, 3]]
+        cut[u, 0], cut[u, 1] = tmp_cut[t, 0], tmp_cut[t, 1]
+    ordered = np.empty((n, D))
+    for blk in prange(n_blocks(n)):
+        for i in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, n)):
+            for d in range(D):
+                ordered[i, d] = points[perm[i], d]
+    return ordered, perm, nodes, cut
+
+
+def build_arrays(
+    points: FloatArray, leaf_size: int = LEAF_SIZE, workers: int = 1
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """The tree arrays of :func:`_build` (the same bits), its subtrees in parallel when ``workers`` allow and there
+    are ``MIN_PARALLEL_ROWS`` points or more: one level split serially per doubling of the thread count."""
+    if not parallel_rows(points.shape[0], workers):
+        return _build(points, leaf_size)
+    levels = max(1, math.ceil(math.log2(resolve_threads(workers))))
+    return _build_split(points, leaf_size, min(levels, 6))
 
 
 @njit(cache=True, inline="always")
@@ -511,14 +663,14 @@ def _unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
 class FastKDTree:
     """Compiled K-D tree on an (N, D) point set (D = 2 or 3), with a lazily filled normal per point."""
 
-    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE) -> None:
+    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE, workers: int = 1) -> None:
         P = np.ascontiguousarray(points, dtype=float)
         if P.ndim != 2 or P.shape[0] == 0 or P.shape[1] not in (2, 3):
             raise InputError(f"FastKDTree needs a non-empty (N, 2) or (N, 3) array, got shape {P.shape}")
         if not np.all(np.isfinite(P)):
             raise InputError("FastKDTree: points contain NaN or inf")
         self.points = P
-        self.pts, self.perm, self.nodes, self.cut = _build(P, leaf_size)
+        self.pts, self.perm, self.nodes, self.cut = build_arrays(P, leaf_size, workers)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -586,6 +738,7 @@ def warm_up(n_threads: int = 2) -> None:
         P = rng.normal(size=(MIN_PARALLEL_ROWS, D))
         tree = FastKDTree(P)
         for threads in (1, max(2, n_threads)):
+            FastKDTree(P, workers=threads)  # the parallel build where threads allow
             tree.query(P, k=2, distance_upper_bound=1.0, workers=threads)
             tree.normals(np.arange(len(P)), 10, workers=threads)
         normals_at(tree, np.arange(8), 10, np.zeros(len(P), dtype=bool), np.zeros_like(P))
