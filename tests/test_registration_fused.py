@@ -14,8 +14,6 @@ from icpslam.registration import Registration, RegistrationConfig, icp, register
 from icpslam.registration import compiled as nb
 from icpslam.registration.correspondences import TargetModel
 from icpslam.registration.icp import METHODS, _fused
-from icpslam.spatial import fastkd
-from icpslam.spatial.fastkd import MIN_PARALLEL_ROWS, FastKDTree
 
 FUSED = ("point_to_plane", "gicp")
 
@@ -152,29 +150,3 @@ def test_gauss_newton_step_and_pose_delta_equal_numpy() -> None:
         np.testing.assert_allclose(nb.pose_delta_3d(T2, T), pose_delta(T2, T), rtol=1e-12, atol=1e-15)
     T = np.eye(4)
     assert np.array_equal(nb.gauss_newton_step(np.zeros((6, 6)), np.zeros(6), T), T)  # zero system: no step
-
-
-def _clouds() -> list[np.ndarray]:
-    rng = np.random.default_rng(0)
-    out = [rng.normal(size=(n, D)) for n in (1, 17, 1024, 5000) for D in (2, 3)]
-    out.append(np.repeat(rng.normal(size=(50, 3)), 60, axis=0))  # repeated points (leaves of equal points)
-    out.append(np.zeros((2000, 3)))  # one point, many times: the root is a leaf
-    out.append(np.column_stack([rng.normal(size=3000), np.zeros(3000), np.zeros(3000)]))  # a line
-    out.append(_street(rng, 4000))
-    return out
-
-
-@pytest.mark.parametrize("levels", [1, 2, 3])
-def test_parallel_tree_build_is_the_serial_one(levels: int) -> None:
-    for P in _clouds():
-        serial = fastkd._build(P, fastkd.LEAF_SIZE)
-        split = fastkd._build_split(P, fastkd.LEAF_SIZE, levels)
-        for a, b in zip(serial, split, strict=True):
-            assert a.dtype == b.dtype and np.array_equal(a, b)
-    P = _clouds()[-1]
-    one, two = FastKDTree(P), FastKDTree(P, workers=2)
-    assert len(P) >= MIN_PARALLEL_ROWS
-    assert all(np.array_equal(a, b) for a, b in zip(one.arrays, two.arrays, strict=True))
-    d1, i1 = one.query(P[:100] + 0.01, k=3)
-    d2, i2 = two.query(P[:100] + 0.01, k=3)
-    assert np.array_equal(i1, i2) and np.array_equal(d1, d2)

@@ -38,7 +38,7 @@ class TargetModel:
     _known: NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.tree = FastKDTree(self.points, workers=self.workers) if self.compiled else KDTree(self.points)
+        self.tree = FastKDTree(self.points) if self.compiled else KDTree(self.points)
 
     def query_nearest(self, queries: FloatArray, max_dist: float) -> tuple[FloatArray, IntArray]:
         """Exact nearest target point of each query row within ``max_dist`` (strictly closer), as

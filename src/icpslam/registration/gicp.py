@@ -84,7 +84,7 @@ class Gicp(IcpMethod):
             k = min(self.config.normal_neighbors, cloud.shape[0])
             if cloud.shape[0] < cloud.shape[1] or k < cloud.shape[1]:
                 estimate_covariances(cloud, k=self.config.normal_neighbors)  # raises the reference's InputError
-            self._n_src = FastKDTree(cloud, workers=self.threads).normals(rows, k, self.threads)
+            self._n_src = FastKDTree(cloud).normals(rows, k, self.threads)
             return
         eps = self.config.gicp_epsilon
         # The target's eigen-decomposition is shared with its normals (degeneracy analysis).

@@ -193,112 +193,6 @@ def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, In
     return ordered, perm, nodes[:count].copy(), cut[:count].copy()
 
 
-@njit(cache=True, parallel=PRANGE_ONLY)
-def _build_split(
-    points: FloatArray, leaf_size: int, levels: int
-) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:  # fmt: skip
-    """:func:`_build`'s arrays, to the bit, with the subtrees below the first ``levels`` levels built in parallel.
-
-    The nodes of the first levels are split here (breadth first), the subtrees below them in parallel
-    (disjoint ranges of perm, the same splits as the serial build), then the nodes are numbered
-    in the serial build's order (depth first, left child first, children numbered when their parent is split)."""
-    n, D = points.shape
-    perm = np.arange(n)
-    n_top = (1 << levels) - 1  # nodes above the subtrees' roots
-    sub_lo = np.empty(1 << levels, np.intp)
-    sub_hi = np.empty(1 << levels, np.intp)
-    sub_box = np.empty((1 << levels, 2, D))
-    top_nodes = np.empty((n_top, 5), np.intp)
-    top_cut = np.zeros((n_top, 2))
-    top_box = np.empty((n_top, 2, D))
-    child_box = np.empty((2, 2, D))
-    depth = np.zeros(n_top, np.intp)
-    _bounding_box(points, perm, 0, n, top_box[0])
-    top_nodes[0, 0], top_nodes[0, 1] = 0, n
-    count, n_sub, q = 1, 0, 0
-    while q < count:
-        a, b = top_nodes[q, 0], top_nodes[q, 1]
-        dim, mid = _split_node(points, perm, a, b, leaf_size, top_box[q], child_box[0], child_box[1])
-        if dim < 0:
-            top_nodes[q, 2] = top_nodes[q, 3] = top_nodes[q, 4] = -1
-        else:
-            top_nodes[q, 4] = dim
-            top_cut[q, 0], top_cut[q, 1] = child_box[0, 1, dim], child_box[1, 0, dim]
-            for side in range(2):
-                c_lo, c_hi = (a, mid) if side == 0 else (mid, b)
-                if depth[q] + 1 < levels:
-                    top_nodes[count, 0], top_nodes[count, 1] = c_lo, c_hi
-                    top_box[count] = child_box[side]
-                    depth[count] = depth[q] + 1
-                    top_nodes[q, 2 + side] = count
-                    count += 1
-                else:  # a subtree's root: -2 - its index until its row is known
-                    sub_lo[n_sub], sub_hi[n_sub] = c_lo, c_hi
-                    sub_box[n_sub] = child_box[side]
-                    top_nodes[q, 2 + side] = -2 - n_sub
-                    n_sub += 1
-        q += 1
-    offset = np.empty(n_sub + 1, np.intp)
-    offset[0] = n_top
-    for f in range(n_sub):
-        offset[f + 1] = offset[f] + _capacity(sub_hi[f] - sub_lo[f], leaf_size)
-    tmp_nodes = np.empty((offset[n_sub], 5), np.intp)
-    tmp_cut = np.zeros((offset[n_sub], 2))
-    for t in range(count):
-        for c in range(5):
-            v = top_nodes[t, c]
-            tmp_nodes[t, c] = offset[-2 - v] if (c == 2 or c == 3) and v <= -2 else v
-        tmp_cut[t, 0], tmp_cut[t, 1] = top_cut[t, 0], top_cut[t, 1]
-    # The subtrees below, one task each: disjoint ranges of perm and of the node arrays.
-    for f in prange(n_sub):
-        a, b = offset[f], offset[f + 1]
-        _build_nodes(points, perm, sub_lo[f], sub_hi[f], sub_box[f], leaf_size, tmp_nodes[a:b], tmp_cut[a:b], a)
-    # Number the nodes as the serial build does.
-    new_id = np.full(offset[n_sub], -1, np.intp)
-    new_id[0] = 0
-    total = 1
-    stack = np.empty(_STACK, dtype=np.intp)
-    stack[0] = 0
-    top = 1
-    while top > 0:
-        top -= 1
-        t = stack[top]
-        if tmp_nodes[t, 2] >= 0:
-            new_id[tmp_nodes[t, 2]], new_id[tmp_nodes[t, 3]] = total, total + 1
-            total += 2
-            stack[top] = tmp_nodes[t, 3]
-            stack[top + 1] = tmp_nodes[t, 2]
-            top += 2
-    nodes = np.empty((total, 5), np.intp)
-    cut = np.zeros((total, 2))
-    for t in range(offset[n_sub]):
-        u = new_id[t]
-        if u < 0:
-            continue
-        nodes[u, 0], nodes[u, 1], nodes[u, 4] = tmp_nodes[t, 0], tmp_nodes[t, 1], tmp_nodes[t, 4]
-        leaf = tmp_nodes[t, 2] < 0
-        nodes[u, 2] = -1 if leaf else new_id[tmp_nodes[t, 2]]
-        nodes[u, 3] = -1 if leaf else new_id[tmp_nodes[t, 3]]
-        cut[u, 0], cut[u, 1] = tmp_cut[t, 0], tmp_cut[t, 1]
-    ordered = np.empty((n, D))
-    for blk in prange(n_blocks(n)):
-        for i in range(blk * ROW_BLOCK, min((blk + 1) * ROW_BLOCK, n)):
-            for d in range(D):
-                ordered[i, d] = points[perm[i], d]
-    return ordered, perm, nodes, cut
-
-
-def build_arrays(
-    points: FloatArray, leaf_size: int = LEAF_SIZE, workers: int = 1
-) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
-    """The tree arrays of :func:`_build` (the same bits), its subtrees in parallel when ``workers`` allow and there
-    are ``MIN_PARALLEL_ROWS`` points or more: one level split serially per doubling of the thread count."""
-    if not parallel_rows(points.shape[0], workers):
-        return _build(points, leaf_size)
-    levels = max(1, math.ceil(math.log2(resolve_threads(workers))))
-    return _build_split(points, leaf_size, min(levels, 6))
-
-
 @njit(cache=True, inline="always")
 def query_scratch(k: int) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray]:
     """Work arrays of one query: the pending-subtree stack (node, bound, per-axis offsets) and the k best."""
@@ -663,14 +557,14 @@ def _unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
 class FastKDTree:
     """Compiled K-D tree on an (N, D) point set (D = 2 or 3), with a lazily filled normal per point."""
 
-    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE, workers: int = 1) -> None:
+    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE) -> None:
         P = np.ascontiguousarray(points, dtype=float)
         if P.ndim != 2 or P.shape[0] == 0 or P.shape[1] not in (2, 3):
             raise InputError(f"FastKDTree needs a non-empty (N, 2) or (N, 3) array, got shape {P.shape}")
         if not np.all(np.isfinite(P)):
             raise InputError("FastKDTree: points contain NaN or inf")
         self.points = P
-        self.pts, self.perm, self.nodes, self.cut = build_arrays(P, leaf_size, workers)
+        self.pts, self.perm, self.nodes, self.cut = _build(P, leaf_size)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -738,7 +632,6 @@ def warm_up(n_threads: int = 2) -> None:
         P = rng.normal(size=(MIN_PARALLEL_ROWS, D))
         tree = FastKDTree(P)
         for threads in (1, max(2, n_threads)):
-            FastKDTree(P, workers=threads)  # the parallel build where threads allow
             tree.query(P, k=2, distance_upper_bound=1.0, workers=threads)
             tree.normals(np.arange(len(P)), 10, workers=threads)
         normals_at(tree, np.arange(8), 10, np.zeros(len(P), dtype=bool), np.zeros_like(P))
