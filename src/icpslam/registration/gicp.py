@@ -92,6 +92,11 @@ class Gicp(IcpMethod):
         cov_src, _ = estimate_covariances(cloud, k=self.config.normal_neighbors, workers=self.config.workers, rows=rows)
         self._C_src = regularize_plane(cov_src, eps)
 
+    @property
+    def source_normals(self) -> FloatArray:
+        """The compiled backend's source normals (one per source row) of the last :meth:`prepare`."""
+        return self._n_src
+
     def _mahalanobis(self, m: Matches, T: FloatArray) -> FloatArray:
         D = T.shape[0] - 1
         R = T[:D, :D]

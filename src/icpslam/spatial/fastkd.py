@@ -22,6 +22,7 @@ them all ahead of use.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -39,6 +40,14 @@ LEAF_SIZE = 16
 # cores are shared).
 MIN_PARALLEL_ROWS = 1024
 ROW_BLOCK = 64  # rows per task of a batch (serial and parallel drivers alike)
+# numba's parallel transforms for functions that only want their prange loops: the others (array expressions,
+# allocations, reductions) would turn small operations into parallel regions, each costing more than its work.
+# A function with threads of its own runs its prange loops itself rather than calling the parallel drivers: a cached
+# serial function calling a cached parallel one can crash when loaded from the cache (numba issue 8578).
+PRANGE_ONLY: Any = {  # Any: numba's type stubs take only a bool (numba itself also takes these options)
+    "prange": True, "comprehension": False, "reduction": False, "inplace_binop": False, "setitem": False,
+    "numpy": False, "stencil": False, "fusion": False,
+}  # fmt: skip
 _STACK = 128  # depth-first stack of a query: the tree depth is at most log2(n) + 1 < 64 levels, two entries each
 
 
@@ -85,6 +94,83 @@ def _select(perm: IntArray, pts: FloatArray, lo: int, hi: int, kth: int, dim: in
             return
 
 
+@njit(cache=True, inline="always")
+def _bounding_box(points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray) -> None:
+    """box[0] = smallest, box[1] = largest coordinates of the points perm[lo:hi]."""
+    box[0, :] = np.inf
+    box[1, :] = -np.inf
+    for i in range(lo, hi):
+        for d in range(points.shape[1]):
+            v = points[perm[i], d]
+            box[0, d] = min(box[0, d], v)
+            box[1, d] = max(box[1, d], v)
+
+
+@njit(cache=True, inline="always")
+def _split_node(
+    points: FloatArray, perm: IntArray, lo: int, hi: int, leaf_size: int, box: FloatArray, left_box: FloatArray,
+    right_box: FloatArray,
+) -> tuple[int, int]:  # fmt: skip
+    """Split the node of perm[lo:hi] (bounding box ``box``) at the median along the longest side of its box
+    (perm[lo:hi] reordered): (axis, mid), the children's boxes into ``left_box``, ``right_box`` (whose entries along
+    the axis are the node's cut); axis -1 for a leaf (at most ``leaf_size`` points, or all equal)."""
+    D = points.shape[1]
+    dim = 0
+    for d in range(1, D):
+        if box[1, d] - box[0, d] > box[1, dim] - box[0, dim]:
+            dim = d
+    if hi - lo <= leaf_size or box[1, dim] - box[0, dim] <= 0.0:
+        return -1, 0
+    mid = lo + (hi - lo) // 2
+    _select(perm, points, lo, hi, mid, dim)
+    # The children's boxes in the scans that find the cut (the child then needs no pass of its own).
+    _bounding_box(points, perm, lo, mid, left_box)
+    _bounding_box(points, perm, mid, hi, right_box)
+    return dim, mid
+
+
+@njit(cache=True, inline="always")
+def _capacity(n: int, leaf_size: int) -> int:
+    """An upper bound on the node count of a tree on n points (every leaf holds at least half a leaf)."""
+    return 2 * (n // max((leaf_size + 1) // 2, 1) + 1) + 1
+
+
+@njit(cache=True)
+def _build_nodes(
+    points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray, leaf_size: int, nodes: IntArray,
+    cut: FloatArray, base: int,
+) -> int:  # fmt: skip
+    """The subtree of perm[lo:hi] (bounding box ``box``), depth first (left child first), into ``nodes`` / ``cut``
+    (its root in row 0, each node's children numbered when it is split, child ids stored plus ``base``); returns its
+    node count."""
+    D = points.shape[1]
+    boxes = np.empty((nodes.shape[0] + 2, 2, D))  # + 2: the children views of the last node (a leaf)
+    boxes[0] = box
+    nodes[0, 0], nodes[0, 1] = lo, hi
+    count = 1
+    stack = np.empty(_STACK, dtype=np.intp)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        left, right = count, count + 1
+        dim, mid = _split_node(points, perm, nodes[node, 0], nodes[node, 1], leaf_size, boxes[node], boxes[left],
+                               boxes[right])  # fmt: skip
+        if dim < 0:
+            nodes[node, 2] = nodes[node, 3] = nodes[node, 4] = -1
+            continue
+        count += 2
+        nodes[left, 0], nodes[left, 1] = nodes[node, 0], mid
+        nodes[right, 0], nodes[right, 1] = mid, nodes[node, 1]
+        nodes[node, 2], nodes[node, 3], nodes[node, 4] = left + base, right + base, dim
+        cut[node, 0], cut[node, 1] = boxes[left, 1, dim], boxes[right, 0, dim]
+        stack[top] = right
+        stack[top + 1] = left
+        top += 2
+    return count
+
+
 @njit(cache=True)
 def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
     """Tree arrays: the points in tree order, their original rows, per node (lo, hi, left, right, split axis) with
@@ -94,52 +180,12 @@ def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, In
     Each node splits at the median along the longest side of its points' bounding box."""
     n, D = points.shape
     perm = np.arange(n)
-    half = max((leaf_size + 1) // 2, 1)
-    max_nodes = 2 * (n // half + 1) + 1
+    max_nodes = _capacity(n, leaf_size)
     nodes = np.empty((max_nodes, 5), dtype=np.intp)
     cut = np.zeros((max_nodes, 2))
-    lo_box = np.empty(D)
-    hi_box = np.empty(D)
-    nodes[0, 0], nodes[0, 1] = 0, n
-    count = 1
-    stack = np.empty(_STACK, dtype=np.intp)
-    stack[0] = 0
-    top = 1
-    while top > 0:
-        top -= 1
-        node = stack[top]
-        lo, hi = nodes[node, 0], nodes[node, 1]
-        lo_box[:] = np.inf
-        hi_box[:] = -np.inf
-        for i in range(lo, hi):
-            for d in range(D):
-                v = points[perm[i], d]
-                lo_box[d] = min(lo_box[d], v)
-                hi_box[d] = max(hi_box[d], v)
-        dim = 0
-        for d in range(1, D):
-            if hi_box[d] - lo_box[d] > hi_box[dim] - lo_box[dim]:
-                dim = d
-        if hi - lo <= leaf_size or hi_box[dim] - lo_box[dim] <= 0.0:
-            nodes[node, 2] = nodes[node, 3] = nodes[node, 4] = -1
-            continue
-        mid = lo + (hi - lo) // 2
-        _select(perm, points, lo, hi, mid, dim)
-        left_max = -np.inf
-        for i in range(lo, mid):
-            left_max = max(left_max, points[perm[i], dim])
-        right_min = np.inf
-        for i in range(mid, hi):
-            right_min = min(right_min, points[perm[i], dim])
-        left, right = count, count + 1
-        count += 2
-        nodes[left, 0], nodes[left, 1] = lo, mid
-        nodes[right, 0], nodes[right, 1] = mid, hi
-        nodes[node, 2], nodes[node, 3], nodes[node, 4] = left, right, dim
-        cut[node, 0], cut[node, 1] = left_max, right_min
-        stack[top] = right
-        stack[top + 1] = left
-        top += 2
+    box = np.empty((2, D))
+    _bounding_box(points, perm, 0, n, box)
+    count = _build_nodes(points, perm, 0, n, box, leaf_size, nodes, cut, 0)
     ordered = np.empty((n, D))
     for i in range(n):
         for d in range(D):
