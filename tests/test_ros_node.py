@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,10 @@ def _finish(rospy: Any, node: str) -> dict[str, Any]:
     from std_srvs.srv import Trigger
 
     rospy.wait_for_service(f"/{node}/finish", timeout=30)
+    # The last messages played may still be in their topics' TCP connections (ROS acknowledges no delivery), and the
+    # service call, on a connection of its own, can overtake them: CI on 2198072 saw the node receive 400 of 401
+    # scans. The node's ~finish waits only for scans already queued, so give the connections time to drain.
+    time.sleep(1.0)
     reply = rospy.ServiceProxy(f"/{node}/finish", Trigger)()
     assert reply.success, reply.message
     return dict(json.loads(reply.message))
