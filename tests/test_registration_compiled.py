@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -76,6 +81,39 @@ def test_fast_tree_answers_as_scipy(D: int, n: int) -> None:
     # A point exactly at the bound is outside (strictly closer, as SciPy).
     d, i = FastKDTree(np.array([[0.0, 0.0], [1.0, 0.0]])).query(np.zeros((1, 2)), k=2, distance_upper_bound=1.0)
     assert i.tolist() == [[0, -1]] and np.isinf(d[0, 1])
+
+
+def _awkward_clouds(rng: np.random.Generator) -> list[np.ndarray]:
+    """Clouds that stress a tree build: tiny ones, all points equal, heavy duplicates, a line, a flat slab."""
+    clouds: list[np.ndarray] = []
+    for n in (1, 2, 3, 16, 17, 33, 200, 1024, 5000):
+        for D in (2, 3):
+            clouds.append(rng.normal(size=(n, D)))
+            clouds.append(np.full((n, D), 1.5))
+            clouds.append(rng.integers(0, 3, size=(n, D)).astype(float))
+            line = np.zeros((n, D))
+            line[:, 0] = rng.normal(size=n)
+            clouds.append(line)
+    slab = rng.uniform(-40, 40, (3000, 3))
+    slab[:, 2] *= 1e-3
+    return [*clouds, slab]
+
+
+def test_parallel_tree_build_equals_the_serial_one() -> None:
+    """The parallel build (subtrees in tasks of their own) gives the serial build's four arrays, bit for bit, on
+    awkward clouds and for every depth of its serial top; FastKDTree builds it from MIN_PARALLEL_ROWS points."""
+    from icpslam.spatial import fastkd
+
+    rng = np.random.default_rng(21)
+    for P in _awkward_clouds(rng):
+        for leaf in (1, 4, 16):
+            ref = fastkd._build(P, leaf)
+            for depth in (1, 2, 5):
+                got = fastkd._build_parallel(P, leaf, depth)
+                assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(ref, got, strict=True))
+    P = _street(rng, 2 * MIN_PARALLEL_ROWS)
+    one, two = FastKDTree(P), FastKDTree(P, workers=2)
+    assert all(np.array_equal(a, b) for a, b in zip(one.arrays, two.arrays, strict=True))
 
 
 def test_fast_tree_rejects_bad_input() -> None:
@@ -238,6 +276,67 @@ def test_parallel_kernels_equal_serial_ones() -> None:
         assert np.array_equal(a, b)
 
 
+def test_compiled_degeneracy_equals_numpy() -> None:
+    """The compiled 3D degeneracy Hessian (pair by pair) gives the NumPy one's eigenvalues and axes: a street
+    (every axis held) and a corridor of two walls and a floor (weak along it)."""
+    from icpslam.registration import degeneracy as degen
+
+    rng = np.random.default_rng(12)
+    street = _street(rng, 2000)
+    n = FastKDTree(street).normals(np.arange(len(street)), 10)
+    m = 600
+    corridor = np.vstack([  # a floor and two walls along x
+        np.column_stack([rng.uniform(-20, 20, m), rng.uniform(-2, 2, m), rng.normal(0, 0.005, m)]),
+        np.column_stack([rng.uniform(-20, 20, m), np.full(m, 2.0) + rng.normal(0, 0.005, m), rng.uniform(0, 3, m)]),
+        np.column_stack([rng.uniform(-20, 20, m), np.full(m, -2.0) + rng.normal(0, 0.005, m), rng.uniform(0, 3, m)]),
+    ])  # fmt: skip
+    n_c = FastKDTree(corridor).normals(np.arange(len(corridor)), 10)
+    rows = rng.permutation(len(street))[:1500]
+    for P, nrm, idx in ((street, n, None), (street, n[rows], rows), (corridor, n_c, None)):
+        ref = degen.analyse(P if idx is None else P[idx], nrm, 0.008)
+        fast = degen.analyse(P, nrm, 0.008, idx, compiled=True)
+        assert fast.axes == ref.axes
+        np.testing.assert_allclose(fast.eigenvalues, ref.eigenvalues, rtol=0, atol=1e-12)
+    assert degen.analyse(corridor, n_c, 0.008, compiled=True).axes  # the corridor's weak direction is found
+    assert degen.analyse(street, n, 0.008, compiled=True).axes == ()
+
+
+_BOUNDSCHECKED_DRIVERS = """
+import numpy as np
+from icpslam.geometry import se3
+from icpslam.registration import compiled as nb
+rng = np.random.default_rng(0)
+K = 2 * nb.MIN_PARALLEL_ROWS
+for D in (2, 3):
+    P = rng.normal(size=(K, D))
+    n = np.tile(np.eye(D)[-1], (K, 1))
+    T = np.eye(D + 1) if D == 2 else se3.exp(np.array([0.1, 0.2, 0.0, 0.01, 0.0, 0.02]))
+    w = np.ones(K)
+    rows = np.arange(K)
+    for threads in (1, 2):
+        nb.plane_system(P, T, rows, P + 0.01, n, w, threads)
+        nb.gicp_system(P, T, rows, P + 0.01, n, n, w, 1e-3, threads)
+from icpslam.spatial import fastkd
+for n in (1, 2, 17, 1000, 3000):
+    for P in (rng.normal(size=(n, 3)), np.zeros((n, 2)), rng.integers(0, 2, size=(n, 3)).astype(float)):
+        for depth in (1, 3):
+            ref, got = fastkd._build(P, 16), fastkd._build_parallel(P, 16, depth)
+            assert all(np.array_equal(a, b) for a, b in zip(ref, got))
+print("clean")
+"""
+
+
+@pytest.mark.slow
+def test_parallel_drivers_stay_in_bounds(tmp_path: Path) -> None:
+    """The linear systems' serial and parallel drivers, 2D and 3D, and the parallel tree build, compiled with numba's
+    bounds checks (a fresh cache, in a process of its own): no index is out of range. An inlined block in a prange
+    body had its loop-invariant reads of the 3D branch (T[0, 3], ...) hoisted before the loop by numba's parfor
+    pass, whatever the branch: for a 2D system's 3x3 transform they read past its end."""
+    env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": str(tmp_path), "NUMBA_NUM_THREADS": "2"}
+    proc = subprocess.run([sys.executable, "-c", _BOUNDSCHECKED_DRIVERS], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0 and proc.stdout.strip() == "clean", proc.stderr[-2000:]
+
+
 def test_compiled_bad_input_and_config() -> None:
     from icpslam.registration.correspondences import TargetModel
 
@@ -258,7 +357,7 @@ def test_compiled_bad_input_and_config() -> None:
 
 def test_warm_up_compiles_every_kernel() -> None:
     nb.warm_up()
-    for fn in (nb._nearest_serial, nb._nearest_parallel, nb._plane_serial, nb._gicp_parallel, nb.plicp_associate,
+    for fn in (nb._nearest_serial, nb._nearest_parallel, nb._system_serial, nb._system_parallel, nb.plicp_associate,
                nb.gauss_newton_loop, nb.gauss_newton_step, nb.pose_delta_3d):  # fmt: skip
         assert fn.signatures, fn
 

@@ -273,6 +273,43 @@ def point_moments(
     return mu_p, mu_x, W, total
 
 
+@njit(cache=True)
+def degeneracy_hessian(points_w: FloatArray, rows: IntArray, normals: FloatArray) -> FloatArray:
+    """``degeneracy.analyse``'s normalized point-to-plane Hessian in 3D, pair by pair: sum J^T J over the pairs k
+    (points ``points_w[rows[k]]``, target normals ``normals[k]``) with J = [n, (p - c) x n / L], c the pairs' centroid
+    and L their RMS distance from it (at least 1e-9). Serial: a few thousand pairs take tens of microseconds, below
+    the cost of a parallel region."""
+    K = rows.size
+    c0 = c1 = c2 = 0.0
+    for k in range(K):
+        i = rows[k]
+        c0 += points_w[i, 0]
+        c1 += points_w[i, 1]
+        c2 += points_w[i, 2]
+    c0, c1, c2 = c0 / K, c1 / K, c2 / K
+    r2 = 0.0
+    for k in range(K):
+        i = rows[k]
+        e0, e1, e2 = points_w[i, 0] - c0, points_w[i, 1] - c1, points_w[i, 2] - c2
+        r2 += e0 * e0 + e1 * e1 + e2 * e2
+    inv_L = 1.0 / max(math.sqrt(r2 / K), 1e-9)
+    H = np.zeros((6, 6))
+    J = np.empty(6)
+    for k in range(K):
+        i = rows[k]
+        e0, e1, e2 = points_w[i, 0] - c0, points_w[i, 1] - c1, points_w[i, 2] - c2
+        n0, n1, n2 = normals[k, 0], normals[k, 1], normals[k, 2]
+        J[0], J[1], J[2] = n0, n1, n2
+        J[3], J[4], J[5] = (e1 * n2 - e2 * n1) * inv_L, (e2 * n0 - e0 * n2) * inv_L, (e0 * n1 - e1 * n0) * inv_L
+        for a in range(6):
+            for b in range(a, 6):
+                H[a, b] += J[a] * J[b]
+    for a in range(6):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return H
+
+
 # ----------------------------------------------------------------------------------------------------------- PLICP
 
 
@@ -768,55 +805,40 @@ def _gicp_block(
 
 
 @njit(cache=True)
-def _plane_serial(
-    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray, parts: FloatArray
-) -> None:
-    for blk in range(parts.shape[0]):
-        _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
+def _system_block(
+    method: int, source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n_src: FloatArray,
+    n_tgt: FloatArray, w: FloatArray, eps: float, blk: int, parts: FloatArray, r_out: FloatArray,
+) -> None:  # fmt: skip
+    """Block blk (pairs blk * BLOCK ..) of a linear system into parts[blk]: point-to-plane (``method`` 0, the pairs'
+    target normals ``n_tgt``) or GICP (1, also the source normals ``n_src`` per source row and r_out).
 
-
-@njit(cache=True, parallel=True)
-def _plane_parallel(
-    source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n: FloatArray, w: FloatArray, parts: FloatArray
-) -> None:
-    for blk in prange(parts.shape[0]):
-        _plane_block(source, T, src, q, n, w, blk * BLOCK, min((blk + 1) * BLOCK, src.size), parts[blk])
+    Not inlined, on purpose: numba's parfor pass hoists the loop-invariant reads of an inlined body (``T[0, 3]``,
+    ...) out of a prange loop whatever branch of the body they sit in, so a prange over the inlined blocks read the
+    3D branch's entries of a 2D system's 3x3 transform, past its end. A call is opaque to that pass."""
+    start = blk * BLOCK
+    stop = min(start + BLOCK, src.size)
+    if method == 0:
+        _plane_block(source, T, src, q, n_tgt, w, start, stop, parts[blk])
+    else:
+        _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, start, stop, parts[blk], r_out)
 
 
 @njit(cache=True)
-def _gicp_serial(
-    source: FloatArray,
-    T: FloatArray,
-    src: IntArray,
-    q: FloatArray,
-    n_src: FloatArray,
-    n_tgt: FloatArray,
-    w: FloatArray,
-    eps: float,
-    parts: FloatArray,
-    r_out: FloatArray,
-) -> None:
+def _system_serial(
+    method: int, source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n_src: FloatArray,
+    n_tgt: FloatArray, w: FloatArray, eps: float, parts: FloatArray, r_out: FloatArray,
+) -> None:  # fmt: skip
     for blk in range(parts.shape[0]):
-        stop = min((blk + 1) * BLOCK, src.size)
-        _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+        _system_block(method, source, T, src, q, n_src, n_tgt, w, eps, blk, parts, r_out)
 
 
 @njit(cache=True, parallel=True)
-def _gicp_parallel(
-    source: FloatArray,
-    T: FloatArray,
-    src: IntArray,
-    q: FloatArray,
-    n_src: FloatArray,
-    n_tgt: FloatArray,
-    w: FloatArray,
-    eps: float,
-    parts: FloatArray,
-    r_out: FloatArray,
-) -> None:
+def _system_parallel(
+    method: int, source: FloatArray, T: FloatArray, src: IntArray, q: FloatArray, n_src: FloatArray,
+    n_tgt: FloatArray, w: FloatArray, eps: float, parts: FloatArray, r_out: FloatArray,
+) -> None:  # fmt: skip
     for blk in prange(parts.shape[0]):
-        stop = min((blk + 1) * BLOCK, src.size)
-        _gicp_block(source, T, src, q, n_src, n_tgt, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+        _system_block(method, source, T, src, q, n_src, n_tgt, w, eps, blk, parts, r_out)
 
 
 @njit(cache=True)
@@ -845,8 +867,8 @@ def plane_system(
 ) -> tuple[FloatArray, FloatArray]:
     """Point-to-plane normal equations (H, g) = (sum w J^T J, -sum w J^T r): the step solves H delta = g."""
     parts = _parts(src.size, source.shape[1])
-    run = _plane_parallel if parallel_rows(src.size, n_threads) else _plane_serial
-    run(source, T, src, q, n, w, parts)
+    run = _system_parallel if parallel_rows(src.size, n_threads) else _system_serial
+    run(0, source, T, src, q, n, n, w, 0.0, parts, np.empty(0))
     return _sum_blocks(parts)
 
 
@@ -858,8 +880,8 @@ def gicp_system(
     ``n_src`` is indexed by source row, ``n_tgt`` by pair."""
     parts = _parts(src.size, source.shape[1])
     r = np.empty(src.size)
-    run = _gicp_parallel if parallel_rows(src.size, n_threads) else _gicp_serial
-    run(source, T, src, q, n_src, n_tgt, w, eps, parts, r)
+    run = _system_parallel if parallel_rows(src.size, n_threads) else _system_serial
+    run(1, source, T, src, q, n_src, n_tgt, w, eps, parts, r)
     H, b = _sum_blocks(parts)
     return H, b, r
 
@@ -1001,18 +1023,10 @@ def gauss_newton_loop(
         r_out = np.empty(K)
         if par:
             for blk in prange(n_parts):
-                stop = min((blk + 1) * BLOCK, K)
-                if method == 0:
-                    _plane_block(source, T, src, q, nrm, w, blk * BLOCK, stop, parts[blk])
-                else:
-                    _gicp_block(source, T, src, q, n_src, nrm, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+                _system_block(method, source, T, src, q, n_src, nrm, w, eps, blk, parts, r_out)
         else:
             for blk in range(n_parts):
-                stop = min((blk + 1) * BLOCK, K)
-                if method == 0:
-                    _plane_block(source, T, src, q, nrm, w, blk * BLOCK, stop, parts[blk])
-                else:
-                    _gicp_block(source, T, src, q, n_src, nrm, w, eps, blk * BLOCK, stop, parts[blk], r_out)
+                _system_block(method, source, T, src, q, n_src, nrm, w, eps, blk, parts, r_out)
         H, g = _sum_blocks(parts)
         T_new = gauss_newton_step(H, g, T)
         if not np.all(np.isfinite(T_new)):
@@ -1048,6 +1062,8 @@ def warm_up(n_threads: int = 2) -> None:
             gauss_newton_loop(*tree.arrays, P, np.zeros(K, np.bool_), np.zeros_like(P), 10, P, nrm, np.eye(4), 0, 1e-3,
                               1.0, nn.bound, nn.margin, nn.anchor, nn.idx, nn.limits, 1, 0.1, 2, 1e-6,
                               1e-6, 6, True)  # fmt: skip
+            # Its steps too, for direct callers: loaded with the loop from the cache, they are not loaded for Python.
+            pose_delta_3d(gauss_newton_step(np.eye(6), np.zeros(6), np.eye(4)), np.eye(4))
     P2 = np.column_stack([np.cos(np.linspace(0, 3, 50)), np.sin(np.linspace(0, 3, 50))])
     seg = P2[1:] - P2[:-1]
     length = np.sqrt((seg**2).sum(1))

@@ -2,8 +2,9 @@
 
 What the registration core asks of a tree, in compiled loops instead of SciPy calls and NumPy batches:
 
-* ``FastKDTree(points)``: a median-split tree (as ``spatial.kdtree.KDTree`` builds with SciPy), leaves of at
-  most ``LEAF_SIZE`` points, the points stored in tree order for locality;
+* ``FastKDTree(points, workers=..)``: a median-split tree (as ``spatial.kdtree.KDTree`` builds with SciPy), leaves
+  of at most ``LEAF_SIZE`` points, the points stored in tree order for locality; on several threads its subtrees
+  are built in parallel (``_build_parallel``: the serial build's arrays);
 * ``query(Q, k, distance_upper_bound)``: the exact k nearest neighbours of each row, the same answer as
   ``KDTree.query`` (strictly closer than the bound, misses as index -1 and distance inf), except that ties between
   equidistant points may break differently;
@@ -72,18 +73,23 @@ def n_blocks(rows: int) -> int:
 
 
 @njit(cache=True)
-def _select(perm: IntArray, pts: FloatArray, lo: int, hi: int, kth: int, dim: int) -> None:
-    """Reorder perm[lo:hi] so that perm[kth] holds the point of rank kth along ``dim`` (Hoare's selection)."""
+def _select(perm: IntArray, work: FloatArray, lo: int, hi: int, kth: int, dim: int) -> None:
+    """Reorder perm[lo:hi] so that perm[kth] holds the point of rank kth along ``dim`` (Hoare's selection), the rows
+    of ``work`` (the points in perm's order) with it: the scans read the coordinates in order rather than through
+    perm."""
+    D = work.shape[1]
     while hi - lo > 1:
-        pivot = pts[perm[(lo + hi) // 2], dim]
+        pivot = work[(lo + hi) // 2, dim]
         i, j = lo, hi - 1
         while i <= j:
-            while pts[perm[i], dim] < pivot:
+            while work[i, dim] < pivot:
                 i += 1
-            while pts[perm[j], dim] > pivot:
+            while work[j, dim] > pivot:
                 j -= 1
             if i <= j:
                 perm[i], perm[j] = perm[j], perm[i]
+                for d in range(D):
+                    work[i, d], work[j, d] = work[j, d], work[i, d]
                 i += 1
                 j -= 1
         if kth <= j:
@@ -95,13 +101,13 @@ def _select(perm: IntArray, pts: FloatArray, lo: int, hi: int, kth: int, dim: in
 
 
 @njit(cache=True, inline="always")
-def _bounding_box(points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray) -> None:
-    """box[0] = smallest, box[1] = largest coordinates of the points perm[lo:hi]."""
+def _bounding_box(work: FloatArray, lo: int, hi: int, box: FloatArray) -> None:
+    """box[0] = smallest, box[1] = largest coordinates of the points work[lo:hi]."""
     box[0, :] = np.inf
     box[1, :] = -np.inf
     for i in range(lo, hi):
-        for d in range(points.shape[1]):
-            v = points[perm[i], d]
+        for d in range(work.shape[1]):
+            v = work[i, d]
             box[0, d] = min(box[0, d], v)
             box[1, d] = max(box[1, d], v)
 
@@ -112,8 +118,9 @@ def _split_node(
     right_box: FloatArray,
 ) -> tuple[int, int]:  # fmt: skip
     """Split the node of perm[lo:hi] (bounding box ``box``) at the median along the longest side of its box
-    (perm[lo:hi] reordered): (axis, mid), the children's boxes into ``left_box``, ``right_box`` (whose entries along
-    the axis are the node's cut); axis -1 for a leaf (at most ``leaf_size`` points, or all equal)."""
+    (perm[lo:hi] and ``points``, the points in perm's order, reordered): (axis, mid), the children's boxes into
+    ``left_box``, ``right_box`` (whose entries along the axis are the node's cut); axis -1 for a leaf (at most
+    ``leaf_size`` points, or all equal)."""
     D = points.shape[1]
     dim = 0
     for d in range(1, D):
@@ -124,8 +131,8 @@ def _split_node(
     mid = lo + (hi - lo) // 2
     _select(perm, points, lo, hi, mid, dim)
     # The children's boxes in the scans that find the cut (the child then needs no pass of its own).
-    _bounding_box(points, perm, lo, mid, left_box)
-    _bounding_box(points, perm, mid, hi, right_box)
+    _bounding_box(points, lo, mid, left_box)
+    _bounding_box(points, mid, hi, right_box)
     return dim, mid
 
 
@@ -136,24 +143,27 @@ def _capacity(n: int, leaf_size: int) -> int:
 
 
 @njit(cache=True)
-def _build_nodes(
-    points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray, leaf_size: int, nodes: IntArray,
-    cut: FloatArray, base: int,
-) -> int:  # fmt: skip
-    """The subtree of perm[lo:hi] (bounding box ``box``), depth first (left child first), into ``nodes`` / ``cut``
-    (its root in row 0, each node's children numbered when it is split, child ids stored plus ``base``); returns its
-    node count."""
-    D = points.shape[1]
-    boxes = np.empty((nodes.shape[0] + 2, 2, D))  # + 2: the children views of the last node (a leaf)
-    boxes[0] = box
-    nodes[0, 0], nodes[0, 1] = lo, hi
+def _split_down(
+    points: FloatArray, perm: IntArray, leaf_size: int, nodes: IntArray, cut: FloatArray, boxes: FloatArray,
+    base: int, depth: int, roots: IntArray,
+) -> tuple[int, int]:  # fmt: skip
+    """Split the node in row 0 of ``nodes`` (its lo, hi set; its box in ``boxes[0]``) and its descendants depth first
+    (left child first), each node's children numbered when it is split (child ids stored plus ``base``). With
+    ``depth`` >= 0 the nodes at that depth are not split but left as roots of subtrees to build (left -2, right: the
+    subtree's number s, ``roots[s]``: its row). Returns (node count, subtree count)."""
     count = 1
-    stack = np.empty(_STACK, dtype=np.intp)
-    stack[0] = 0
+    n_sub = 0
+    stack = np.empty((_STACK, 2), dtype=np.intp)  # (row, depth)
+    stack[0, 0] = stack[0, 1] = 0
     top = 1
     while top > 0:
         top -= 1
-        node = stack[top]
+        node, level = stack[top, 0], stack[top, 1]
+        if level == depth:
+            nodes[node, 2], nodes[node, 3], nodes[node, 4] = -2, n_sub, -1
+            roots[n_sub] = node
+            n_sub += 1
+            continue
         left, right = count, count + 1
         dim, mid = _split_node(points, perm, nodes[node, 0], nodes[node, 1], leaf_size, boxes[node], boxes[left],
                                boxes[right])  # fmt: skip
@@ -165,10 +175,23 @@ def _build_nodes(
         nodes[right, 0], nodes[right, 1] = mid, nodes[node, 1]
         nodes[node, 2], nodes[node, 3], nodes[node, 4] = left + base, right + base, dim
         cut[node, 0], cut[node, 1] = boxes[left, 1, dim], boxes[right, 0, dim]
-        stack[top] = right
-        stack[top + 1] = left
+        stack[top, 0], stack[top, 1] = right, level + 1
+        stack[top + 1, 0], stack[top + 1, 1] = left, level + 1
         top += 2
-    return count
+    return count, n_sub
+
+
+@njit(cache=True)
+def _build_nodes(
+    points: FloatArray, perm: IntArray, lo: int, hi: int, box: FloatArray, leaf_size: int, nodes: IntArray,
+    cut: FloatArray, base: int,
+) -> int:  # fmt: skip
+    """The subtree of perm[lo:hi] (``points``: the points in perm's order, reordered with it; bounding box ``box``)
+    into ``nodes`` / ``cut`` (its root in row 0, see ``_split_down``); returns its node count."""
+    boxes = np.empty((nodes.shape[0] + 2, 2, points.shape[1]))  # + 2: the children views of the last node (a leaf)
+    boxes[0] = box
+    nodes[0, 0], nodes[0, 1] = lo, hi
+    return _split_down(points, perm, leaf_size, nodes, cut, boxes, base, -1, np.empty(0, dtype=np.intp))[0]
 
 
 @njit(cache=True)
@@ -180,16 +203,116 @@ def _build(points: FloatArray, leaf_size: int) -> tuple[FloatArray, IntArray, In
     Each node splits at the median along the longest side of its points' bounding box."""
     n, D = points.shape
     perm = np.arange(n)
+    ordered = points.copy()  # reordered with perm by the splits
     max_nodes = _capacity(n, leaf_size)
     nodes = np.empty((max_nodes, 5), dtype=np.intp)
     cut = np.zeros((max_nodes, 2))
     box = np.empty((2, D))
-    _bounding_box(points, perm, 0, n, box)
-    count = _build_nodes(points, perm, 0, n, box, leaf_size, nodes, cut, 0)
-    ordered = np.empty((n, D))
-    for i in range(n):
-        for d in range(D):
-            ordered[i, d] = points[perm[i], d]
+    _bounding_box(ordered, 0, n, box)
+    count = _build_nodes(ordered, perm, 0, n, box, leaf_size, nodes, cut, 0)
+    return ordered, perm, nodes[:count].copy(), cut[:count].copy()
+
+
+# The parallel build: the same tree in three phases, each correct by construction.
+# 1. ``_build_top`` (serial) splits the nodes above depth ``depth`` as ``_build_nodes`` does and leaves the nodes at
+#    that depth as subtrees to build (at most 2**depth, disjoint ranges perm[lo:hi]).
+# 2. ``_build_parallel`` builds each subtree with ``_build_nodes`` in a task of its own: a task reorders only its
+#    own range of perm and of the points in its order (a node's split touches only its range) and writes only its
+#    own rows of the preallocated subtree arrays; the ranges and rows of two tasks are disjoint.
+# 3. ``_assemble`` (serial) numbers the nodes as the serial build does: its depth-first walk numbers a node's
+#    children when it splits, and runs through a subtree's nodes without a break, so a subtree's row r > 0 is the
+#    node numbered (count at its root's visit) - 1 + r, child ids alike. Splits, perm, cuts and numbering are the
+#    serial build's: the four arrays are equal to ``_build``'s, bit for bit.
+
+
+@njit(cache=True)
+def _build_top(
+    points: FloatArray, perm: IntArray, leaf_size: int, depth: int, tnodes: IntArray, tcut: FloatArray,
+    tboxes: FloatArray, roots: IntArray,
+) -> int:  # fmt: skip
+    """The nodes above ``depth`` (``points``: in perm's order, as in ``_build_nodes``) into ``tnodes`` (lo, hi, left,
+    right, axis; left -1: a leaf, -2: the root of subtree number ``right``, at depth ``depth``), their cuts and
+    boxes; ``roots[s]``: the row of subtree s. Returns the subtree count."""
+    n = points.shape[0]
+    _bounding_box(points, 0, n, tboxes[0])
+    tnodes[0, 0], tnodes[0, 1] = 0, n
+    return _split_down(points, perm, leaf_size, tnodes, tcut, tboxes, 0, depth, roots)[1]
+
+
+@njit(cache=True)
+def _assemble(
+    tnodes: IntArray, tcut: FloatArray, offsets: IntArray, counts: IntArray, sub_nodes: IntArray,
+    sub_cut: FloatArray, nodes: IntArray, cut: FloatArray,
+) -> int:  # fmt: skip
+    """The top nodes and the subtrees into ``nodes`` / ``cut`` in the serial build's numbering; returns the node
+    count."""
+    stack = np.empty((_STACK, 2), dtype=np.intp)  # (top row, node id)
+    stack[0, 0] = stack[0, 1] = 0
+    top = 1
+    count = 1
+    while top > 0:
+        top -= 1
+        t, g = stack[top, 0], stack[top, 1]
+        kind = tnodes[t, 2]
+        if kind == -2:
+            s = tnodes[t, 3]
+            base = count - 1
+            for r in range(counts[s]):
+                row = offsets[s] + r
+                gr = g if r == 0 else base + r
+                nodes[gr, 0], nodes[gr, 1] = sub_nodes[row, 0], sub_nodes[row, 1]
+                if sub_nodes[row, 2] >= 0:
+                    nodes[gr, 2], nodes[gr, 3] = sub_nodes[row, 2] + base, sub_nodes[row, 3] + base
+                    nodes[gr, 4] = sub_nodes[row, 4]
+                else:
+                    nodes[gr, 2] = nodes[gr, 3] = nodes[gr, 4] = -1
+                cut[gr, 0], cut[gr, 1] = sub_cut[row, 0], sub_cut[row, 1]
+            count += counts[s] - 1
+        elif kind == -1:
+            nodes[g, 0], nodes[g, 1] = tnodes[t, 0], tnodes[t, 1]
+            nodes[g, 2] = nodes[g, 3] = nodes[g, 4] = -1
+        else:
+            left, right = count, count + 1
+            count += 2
+            nodes[g, 0], nodes[g, 1] = tnodes[t, 0], tnodes[t, 1]
+            nodes[g, 2], nodes[g, 3], nodes[g, 4] = left, right, tnodes[t, 4]
+            cut[g, 0], cut[g, 1] = tcut[t, 0], tcut[t, 1]
+            stack[top, 0], stack[top, 1] = tnodes[t, 3], right
+            stack[top + 1, 0], stack[top + 1, 1] = tnodes[t, 2], left
+            top += 2
+    return count
+
+
+@njit(cache=True, parallel=PRANGE_ONLY)
+def _build_parallel(
+    points: FloatArray, leaf_size: int, depth: int
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:  # fmt: skip
+    """``_build``'s arrays (equal to them), the subtrees below ``depth`` (at most 2**depth) built in parallel."""
+    n, D = points.shape
+    perm = np.arange(n)
+    ordered = points.copy()  # reordered with perm by the splits
+    n_top = 2 ** (depth + 1)  # nodes of depth <= depth in a binary tree: 2**(depth + 1) - 1
+    tnodes = np.empty((n_top, 5), dtype=np.intp)
+    tcut = np.zeros((n_top, 2))
+    tboxes = np.empty((n_top + 2, 2, D))  # + 2: the children views of the last node, as in _build_nodes
+    roots = np.empty(n_top, dtype=np.intp)
+    n_sub = _build_top(ordered, perm, leaf_size, depth, tnodes, tcut, tboxes, roots)
+    offsets = np.zeros(n_sub + 1, dtype=np.intp)
+    for s in range(n_sub):
+        t = roots[s]
+        offsets[s + 1] = offsets[s] + _capacity(tnodes[t, 1] - tnodes[t, 0], leaf_size)
+    sub_nodes = np.empty((offsets[n_sub], 5), dtype=np.intp)
+    sub_cut = np.zeros((offsets[n_sub], 2))
+    counts = np.empty(n_sub, dtype=np.intp)
+    for s in prange(n_sub):
+        t = roots[s]
+        rows = slice(offsets[s], offsets[s + 1])
+        counts[s] = _build_nodes(ordered, perm, tnodes[t, 0], tnodes[t, 1], tboxes[t], leaf_size, sub_nodes[rows],
+                                 sub_cut[rows], 0)  # fmt: skip
+    max_nodes = _capacity(n, leaf_size)
+    nodes = np.empty((max_nodes, 5), dtype=np.intp)
+    cut = np.zeros((max_nodes, 2))
+    count = _assemble(tnodes, tcut, offsets, counts, sub_nodes, sub_cut, nodes, cut)
     return ordered, perm, nodes[:count].copy(), cut[:count].copy()
 
 
@@ -557,14 +680,21 @@ def _unknown_rows(rows: IntArray, known: NDArray[np.bool_]) -> IntArray:
 class FastKDTree:
     """Compiled K-D tree on an (N, D) point set (D = 2 or 3), with a lazily filled normal per point."""
 
-    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE) -> None:
+    def __init__(self, points: ArrayLike, leaf_size: int = LEAF_SIZE, workers: int = 1) -> None:
+        """The tree of ``points``, built on ``workers`` threads (0 / -1: all cores) when there are at least
+        ``MIN_PARALLEL_ROWS`` points: the same arrays as on one."""
         P = np.ascontiguousarray(points, dtype=float)
         if P.ndim != 2 or P.shape[0] == 0 or P.shape[1] not in (2, 3):
             raise InputError(f"FastKDTree needs a non-empty (N, 2) or (N, 3) array, got shape {P.shape}")
         if not np.all(np.isfinite(P)):
             raise InputError("FastKDTree: points contain NaN or inf")
         self.points = P
-        self.pts, self.perm, self.nodes, self.cut = _build(P, leaf_size)
+        if parallel_rows(P.shape[0], workers):
+            # One subtree per thread: the median splits give them equal point counts.
+            depth = max(1, math.ceil(math.log2(resolve_threads(workers))))
+            self.pts, self.perm, self.nodes, self.cut = _build_parallel(P, leaf_size, depth)
+        else:
+            self.pts, self.perm, self.nodes, self.cut = _build(P, leaf_size)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -631,6 +761,7 @@ def warm_up(n_threads: int = 2) -> None:
     for D in (2, 3):
         P = rng.normal(size=(MIN_PARALLEL_ROWS, D))
         tree = FastKDTree(P)
+        FastKDTree(P, workers=max(2, n_threads))  # the parallel build
         for threads in (1, max(2, n_threads)):
             tree.query(P, k=2, distance_upper_bound=1.0, workers=threads)
             tree.normals(np.arange(len(P)), 10, workers=threads)
