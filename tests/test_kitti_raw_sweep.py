@@ -17,10 +17,11 @@ from icpslam.datasets.kitti import (
     read_velodyne_bin,
     write_velodyne_bin,
 )
-from icpslam.datasets.lidar import LidarScan
+from icpslam.datasets.lidar import LidarScan, open_lidar
 from icpslam.datasets.pointcloud import write_scan
 from icpslam.datasets.scan_folder import ScanFolder
 from icpslam.errors import InputError
+from icpslam.runs.slam3d import slam3d
 from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset, write_kitti_sequence
 from icpslam.slam3d.config import MimSlamConfig
 from icpslam.spatial.deskew import azimuth_times
@@ -134,3 +135,31 @@ def test_the_fastlio_keyframes_are_not_raw_sweeps(shared_data: Path) -> None:
     run = shared_data / "lidar3d" / "fastlio_keyframes" / "HKU_1_bag" / "scans"
     scan = ScanFolder(run, warn_no_time=False)[0]
     assert not scan.raw_spinning_sweep and _mim_times(scan) is None
+
+
+@pytest.mark.filterwarnings("ignore::icpslam.datasets.lidar.NoPointTimeWarning")
+@pytest.mark.parametrize(
+    ("raw_sweep_folder", "deskew", "expected"),
+    [
+        (True, "auto", "times estimated from the azimuth (raw spinning sweeps)"),
+        (True, "off", "they are not deskewed"),
+        (False, "auto", "they are not deskewed"),
+        (False, "azimuth", "times estimated from the azimuth"),
+    ],
+)
+def test_the_run_log_says_what_the_preprocessing_does_with_point_times(
+    tmp_path: Path, rng: np.random.Generator, raw_sweep_folder: bool, deskew: str, expected: str
+) -> None:
+    # The log line and the preprocessing share one rule (estimates_point_times): the line must match the times the
+    # front end got.
+    if raw_sweep_folder:
+        data = _bare_kitti_folder(tmp_path, rng)
+    else:
+        data = tmp_path / "pcd"
+        for k in range(2):
+            write_scan(data / f"{k:06d}.pcd", LidarScan(points=rng.normal(size=(300, 3)) * 15, stamp=0.1 * k))
+    run = slam3d(data, MimSlamConfig(deskew=deskew), plots=False)
+    lines = [line for line in run.log if "per-point time" in line]
+    assert len(lines) == 1 and lines[0].endswith(expected), lines
+    first = open_lidar(data)[0]
+    assert (_mim_times(first, deskew=deskew) is not None) == ("azimuth" in expected)

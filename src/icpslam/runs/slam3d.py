@@ -49,6 +49,7 @@ from icpslam.slam3d.mim_slam import (
 )
 from icpslam.slam3d.observe import slam3d_observer
 from icpslam.slam3d.recovery import RECOVERY_KINDS
+from icpslam.spatial.preprocess import estimates_point_times
 from icpslam.viz.observer import Observer
 
 FloatArray = NDArray[np.float64]
@@ -439,11 +440,12 @@ def slam3d(
         # The reader warns for every scan without per-point times: once is enough, in the log.
         warnings.simplefilter("ignore", NoPointTimeWarning)
         first = seq[0]
-        if first.times is None and first.raw_spinning_sweep and config.deskew == "auto":
+        if first.times is None and estimates_point_times(first, config.preprocess().point_times):
             lines.append(
-                f"{first.source or data}: raw spinning sweeps without per-point time: times estimated from the azimuth"
+                f"{first.source or data}: scans without per-point time: times estimated from the azimuth"
+                + (" (raw spinning sweeps)" if first.raw_spinning_sweep else "")
             )
-        elif first.times is None and config.deskew != "azimuth":
+        elif first.times is None:
             lines.append(f"{first.source or data}: the scans carry no per-point time: they are not deskewed")
         result, frames, wall = slam3d_run(
             seq, config, prior=odo, log=lines, total=len(seq), progress=progress, observer=observer

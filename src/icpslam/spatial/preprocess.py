@@ -308,6 +308,12 @@ class PreprocessedScan:
     counts: dict[str, int] = field(default_factory=dict)
 
 
+def estimates_point_times(scan: LidarScan, point_times: PointTimes) -> bool:
+    """Whether ``point_times`` estimates the times of a scan that records none from its points' azimuths (the one
+    rule: :func:`per_point_times` applies it, the run's log reports it)."""
+    return point_times == "azimuth" or (point_times == "auto" and scan.raw_spinning_sweep)
+
+
 def per_point_times(
     scan: LidarScan, finite: BoolArray, points: FloatArray, config: PreprocessConfig
 ) -> FloatArray | None:
@@ -318,8 +324,7 @@ def per_point_times(
     times = None if scan.times is None else np.asarray(scan.times, dtype=float)[finite]
     if times is not None and not np.all(np.isfinite(times)):
         times = None
-    estimate = config.point_times == "azimuth" or (config.point_times == "auto" and scan.raw_spinning_sweep)
-    if times is None and estimate and points.shape[0]:
+    if times is None and estimates_point_times(scan, config.point_times) and points.shape[0]:
         # Relative to the middle of the sweep: KITTI's stamps are taken when the sensor faces forward.
         times = azimuth_times(points, config.sweep_period) - 0.5 * config.sweep_period
     return times
