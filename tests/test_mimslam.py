@@ -431,3 +431,24 @@ def test_level2_refinement_lowers_the_kitti_frame_to_frame_error(shared_data: Pa
         assert res.judgement.get("frames_lost", 0) == 0
         errors.append(relative_pose_error(ks.ground_truth, res.poses).translation_m.mean)
     assert errors[1] < errors[0]
+
+
+def test_level2_refinement_shares_its_cloud_with_the_next_level1(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Consecutive sweeps (continuous time at level 2): the fine refinement deskews the kept cloud with the sweep's
+    own twist, which is the frame's kept cloud, so the next frame's level 1 reuses its tree and normals
+    (TargetCache.adopt). The poses equal those of a run that builds everything afresh."""
+    from icpslam.registration.icp import TargetCache
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sensor = sensor_preset("hdl64e", columns=360, rings=32, elevation_split_deg=None)
+    sim = make_scenario(WorldConfig(preset="urban", length=200.0, laps=1, extent=100.0), sensor, seed=0).simulator()
+    scans = [sim.frame(k).scan for k in range(8)]
+    cfg = MimSlamConfig(levels=2, level2_refine_points=500)
+    adopted: list[object] = []
+    real_adopt = TargetCache.adopt
+    monkeypatch.setattr(TargetCache, "adopt", lambda self, model: (adopted.append(model), real_adopt(self, model)))
+    shared = run_mim_slam(scans, cfg)
+    assert len(adopted) >= len(scans) - 2  # every frame with a sweep twist handed its cloud on
+    monkeypatch.setattr(TargetCache, "adopt", lambda self, model: None)
+    fresh = run_mim_slam(scans, cfg)
+    np.testing.assert_array_equal(shared.poses, fresh.poses)

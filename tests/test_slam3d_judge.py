@@ -28,7 +28,7 @@ from icpslam.registration.judge import (
     surface_fit,
 )
 from icpslam.runs.slam3d import summary_rows
-from icpslam.slam3d.frontend import constant_velocity
+from icpslam.slam3d.frontend import constant_velocity, horizontal_chi2
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
 from icpslam.slam3d.recovery import Hypothesis, RecoveryConfig, choose
 
@@ -289,7 +289,8 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
     match degenerate there), and the ground's rings, moving with the sensor, pull the horizontal motion towards
     none: the whole scan's matches kept the first 0.6 m steps 0.15-0.17 m short, the four-sweep gap after them
     multiplied that speed error, and the pose was 0.87 m off after 0.6 s (the seed's ATE 0.175 m). With x, y and
-    yaw from the points above the ground (``degenerate_above_ground``, off by default) it stays within 0.1 m."""
+    yaw from the points above the ground (``degenerate_above_ground``) it stays within 0.1 m: there the
+    points above the ground reject the whole scan's answer, so the chi-square gate lets the split through."""
     from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
 
     sensor = sensor_preset("hdl64e", columns=720)
@@ -307,7 +308,50 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
         return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
 
     assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=True)) < 0.1
-    assert worst_position_error(MimSlamConfig(levels=2)) > 0.5
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.5
+
+
+def test_horizontal_chi2_of_a_split() -> None:
+    """The gate's statistic: the x, y, yaw change in the target frame (t = t^ + dt, R = Exp(dtheta) R^) under the
+    covariance's x, y, yaw block; z, roll and pitch play no part; NaN without a usable covariance."""
+    T0 = se3.exp(np.array([1.0, 2.0, 0.3, 0.01, -0.02, 0.4]))
+    T1 = T0.copy()
+    T1[:3, 3] += (0.03, -0.04, 0.5)  # 3 and 4 sd in x and y; z is not judged
+    T1[:3, :3] = se3.so3_exp(np.array([0.0, 0.0, 0.002])) @ T0[:3, :3]  # 2 sd in yaw
+    cov = np.diag([1e-4, 1e-4, 1e-9, 1e-9, 1e-9, 1e-6])
+    assert horizontal_chi2(T0, T1, cov) == pytest.approx(9.0 + 16.0 + 4.0, rel=1e-6)
+    assert horizontal_chi2(T0, T0, cov) == 0.0
+    assert math.isnan(horizontal_chi2(T0, T1, None))
+    assert math.isnan(horizontal_chi2(T0, T1, np.full((6, 6), np.nan)))
+
+
+@pytest.mark.slow
+def test_a_well_constrained_degenerate_match_keeps_the_whole_scan() -> None:
+    """The degeneracy test is relative (the weakest eigenvalue against the largest): where the ground is most of a
+    scan (the sparse world with the 2 km benchmark's HDL-64E) it calls nearly every match degenerate in x and y,
+    though the structure above the ground fixes them to millimetres. Splitting all of them swapped the whole scan's
+    answer for that of a seventh of its points (the 2 km sparse sequence: step error 6.4 -> 7.4 mm RMS, ATE
+    0.0228 -> 0.0239 m); with the chi-square gate the split replaces it only where the points above the ground
+    reject it (there 81 of 6661 degenerate matches at the default 99.9 % point; ATE 0.0203 m)."""
+    from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
+
+    sc = make_scenario(WorldConfig(preset="sparse", length=300.0, laps=1), sensor_preset("hdl64e"), seed=1)
+    sim = sc.simulator()
+    scans = [sim.frame(k).scan for k in range(20)]
+
+    def counts(cfg: MimSlamConfig) -> dict[str, int]:
+        slam = MimSlam(cfg)
+        for s in scans:
+            slam.process(s)
+        return slam.result().counts
+
+    on = {"degenerate_above_ground": True}
+    gated = counts(MimSlamConfig(levels=2, **on))
+    every = counts(MimSlamConfig(levels=2, degenerate_split_chi2=0.0, **on))
+    matches = 2 * (len(scans) - 1)
+    assert gated["degenerate"] >= 0.9 * (len(scans) - 1)  # the relative test calls almost every frame degenerate
+    assert every["degenerate_split"] >= 0.9 * matches
+    assert gated["degenerate_split"] <= 0.5 * matches
 
 
 @pytest.mark.slow
@@ -408,8 +452,8 @@ def test_stress_preset_ate_within_twice_the_regular(
 def test_a_degenerate_start_stays_within_twice_the_regular() -> None:
     """Seed 3's degenerate start (:func:`test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground`):
     drop20 was 0.175 m against the regular preset's 0.045 m (the first steps' speed error multiplied by a
-    four-sweep gap); with the horizontal motion from the structure above the ground (``degenerate_above_ground``, not
-    the default) it is within twice the regular preset's over the 10 s."""
+    four-sweep gap); with the horizontal motion from the structure above the ground (``degenerate_above_ground``
+    on) it is within twice the regular preset's over the 10 s."""
     cfg = MimSlamConfig(levels=2, degenerate_above_ground=True)
     ates = {name: _ate(*_stress_run(name, seed=3, config=cfg)) for name in ("regular", "drop20")}
     assert ates["drop20"] <= 2.0 * ates["regular"], ates

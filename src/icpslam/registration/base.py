@@ -24,6 +24,10 @@ class SourceSupport:
 
     points: FloatArray
     rows: IntArray
+    model: TargetModel | None = None
+    """The compiled model (tree, lazily filled PCA normals) of ``points`` when the caller keeps one: GICP then takes
+    the source normals from it (the same values as from a fresh tree), and a later registration onto the same cloud
+    reuses the tree and those normals (:meth:`~icpslam.registration.icp.TargetCache.adopt`)."""
 
 
 class IcpMethod:

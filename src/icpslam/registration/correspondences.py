@@ -38,7 +38,7 @@ class TargetModel:
     _known: NDArray[np.bool_] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.tree = FastKDTree(self.points) if self.compiled else KDTree(self.points)
+        self.tree = FastKDTree(self.points, workers=self.workers) if self.compiled else KDTree(self.points)
 
     def query_nearest(self, queries: FloatArray, max_dist: float) -> tuple[FloatArray, IntArray]:
         """Exact nearest target point of each query row within ``max_dist`` (strictly closer), as
@@ -62,6 +62,27 @@ class TargetModel:
             c = self._nn = _NearestCache.search(self, Q, max_dist)
             return c.answer(Q)
         return c.update(self, Q)
+
+    def nearest_within(self, queries: FloatArray, distance: float) -> tuple[FloatArray, IntArray]:
+        """The nearest target point of each query row strictly closer than ``distance``, as ``tree.query(queries,
+        k=1, distance_upper_bound=distance)`` returns it (the same point and distance, bar ties between equidistant
+        points). Rows of the same count as the last :meth:`query_nearest` (a registration's source at its answer,
+        when a judge measures its fit) are answered from that cache where it holds their nearest point: within
+        the cache's distance the nearest point is the nearest point at any larger bound. The other rows are searched."""
+        Q = np.ascontiguousarray(queries, dtype=float)
+        cc = self._nn_compiled
+        if cc is None or cc.anchor.shape != Q.shape or not isinstance(self.tree, FastKDTree):
+            d, i = self.tree.query(Q, k=1, distance_upper_bound=distance)
+            return d, i
+        d, i = cc.query(self.tree, Q, False, self.workers)
+        if distance <= cc.max_dist:
+            beyond = d >= distance
+            d[beyond], i[beyond] = np.inf, -1
+            return d, i
+        miss = np.flatnonzero(i < 0)
+        if miss.size:
+            d[miss], i[miss] = self.tree.query(Q[miss], k=1, distance_upper_bound=distance)
+        return d, i
 
     def compiled_nearest_cache(self, queries: FloatArray, max_dist: float) -> nb.NearestCache:
         """An empty compiled nearest cache for the rows ``queries`` (their first positions) within ``max_dist``,

@@ -84,7 +84,13 @@ class Gicp(IcpMethod):
             k = min(self.config.normal_neighbors, cloud.shape[0])
             if cloud.shape[0] < cloud.shape[1] or k < cloud.shape[1]:
                 estimate_covariances(cloud, k=self.config.normal_neighbors)  # raises the reference's InputError
-            self._n_src = FastKDTree(cloud).normals(rows, k, self.threads)
+            own = support.model if support is not None else None
+            if own is not None and min(own.normal_neighbors, cloud.shape[0]) == k:
+                # The caller's model of the cloud: the same normals (tree.normals(rows, k)), kept for reuse.
+                own.workers = self.threads
+                self._n_src = own.normals_at(rows)
+            else:
+                self._n_src = FastKDTree(cloud, workers=self.threads).normals(rows, k, self.threads)
             return
         eps = self.config.gicp_epsilon
         # The target's eigen-decomposition is shared with its normals (degeneracy analysis).

@@ -75,7 +75,10 @@ def _as_support(support: SourceSupport, src: FloatArray) -> SourceSupport:
         )
     if rows.size and (rows.min() < 0 or rows.max() >= P.shape[0] or not np.array_equal(P[rows], src)):
         raise InputError("source support: points[rows] must be the source points themselves")
-    return SourceSupport(P, rows.astype(np.intp, copy=False))
+    model = support.model
+    if model is not None and not (model.compiled and model.points.shape == P.shape and np.array_equal(model.points, P)):
+        raise InputError("source support: its model must be a compiled model of its own points")
+    return SourceSupport(P, rows.astype(np.intp, copy=False), model)
 
 
 def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
@@ -242,13 +245,23 @@ class TargetCache:
 
     copy_target: bool = True  # False only for a cache that dies with its one registration
     _points: FloatArray | None = field(default=None, repr=False)
+    _adopted: TargetModel | None = field(default=None, repr=False)
     _key: tuple[int, int, str, int, tuple[float, ...]] | None = None
     _levels: dict[float | None, tuple[FloatArray, TargetModel | None]] = field(default_factory=dict, repr=False)
 
+    @staticmethod
+    def _config_key(cfg: RegistrationConfig) -> tuple[int, int, str, int, tuple[float, ...]]:
+        """What a model depends on besides the target's coordinates."""
+        return cfg.normal_neighbors, cfg.workers, cfg.backend, cfg.n_threads, tuple(cfg.pyramid_voxel_sizes)
+
+    def _holds(self, tgt: FloatArray, cfg: RegistrationConfig) -> bool:
+        """Whether the bound target is ``tgt`` under the model settings of ``cfg``."""
+        return self._points is not None and self._key == self._config_key(cfg) and np.array_equal(self._points, tgt)
+
     def bind(self, tgt: FloatArray, cfg: RegistrationConfig) -> FloatArray:
         """Start a registration onto ``tgt``; returns the cloud to use as the target (the cached copy)."""
-        key = (cfg.normal_neighbors, cfg.workers, cfg.backend, cfg.n_threads, tuple(cfg.pyramid_voxel_sizes))
-        if self._points is None or self._key != key or not np.array_equal(self._points, tgt):
+        key = self._config_key(cfg)
+        if not self._holds(tgt, cfg):
             # A copy: the caller may change its array in place after the call.
             self._points = np.array(tgt, dtype=float, copy=True) if self.copy_target else tgt
             self._key = key
@@ -256,7 +269,17 @@ class TargetCache:
         for _, model in self._levels.values():
             if model is not None:
                 model.forget_queries()
+        assert self._points is not None  # bound above
         return self._points
+
+    def current_model(self, tgt: FloatArray, cfg: RegistrationConfig, impl: IcpMethod) -> TargetModel:
+        """The full-resolution model of ``tgt``, keeping the last registration's per-query answers when ``tgt`` is
+        the target bound last (a judge measuring that registration's fit asks the same rows again); otherwise
+        :meth:`bind` first."""
+        if not self._holds(tgt, cfg):
+            self.bind(tgt, cfg)
+        assert self._points is not None
+        return self.model(self._points, None, impl)
 
     def cloud(self, tgt: FloatArray, voxel: float | None) -> FloatArray:
         """The target at pyramid level ``voxel`` (None: full resolution)."""
@@ -264,11 +287,32 @@ class TargetCache:
             self._levels[voxel] = (tgt if voxel is None else voxel_downsample(tgt, voxel, "closest"), None)
         return self._levels[voxel][0]
 
+    def adopt(self, model: TargetModel) -> None:
+        """Offer ``model`` (a model built elsewhere, e.g. a GICP source's :class:`SourceSupport` model) as the
+        full-resolution model of a later target with equal coordinates: its tree and the normals it holds are
+        then not computed again. Used only where it is the model that target would get (equal points, normal
+        neighbourhood and backend), so the results are those of a fresh model."""
+        self._adopted = model
+
     def model(self, tgt: FloatArray, voxel: float | None, impl: IcpMethod) -> TargetModel:
         cloud = self.cloud(tgt, voxel)
         model = self._levels[voxel][1]
         if model is None:
-            model = impl.target_model(cloud)
+            offered = None
+            if voxel is None:
+                offered, self._adopted = self._adopted, None
+            fits = (
+                offered is not None and offered.compiled == impl.compiled
+                and offered.normal_neighbors == impl.config.normal_neighbors
+                and offered.points.shape == cloud.shape and np.array_equal(offered.points, cloud)
+            )  # fmt: skip
+            if fits:
+                assert offered is not None
+                offered.forget_queries()
+                offered.workers = impl.threads
+                model = offered
+            else:
+                model = impl.target_model(cloud)
             self._levels[voxel] = (cloud, model)
         return model
 
@@ -417,7 +461,7 @@ def _finish(
     w = kernel_weights(cfg.kernel, r, cfg.kernel_scale)
     inlier_rmse = float(np.sqrt(np.sum(w * r**2) / max(np.sum(w), 1e-300)))
     # Degeneracy through the target's PCA normals (see degeneracy.py), whatever the method.
-    dg = degen.analyse(src_w[m.src], model.normals_at(m.tgt), cfg.degeneracy_threshold)
+    dg = degen.analyse(src_w, model.normals_at(m.tgt), cfg.degeneracy_threshold, m.src, impl.compiled)
     covariance = None
     if cfg.covariance != "none":
         if cfg.covariance == "censi":

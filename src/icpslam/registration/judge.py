@@ -171,7 +171,7 @@ def surface_fit(points: FloatArray, target: TargetModel, distance: float, consen
     ``distance``, point-to-plane distance to it (so that a sparse target's spacing does not count as error)."""
     if points.shape[0] == 0:
         return Fit(0.0, float("nan"), 0.0, 1.0)
-    d, idx = target.tree.query(points, k=1, distance_upper_bound=distance)
+    d, idx = target.nearest_within(points, distance)
     near = np.flatnonzero(np.isfinite(d) & (idx >= 0) & (idx < target.points.shape[0]))
     if near.size == 0:
         return Fit(0.0, float("nan"), 0.0, 1.0)

@@ -193,10 +193,20 @@ class MimSlamConfig(Config):
     degenerate_above_ground: bool = cfield(
         False,
         "When a level-1 or level-2 match is degenerate in x, y or yaw, register the scan's points above the ground "
-        "again from its answer and take x, y and yaw from them, z, roll and pitch from the whole scan (LeGO-LOAM's "
-        "two-step optimization): a spinning sensor's ground rings move with it and pull a weakly constrained "
-        "horizontal motion towards none. Off by default: it fixes the stress presets' degenerate starts but raised the "
-        "2 km sparse sequence's ATE from 0.021 to 0.028 m",
+        "again from its answer; when their x, y and yaw reject the whole scan's (degenerate_split_chi2), take x, y "
+        "and yaw from them, z, roll and pitch from the whole scan (LeGO-LOAM's two-step optimization): a spinning "
+        "sensor's ground rings move with it and pull a weakly constrained horizontal motion towards none. Off by "
+        "default: with it on, the demo's 3D lap (sparse world, every second sweep) closed no loop (its candidates' "
+        "fitness 0.180-0.235 m^2 against gates of 0.176-0.182 m^2; off: 2 closures)",
+    )
+    degenerate_split_chi2: float = cfield(
+        16.27,
+        "degenerate_above_ground replaces the whole scan's x, y and yaw only when the answer of the points above the "
+        "ground departs from it by more than this squared Mahalanobis distance under that answer's covariance (3 "
+        "degrees of freedom; 16.27: 99.9 %, 7.81: 95 %): where the ground does not pull, the whole scan's answer has "
+        "more points",
+        "-",
+        ge=0,
     )
     adaptive_threshold: bool = cfield(
         True,

@@ -56,6 +56,8 @@ MIN_BLIND_POINTS = 100
 """Fewest points above the ground for a blind level-1 match on them alone."""
 HORIZONTAL = frozenset(("x", "y", "yaw"))
 """The axes the ground leaves to the structure above it (:meth:`FrontEnd._horizontal_above_ground`)."""
+HORIZONTAL_INDEX = (0, 1, 5)
+"""x, y and yaw in a registration covariance over (dt, dtheta)."""
 
 # A registration that stopped for one of these gives the estimate; otherwise the frame keeps the prediction.
 USABLE = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE)
@@ -137,6 +139,23 @@ def planar(T: FloatArray, T_ref: FloatArray) -> FloatArray:
     return T_ref @ P
 
 
+def horizontal_chi2(T_from: FloatArray, T_to: FloatArray, covariance: FloatArray | None) -> float:
+    """The squared Mahalanobis distance of ``T_to``'s x, y and yaw from ``T_from``'s under ``covariance``, a
+    registration covariance over (dt, dtheta) in the target frame (t = t^ + dt, R = Exp(dtheta) R^, the convention
+    of :func:`~icpslam.slam3d.loop_closure.target_to_tangent_covariance`); NaN when it is missing, not finite or
+    singular in those axes."""
+    if covariance is None or not np.all(np.isfinite(covariance)):
+        return float("nan")
+    dt = T_to[:3, 3] - T_from[:3, 3]
+    dtheta = se3.so3_log(T_to[:3, :3] @ T_from[:3, :3].T)
+    d = np.array([dt[0], dt[1], dtheta[2]])
+    C = np.asarray(covariance, dtype=float)[np.ix_(HORIZONTAL_INDEX, HORIZONTAL_INDEX)]
+    try:
+        return float(d @ np.linalg.solve(C, d))
+    except np.linalg.LinAlgError:
+        return float("nan")
+
+
 def body_covariance(cov: FloatArray | None, T_world_body: FloatArray) -> FloatArray | None:
     """A registration covariance over (dt, dtheta) in the world (target) frame as the body-frame right
     perturbation of the pose (:func:`~icpslam.slam3d.loop_closure.target_to_tangent_covariance`); None when it
@@ -156,8 +175,7 @@ def deskewed(P: FloatArray, times: FloatArray | None, twist: FloatArray | None) 
 def _model(cache: TargetCache, target: FloatArray, cfg: RegistrationConfig) -> TargetModel:
     """The full-resolution target model (tree, normals) ``cache`` holds after a registration onto ``target`` (built
     if it has none, as after a registration that stopped before building it)."""
-    cache.bind(target, cfg)
-    return cache.model(target, None, METHODS[cfg.method](cfg))
+    return cache.current_model(target, cfg, METHODS[cfg.method](cfg))
 
 
 @dataclass(frozen=True)
@@ -232,11 +250,27 @@ class LevelEstimate:
     """No match passed: the estimate is the prediction and the pipeline re-anchors."""
     twist: FloatArray | None = None
     """The sweep's own twist (v, omega per second) when the level estimated it (``continuous_time``)."""
+    split: bool = False
+    """x, y and yaw came from the points above the ground (:meth:`FrontEnd._horizontal_above_ground`)."""
 
     @property
     def accepted(self) -> bool:
         """The registration gave the estimate and the judge accepted it."""
         return self.usable and (self.verdict is None or self.verdict.accepted)
+
+
+@dataclass(frozen=True)
+class RefinedCloud:
+    """The kept cloud that level 2's fine refinement deskewed (``twist``; None: the cloud as deskewed before, or
+    without times) and the compiled model (tree, the PCA normals of the refined rows) its GICP source normals came
+    from. When the frame keeps that same cloud, :meth:`FrontEnd.update` reuses it and hands the model to the next
+    frame's level 1, whose target it is: no second deskew, tree or those normals."""
+
+    points: FloatArray
+    """The frame's kept points as measured (:attr:`Source.points`, the same array)."""
+    twist: FloatArray | None
+    cloud: FloatArray
+    model: TargetModel | None
 
 
 @dataclass
@@ -273,6 +307,8 @@ class FrontEndState:
     """The draws of level 2's fine refinement (seeded from ``level2_refine_seed``)."""
     sweep_twist: FloatArray | None = None
     """The previous sweep's own twist (``continuous_time``), None when it was not estimated."""
+    refined: RefinedCloud | None = None
+    """This frame's kept cloud as level 2's fine refinement deskewed it, with its model (until :meth:`update`)."""
 
     @property
     def last(self) -> tuple[float, FloatArray] | None:
@@ -362,14 +398,15 @@ class FrontEnd:
             )  # fmt: skip
             return self.state.judge1.judge(ev)
 
-        verdict = judged(r)
+        verdict, whole = judged(r), r
         if verdict.accepted and not prediction.blind:
             r, verdict = self._horizontal_above_ground(r, verdict, evidence_points, target, cfg,
                                                        self.state.scan_targets, judged)  # fmt: skip
         usable = r.status in USABLE
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
-        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r, twist=sweep_twist)
+        return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r, twist=sweep_twist,
+                             split=r is not whole)  # fmt: skip
 
     def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
         """Level 2: Algorithm 1 of the source onto the local map from level 1's pose (from the prediction when the
@@ -424,7 +461,7 @@ class FrontEnd:
             )  # fmt: skip
             return self.state.judge2.judge(ev)
 
-        verdict = judged(r)
+        verdict, whole = judged(r), r
         if verdict.accepted and r.status in USABLE:
             r, verdict = self._horizontal_above_ground(r, verdict, points, local, cfg, self.state.map_targets, judged)
         if r.status in USABLE:
@@ -434,7 +471,7 @@ class FrontEnd:
             )
         else:
             out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
-        out = dataclasses.replace(out, verdict=verdict, registration=r)
+        out = dataclasses.replace(out, verdict=verdict, registration=r, split=r is not whole)
         correction = se3.inverse(start) @ out.T_world_lidar
         self.state.level2_threshold.update(correction, prediction.T_last_current)
         return out
@@ -542,7 +579,13 @@ class FrontEnd:
             if estimate.twist is not None:
                 post = estimate.twist
             if post is not None:
-                cloud = deskewed(source.points, source.times, post)
+                cloud = self._kept_cloud(source, post)
+        refined, s.refined = s.refined, None
+        if (
+            refined is not None and refined.model is not None
+            and refined.points is source.points and refined.cloud is cloud
+        ):  # fmt: skip
+            s.scan_targets.adopt(refined.model)
         s.sweep_twist = estimate.twist
         s.first_raw = None
         if math.isfinite(estimate.fitness_score):
@@ -638,9 +681,12 @@ class FrontEnd:
             rows = np.sort(self.state.refine_rng.choice(rows.size, size=n, replace=False))
         cfg = self.config.registration(threshold, level=2).replace(method="gicp")
         points = cloud[rows]
+        # The cloud's model (tree, normals) outlives the refinement: the cloud is the next frame's level-1 target.
+        model = METHODS[cfg.method](cfg).target_model(cloud) if cfg.backend == "numba" else None
+        self.state.refined = RefinedCloud(source.points, None if source.times is None else twist, cloud, model)
         r = register(
             points, local, init=coarse.T_target_source, config=cfg, target_cache=self.state.map_targets,
-            source_support=SourceSupport(cloud, rows),
+            source_support=SourceSupport(cloud, rows, model),
         )  # fmt: skip
         return (r, points) if r.status in USABLE else None
 
@@ -677,6 +723,16 @@ class FrontEnd:
         if step.status not in USABLE or not HORIZONTAL & set(step.degenerate_axes) < weak:
             return r, verdict
         split = dataclasses.replace(r, T_target_source=planar(step.T_target_source, r.T_target_source))
+        # The degeneracy test is relative (the weakest eigenvalue against the largest), and where the ground is most
+        # of the scan (85 % of the 2 km sparse sequence's registered points) it calls nearly every match degenerate
+        # in x and y though the structure fixes them to millimetres. The whole scan then gives the better answer
+        # (seven times the points); the split only replaces it when the points above the ground reject it: x, y,
+        # yaw beyond their own uncertainty (the chi-square gate, 3 degrees of freedom). Splitting every such match
+        # made that sequence's step error 6.4 -> 7.4 mm RMS, its ATE 0.0228 -> 0.0239 m; there the split's change
+        # is noise (chi-square median 1.0-1.5), where the ground's rings pull (drop20 seed 3) it is 31 (level 1).
+        chi2 = horizontal_chi2(r.T_target_source, split.T_target_source, step.covariance)
+        if not chi2 > self.config.degenerate_split_chi2:
+            return r, verdict
         # Only an accepted match is split, and the split is judged as the match was (a match that started from a
         # wrong prediction can converge above the ground to a wrong minimum near it: a 60 deg turn did).
         checked = judged(split)
@@ -691,6 +747,16 @@ class FrontEnd:
             return points
         above = points[~segment_ground_patches(points)]
         return above if above.shape[0] >= max(MIN_BLIND_POINTS, points.shape[0] // 10) else points
+
+    def _kept_cloud(self, source: Source, twist: FloatArray) -> FloatArray:
+        """The kept points deskewed with ``twist``: the fine refinement's cloud when it used that very twist."""
+        refined = self.state.refined
+        if (
+            refined is not None and refined.points is source.points and refined.twist is not None
+            and np.array_equal(refined.twist, twist)
+        ):  # fmt: skip
+            return refined.cloud
+        return deskewed(source.points, source.times, twist)
 
     def _threshold(self, adaptive: AdaptiveThreshold) -> float:
         cfg = self.config

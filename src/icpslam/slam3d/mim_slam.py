@@ -236,6 +236,7 @@ class MimSlam:
             "level1_failures": 0,
             "level2_failures": 0,
             "degenerate": 0,
+            "degenerate_split": 0,
             "deskewed": 0,
         }
         self.judgement: dict[str, int] = {"frames_recovered": 0, "frames_lost": 0, "frames_searched_blind": 0}
@@ -388,6 +389,8 @@ class MimSlam:
             self.judgement["frames_lost"] += 1
         if estimate.status is Status.DEGENERATE and estimate.accepted:
             self.counts["degenerate"] += 1
+        # Matches whose x, y and yaw came from the points above the ground (degenerate_above_ground).
+        self.counts["degenerate_split"] += sum(e is not None and e.split for e in (level1, level2))
 
     def _accept(
         self,
