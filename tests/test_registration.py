@@ -171,6 +171,28 @@ def test_bad_method_init_and_config() -> None:
         register(ROOM_SCAN, ROOM_SCAN, config=RegistrationConfig(covariance="censi"))
 
 
+@pytest.mark.parametrize(
+    ("R", "ok"),
+    [
+        (np.eye(3), True),
+        (np.diag([1.0, 1.0, 1.000004]), True),  # R R^T within allclose's 1e-6 + 1e-5 of I
+        (np.diag([1.0, 1.0, 1.00002]), False),  # not orthonormal
+        (np.diag([1.0, 1.0, -1.0]), False),  # a reflection: det -1
+        (np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), False),  # a row swap: det -1
+        (np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), True),  # 90 deg of yaw
+    ],
+)
+def test_3d_init_must_be_a_proper_rotation(R: np.ndarray, ok: bool) -> None:
+    cloud = np.random.default_rng(0).normal(size=(50, 3))
+    init = np.eye(4)
+    init[:3, :3] = R
+    if ok:
+        assert register(cloud, cloud, init=init, method="point_to_point").T_target_source.shape == (4, 4)
+    else:
+        with pytest.raises(InputError, match="proper rotation"):
+            register(cloud, cloud, init=init, method="point_to_point")
+
+
 def _with_outliers(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     T_true = se2.from_xytheta([0.1, -0.05, 0.03])
     source = se2.transform_points(se2.inverse(T_true), ROOM_SCAN)

@@ -97,8 +97,17 @@ def _as_init(init: ArrayLike | None, D: int) -> FloatArray:
         if not (ok and abs(a * c + b * d) <= 1e-6 and a * d - b * c >= 0):
             raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
         return T.copy()
+    # np.allclose(R R^T, I, atol=1e-6) and det(R) >= 0 without allclose's and det's Python overhead (0.13 ms of a
+    # 12 ms KITTI registration): |R R^T - I| within 1e-6 + 1e-5 |I| entry by entry, det as the triple product.
     eye = np.eye(D)
-    if not np.allclose(R @ R.T, eye, atol=1e-6) or np.linalg.det(R) < 0:
+    off = np.abs(R @ R.T - eye) - 1e-5 * eye
+    r0, r1, r2 = R.tolist()
+    det = (
+        r0[0] * (r1[1] * r2[2] - r1[2] * r2[1])
+        - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+        + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0])
+    )
+    if not float(off.max()) <= 1e-6 or det < 0:
         raise InputError("init transform's rotation block is not a proper rotation (orthonormal, det +1)")
     return T.copy()
 
