@@ -146,7 +146,12 @@ def _open3d_worker(conn: Any, kind: str, repeats: int) -> None:
     process upset the other libraries' OpenMP pools. Answers (wall ms, CPU ms, T, -1) per (source, target)."""
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    import open3d as o3d
+    try:
+        import open3d as o3d
+    except ImportError as exc:  # e.g. libusb-1.0.so.0 missing: say so rather than die with a broken pipe
+        conn.send(("error", str(exc)))
+        return
+    conn.send(("ready", ""))
 
     reg = o3d.pipelines.registration
     # Open3D stops on relative changes of fitness and RMSE (its own criterion; defaults 1e-6) or max_iteration.
@@ -177,6 +182,13 @@ class Open3DWorker:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_open3d_worker, args=(child, kind, repeats), daemon=True)
         self.proc.start()
+        state, detail = self.conn.recv()
+        if state != "ready":
+            self.proc.join(timeout=30)
+            raise RuntimeError(
+                f"Open3D does not import in its worker process: {detail} (it needs the Debian package "
+                "libusb-1.0-0; see the Makefile's bench target)"
+            )
 
     def time(self, src: FloatArray, tgt: FloatArray) -> tuple[float, float, FloatArray, int]:
         self.conn.send((src, tgt))
