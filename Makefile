@@ -68,8 +68,14 @@ ros:
 	fi
 
 # Every benchmark script, one after the other; each writes its table to benchmarks/results/.
-# (open3d, one of the peers, needs the Debian package libusb-1.0-0.)
+# open3d, one of the peers, needs the Debian package libusb-1.0-0: installed here only when missing.
 bench: $(VENV)/.stamp-bench
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  echo "installing Debian's libusb-1.0-0 (open3d, a benchmark peer, loads it)"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  { $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libusb-1.0-0; } \
+	    || echo "warning: libusb-1.0-0 not installed: the registration benchmark stops at Open3D"; \
+	fi
 	@for script in benchmarks/*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done
 
 clean:
