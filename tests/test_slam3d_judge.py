@@ -499,3 +499,7 @@ def test_rejections_by_reason_in_metrics_and_summary(shared_data: Path, tmp_path
     m2 = {**m, "count_level1_failures": 3, "rejected_level1_overlap": 2, "rejected_level1_deviation": 1}
     row = dict(summary_rows(m2))["level 1 matches rejected"]
     assert row == "3 (overlap 2, deviation 1)"
+    # The degenerate matches kept are counted against the matched frames (all but the first).
+    assert dict(summary_rows(m))["degenerate matches kept"] == f"{m['count_degenerate']} of {m['frames_processed'] - 1}"
+    m3 = {**m, "count_degenerate": 4}
+    assert dict(summary_rows(m3))["degenerate matches kept"] == f"4 of {m['frames_processed'] - 1}"

@@ -505,7 +505,7 @@ def write_slam3d_run(
 
 def judgement_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     """The judge's rows of the summary table: rejected matches per level with their reasons, the frames the search
-    recovered and how, the lost frames."""
+    recovered and how, the lost frames, the degenerate matches kept."""
     rows = []
     for level in (1, 2):
         counts = {r: int(metrics.get(f"rejected_level{level}_{r}", 0)) for r in REASONS}
@@ -521,6 +521,11 @@ def judgement_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
         rows.append(("frames recovered", f"{int(metrics['frames_recovered'])}" + (f" ({how})" if how else "")))
         rows.append(("frames lost (re-anchored)", f"{int(metrics.get('frames_lost', 0))}"))
         rows.append(("frames searched without a velocity", f"{int(metrics.get('frames_searched_blind', 0))}"))
+    if "count_degenerate" in metrics and "frames_processed" in metrics:
+        # Kept matches whose geometry leaves a direction unconstrained: along it the pose is the start's (the
+        # motion model's), which no gate can check. Shown so that a run made mostly of them is not taken on trust.
+        matched = max(int(metrics["frames_processed"]) - 1, 0)
+        rows.append(("degenerate matches kept", f"{int(metrics['count_degenerate'])} of {matched}"))
     return rows
 
 
