@@ -201,6 +201,18 @@ def transform_points(P: FloatArray, T: FloatArray) -> FloatArray:
     on a 3-wide product."""
     n, D = P.shape
     out = np.empty((n, D))
+    if D == 3:
+        # Written out for 3D (the generic loops below cost 8 ns a point, this 1-2 ns): the same sums in the same
+        # order, so the same bits.
+        r00, r01, r02, t0 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
+        r10, r11, r12, t1 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
+        r20, r21, r22, t2 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
+        for i in range(n):
+            x, y, z = P[i, 0], P[i, 1], P[i, 2]
+            out[i, 0] = ((t0 + r00 * x) + r01 * y) + r02 * z
+            out[i, 1] = ((t1 + r10 * x) + r11 * y) + r12 * z
+            out[i, 2] = ((t2 + r20 * x) + r21 * y) + r22 * z
+        return out
     for i in range(n):
         for a in range(D):
             s = T[a, D]
@@ -226,8 +238,11 @@ def pairs_from_nearest(
         j = i[r]
         if j >= 0:
             src[K], tgt[K], dist[K] = r, j, d[r]
-            for c in range(D):
-                q[K, c] = points[j, c]
+            if D == 3:  # written out: a loop over D costs several times the copy (as in transform_points)
+                q[K, 0], q[K, 1], q[K, 2] = points[j, 0], points[j, 1], points[j, 2]
+            else:
+                for c in range(D):
+                    q[K, c] = points[j, c]
             K += 1
     return src, tgt, dist, q
 

@@ -655,6 +655,11 @@ def _normals_at(
         for d in range(D):
             store[new[r], d] = out[r, d]
     res = np.empty((rows.size, D))
+    if D == 3:  # written out: a loop over D costs several times the copy
+        for r in range(rows.size):
+            j = rows[r]
+            res[r, 0], res[r, 1], res[r, 2] = store[j, 0], store[j, 1], store[j, 2]
+        return res
     for r in range(rows.size):
         for d in range(D):
             res[r, d] = store[rows[r], d]
