@@ -21,10 +21,11 @@ def _bench_module(monkeypatch: pytest.MonkeyPatch) -> ModuleType:
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
         monkeypatch.setitem(sys.modules, "registration_bench", module)  # its dataclasses look their module up
-        # It sets OMP_WAIT_POLICY for its own run: undone after the test (the other tests' subprocesses inherit it).
-        monkeypatch.setenv("OMP_WAIT_POLICY", os.environ.get("OMP_WAIT_POLICY", ""))
-        if not os.environ["OMP_WAIT_POLICY"]:
-            monkeypatch.delenv("OMP_WAIT_POLICY")
+        # It sets OpenMP's variables for its own run: undone after the test (later tests' subprocesses inherit them).
+        for var in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY"):
+            monkeypatch.setenv(var, os.environ.get(var, ""))
+            if not os.environ[var]:
+                monkeypatch.delenv(var)
         spec.loader.exec_module(module)
         return module
     finally:
