@@ -6,8 +6,9 @@ A figure in a page is followed by a marker naming its source and key::
 
 The source is a JSON file: a results file under ``benchmarks/results/`` (written by one benchmark invocation on a
 commit, which it names) or a run folder's ``metrics.json`` that a runnable quick-start block creates (``out/...``).
-The key is a dotted path into it. The printed number must equal the source's value rounded to the printed number
-of decimals (integers exactly).
+The key is a dotted path into it; a key with spaces, dots or brackets is named by :func:`marker_key`'s form of it
+(``sim.urban/MIM_SLAM__3_levels_.ate_m`` for ``sim["urban/MIM_SLAM (3 levels)"]["ate_m"]``). The printed number
+must equal the source's value rounded to the printed number of decimals (integers exactly).
 """
 
 from __future__ import annotations
@@ -39,14 +40,26 @@ def figures(text: str, page: str) -> list[Figure]:
     ]
 
 
+def marker_key(name: str) -> str:
+    """How a marker names a results-file key that holds spaces, dots or brackets: every other character than a
+    letter, a digit, ``_``, ``-`` or ``/`` becomes ``_`` (``urban/MIM_SLAM (3 levels)`` ->
+    ``urban/MIM_SLAM__3_levels_``)."""
+    return "".join(c if c.isalnum() or c in "_-/" else "_" for c in name)
+
+
 def lookup(doc: Any, key: str) -> Any:
     node = doc
     for part in key.split("."):
         if isinstance(node, list) and part.isdigit() and int(part) < len(node):
             node = node[int(part)]  # a list's element by its index: runs.x.ate_m.3
             continue
-        if not isinstance(node, dict) or part not in node:
+        if not isinstance(node, dict):
             raise KeyError(part)
+        if part not in node:
+            named = [k for k in node if isinstance(k, str) and marker_key(k) == part]
+            if len(named) != 1:  # none, or ambiguous
+                raise KeyError(part)
+            part = named[0]
         node = node[part]
     return node
 

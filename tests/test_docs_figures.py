@@ -40,6 +40,15 @@ def test_the_checker_catches_a_stale_figure(tmp_path: Path) -> None:
     assert "no key" in str(mismatch(figures("1<!-- fig: r.json a.c -->", "p.md")[0], lambda s: tmp_path / s))
 
 
+def test_a_key_with_spaces_is_named_by_its_marker_form(tmp_path: Path) -> None:
+    (tmp_path / "r.json").write_text('{"sim": {"urban/MIM_SLAM (3 levels)": {"ate_m": 0.0142}, "a b": 1, "a_b": 2}}')
+    text = "0.0142<!-- fig: r.json sim.urban/MIM_SLAM__3_levels_.ate_m -->, 2<!-- fig: r.json sim.a_b -->"
+    ok = figures(text, "p.md")
+    assert [mismatch(f, lambda s: tmp_path / s) for f in ok] == [None, None]
+    # "a b" and "a_b" both read a_b: the exact key wins; a name that matches nothing is no key.
+    assert "no key" in str(mismatch(figures("1<!-- fig: r.json sim.x_y -->", "p.md")[0], lambda s: tmp_path / s))
+
+
 def test_refresh_rewrites_stale_figures_at_their_precision(tmp_path: Path) -> None:
     from docs_figures import refresh
 
