@@ -280,6 +280,13 @@ def test_a_blind_first_match_finds_a_large_first_motion() -> None:
 
     assert np.linalg.norm(gt[1][:3, 3] - gt[0][:3, 3]) > 2.5
     assert first_step_error(MimSlamConfig(levels=2)) < 0.2
+    # That first match is degenerate (the sparse world's ground holds z, roll and pitch; little else x, y): the log
+    # says that the velocity it starts is unchecked, once, at that frame.
+    slam = MimSlam(MimSlamConfig(levels=2))
+    for s in scans:
+        slam.process(s)
+    said = [line for line in slam.result().log if "first motion's match is degenerate" in line]
+    assert len(said) == 1 and said[0].startswith(f"frame {scans[1].index}:"), slam.result().log
     assert first_step_error(MimSlamConfig(levels=2, blind_without_ground=False, blind_pyramid_voxel_sizes=())) > 1.0
 
 

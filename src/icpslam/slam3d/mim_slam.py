@@ -305,6 +305,14 @@ class MimSlam:
             estimate = self._recover(scan, source, prediction, level1, estimate)
             clock.lap("recovery")
         self._count(scan, level1, level2, estimate)
+        if prediction.blind and estimate.accepted and estimate.status is Status.DEGENERATE:
+            # The first motion (or the first after a re-anchor) fixes the velocity every later prediction scales; a
+            # degenerate match leaves it unchecked along its weak axes (the gates cannot see a wrong speed there).
+            axes = ", ".join(estimate.registration.degenerate_axes) if estimate.registration is not None else "?"
+            self.log(
+                f"frame {scan.index}: the first motion's match is degenerate along {axes}: the velocity it starts "
+                "is unchecked along them"
+            )
         T, cloud = front.update(scan.stamp, source, prediction, level1, estimate)  # thresholds, re-deskew
         kf = self._accept(scan, T, cloud, estimate.covariance, estimate.fitness_score, T_odom_lidar,
                           lost=estimate.lost, dt=prediction.dt_s)  # keyframe  # fmt: skip
