@@ -21,11 +21,9 @@ def _bench_module(monkeypatch: pytest.MonkeyPatch) -> ModuleType:
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
         monkeypatch.setitem(sys.modules, "registration_bench", module)  # its dataclasses look their module up
-        # It sets OpenMP's variables for its own run: undone after the test (later tests' subprocesses inherit them).
-        for var in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY"):
-            monkeypatch.setenv(var, os.environ.get(var, ""))
-            if not os.environ[var]:
-                monkeypatch.delenv(var)
+        # It sets OpenMP's variables for its own run: let it set them in a copy (later tests' subprocesses inherit
+        # the real environment).
+        monkeypatch.setattr(os, "environ", dict(os.environ))
         spec.loader.exec_module(module)
         return module
     finally:

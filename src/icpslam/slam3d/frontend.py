@@ -36,6 +36,7 @@ from icpslam.registration import (
 )
 from icpslam.registration.continuous import MotionPrior, SweepRegistration, register_sweep
 from icpslam.registration.correspondences import TargetModel
+from icpslam.registration.degeneracy import AXIS_NAMES
 from icpslam.registration.icp import METHODS
 from icpslam.registration.judge import MatchJudge, Verdict
 from icpslam.slam3d.config import MimSlamConfig
@@ -56,8 +57,8 @@ MIN_BLIND_POINTS = 100
 """Fewest points above the ground for a blind level-1 match on them alone."""
 HORIZONTAL = frozenset(("x", "y", "yaw"))
 """The axes the ground leaves to the structure above it (:meth:`FrontEnd._horizontal_above_ground`)."""
-HORIZONTAL_INDEX = (0, 1, 5)
-"""x, y and yaw in a registration covariance over (dt, dtheta)."""
+HORIZONTAL_INDEX = tuple(AXIS_NAMES[3].index(a) for a in ("x", "y", "yaw"))
+"""x, y and yaw in a registration covariance over (dt, dtheta), in the degeneracy test's axis order."""
 
 # A registration that stopped for one of these gives the estimate; otherwise the frame keeps the prediction.
 USABLE = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.DEGENERATE)
