@@ -31,7 +31,7 @@ from icpslam.registration.judge import (
 from icpslam.runs.slam3d import summary_rows
 from icpslam.slam3d.frontend import constant_velocity, horizontal_chi2
 from icpslam.slam3d.mim_slam import MimSlam, MimSlamConfig
-from icpslam.slam3d.recovery import Hypothesis, RecoveryConfig, choose
+from icpslam.slam3d.recovery import Hypothesis, RecoveryConfig, choose, grid_search
 
 # ------------------------------------------------------------------------------------------------ the judge
 
@@ -271,6 +271,48 @@ def test_the_search_ranks_on_the_points_above_the_ground_when_measured() -> None
     assert choose([still, moved], 0.03, 0.75) is moved
 
 
+def _poles_and_ground(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A sparse scene: a flat ground (z = -1.7 m) and 25 poles 0.3 m wide, as (ground, poles) points."""
+    gx, gy = np.meshgrid(np.arange(-30.0, 30.0, 0.5), np.arange(-30.0, 30.0, 0.5))
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -1.7)])
+    centres = rng.uniform(-25.0, 25.0, size=(25, 2))
+    a = rng.uniform(0.0, 2 * np.pi, size=(25, 40))
+    z = rng.uniform(-1.7, 3.0, size=(25, 40))
+    poles = np.stack([centres[:, :1] + 0.15 * np.cos(a), centres[:, 1:] + 0.15 * np.sin(a), z], axis=-1)
+    return ground, poles.reshape(-1, 3)
+
+
+def test_the_blind_grid_finds_a_motion_outside_every_local_basin() -> None:
+    """The correlative grid over x, y and yaw (``blind_grid``) scores the points above the ground against the map
+    at every pose of the grid: a 3 m, 9 deg motion among poles, which the search's ICP from no motion misses, is
+    found to the grid's resolution (0.25 m, 1 deg),
+    seeded (the same answer twice), and a grid without yaw (``grid_yaw`` 0) still finds the shift of a pure
+    translation."""
+    ground, poles = _poles_and_ground(np.random.default_rng(4))
+    target = np.vstack([ground, poles])
+    T_true = se3.from_rt(se3.so3_exp([0.0, 0.0, math.radians(9.0)]), [3.0, 0.4, 0.0])
+    above = se3.transform_points(se3.inverse(T_true), poles)  # the poles as the moved sensor sees them
+    cfg = RecoveryConfig()
+    # The search's ICP from no motion, on the whole scan, does not get there.
+    scan = se3.transform_points(se3.inverse(T_true), target)
+    r = register(scan, target, init=np.eye(4), config=cfg.registration())
+    assert np.linalg.norm((se3.inverse(T_true) @ r.T_target_source)[:3, 3]) > 1.0
+    T = grid_search(above, target, np.eye(4), cfg, np.random.default_rng(0))
+    D = se3.inverse(T_true) @ T
+    assert np.linalg.norm(D[:3, 3]) <= cfg.grid_step
+    assert math.degrees(se3.rotation_angle(D[:3, :3])) <= cfg.grid_yaw_step
+    assert np.array_equal(T, grid_search(above, target, np.eye(4), cfg, np.random.default_rng(0)))
+    # A centre elsewhere: the grid is about it, in its own frame.
+    T_c = se3.from_rt(se3.so3_exp([0.0, 0.0, 0.5]), [10.0, -4.0, 0.0])
+    T = grid_search(se3.transform_points(se3.inverse(T_c @ T_true), poles), target, T_c, cfg, np.random.default_rng(1))
+    D = se3.inverse(T_c @ T_true) @ T
+    assert np.linalg.norm(D[:3, 3]) <= cfg.grid_step
+    shift = se3.from_rt(np.eye(3), [-2.5, 1.75, 0.0])
+    flat = RecoveryConfig(grid_yaw=0.0)
+    T = grid_search(se3.transform_points(se3.inverse(shift), poles), target, np.eye(4), flat, np.random.default_rng(0))
+    assert np.allclose(T, shift, atol=1e-9)
+
+
 @pytest.mark.slow
 def test_a_blind_first_match_finds_a_large_first_motion() -> None:
     """The sparse world at 2 Hz: the first motion is 3.0 m and 8.7 deg, the prediction no motion at all. The
@@ -328,25 +370,31 @@ def _first_step_errors(name: str, seed: int, recovery: dict[str, bool]) -> list[
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("name", "seed", "without", "bound", "old"),
+    ("name", "seed", "off", "bound", "old"),
     [
         # The blind match locked onto other trees, 5.7 m off, and every later match kept that speed (ATE 26 m).
-        ("2hz", 1, "search_without_velocity", 0.4, 3.0),
+        ("2hz", 1, {"search_without_velocity": False}, 0.2, 3.0),
         # Ranked on all points, the ground's rings made a start near no motion the winner (2.4 m short).
-        ("2hz", 0, "rank_above_ground", 0.1, 1.0),
-        # Ranked on a sweep deskewed with no motion, a hypothesis 0.36 m off beat level 2's continuous-time answer.
-        ("regular", 0, "deskew_hypotheses", 0.1, 0.3),
+        ("2hz", 0, {"rank_above_ground": False}, 0.1, 1.0),
+        # Ranked on a sweep deskewed with no motion, a hypothesis 0.36 m off beat level 2's continuous-time answer
+        # (each hypothesis deskewed with its own motion, or both sweeps matched raw, prevents it).
+        ("regular", 0, {"raw_first_motion": False, "deskew_hypotheses": False}, 0.1, 0.3),
+        # Every start slid along the ground, 1.5 m or more from the 3 m step: the grid's start finds it ...
+        ("2hz", 3, {"blind_grid": False}, 0.1, 3.0),
+        # ... and ranks first only when both sweeps are matched raw: against a first scan deskewed with level 1's
+        # wrong motion (6.7 m) the truth fit worse than a wrong answer did.
+        ("2hz", 3, {"raw_first_motion": False}, 0.1, 3.0),
     ],
 )
 def test_the_first_motion_is_searched_and_ranked_fairly(
-    name: str, seed: int, without: str, bound: float, old: float
+    name: str, seed: int, off: dict[str, bool], bound: float, old: float
 ) -> None:
-    """The first motion has no velocity to check it: the search runs (``search_without_velocity``), ranks its
-    hypotheses on the points above the ground (``rank_above_ground``), each on the sweep deskewed with its own
-    motion (``deskew_hypotheses``), and the level's answer stands unless beaten. Each option off shows its failure
-    on the first motion (the bounds can fail)."""
+    """The first motion has no velocity to check it: the search runs (``search_without_velocity``), with a start
+    from a correlative grid (``blind_grid``), on both sweeps as swept (``raw_first_motion``), ranks its hypotheses
+    on the points above the ground (``rank_above_ground``), and the level's answer stands unless beaten. Each
+    option off shows its failure on the first motion (the bounds can fail)."""
     assert _first_step_errors(name, seed, {})[0] < bound
-    assert _first_step_errors(name, seed, {without: False})[0] > old
+    assert _first_step_errors(name, seed, off)[0] > old
 
 
 @pytest.mark.slow
@@ -374,7 +422,11 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
         return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
 
     assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=True)) < 0.1
-    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.5
+    # Without it: 0.87 m with the first motion searched against a first scan deskewed with level 1's motion; 0.36 m
+    # now that both sweeps are matched raw (the search's start is better, level 2 still pulls it short).
+    before = RecoveryConfig(raw_first_motion=False)
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False, recovery=before)) > 0.5
+    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.25
 
 
 def test_horizontal_chi2_of_a_split() -> None:
@@ -523,6 +575,17 @@ def test_a_degenerate_start_stays_within_twice_the_regular() -> None:
     cfg = MimSlamConfig(levels=2, degenerate_above_ground=True)
     ates = {name: _ate(*_stress_run(name, seed=3, config=cfg)) for name in ("regular", "drop20")}
     assert ates["drop20"] <= 2.0 * ates["regular"], ates
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [3, 5])
+def test_the_2hz_preset_holds_where_its_first_step_was_missed(seed: int) -> None:
+    """Seeds 3 and 5 of the 2 Hz preset ended 7.9 and 1.5 m off: no start of the first motion's search reached the
+    3 m step and the constant-velocity model carried the wrong speed. With the grid start and both sweeps matched
+    raw (``blind_grid``, ``raw_first_motion``) they are within twice the regular preset's ATE over the 10 s
+    (measured 0.026 and 0.041 m against 0.050 and 0.041 m)."""
+    ates = {name: _ate(*_stress_run(name, seed=seed)) for name in ("regular", "2hz")}
+    assert ates["2hz"] <= 2.0 * ates["regular"], ates
 
 
 @pytest.mark.slow

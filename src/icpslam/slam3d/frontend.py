@@ -43,7 +43,7 @@ from icpslam.registration.result import USABLE
 from icpslam.slam3d.config import MimSlamConfig
 from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
-from icpslam.slam3d.recovery import GlobalFeatures, RecoveryResult, recover
+from icpslam.slam3d.recovery import GlobalFeatures, Hypothesis, RecoveryResult, ground_rows, recover
 from icpslam.spatial import voxel_indices, voxel_rows
 from icpslam.spatial.deskew import deskew, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan, segment_ground_patches
@@ -485,6 +485,15 @@ class FrontEnd:
         s = self.state
         last = s.last
         assert last is not None and prediction.T_world_predicted is not None
+        # The first motion searched blind: the first scan (the map) is still as the sensor swept it, or deskewed
+        # with a level's motion the search doubts. Both sweeps raw are distorted alike (the same velocity over each),
+        # so the search matches them raw; the winner's motion then deskews both (update).
+        raw = (
+            self.config.recovery.raw_first_motion and prediction.blind and self.config.steps.scan_to_map
+            and s.first_raw is not None and s.first_raw[1] is not None
+        )  # fmt: skip
+        if raw:
+            self._raw_first_keyframe()
         key: object
         if self.config.steps.scan_to_map:
             target, key = self.keyframes.local_map(), ("map", self.keyframes.version)
@@ -521,7 +530,7 @@ class FrontEnd:
             its start."""
             return deskewed(source.points, source.times, self._twist(frame @ T, stamp))
 
-        deskew = moved if source.times is not None and self.config.recovery.deskew_hypotheses else None
+        deskew = moved if source.times is not None and self.config.recovery.deskew_hypotheses and not raw else None
 
         def own(twist: FloatArray | None) -> FloatArray | None:
             """A level answer's scan as it registered it: deskewed with the sweep twist it estimated (continuous
@@ -537,7 +546,7 @@ class FrontEnd:
             source.cloud, target, target_key=key, answers=given,
             T_predicted=T_pred, T_previous=T_prev, judge=judged, config=self.config.recovery, cache=s.search_targets,
             features=s.search_features, rng=s.rng, good_cost=judge.typical_cost(), fit_cost=fit_cost, deskew=deskew,
-            standing=standing,
+            standing=standing, restart_answers=raw,
         )  # fmt: skip
         best = result.best
         if best is None:
@@ -545,6 +554,8 @@ class FrontEnd:
                 estimate.status, False, prediction.T_world_predicted, None, float("nan"), estimate.threshold_m,
                 estimate.verdict, estimate.registration, result, lost=True,
             )  # fmt: skip
+        if raw:
+            return self._rerun_level2(stamp, source, prediction, level1, estimate, best, result)
         if best.label in ("level1", "level2"):
             # The search confirmed a level's own answer: that estimate as the level made it (its sweep twist deskews
             # the kept cloud), with the level's verdict when it had accepted it (the judges learn from their own
@@ -799,6 +810,72 @@ class FrontEnd:
         of them already (the prediction, before this scan is registered)."""
         hist = list(self.state.recent)
         return deskew_twist(hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window)
+
+    def _rerun_level2(
+        self,
+        stamp: float,
+        source: Source,
+        prediction: Prediction,
+        level1: LevelEstimate,
+        estimate: LevelEstimate,
+        best: Hypothesis,
+        result: RecoveryResult,
+    ) -> LevelEstimate:
+        """The first motion's blind search chose ``best`` on the raw sweeps: level 2 runs again from it (the first
+        scan deskewed with the motion it implies, the sweep's twist estimated with its pose), and of that answer and
+        level 2's own the one that fits better in the state it leaves (:meth:`_final_rank`) is kept."""
+        # The search's poses are T_world_lidar here (its target is the local map).
+        seed = dataclasses.replace(
+            level1, status=best.registration.status, usable=True, T_world_lidar=best.T_target_source,
+            verdict=best.verdict, registration=best.registration, twist=None,
+        )  # fmt: skip
+        again = self.level2(stamp, source, prediction, seed)
+        named = [
+            (n, e) for n, e in (("level 2's own", estimate), (f"level 2 again from {best.label}", again)) if e.accepted
+        ]
+        if not named:
+            named = [(best.label, seed)]
+        ranks = [self._final_rank(stamp, source, e) for _, e in named]
+        k = int(np.argmin(ranks))  # a tie keeps level 2's own answer
+        name, chosen = named[k]
+        self._deskew_first_keyframe(self._twist(chosen.T_world_lidar, stamp))
+        verdict = chosen.verdict if chosen.verdict is not None and chosen.verdict.accepted else best.verdict
+        note = (
+            "kept "
+            + name
+            + " (fit above the ground, first scan deskewed alike: "
+            + ", ".join(f"{n} {r:.3f}" for (n, _), r in zip(named, ranks, strict=True))
+            + ")"
+        )
+        return dataclasses.replace(
+            chosen, usable=True, verdict=verdict, recovery=dataclasses.replace(result, note=note)
+        )
+
+    def _final_rank(self, stamp: float, source: Source, e: LevelEstimate) -> float:
+        """The fit cost, over the points above the ground, of level estimate ``e`` in the state it leaves: the first
+        scan deskewed with the motion ``e`` implies, this sweep with ``e``'s own twist (else that motion)."""
+        s, rc = self.state, self.config.recovery
+        twist = self._twist(e.T_world_lidar, stamp)
+        self._deskew_first_keyframe(twist)
+        local = self.keyframes.local_map()
+        cloud = deskewed(source.points, source.times, e.twist if e.twist is not None else twist)
+        pts = cloud[voxel_rows(cloud, rc.voxel, "closest")]
+        ground = ground_rows(pts, rc)
+        if ground is not None:
+            pts = pts[~ground]
+        model = _model(s.search_targets, local, rc.registration())
+        jc = s.judge2.config
+        return surface_fit(
+            se3.transform_points(e.T_world_lidar, pts), model, jc.overlap_distance, jc.consensus_distance
+        ).cost
+
+    def _raw_first_keyframe(self) -> None:
+        """The first scan back as the sensor swept it (undoing a deskew with a level's motion)."""
+        s = self.state
+        assert s.first_raw is not None
+        s.target = s.first_raw[0]
+        self.keyframes[0].cloud = s.target.astype(np.float32)
+        self.keyframes.touch()
 
     def _deskew_first_keyframe(self, twist: FloatArray | None) -> None:
         """The first scan had no motion estimate to deskew with: use the second scan's (constant velocity)."""

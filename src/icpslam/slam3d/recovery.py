@@ -33,6 +33,7 @@ from typing import Annotated
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
+from scipy.spatial import cKDTree
 
 from icpslam.config import Config
 from icpslam.config import field as cfield
@@ -87,6 +88,39 @@ class RecoveryConfig(Config):
         "Register each hypothesis again, and judge and rank it, on the sweep deskewed with the motion it implies "
         "(scans with point times; off: every hypothesis on the sweep deskewed with the prediction's motion)",
     )
+    blind_grid: bool = cfield(
+        True,
+        "In a search for want of a velocity (search_without_velocity): also start from the best pose of an exhaustive "
+        "grid over x, y and yaw around the prediction, scored by how close the points above the ground come to the "
+        "map (a correlative search, which has no basin to miss). In a sparse view a few hundred points above the "
+        "ground constrain x, y and yaw, and ICP from no motion slides along the ground (2 Hz sparse preset, seed 3: "
+        "every start ended 1.5 m or more from the 3 m first step)",
+    )
+    grid_radius: float = cfield(8.0, "Half-width of the blind grid in x and y around the prediction", "m", gt=0, le=100)
+    grid_step: float = cfield(
+        0.25, "Finest spacing of the blind grid in x and y (coarse to fine: 4 times coarser first)", "m", gt=0, le=10
+    )
+    grid_yaw: float = cfield(20.0, "Half-width of the blind grid in yaw around the prediction", "deg", ge=0, le=180)
+    grid_yaw_step: float = cfield(
+        1.0, "Finest spacing of the blind grid in yaw (coarse to fine: 4 times coarser first)", "deg", gt=0, le=90
+    )
+    grid_ground_voxel: float = cfield(
+        4.0,
+        "The grid's best pose is refined by ICP on the points above the ground and the ground thinned to this voxel "
+        "(enough for z, roll and pitch; the whole ground outweighs the few points that fix x, y and yaw)",
+        "m",
+        gt=0,
+    )
+    grid_points: int = cfield(
+        400, "Points above the ground the blind grid scores (a seeded random subset of them)", "points", ge=10
+    )
+    raw_first_motion: bool = cfield(
+        True,
+        "The first motion's search for want of a velocity matches the first two sweeps as the sensor swept them "
+        "(no deskew of either): both are distorted alike by the same velocity, where a sweep deskewed with a "
+        "hypothesis' motion against a first scan deskewed with a doubted level's motion (or none) is not. The "
+        "winner's motion then deskews both",
+    )
     global_registration: bool = cfield(
         True, "Also start from FPFH + RANSAC of the scan against the local map (no initial guess needed)"
     )
@@ -125,12 +159,13 @@ class RecoveryConfig(Config):
         GlobalRegistrationConfig(), "FPFH features and RANSAC of the global start"
     )
 
-    def registration(self) -> RegistrationConfig:
+    def registration(self, pyramid: bool = True) -> RegistrationConfig:
+        """The search's ICP; ``pyramid`` False: its finest level alone (a start already in the right basin)."""
         return RegistrationConfig.create(
             method="point_to_plane",
             max_correspondence_distance=self.max_correspondence_distance,
             max_iterations=self.max_iterations,
-            pyramid_voxel_sizes=self.pyramid_voxel_sizes,
+            pyramid_voxel_sizes=self.pyramid_voxel_sizes if pyramid else (),
             pyramid_distance_factor=1.5,
             kernel="geman_mcclure",
             kernel_scale=self.max_correspondence_distance / 4.0,
@@ -177,6 +212,8 @@ class RecoveryResult:
     best: Hypothesis | None
     tried: tuple[Hypothesis, ...]
     time_ms: float
+    note: str = ""
+    """What the front end made of the winner (the first motion's level 2 run again from it), for the log."""
 
     def describe(self) -> str:
         parts = []
@@ -189,10 +226,10 @@ class RecoveryResult:
                 + (f"above ground {h.rank_cost:.3f} " if math.isfinite(h.rank_cost) else "")
                 + f"res {ev.residual_m:.3f} {verdict}"
             )
-        return ", ".join(parts)
+        return ", ".join(parts) + (f"; {self.note}" if self.note else "")
 
 
-RECOVERY_KINDS = ("level1", "level2", "prediction", "zero_motion", "yaw", "global")
+RECOVERY_KINDS = ("level1", "level2", "prediction", "zero_motion", "yaw", "grid", "global")
 """How a frame can be recovered: its own rejected level-1 or level-2 answer confirmed by the search, or the search
 started from the prediction, the previous pose, a yaw turn or the global FPFH + RANSAC start."""
 
@@ -243,6 +280,7 @@ def recover(
     fit_cost: CostFn | None = None,
     deskew: DeskewFn | None = None,
     standing: str | None = None,
+    restart_answers: bool = False,
 ) -> RecoveryResult:
     """The wide-basin search of ``points`` (the scan, its own frame) against ``target`` (the local map, or the
     previous scan; ``target_key`` its version), all poses T_target_source: ``answers`` are the levels' matches, rejected
@@ -257,7 +295,8 @@ def recover(
     a sweep deskewed with the prediction's motion (none, for the first motion) fits a pose near that motion better
     than the true one (the sparse world's first 0.6 m step at 10 Hz ranked 0.36 m off). ``standing`` names an
     answer that was not rejected (a search for want of a velocity): it stays unless another ranks better by more
-    than ``tie_cost``."""
+    than ``tie_cost``. ``restart_answers``: the answers are registered again from their poses on ``points`` (they
+    were made on other clouds, e.g. deskewed ones, which ``points`` are not) and enter with where they end."""
     t0 = time.perf_counter()
     rows = voxel_rows(points, config.voxel, "closest") if points.shape[0] else np.zeros(0, dtype=np.intp)
     src = points[rows]
@@ -271,27 +310,43 @@ def recover(
         rank = math.nan if ground is None or fit_cost is None else fit_cost(T, pts[~ground])
         return Hypothesis(label, T, reg, judge(reg, T, pts), rank)
 
-    tried = [hypothesis(label, T, reg, None if own is None else own[rows]) for label, T, reg, own in answers]
+    tried: list[Hypothesis] = []
     reg_cfg = config.registration()
 
     def best() -> Hypothesis | None:
         return choose(tried, config.tie_cost, config.far_cost_ratio, standing)
 
-    def start(label: str, T0: FloatArray) -> None:
-        r = register(src, target, init=T0, config=reg_cfg, target_cache=cache)
+    def start(
+        label: str, T0: FloatArray, sub: NDArray[np.intp] | None = None, cfg: RegistrationConfig = reg_cfg
+    ) -> None:
+        """Register from T0 (on the rows ``sub`` of the search's scan; all by default), again on the sweep deskewed
+        with the motion found, and judge and rank the end on every point."""
+        pick = slice(None) if sub is None else sub
+        r = register(src[pick], target, init=T0, config=cfg, target_cache=cache)
         if deskew is None or r.status not in USABLE:
             tried.append(hypothesis(label, r.T_target_source, r, src))
             return
         moved = cloud(r.T_target_source)
-        again = register(moved, target, init=r.T_target_source, config=reg_cfg, target_cache=cache)
+        again = register(moved[pick], target, init=r.T_target_source, config=cfg, target_cache=cache)
         if again.status in USABLE:
             r, moved = again, cloud(again.T_target_source)
         tried.append(hypothesis(label, r.T_target_source, r, moved))
 
+    for label, T, reg, own in answers:
+        if restart_answers:
+            start(label, T)
+        else:
+            tried.append(hypothesis(label, T, reg, None if own is None else own[rows]))
     # Nearest guesses first; the wider ones only while no hypothesis fits as well as the accepted matches do.
     start("prediction", T_predicted)
     if config.zero_motion:
         start("zero_motion", T_previous)
+    if standing is not None and config.blind_grid and ground is not None:
+        above = np.flatnonzero(~ground)
+        T_grid = grid_search(src[above], target, T_predicted, config, rng)
+        thin = np.flatnonzero(ground)
+        thin = thin[voxel_rows(src[thin], config.grid_ground_voxel, "closest")]
+        start("grid", T_grid, np.sort(np.concatenate([above, thin])), config.registration(pyramid=False))
     turns = sorted(config.yaw_hypotheses_deg, key=abs)
     near, far = [d for d in turns if abs(d) < 60], [d for d in turns if abs(d) >= 60]
     for d in near:
@@ -308,6 +363,57 @@ def recover(
             break
         start(f"yaw{d:+g}", yaw_turn(T_predicted, d))
     return RecoveryResult(best(), tuple(tried), (time.perf_counter() - t0) * 1e3)
+
+
+def grid_search(
+    points: FloatArray, target: FloatArray, T_center: FloatArray, config: RecoveryConfig, rng: np.random.Generator
+) -> FloatArray:
+    """The pose T_target_source of an exhaustive grid over x, y and yaw about ``T_center`` (in its own frame: the
+    sensor's) where ``points`` (the scan's points above the ground, its frame) fit ``target`` best, coarse to fine: a
+    grid four times coarser over the whole range, then the fine one around the best three coarse cells. A pose's
+    score is the truncated least squares of its points' nearest-neighbour distances, truncated at twice the grid's
+    spacing, as in a correlative scan matcher (Olson, "Real-time correlative scan matching", ICRA 2009): no local
+    basin to miss, only the grid's resolution."""
+    if points.shape[0] > config.grid_points:
+        points = points[np.sort(rng.choice(points.shape[0], config.grid_points, replace=False))]
+    # The target in the centre's frame: each candidate pose is then a turn about z and a shift in x, y.
+    local = se3.transform_points(se3.inverse(T_center), target)
+    reach = (
+        config.grid_radius + float(np.max(np.linalg.norm(points[:, :2], axis=1), initial=0.0)) + 4 * config.grid_step
+    )
+    tree = cKDTree(local[np.linalg.norm(local[:, :2], axis=1) <= reach])
+
+    def scores(xs: FloatArray, ys: FloatArray, yaws: FloatArray, step: float) -> tuple[FloatArray, FloatArray]:
+        """(poses (x, y, yaw) of the grid, their costs)."""
+        c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+        x, y = points[:, 0], points[:, 1]
+        z = np.broadcast_to(points[:, 2], (yaws.size, points.shape[0]))
+        turned = np.stack([c * x - s * y, s * x + c * y, z], axis=-1)  # (yaw, point, 3): Rz(yaw) p
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        shift = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        q = turned[:, None, :, :] + shift[None, :, None, :]  # (yaw, shift, point, 3)
+        cap = 2.0 * step
+        d, _ = tree.query(q.reshape(-1, 3), distance_upper_bound=cap)
+        cost = np.mean(np.minimum(d, cap).reshape(yaws.size * shift.shape[0], -1) ** 2, axis=1) / cap**2
+        poses = np.column_stack([np.tile(shift[:, :2], (yaws.size, 1)), np.repeat(yaws, shift.shape[0])])
+        return poses, cost
+
+    coarse, coarse_yaw = 4 * config.grid_step, math.radians(4 * config.grid_yaw_step)
+    yaw_max = math.radians(config.grid_yaw)
+    span = np.arange(-config.grid_radius, config.grid_radius + 1e-9, coarse)
+    yaws = np.arange(-yaw_max, yaw_max + 1e-12, coarse_yaw) if yaw_max > 0 else np.zeros(1)
+    poses, cost = scores(span, span, yaws, coarse)
+    best_pose = poses[int(np.argmin(cost))]
+    fine = np.arange(-coarse, coarse + 1e-9, config.grid_step)
+    fine_yaw = np.arange(-coarse_yaw, coarse_yaw + 1e-12, math.radians(config.grid_yaw_step))
+    best_fine = math.inf
+    for k in np.argsort(cost, kind="stable")[:3]:
+        x, y, yaw = poses[k]
+        p, cst = scores(x + fine, y + fine, yaw + fine_yaw, config.grid_step)
+        if float(np.min(cst)) < best_fine:
+            best_fine, best_pose = float(np.min(cst)), p[int(np.argmin(cst))]
+    x, y, yaw = best_pose
+    return T_center @ se3.from_rt(se3.so3_exp([0.0, 0.0, yaw]), [x, y, 0.0])
 
 
 def ground_rows(src: FloatArray, config: RecoveryConfig) -> NDArray[np.bool_] | None:
