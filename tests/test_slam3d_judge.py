@@ -310,7 +310,7 @@ def test_the_blind_grid_finds_a_motion_outside_every_local_basin() -> None:
     shift = se3.from_rt(np.eye(3), [-2.5, 1.75, 0.0])
     flat = RecoveryConfig(grid_yaw=0.0)
     T = grid_search(se3.transform_points(se3.inverse(shift), poles), target, np.eye(4), flat, np.random.default_rng(0))
-    assert np.allclose(T, shift, atol=1e-9)
+    assert np.array_equal(T[:3, :3], np.eye(3)) and np.allclose(T, shift, atol=1e-9)
 
 
 @pytest.mark.slow

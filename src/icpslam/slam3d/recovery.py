@@ -405,7 +405,7 @@ def grid_search(
     poses, cost = scores(span, span, yaws, coarse)
     best_pose = poses[int(np.argmin(cost))]
     fine = np.arange(-coarse, coarse + 1e-9, config.grid_step)
-    fine_yaw = np.arange(-coarse_yaw, coarse_yaw + 1e-12, math.radians(config.grid_yaw_step))
+    fine_yaw = np.arange(-coarse_yaw, coarse_yaw + 1e-12, math.radians(config.grid_yaw_step)) if yaw_max > 0 else yaws
     best_fine = math.inf
     for k in np.argsort(cost, kind="stable")[:3]:
         x, y, yaw = poses[k]
