@@ -521,9 +521,7 @@ class FrontEnd:
             return judge.judge(ev, mode="recover")
 
         def fit_cost(T: FloatArray, points: FloatArray) -> float:
-            model = _model(s.search_targets, target, search_cfg)
-            jc = judge.config
-            return surface_fit(se3.transform_points(T, points), model, jc.overlap_distance, jc.consensus_distance).cost
+            return self._fit_cost(T, points, target, judge)
 
         def moved(T: FloatArray) -> FloatArray:
             """The kept points deskewed with the motion of the hypothesis T (T_target_lidar), as level 2 deskews
@@ -854,7 +852,7 @@ class FrontEnd:
     def _final_rank(self, stamp: float, source: Source, e: LevelEstimate) -> float:
         """The fit cost, over the points above the ground, of level estimate ``e`` in the state it leaves: the first
         scan deskewed with the motion ``e`` implies, this sweep with ``e``'s own twist (else that motion)."""
-        s, rc = self.state, self.config.recovery
+        rc = self.config.recovery
         twist = self._twist(e.T_world_lidar, stamp)
         self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
@@ -863,18 +861,24 @@ class FrontEnd:
         ground = ground_rows(pts, rc)
         if ground is not None:
             pts = pts[~ground]
-        model = _model(s.search_targets, local, rc.registration())
-        jc = s.judge2.config
-        return surface_fit(
-            se3.transform_points(e.T_world_lidar, pts), model, jc.overlap_distance, jc.consensus_distance
-        ).cost
+        return self._fit_cost(e.T_world_lidar, pts, local, self.state.judge2)
+
+    def _fit_cost(self, T: FloatArray, points: FloatArray, target: FloatArray, judge: MatchJudge) -> float:
+        """The search's ranking cost: the fit (:attr:`icpslam.registration.judge.Fit.cost`) of ``points`` at
+        ``T`` on ``target``'s surfaces (its model in the search's cache), at ``judge``'s distances."""
+        model = _model(self.state.search_targets, target, self.config.recovery.registration())
+        jc = judge.config
+        return surface_fit(se3.transform_points(T, points), model, jc.overlap_distance, jc.consensus_distance).cost
 
     def _raw_first_keyframe(self) -> None:
         """The first scan back as the sensor swept it (undoing a deskew with a level's motion)."""
-        s = self.state
-        assert s.first_raw is not None
-        s.target = s.first_raw[0]
-        self.keyframes[0].cloud = s.target.astype(np.float32)
+        assert self.state.first_raw is not None
+        self._set_first_keyframe(self.state.first_raw[0])
+
+    def _set_first_keyframe(self, cloud: FloatArray) -> None:
+        """The first scan's cloud, as level 1's target (while it is still the previous one) and keyframe 0."""
+        self.state.target = cloud
+        self.keyframes[0].cloud = cloud.astype(np.float32)
         self.keyframes.touch()
 
     def _deskew_first_keyframe(self, twist: FloatArray | None) -> None:
@@ -884,7 +888,4 @@ class FrontEnd:
             return
         P0, t0 = s.first_raw
         if t0 is not None:
-            # While the first scan is still the previous one it is also level 1's target.
-            s.target = deskewed(P0, t0, twist)
-            self.keyframes[0].cloud = s.target.astype(np.float32)
-            self.keyframes.touch()
+            self._set_first_keyframe(deskewed(P0, t0, twist))
