@@ -9,7 +9,14 @@ from icpslam.datasets.lidar import LidarScan
 from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
-from icpslam.spatial.deskew import azimuth_times, deskew, deskew_scan, reference_time, twist_from_poses
+from icpslam.spatial.deskew import (
+    azimuth_times,
+    deskew,
+    deskew_scan,
+    motion_exp,
+    reference_time,
+    twist_from_poses,
+)
 
 
 def _constant_twist_sweep(rng: np.random.Generator, xi: np.ndarray, n: int = 3000) -> tuple[np.ndarray, ...]:
@@ -28,6 +35,52 @@ def test_deskew_is_exact_under_a_constant_twist(rng: np.random.Generator) -> Non
     out = deskew(raw, t, xi, reference=0.0, max_poses=10**6)
     np.testing.assert_allclose(out, world, atol=1e-9)
     assert np.linalg.norm(raw - world, axis=1).max() > 1.0  # the distortion was large
+
+
+def test_deskew_with_a_rate_is_exact_for_a_turn_whose_rate_changes(rng: np.random.Generator) -> None:
+    """A sensor turning about a fixed axis at a yaw rate that grows linearly over the sweep (30 -> 90 deg/s): its
+    pose at t is exp of the integrated rate, which ``rate`` (alpha, t_c) gives exactly; one constant twist (the
+    sweep's mean rate) leaves the points bent."""
+    t = np.sort(rng.uniform(0.0, 0.1, 3000))
+    t_c = 0.05
+    xi = np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.radians(60.0)])  # the rate at the sweep's middle
+    alpha = np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.radians(600.0)])  # per second^2
+    world = rng.uniform(-40, 40, (t.size, 3))
+    T = se3.exp(t[:, None] * xi[None, :] + (0.5 * t**2 - t_c * t)[:, None] * alpha[None, :])
+    Tinv = se3.inverse(T)
+    raw = np.einsum("nij,nj->ni", Tinv[:, :3, :3], world) + Tinv[:, :3, 3]
+    out = deskew(raw, t, xi, reference=0.0, max_poses=10**6, rate=(alpha, t_c))
+    np.testing.assert_allclose(out, world, atol=1e-9)
+    bent = deskew(raw, t, xi, reference=0.0, max_poses=10**6)
+    assert np.linalg.norm(bent - world, axis=1).max() > 0.05
+    # A zero rate is the constant twist, to the bit.
+    np.testing.assert_array_equal(
+        deskew(raw, t, xi, reference="stamp", rate=(np.zeros(6), t_c)), deskew(raw, t, xi, reference="stamp")
+    )
+
+
+def test_the_decoupled_model_is_exact_for_a_sensor_that_turns_on_a_straight_line(rng: np.random.Generator) -> None:
+    """A sensor carried straight ahead at 6 m/s (world frame) while it yaws at 60 deg/s: under ``"decoupled"`` its
+    pose at t is (Exp(t omega), t v) and the deskew is exact; the screw model with the same twist puts the sensor
+    on an arc (the velocity turning with it) and leaves centimetres. ``twist_from_poses`` gives back that twist
+    from the end poses under either model, and the decoupled poses' translation is the straight line's."""
+    t = np.sort(rng.uniform(0.0, 0.1, 3000))
+    xi = np.array([6.0, 0.0, 0.0, 0.0, 0.0, np.radians(60.0)])
+    world = rng.uniform(-40, 40, (t.size, 3))
+    T = motion_exp(t[:, None] * xi[None, :], "decoupled")
+    np.testing.assert_allclose(T[:, :3, 3], t[:, None] * xi[None, :3])
+    Tinv = se3.inverse(T)
+    raw = np.einsum("nij,nj->ni", Tinv[:, :3, :3], world) + Tinv[:, :3, 3]
+    out = deskew(raw, t, xi, reference=0.0, max_poses=10**6, model="decoupled")
+    np.testing.assert_allclose(out, world, atol=1e-9)
+    screw = deskew(raw, t, xi, reference=0.0, max_poses=10**6)
+    assert np.linalg.norm(screw - world, axis=1).max() > 0.02
+    T0, T1 = np.eye(4), motion_exp(0.1 * xi, "decoupled")
+    np.testing.assert_allclose(twist_from_poses(T0, T1, 0.1, "decoupled"), [6.0 * np.cos(np.radians(6.0)),
+                               -6.0 * np.sin(np.radians(6.0)), 0, 0, 0, np.radians(60.0)], atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(twist_from_poses(T0, se3.exp(0.1 * xi), 0.1), xi, atol=1e-12)
+    with pytest.raises(InputError, match="motion model"):
+        twist_from_poses(T0, T1, 0.1, "spline")  # type: ignore[arg-type]
 
 
 def test_reference_times_and_frames(rng: np.random.Generator) -> None:

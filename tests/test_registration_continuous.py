@@ -11,7 +11,7 @@ from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.registration import RegistrationConfig, register
 from icpslam.registration.continuous import MotionPrior, register_sweep
-from icpslam.spatial.deskew import deskew
+from icpslam.spatial.deskew import deskew, motion_exp, twist_from_poses
 
 SPAN = 0.1  # s, one sweep
 
@@ -83,6 +83,81 @@ def test_continuous_time_recovers_a_turning_sweep_that_rigid_deskew_bends() -> N
     assert np.linalg.norm(E[:3, 3]) < 0.05 and math.degrees(se3.rotation_angle(E[:3, :3])) < 0.2
     # The points come back deskewed with the estimated twist.
     np.testing.assert_allclose(ct.points, deskew(raw, t, ct.twist, reference="stamp"))
+
+
+def test_a_rate_that_changes_within_the_sweep_is_followed_from_the_previous_twist() -> None:
+    """A sensor swinging back: its yaw rate falls linearly from the previous sweep's +45 deg/s (at that sweep's
+    middle, one sweep earlier) through +15 deg/s at this sweep's middle, at 8 m/s. One constant twist over the sweep
+    leaves it bent; with ``previous_twist`` the twist changes linearly between the two and the sweep comes out
+    straight: the pose and the rate are closer to the truth."""
+    rng = np.random.default_rng(11)
+    world = _world(rng)
+    xi_prev = np.array([8.0, 0.0, 0.0, 0.0, 0.0, math.radians(45.0)])
+    xi_true = np.array([8.0, 0.0, 0.0, 0.0, 0.0, math.radians(15.0)])
+    t_c = SPAN / 2
+    alpha = (xi_true - xi_prev) / SPAN
+    T_b = se3.exp(np.array([1.0, -2.0, 0.0, 0.0, 0.0, 0.3]))
+    pick = world[rng.choice(world.shape[0], 4000, replace=False)]
+    local = se3.transform_points(se3.inverse(T_b), pick)
+    t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
+    T_t = T_b @ se3.exp(t[:, None] * xi_true[None, :] + (0.5 * t**2 - t_c * t)[:, None] * alpha[None, :])
+    T_inv = se3.inverse(T_t)
+    raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3] + rng.normal(0.0, 0.01, pick.shape)
+    cfg = RegistrationConfig.create(
+        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
+        max_iterations=30,
+    )  # fmt: skip
+    init = T_b @ se3.exp(np.array([0.1, -0.05, 0.0, 0.0, 0.0, 0.01]))
+    T_previous = T_b @ se3.exp(-SPAN * 0.5 * (xi_prev + xi_true))
+    prior = MotionPrior.from_acceleration(T_previous, SPAN, SPAN, 1.0, math.radians(400.0))
+    errors = {}
+    for name, previous in (("constant", None), ("rate", xi_prev)):
+        ct = register_sweep(raw, t, world, init, xi_prev, prior, cfg, point_sigma=0.05, previous_twist=previous)
+        assert ct.registration.valid and (ct.rate is None) == (previous is None)
+        E = se3.inverse(T_b) @ ct.registration.T_target_source
+        errors[name] = (float(np.linalg.norm(E[:3, 3])), math.degrees(se3.rotation_angle(E[:3, :3])))
+        if previous is not None:
+            assert abs(math.degrees(ct.twist[5]) - 15.0) < 2.0, np.degrees(ct.twist[3:])
+            np.testing.assert_allclose(ct.rate[0], (ct.twist - xi_prev) / SPAN)
+    assert errors["rate"][0] < 0.5 * errors["constant"][0], errors
+    assert errors["rate"][1] < 0.5 * errors["constant"][1], errors
+    assert errors["rate"][0] < 0.02 and errors["rate"][1] < 0.1, errors
+
+
+def test_a_sensor_swinging_on_a_straight_line_is_registered_under_the_decoupled_model() -> None:
+    """A sensor carried straight on at 6 m/s while it swings at 60 deg/s, as it did over the gap before (the
+    previous pose 0.1 s back on the same line). The screw model ties the twist to a helix, whose velocity turns
+    with the sensor: it deskews the sweep and ties it to the previous pose wrongly. The decoupled model holds the
+    velocity in the world and comes out closer, in pose and in the sweep's velocity."""
+    rng = np.random.default_rng(5)
+    world = _world(rng)
+    v_world = np.array([6.0, 0.0, 0.0])
+    w = np.array([0.0, 0.0, math.radians(60.0)])
+    T_b = se3.from_rt(se3.so3_exp(np.array([0.0, 0.0, 0.3])), np.array([1.0, -2.0, 0.0]))
+    T_previous = se3.from_rt(T_b[:3, :3] @ se3.so3_exp(-SPAN * w), T_b[:3, 3] - SPAN * v_world)
+    xi_true = np.concatenate([T_b[:3, :3].T @ v_world, w])  # the velocity in the frame at the stamp
+    pick = world[rng.choice(world.shape[0], 4000, replace=False)]
+    local = se3.transform_points(se3.inverse(T_b), pick)
+    t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
+    T_t = T_b @ motion_exp(t[:, None] * xi_true[None, :], "decoupled")
+    T_inv = se3.inverse(T_t)
+    raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3] + rng.normal(0.0, 0.01, pick.shape)
+    cfg = RegistrationConfig.create(
+        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
+        max_iterations=30,
+    )  # fmt: skip
+    init = T_b @ se3.exp(np.array([0.1, -0.05, 0.0, 0.0, 0.0, 0.01]))
+    errors = {}
+    for model in ("screw", "decoupled"):
+        guess = twist_from_poses(T_previous, T_b, SPAN, model)
+        prior = MotionPrior.from_acceleration(T_previous, SPAN, SPAN, 0.5, math.radians(200.0), model=model)
+        ct = register_sweep(raw, t, world, init, guess, prior, cfg, point_sigma=0.05)
+        assert ct.registration.valid
+        E = se3.inverse(T_b) @ ct.registration.T_target_source
+        errors[model] = (float(np.linalg.norm(E[:3, 3])), float(np.linalg.norm(ct.twist[:3] - xi_true[:3])))
+    assert errors["decoupled"][0] < 0.01 and errors["decoupled"][1] < 0.1, errors
+    assert errors["decoupled"][0] < 0.5 * errors["screw"][0], errors
+    assert errors["decoupled"][1] < 0.5 * errors["screw"][1], errors
 
 
 def test_the_prior_holds_the_twist_where_the_sweep_says_nothing() -> None:

@@ -45,7 +45,7 @@ from icpslam.registration.kernels import kernel_weights
 from icpslam.registration.linearize import apply_increment, normal_jacobians, pose_delta, solve_normal_equations
 from icpslam.registration.point_to_plane import PointToPlane
 from icpslam.registration.result import Registration, Status
-from icpslam.spatial.deskew import deskew
+from icpslam.spatial.deskew import MotionModel, deskew
 
 FloatArray = NDArray[np.float64]
 
@@ -68,21 +68,35 @@ class MotionPrior:
     """Time from the previous frame's stamp to this sweep's (> 0)."""
     sigma: FloatArray
     """Standard deviations of the six components of e (m/s, rad/s), all > 0."""
+    model: MotionModel = "screw"
+    """How the twist moves the sensor (:mod:`icpslam.spatial.deskew`): with ``"decoupled"`` the log is the straight
+    line's, e = (R_b^T (p_b - p_p), Log(R_p^T R_b)) / dt - xi."""
 
     @staticmethod
     def from_acceleration(
-        T_previous: ArrayLike, dt_s: float, span_s: float, acceleration: float, angular_acceleration: float
-    ) -> MotionPrior:
+        T_previous: ArrayLike, dt_s: float, span_s: float, acceleration: float, angular_acceleration: float,
+        model: MotionModel = "screw",
+    ) -> MotionPrior:  # fmt: skip
         """Under accelerations of the given spread (m/s^2, rad/s^2): the twist over the gap is the rate at its
         middle, the sweep's at the sweep's middle, (dt + span) / 2 later, so sigma = acceleration x that."""
         elapsed = max(0.5 * (float(dt_s) + float(span_s)), 1e-3)
         sigma = np.array([acceleration] * 3 + [angular_acceleration] * 3, dtype=float) * elapsed
-        return MotionPrior(np.asarray(T_previous, dtype=float), float(dt_s), sigma)
+        return MotionPrior(np.asarray(T_previous, dtype=float), float(dt_s), sigma, model)
 
     def linearize(self, T_b: FloatArray, xi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """e and its Jacobians with respect to the begin pose's perturbation (dt, dtheta) and to xi. The pose's is
         blockdiag(R_p^T, R_p^T) / dt, exact to first order in the relative motion (the log's own Jacobian, which
         differs from the identity by half the relative rotation, is left out: it only shapes the steps)."""
+        if self.model == "decoupled":
+            # e_v = R_b^T (p_b - p_p) / dt - v: the straight line's velocity in this sweep's frame.
+            x = T_b[:3, 3] - self.T_previous[:3, 3]
+            Rb = T_b[:3, :3]
+            e = np.concatenate([Rb.T @ x, se3.so3_log(self.T_previous[:3, :3].T @ Rb)]) / self.dt_s - xi
+            J_pose = np.zeros((6, 6))
+            J_pose[:3, :3] = Rb.T / self.dt_s
+            J_pose[:3, 3:] = Rb.T @ se3.hat(x) / self.dt_s
+            J_pose[3:, 3:] = self.T_previous[:3, :3].T / self.dt_s
+            return e, J_pose, -np.eye(6)
         e = se3.log(se3.inverse(self.T_previous) @ T_b) / self.dt_s - xi
         Rt = self.T_previous[:3, :3].T / self.dt_s
         J_pose = np.zeros((6, 6))
@@ -101,6 +115,8 @@ class SweepRegistration:
     """The sweep's body twist (v, omega per second)."""
     points: FloatArray
     """The source points in the sensor frame at the stamp (deskewed with ``twist``)."""
+    rate: tuple[FloatArray, float] | None = None
+    """(alpha, t_c) when the twist changed linearly over the sweep (``previous_twist``), else None."""
 
 
 def register_sweep(
@@ -113,6 +129,7 @@ def register_sweep(
     config: RegistrationConfig,
     point_sigma: float,
     target_cache: TargetCache | None = None,
+    previous_twist: ArrayLike | None = None,
 ) -> SweepRegistration:
     """Register the sweep ``source`` (N, 3), measured at ``times`` (N, s after the stamp) in the sensor frame of
     each instant, onto ``target``: the pose T_target_lidar at the stamp and the sweep's twist, jointly (see the
@@ -135,7 +152,7 @@ def register_sweep(
     impl = PointToPlane(cfg)
     if min(P.shape[0], tgt.shape[0]) < cfg.min_correspondences:
         reg = _failed(T, Status.TOO_FEW_CORRESPONDENCES, "too few points", cfg.method)
-        return SweepRegistration(reg, xi, deskew(P, t, xi, reference="stamp"))
+        return SweepRegistration(reg, xi, deskew(P, t, xi, reference="stamp", model=prior.model))
     cache = target_cache or TargetCache(copy_target=False)
     tgt = cache.bind(tgt, cfg)
     model = cache.model(tgt, None, impl)
@@ -143,8 +160,24 @@ def register_sweep(
     info_prior = 1.0 / prior.sigma**2
     span = float(np.max(np.abs(t))) if t.size else 0.0
     max_dist = cfg.max_correspondence_distance
+    # The twist changing linearly from the previous sweep's (at its middle, prior.dt_s before this one's) to xi at
+    # this sweep's middle t_c: alpha = (xi - xi_prev) / dt, so a point's displacement is s_i xi + const with
+    # s_i = t_i + (t_i^2 / 2 - t_c t_i) / dt.
+    prev = None if previous_twist is None else np.asarray(previous_twist, dtype=float).reshape(6)
+    t_c = 0.5 * (float(np.min(t)) + float(np.max(t))) if t.size else 0.0
+
+    def rate_of(xi: FloatArray) -> tuple[FloatArray, float] | None:
+        return None if prev is None else ((xi - prev) / prior.dt_s, t_c)
+
+    s_t = t if prev is None else t + (0.5 * t**2 - t_c * t) / prior.dt_s
     for it in range(1, cfg.max_iterations + 1):
-        q = deskew(P, t, xi, reference="stamp")
+        q = deskew(P, t, xi, reference="stamp", rate=rate_of(xi), model=prior.model)
+        # Each point's translation (decoupled: s_i v - c_i v_prev, the linear part of its displacement).
+        q_shift = None
+        if prior.model == "decoupled":
+            q_shift = s_t[:, None] * xi[None, :3]
+            if prev is not None:
+                q_shift = q_shift - ((0.5 * t**2 - t_c * t) / prior.dt_s)[:, None] * prev[None, :3]
         y = q @ T[:3, :3].T + T[:3, 3]
         m, r = pairs(impl, model, y, max_dist)
         if len(m) < cfg.min_correspondences:
@@ -153,9 +186,11 @@ def register_sweep(
             break
         w = kernel_weights(cfg.kernel, r, cfg.kernel_scale) / point_sigma**2
         assert m.n is not None
-        qi, ti = q[m.src], t[m.src]
+        qi, ti = q[m.src], s_t[m.src]
         J_pose = normal_jacobians(qi @ T[:3, :3].T, m.n)
-        J_twist = ti[:, None] * normal_jacobians(qi, m.n @ T[:3, :3])
+        # Decoupled, a point is Exp(D_omega) p + D_v: the rotation's lever is the point less its displacement.
+        lever = qi if q_shift is None else qi - q_shift[m.src]
+        J_twist = ti[:, None] * normal_jacobians(lever, m.n @ T[:3, :3])
         J = np.hstack([J_pose, J_twist])
         Jw = J * w[:, None]
         H = Jw.T @ J
@@ -180,5 +215,5 @@ def register_sweep(
             break
     else:
         res = _LevelResult(T, cfg.max_iterations, Status.MAX_ITERATIONS, f"no convergence in {cfg.max_iterations}")
-    q = deskew(P, t, xi, reference="stamp")
-    return SweepRegistration(_finish(impl, q, model, res, (res.iterations,)), xi, q)
+    q = deskew(P, t, xi, reference="stamp", rate=rate_of(xi), model=prior.model)
+    return SweepRegistration(_finish(impl, q, model, res, (res.iterations,)), xi, q, rate_of(xi))

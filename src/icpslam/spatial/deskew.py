@@ -6,6 +6,14 @@ so the point expressed in the frame at the reference time t_ref is
 
     p_ref = T_world(t_ref)^-1 T_world(t_i) p_i = exp((t_i - t_ref) xi) p_i.
 
+Two models of that motion (``model``): ``"screw"``, the above, a constant twist in the body frame, whose path is a
+helix (a car turning: its velocity turns with its heading); ``"decoupled"``, the translation along a straight line
+in the world and the rotation about the sensor, T_world(t) = (R_ref Exp((t - t_ref) omega), p_ref + (t - t_ref)
+R_ref v), so p_ref = Exp((t_i - t_ref) omega) p_i + (t_i - t_ref) v with v the velocity in the frame at t_ref
+(CT-ICP's interpolation: translation linear, rotation by slerp; a sensor swinging on a vehicle that drives
+straight, whose velocity stays put in the world while the sensor turns). ``rate`` lets the twist change linearly
+over the sweep (:func:`deskew`).
+
 The twist is usually the previous relative motion divided by its duration (:func:`twist_from_poses`). Poses are
 computed once per distinct time (or per time bin of width span / ``max_poses`` when there are more distinct times:
 the position error of that binning is at most |v| dt / 2 + |omega| r dt / 2, 0.25 mm at 10 m/s for a 0.1 s sweep
@@ -51,12 +59,39 @@ def reference_time(times: ArrayLike, reference: Reference = "start") -> float:
     raise InputError(f"deskew reference must be 'stamp', 'start', 'middle', 'end' or seconds, got {reference!r}")
 
 
-def twist_from_poses(T_prev: ArrayLike, T_curr: ArrayLike, dt: float) -> FloatArray:
-    """Constant body-frame twist (v, omega) per second that moves ``T_prev`` to ``T_curr`` in ``dt`` seconds:
-    xi = log(T_prev^-1 T_curr) / dt."""
+MotionModel = Literal["screw", "decoupled"]
+MOTION_MODELS: tuple[MotionModel, ...] = ("screw", "decoupled")
+
+
+def motion_exp(D: ArrayLike, model: MotionModel = "screw") -> FloatArray:
+    """The poses (..., 4, 4) that displacements D (..., 6) = (translation, rotation vector) give under ``model``:
+    se3.exp for ``"screw"``; (Exp(D_omega), D_v) for ``"decoupled"``."""
+    D = np.asarray(D, dtype=float)
+    if model == "screw":
+        return se3.exp(D)
+    if model != "decoupled":
+        raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
+    T = np.zeros((*D.shape[:-1], 4, 4))
+    T[..., :3, :3] = se3.so3_exp(D[..., 3:])
+    T[..., :3, 3] = D[..., :3]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def twist_from_poses(T_prev: ArrayLike, T_curr: ArrayLike, dt: float, model: MotionModel = "screw") -> FloatArray:
+    """The twist (v, omega) per second that moves ``T_prev`` to ``T_curr`` in ``dt`` seconds, to deskew the sweep
+    that starts at ``T_curr``: ``"screw"``, the constant body twist log(T_prev^-1 T_curr) / dt; ``"decoupled"``,
+    the straight line's velocity in ``T_curr``'s frame, R_curr^T (p_curr - p_prev) / dt, and the rotation rate
+    Log(R_prev^T R_curr) / dt."""
     if not dt > 0:
         raise InputError(f"dt must be > 0 s, got {dt}")
-    return se3.log(se3.inverse(np.asarray(T_prev, float)) @ np.asarray(T_curr, float)) / dt
+    A, B = np.asarray(T_prev, float), np.asarray(T_curr, float)
+    if model == "decoupled":
+        v = B[:3, :3].T @ (B[:3, 3] - A[:3, 3])
+        return np.concatenate([v, se3.so3_log(A[:3, :3].T @ B[:3, :3])]) / dt
+    if model != "screw":
+        raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
+    return se3.log(se3.inverse(A) @ B) / dt
 
 
 def deskew(
@@ -65,8 +100,13 @@ def deskew(
     twist: ArrayLike,
     reference: Reference = "start",
     max_poses: int = 2048,
+    rate: tuple[ArrayLike, float] | None = None,
+    model: MotionModel = "screw",
 ) -> FloatArray:
-    """Points (N, 3) measured at ``times`` (N,) moved into the sensor frame at the reference time."""
+    """Points (N, 3) measured at ``times`` (N,) moved into the sensor frame at the reference time, under the motion
+    ``model`` (the module's docstring). ``rate``: (alpha, t_c), the twist changing linearly over the sweep,
+    xi + (t - t_c) alpha (t_c on the times' clock): a point at dt from the reference is moved by the displacement
+    dt xi + (dt^2 / 2 - (t_c - t_ref) dt) alpha, the integral of that twist."""
     P = np.asarray(points, dtype=float)
     t = np.asarray(times, dtype=float).reshape(-1)
     xi = np.asarray(twist, dtype=float).reshape(-1)
@@ -89,7 +129,12 @@ def deskew(
         k = np.minimum(((dt - lo) / width).astype(np.intp), max_poses - 1)
         uniq = np.asarray(lo + (np.arange(max_poses) + 0.5) * width, dtype=float)
         inv = k
-    T = se3.exp(uniq[:, None] * xi[None, :])  # (K, 4, 4)
+    if rate is None:
+        T = motion_exp(uniq[:, None] * xi[None, :], model)  # (K, 4, 4)
+    else:
+        alpha = np.asarray(rate[0], dtype=float).reshape(6)
+        c = float(rate[1]) - t_ref
+        T = motion_exp(uniq[:, None] * xi[None, :] + (0.5 * uniq**2 - c * uniq)[:, None] * alpha[None, :], model)
     # Each point moved by its pose in a compiled loop instead of gathering a 3x3 matrix per point for einsum (3.3
     # -> 2.0 ms on 19k points with 2034 distinct times). The sums are taken in the order NumPy 2.4's einsum takes
     # them, so the points are the same to the bit as before: building the poses from three scalars instead of
@@ -112,7 +157,10 @@ def _move_points(
     return out
 
 
-def deskew_scan(scan: LidarScan, twist: ArrayLike, reference: Reference = "start", max_poses: int = 2048) -> LidarScan:
+def deskew_scan(
+    scan: LidarScan, twist: ArrayLike, reference: Reference = "start", max_poses: int = 2048,
+    model: MotionModel = "screw",
+) -> LidarScan:  # fmt: skip
     """The scan with its points in the sensor frame at the reference time.
 
     The returned scan's ``stamp`` is the reference time and its ``times`` are relative to it, so "points are in
@@ -126,12 +174,12 @@ def deskew_scan(scan: LidarScan, twist: ArrayLike, reference: Reference = "start
             "with icpslam.spatial.deskew.azimuth_times)"
         )
     t_ref = reference_time(scan.times, reference)
-    pts = deskew(scan.points, scan.times, twist, t_ref, max_poses)
+    pts = deskew(scan.points, scan.times, twist, t_ref, max_poses, model=model)
     T = scan.T_world_lidar
     meta = dict(scan.meta)
     meta["deskewed"] = True
     if T is not None and t_ref != 0.0:
-        T = T @ se3.exp(t_ref * np.asarray(twist, dtype=float))
+        T = T @ motion_exp(t_ref * np.asarray(twist, dtype=float), model)
         meta["T_world_lidar_extrapolated"] = True
     return replace(scan, points=pts, times=scan.times - t_ref, stamp=scan.stamp + t_ref, T_world_lidar=T, meta=meta)
 
