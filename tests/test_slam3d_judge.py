@@ -422,11 +422,14 @@ def test_a_degenerate_start_takes_its_horizontal_motion_above_the_ground() -> No
         return float(np.max(np.linalg.norm(E[:, :3, 3] - gt[:, :3, 3], axis=1)))
 
     assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=True)) < 0.1
-    # Without it: 0.87 m with the first motion searched against a first scan deskewed with level 1's motion; 0.36 m
-    # now that both sweeps are matched raw (the search's start is better, level 2 still pulls it short).
+    # The split only while the local map is the first keyframe's scan alone (single_keyframe_above_ground) covers
+    # these six frames: measured 0.081 m, as with the split everywhere.
+    assert worst_position_error(MimSlamConfig(levels=2, single_keyframe_above_ground=True)) < 0.1
+    # Without either (the default): 1.02 m with the first motion searched against a first scan deskewed with level
+    # 1's motion; 0.36 m with both sweeps matched raw (the search's start is better, level 2 still pulls it short).
     before = RecoveryConfig(raw_first_motion=False)
-    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False, recovery=before)) > 0.5
-    assert worst_position_error(MimSlamConfig(levels=2, degenerate_above_ground=False)) > 0.25
+    assert worst_position_error(MimSlamConfig(levels=2, recovery=before)) > 0.5
+    assert worst_position_error(MimSlamConfig(levels=2)) > 0.25
 
 
 def test_horizontal_chi2_of_a_split() -> None:

@@ -37,6 +37,7 @@ from icpslam.registration.config import Kernel, Method
 from icpslam.registration.judge import MatchJudgeConfig
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.recovery import RecoveryConfig
+from icpslam.spatial.deskew import MotionModel
 from icpslam.spatial.preprocess import PreprocessConfig
 
 DeskewMode = Literal["auto", "off", "azimuth"]
@@ -155,6 +156,20 @@ class MimSlamConfig(Config):
         "deg/s^2",
         gt=0,
     )
+    sweep_motion: MotionModel = cfield(
+        "screw",
+        "How the sensor moves over a sweep and from one frame to the next, for the deskew, the continuous-time "
+        "twist and its tie to the previous pose. screw: a constant twist in the sensor's frame (a helix: a car's "
+        "velocity turns with its heading); decoupled: the translation along a straight line in the world and the "
+        "rotation about the sensor (CT-ICP's interpolation: a sensor that swings while its vehicle drives on, whose "
+        "velocity stays put in the world as the sensor turns)",
+    )
+    ct_twist_rate: bool = cfield(
+        False,
+        "Continuous time: the twist changes linearly over the sweep, from the previous sweep's twist (at that "
+        "sweep's middle) to this one's (at this sweep's middle), instead of staying constant: a sensor whose "
+        "turn rate reverses within seconds bends a sweep that one twist cannot unbend",
+    )
     map_voxel: float = cfield(0.5, "Voxel of the clouds kept (previous scan, keyframes, local map)", "m", gt=0)
     source_voxel: float = cfield(
         1.5, "Voxel of the scan that is registered (levels 1 and 2) and of a loop search's query submap", "m", gt=0
@@ -198,6 +213,14 @@ class MimSlamConfig(Config):
         "sensor's ground rings move with it and pull a weakly constrained horizontal motion towards none. Off by "
         "default: with it on, the demo's 3D lap (sparse world, every second sweep) closed no loop (its candidates' "
         "fitness 0.180-0.235 m^2 against gates of 0.176-0.182 m^2; off: 2 closures)",
+    )
+    single_keyframe_above_ground: bool = cfield(
+        False,
+        "degenerate_above_ground's split for level 2 while the local map is one keyframe's scan (the first "
+        "keyframe_distance of a run, or after a re-anchor), whatever degenerate_above_ground says: the ground rings "
+        "of a single scan pair with the new scan's at the same ranges and hold the motion short (20 % of the sweeps "
+        "dropped, seed 3: steps of 0.45 and 0.40 m for 0.60 m; 0.53 and 0.66 m with it). Off by default: the "
+        "demo's 3D lap came out worse with it (ATE 0.043 -> 0.047 m, front end 0.046 -> 0.063 m)",
     )
     degenerate_split_chi2: float = cfield(
         16.27,

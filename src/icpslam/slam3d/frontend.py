@@ -45,7 +45,7 @@ from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
 from icpslam.slam3d.recovery import GlobalFeatures, Hypothesis, RecoveryResult, ground_rows, recover
 from icpslam.spatial import voxel_indices, voxel_rows
-from icpslam.spatial.deskew import deskew, twist_from_poses
+from icpslam.spatial.deskew import MotionModel, deskew, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan, segment_ground_patches
 
 FloatArray = NDArray[np.float64]
@@ -63,8 +63,9 @@ HORIZONTAL_INDEX = tuple(AXIS_NAMES[3].index(a) for a in ("x", "y", "yaw"))
 
 
 def window_twist(
-    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, window: int
-) -> FloatArray | None:
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, window: int,
+    model: MotionModel = "screw",
+) -> FloatArray | None:  # fmt: skip
     """The constant body twist (v, omega per second) that moves the pose ``window`` frames before (``stamp_end``,
     ``T_end``) to it: xi = log(T_0^-1 T_end) / (t_end - t_0), with (t_0, T_0) the ``window``-th newest entry of
     ``history`` (time order, newest last; the oldest when there are fewer). None when ``history`` is empty or
@@ -74,7 +75,7 @@ def window_twist(
     stamp0, T0 = history[max(0, len(history) - window)]
     if not stamp_end > stamp0:
         return None
-    return twist_from_poses(T0, T_end, stamp_end - stamp0)
+    return twist_from_poses(T0, T_end, stamp_end - stamp0, model)
 
 
 def constant_velocity(recent: Sequence[tuple[float, FloatArray]], stamp: float) -> FloatArray:
@@ -94,8 +95,9 @@ def constant_velocity(recent: Sequence[tuple[float, FloatArray]], stamp: float) 
 
 
 def deskew_twist(
-    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, tilt_window: int
-) -> FloatArray | None:
+    history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, tilt_window: int,
+    model: MotionModel = "screw",
+) -> FloatArray | None:  # fmt: skip
     """The twist that deskews the sweep ending the window: speed and yaw rate from the last frame's motion, roll
     and pitch rates (omega_x, omega_y) averaged over ``tilt_window`` frames (:func:`window_twist`).
 
@@ -105,10 +107,10 @@ def deskew_twist(
     ``tilt_window`` times. The average lags a rate that changes, which is why only the tilt rates, which follow
     the terrain slowly, are averaged: at a street corner the yaw rate changes within a few frames. The mixed
     twist is exact to first order (the rates are small over one sweep)."""
-    last = window_twist(history, T_end, stamp_end, 1)
+    last = window_twist(history, T_end, stamp_end, 1, model)
     if last is None or tilt_window <= 1:
         return last
-    mean = window_twist(history, T_end, stamp_end, tilt_window)
+    mean = window_twist(history, T_end, stamp_end, tilt_window, model)
     assert mean is not None  # the window's oldest frame is no later than the last one
     out = last.copy()
     out[3:5] = mean[3:5]
@@ -164,11 +166,15 @@ def body_covariance(cov: FloatArray | None, T_world_body: FloatArray) -> FloatAr
     return target_to_tangent_covariance(cov, T_world_body)
 
 
-def deskewed(P: FloatArray, times: FloatArray | None, twist: FloatArray | None) -> FloatArray:
-    """``P`` in the sensor frame at the stamp under a constant twist (unchanged without times or twist)."""
+def deskewed(
+    P: FloatArray, times: FloatArray | None, twist: FloatArray | None, model: MotionModel = "screw",
+    rate: tuple[FloatArray, float] | None = None,
+) -> FloatArray:  # fmt: skip
+    """``P`` in the sensor frame at the stamp under ``twist`` (changing at ``rate`` when given) and the motion
+    ``model`` (unchanged without times or twist)."""
     if times is None or twist is None or P.shape[0] == 0:
         return P
-    return deskew(P, times, twist, reference="stamp")
+    return deskew(P, times, twist, reference="stamp", rate=rate, model=model)
 
 
 def _model(cache: TargetCache, target: FloatArray, cfg: RegistrationConfig) -> TargetModel:
@@ -249,6 +255,8 @@ class LevelEstimate:
     """No match passed: the estimate is the prediction and the pipeline re-anchors."""
     twist: FloatArray | None = None
     """The sweep's own twist (v, omega per second) when the level estimated it (``continuous_time``)."""
+    twist_rate: tuple[FloatArray, float] | None = None
+    """(alpha, t_c): the twist's linear change over the sweep when the level estimated it so (``ct_twist_rate``)."""
     split: bool = False
     """x, y and yaw came from the points above the ground (:meth:`FrontEnd._horizontal_above_ground`)."""
 
@@ -345,7 +353,7 @@ class FrontEnd:
         dt = stamp - last[0]
         dt_prev = last[0] - s.recent[-2][0] if len(s.recent) >= 2 else None
         if dt > 0 and T_prior_last_current is not None:
-            twist = twist_from_poses(np.eye(4), V, dt)
+            twist = twist_from_poses(np.eye(4), V, dt, self.config.sweep_motion)
         elif s.sweep_twist is not None:
             # The previous sweep's own twist: one sweep closer to this one than the motion up to its stamp.
             twist = s.sweep_twist
@@ -356,7 +364,7 @@ class FrontEnd:
 
     def deskew(self, pre: PreprocessedScan, prediction: Prediction) -> Source:
         """The kept points deskewed with the prediction's twist, and the registered subset."""
-        cloud = deskewed(pre.points, pre.times, prediction.twist)
+        cloud = deskewed(pre.points, pre.times, prediction.twist, self.config.sweep_motion)
         index, _ = voxel_indices(cloud, self.config.source_voxel)
         done = pre.times is not None and prediction.twist is not None
         if done:
@@ -374,11 +382,11 @@ class FrontEnd:
         V = prediction.T_last_current
         cfg = self.config.registration(thr, level=1, blind=prediction.blind)
         points = self._blind_points(source) if prediction.blind else source.registered
-        sweep_twist, evidence_points = None, source.registered
+        sweep_twist, rate, evidence_points = None, None, source.registered
         if self._continuous(source, 1, prediction) and prediction.twist is not None and not prediction.blind:
             ct = self._register_sweep(source, target, V, np.eye(4), prediction, prediction.twist, cfg,
                                       self.state.scan_targets)  # fmt: skip
-            r, evidence_points, sweep_twist = ct.registration, ct.points, ct.twist
+            r, evidence_points, sweep_twist, rate = ct.registration, ct.points, ct.twist, ct.rate
         else:
             # GICP's source covariances over the kept cloud the registered points were drawn from (not blind: its
             # points above the ground are no rows of it).
@@ -405,7 +413,7 @@ class FrontEnd:
         T = last[1] @ r.T_target_source if usable else prediction.T_world_predicted
         cov = body_covariance(r.covariance, r.T_target_source)
         return LevelEstimate(r.status, usable, T, cov, float(r.fitness_score), thr, verdict, r, twist=sweep_twist,
-                             split=r is not whole)  # fmt: skip
+                             twist_rate=rate, split=r is not whole)  # fmt: skip
 
     def level2(self, stamp: float, source: Source, prediction: Prediction, level1: LevelEstimate) -> LevelEstimate:
         """Level 2: Algorithm 1 of the source onto the local map from level 1's pose (from the prediction when the
@@ -422,22 +430,24 @@ class FrontEnd:
             # prediction's twist is wrong wherever the motion changes, e.g. entering a turn). GICP's source
             # covariances need the whole kept cloud deskewed alike (SourceSupport).
             if cfg.method == "gicp":
-                cloud = deskewed(source.points, source.times, twist)
+                cloud = deskewed(source.points, source.times, twist, self.config.sweep_motion)
                 points = cloud[source.index]
             else:
-                points = deskewed(source.points[source.index], source.times[source.index], twist)
+                points = deskewed(
+                    source.points[source.index], source.times[source.index], twist, self.config.sweep_motion
+                )
             self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
         last = self.state.last
         assert last is not None
-        sweep_twist = None
+        sweep_twist, rate = None, None
         if self._continuous(source, 2, prediction) and twist is not None:
             # The sweep's twist estimated with its pose, tied to the previous pose by constant velocity; started
             # from level 1's estimate of it, or the previous sweep's, or the motion just measured.
             guess = next(g for g in (level1.twist if level1.accepted else None, self.state.sweep_twist, twist)
                          if g is not None)  # fmt: skip
             ct = self._register_sweep(source, local, start, last[1], prediction, guess, cfg, self.state.map_targets)
-            r, points, sweep_twist = ct.registration, ct.points, ct.twist
+            r, points, sweep_twist, rate = ct.registration, ct.points, ct.twist, ct.rate
         else:
             support = SourceSupport(cloud, source.index) if cfg.method == "gicp" else None
             r = register(
@@ -462,11 +472,23 @@ class FrontEnd:
 
         verdict, whole = judged(r), r
         if verdict.accepted and r.status in USABLE:
-            r, verdict = self._horizontal_above_ground(r, verdict, points, local, cfg, self.state.map_targets, judged)
+            kf = self.keyframes
+            single = len(kf) - kf.anchor <= 1
+            split = self.config.degenerate_above_ground or (single and self.config.single_keyframe_above_ground)
+            r, verdict = self._horizontal_above_ground(
+                r, verdict, points, local, cfg, self.state.map_targets, judged, enabled=split
+            )
         if r.status in USABLE:
             T = r.T_target_source
             out = LevelEstimate(
-                r.status, True, T, body_covariance(r.covariance, T), float(r.fitness_score), thr, twist=sweep_twist
+                r.status,
+                True,
+                T,
+                body_covariance(r.covariance, T),
+                float(r.fitness_score),
+                thr,
+                twist=sweep_twist,
+                twist_rate=rate,
             )
         else:
             out = LevelEstimate(r.status, False, start, level1.covariance, level1.fitness_score, thr)
@@ -526,14 +548,18 @@ class FrontEnd:
         def moved(T: FloatArray) -> FloatArray:
             """The kept points deskewed with the motion of the hypothesis T (T_target_lidar), as level 2 deskews
             its start."""
-            return deskewed(source.points, source.times, self._twist(frame @ T, stamp))
+            return deskewed(source.points, source.times, self._twist(frame @ T, stamp), self.config.sweep_motion)
 
         deskew = moved if source.times is not None and self.config.recovery.deskew_hypotheses and not raw else None
 
         def own(twist: FloatArray | None) -> FloatArray | None:
             """A level answer's scan as it registered it: deskewed with the sweep twist it estimated (continuous
             time), else as deskew places any hypothesis."""
-            return None if deskew is None or twist is None else deskewed(source.points, source.times, twist)
+            return (
+                None
+                if deskew is None or twist is None
+                else deskewed(source.points, source.times, twist, self.config.sweep_motion)
+            )
 
         # Nothing rejected (a search for want of a velocity): the final level's answer stands unless beaten.
         standing = None
@@ -615,10 +641,11 @@ class FrontEnd:
             # deskews the first scan; this sweep's own twist, when the level estimated it, deskews this one.
             post = self._twist(T, stamp)
             self._deskew_first_keyframe(post)
+            rate = None
             if estimate.twist is not None:
-                post = estimate.twist
+                post, rate = estimate.twist, estimate.twist_rate
             if post is not None:
-                cloud = self._kept_cloud(source, post)
+                cloud = self._kept_cloud(source, post, rate)
         refined, s.refined = s.refined, None
         if (
             refined is not None and refined.model is not None
@@ -696,11 +723,13 @@ class FrontEnd:
         c = self.config
         prior = MotionPrior.from_acceleration(
             T_previous, prediction.dt_s, float(np.max(times, initial=0.0)), c.ct_acceleration,
-            math.radians(c.ct_angular_acceleration),
+            math.radians(c.ct_angular_acceleration), c.sweep_motion,
         )  # fmt: skip
+        previous = self.state.sweep_twist if c.ct_twist_rate and not prediction.blind else None
         return register_sweep(
-            source.points[source.index], times, target, init, guess, prior, cfg, c.ct_point_sigma, target_cache=cache
-        )
+            source.points[source.index], times, target, init, guess, prior, cfg, c.ct_point_sigma, target_cache=cache,
+            previous_twist=previous,
+        )  # fmt: skip
 
     def _refine(
         self, source: Source, local: FloatArray, coarse: Registration, twist: FloatArray | None, threshold: float
@@ -713,7 +742,11 @@ class FrontEnd:
         frame-to-frame error then stays above small_gicp's, which registers every 0.25 m voxel with GICP (the
         measurements are in benchmarks/results/kitti_fine.md). Returns the registration and the points, or None
         when it failed (level 2's result stays)."""
-        cloud = source.cloud if twist is None or source.times is None else deskewed(source.points, source.times, twist)
+        cloud = (
+            source.cloud
+            if twist is None or source.times is None
+            else deskewed(source.points, source.times, twist, self.config.sweep_motion)
+        )
         rows = np.arange(cloud.shape[0])
         n = self.config.level2_refine_points
         if rows.size > n:
@@ -731,7 +764,7 @@ class FrontEnd:
 
     def _horizontal_above_ground(
         self, r: Registration, verdict: Verdict, points: FloatArray, target: FloatArray, cfg: RegistrationConfig,
-        cache: TargetCache, judged: Callable[[Registration], Verdict],
+        cache: TargetCache, judged: Callable[[Registration], Verdict], enabled: bool | None = None,
     ) -> tuple[Registration, Verdict]:  # fmt: skip
         """A degenerate match's x, y and yaw from the points above the ground alone (``degenerate_above_ground``),
         its z, roll and pitch kept: LeGO-LOAM's two-step optimization (Shan & Englot, IROS 2018, Sec. III-D: the
@@ -745,7 +778,9 @@ class FrontEnd:
         ``judged`` the level's judge; returns the answer and its judgement, unchanged when it is not degenerate in x,
         y or yaw, when fewer than MIN_BLIND_POINTS of the points are above the ground, or when the
         second registration fails or does not fix one of the weak x, y, yaw more."""
-        if not (self.config.degenerate_above_ground and r.status is Status.DEGENERATE):
+        if enabled is None:
+            enabled = self.config.degenerate_above_ground
+        if not (enabled and r.status is Status.DEGENERATE):
             return r, verdict
         weak = HORIZONTAL & set(r.degenerate_axes)
         if not weak:
@@ -787,15 +822,18 @@ class FrontEnd:
         above = points[~segment_ground_patches(points)]
         return above if above.shape[0] >= max(MIN_BLIND_POINTS, points.shape[0] // 10) else points
 
-    def _kept_cloud(self, source: Source, twist: FloatArray) -> FloatArray:
-        """The kept points deskewed with ``twist``: the fine refinement's cloud when it used that very twist."""
+    def _kept_cloud(
+        self, source: Source, twist: FloatArray, rate: tuple[FloatArray, float] | None = None
+    ) -> FloatArray:
+        """The kept points deskewed with ``twist`` (changing over the sweep at ``rate``): the fine refinement's
+        cloud when it used that very twist."""
         refined = self.state.refined
         if (
-            refined is not None and refined.points is source.points and refined.twist is not None
+            rate is None and refined is not None and refined.points is source.points and refined.twist is not None
             and np.array_equal(refined.twist, twist)
         ):  # fmt: skip
             return refined.cloud
-        return deskewed(source.points, source.times, twist)
+        return deskewed(source.points, source.times, twist, self.config.sweep_motion, rate)
 
     def _threshold(self, adaptive: AdaptiveThreshold) -> float:
         cfg = self.config
@@ -807,7 +845,9 @@ class FrontEnd:
         """:func:`deskew_twist` over the recent frames; ``ago`` = 1 when the frame ending the window is the newest
         of them already (the prediction, before this scan is registered)."""
         hist = list(self.state.recent)
-        return deskew_twist(hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window)
+        return deskew_twist(
+            hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window, self.config.sweep_motion
+        )
 
     def _rerun_level2(
         self,
@@ -856,7 +896,13 @@ class FrontEnd:
         twist = self._twist(e.T_world_lidar, stamp)
         self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
-        cloud = deskewed(source.points, source.times, e.twist if e.twist is not None else twist)
+        cloud = deskewed(
+            source.points,
+            source.times,
+            e.twist if e.twist is not None else twist,
+            self.config.sweep_motion,
+            e.twist_rate if e.twist is not None else None,
+        )
         pts = cloud[voxel_rows(cloud, rc.voxel, "closest")]
         ground = ground_rows(pts, rc)
         if ground is not None:
@@ -888,4 +934,4 @@ class FrontEnd:
             return
         P0, t0 = s.first_raw
         if t0 is not None:
-            self._set_first_keyframe(deskewed(P0, t0, twist))
+            self._set_first_keyframe(deskewed(P0, t0, twist, self.config.sweep_motion))
