@@ -290,6 +290,12 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
             "MIM_SLAM (3 levels, deskew off; KITTI only)",
             lambda s, k: run_mim(s, MimSlamConfig(deskew="off")) if k else None,
         ),
+        # The straight-line motion model and a twist that changes over the sweep (a sensor that swings): only where
+        # the points carry times (KITTI's azimuth times; the FAST-LIO keyframes have none, so it equals the default).
+        "mim_swing": (
+            "MIM_SLAM (3 levels, sweep_motion decoupled, ct_twist_rate; KITTI only)",
+            lambda s, k: run_mim(s, MimSlamConfig(sweep_motion="decoupled", ct_twist_rate=True)) if k else None,
+        ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
     }
@@ -423,9 +429,16 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
     # over more seeds, default configuration: a figure that holds on seed 0 only is not a property of the method.
     seeds = (0, 1, 2, 3, 4, 5)
     rigid = FINER["mim"].with_overrides({"continuous_time": "off"})
+    swing = FINER["mim"].with_overrides({"sweep_motion": "decoupled", "ct_twist_rate": True})
     for table, config, what in (
         ("seeds", FINER["mim"], "The default configuration"),
         ("seeds_rigid", rigid, "The same with `continuous_time: off` (the rigid deskew of every sweep)"),
+        (
+            "seeds_swing",
+            swing,
+            "The same with `sweep_motion: decoupled` and `ct_twist_rate: true` (the straight-line motion model and "
+            "a twist that changes over the sweep, for a sensor that swings)",
+        ),
     ):
         lines += [
             "",
