@@ -865,7 +865,7 @@ class FrontEnd:
         # The search's poses are T_world_lidar here (its target is the local map).
         seed = dataclasses.replace(
             level1, status=best.registration.status, usable=True, T_world_lidar=best.T_target_source,
-            verdict=best.verdict, registration=best.registration, twist=None,
+            verdict=best.verdict, registration=best.registration, twist=None, twist_rate=None,
         )  # fmt: skip
         again = self.level2(stamp, source, prediction, seed)
         named = [
