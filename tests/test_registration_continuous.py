@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -31,17 +32,26 @@ def _world(rng: np.random.Generator) -> np.ndarray:
 
 
 def _sweep(
-    world: np.ndarray, T_b: np.ndarray, xi: np.ndarray, rng: np.random.Generator, n: int = 4000
-) -> tuple[np.ndarray, np.ndarray]:
+    world: np.ndarray, T_b: np.ndarray, xi: np.ndarray, rng: np.random.Generator, n: int = 4000,
+    motion: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """``n`` world points measured by a sensor spinning once over SPAN while it moves at the body twist ``xi``
-    from ``T_b``: each point at the time its azimuth comes round, in the sensor frame of that instant."""
+    from ``T_b`` (or by ``motion(t)``, the poses relative to T_b at times t): each point at the time its azimuth
+    comes round, in the sensor frame of that instant."""
     pick = world[rng.choice(world.shape[0], n, replace=False)]
     local = se3.transform_points(se3.inverse(T_b), pick)
     t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
-    T_t = T_b @ se3.exp(t[:, None] * xi[None, :])
+    T_t = T_b @ (se3.exp(t[:, None] * xi[None, :]) if motion is None else motion(t))
     T_inv = se3.inverse(T_t)
     raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3]
     return raw + rng.normal(0.0, 0.01, raw.shape), t
+
+
+_CT_CONFIG = RegistrationConfig.create(
+    method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
+    max_iterations=30,
+)  # fmt: skip
+"""The registration settings of the turning sweeps below."""
 
 
 def _end_error(T_b: np.ndarray, xi: np.ndarray, T_true: np.ndarray, xi_true: np.ndarray) -> float:
@@ -60,10 +70,7 @@ def test_continuous_time_recovers_a_turning_sweep_that_rigid_deskew_bends() -> N
     T_b = se3.exp(np.array([1.0, -2.0, 0.0, 0.0, 0.0, 0.3]))
     raw, t = _sweep(world, T_b, xi_true, rng)
     init = T_b @ se3.exp(np.array([0.15, -0.1, 0.02, 0.0, 0.0, 0.01]))
-    cfg = RegistrationConfig.create(
-        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
-        max_iterations=30,
-    )  # fmt: skip
+    cfg = _CT_CONFIG
 
     rigid = register(deskew(raw, t, xi_before, reference="stamp"), world, init=init, config=cfg)
     rigid_error = _end_error(rigid.T_target_source, xi_before, T_b, xi_true)
@@ -97,16 +104,11 @@ def test_a_rate_that_changes_within_the_sweep_is_followed_from_the_previous_twis
     t_c = SPAN / 2
     alpha = (xi_true - xi_prev) / SPAN
     T_b = se3.exp(np.array([1.0, -2.0, 0.0, 0.0, 0.0, 0.3]))
-    pick = world[rng.choice(world.shape[0], 4000, replace=False)]
-    local = se3.transform_points(se3.inverse(T_b), pick)
-    t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
-    T_t = T_b @ se3.exp(t[:, None] * xi_true[None, :] + (0.5 * t**2 - t_c * t)[:, None] * alpha[None, :])
-    T_inv = se3.inverse(T_t)
-    raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3] + rng.normal(0.0, 0.01, pick.shape)
-    cfg = RegistrationConfig.create(
-        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
-        max_iterations=30,
+    raw, t = _sweep(
+        world, T_b, xi_true, rng,
+        motion=lambda t: se3.exp(t[:, None] * xi_true[None, :] + (0.5 * t**2 - t_c * t)[:, None] * alpha[None, :]),
     )  # fmt: skip
+    cfg = _CT_CONFIG
     init = T_b @ se3.exp(np.array([0.1, -0.05, 0.0, 0.0, 0.0, 0.01]))
     T_previous = T_b @ se3.exp(-SPAN * 0.5 * (xi_prev + xi_true))
     prior = MotionPrior.from_acceleration(T_previous, SPAN, SPAN, 1.0, math.radians(400.0))
@@ -136,16 +138,8 @@ def test_a_sensor_swinging_on_a_straight_line_is_registered_under_the_decoupled_
     T_b = se3.from_rt(se3.so3_exp(np.array([0.0, 0.0, 0.3])), np.array([1.0, -2.0, 0.0]))
     T_previous = se3.from_rt(T_b[:3, :3] @ se3.so3_exp(-SPAN * w), T_b[:3, 3] - SPAN * v_world)
     xi_true = np.concatenate([T_b[:3, :3].T @ v_world, w])  # the velocity in the frame at the stamp
-    pick = world[rng.choice(world.shape[0], 4000, replace=False)]
-    local = se3.transform_points(se3.inverse(T_b), pick)
-    t = (np.arctan2(local[:, 1], local[:, 0]) + np.pi) / (2 * np.pi) * SPAN
-    T_t = T_b @ motion_exp(t[:, None] * xi_true[None, :], "decoupled")
-    T_inv = se3.inverse(T_t)
-    raw = np.einsum("nij,nj->ni", T_inv[:, :3, :3], pick) + T_inv[:, :3, 3] + rng.normal(0.0, 0.01, pick.shape)
-    cfg = RegistrationConfig.create(
-        method="point_to_plane", max_correspondence_distance=1.5, kernel="geman_mcclure", kernel_scale=0.5,
-        max_iterations=30,
-    )  # fmt: skip
+    raw, t = _sweep(world, T_b, xi_true, rng, motion=lambda t: motion_exp(t[:, None] * xi_true[None, :], "decoupled"))
+    cfg = _CT_CONFIG
     init = T_b @ se3.exp(np.array([0.1, -0.05, 0.0, 0.0, 0.0, 0.01]))
     errors = {}
     for model in ("screw", "decoupled"):
