@@ -25,6 +25,11 @@ exp(t_i (xi + dxi)) ~ exp(t_i dxi) exp(t_i xi),
 
     dr_i/d(dt, dtheta) = [n_i, (R q_i) x n_i]          dr_i/d(dv, domega) = t_i [m_i, q_i x m_i],  m_i = R^T n_i.
 
+With ``MotionPrior.model = "decoupled"`` (:mod:`icpslam.spatial.deskew`) a point is y_i = T_b (Exp(t_i omega) p_i +
+t_i v) and the rotation's lever in the twist's Jacobian is the rotated point, q_i - t_i v. With ``previous_twist``
+the twist changes linearly over the sweep, from the previous sweep's at its middle to xi at this sweep's middle t_c:
+the displacement is s_i xi + const with s_i = t_i + (t_i^2 / 2 - t_c t_i) / dt, which replaces t_i above.
+
 The residuals are evaluated exactly at every iterate, so the approximation only shapes the steps. The result is
 reported as a rigid :class:`~icpslam.registration.result.Registration` of the sweep deskewed with the final twist
 (fitness, covariance of the pose given the twist, degeneracy), so every consumer of a rigid match can judge it.
@@ -86,7 +91,8 @@ class MotionPrior:
     def linearize(self, T_b: FloatArray, xi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """e and its Jacobians with respect to the begin pose's perturbation (dt, dtheta) and to xi. The pose's is
         blockdiag(R_p^T, R_p^T) / dt, exact to first order in the relative motion (the log's own Jacobian, which
-        differs from the identity by half the relative rotation, is left out: it only shapes the steps)."""
+        differs from the identity by half the relative rotation, is left out: it only shapes the steps). Under
+        ``"decoupled"`` the velocity's row is [R_b^T, R_b^T [p_b - p_p]_x] / dt (R_b^T turns with the pose)."""
         if self.model == "decoupled":
             # e_v = R_b^T (p_b - p_p) / dt - v: the straight line's velocity in this sweep's frame.
             x = T_b[:3, 3] - self.T_previous[:3, 3]

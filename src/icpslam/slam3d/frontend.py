@@ -66,10 +66,10 @@ def window_twist(
     history: Sequence[tuple[float, FloatArray]], T_end: FloatArray, stamp_end: float, window: int,
     model: MotionModel = "screw",
 ) -> FloatArray | None:  # fmt: skip
-    """The constant body twist (v, omega per second) that moves the pose ``window`` frames before (``stamp_end``,
-    ``T_end``) to it: xi = log(T_0^-1 T_end) / (t_end - t_0), with (t_0, T_0) the ``window``-th newest entry of
-    ``history`` (time order, newest last; the oldest when there are fewer). None when ``history`` is empty or
-    not earlier than ``stamp_end``."""
+    """The constant twist (v, omega per second) that moves the pose ``window`` frames before (``stamp_end``,
+    ``T_end``) to it under ``model`` (:func:`twist_from_poses`; the screw's is xi = log(T_0^-1 T_end) / (t_end -
+    t_0)), with (t_0, T_0) the ``window``-th newest entry of ``history`` (time order, newest last; the oldest when
+    there are fewer). None when ``history`` is empty or not earlier than ``stamp_end``."""
     if not history:
         return None
     stamp0, T0 = history[max(0, len(history) - window)]
