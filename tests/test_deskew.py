@@ -53,6 +53,8 @@ def test_deskew_with_a_rate_is_exact_for_a_turn_whose_rate_changes(rng: np.rando
     np.testing.assert_allclose(out, world, atol=1e-9)
     bent = deskew(raw, t, xi, reference=0.0, max_poses=10**6)
     assert np.linalg.norm(bent - world, axis=1).max() > 0.05
+    with pytest.raises(InputError, match="rate"):
+        deskew(raw, t, xi, rate=(np.zeros(5), t_c))
     # A zero rate is the constant twist, to the bit.
     np.testing.assert_array_equal(
         deskew(raw, t, xi, reference="stamp", rate=(np.zeros(6), t_c)), deskew(raw, t, xi, reference="stamp")

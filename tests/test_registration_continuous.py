@@ -180,3 +180,9 @@ def test_bad_sweep_input_is_refused() -> None:
         register_sweep(P, np.zeros(9), P, np.eye(4), np.zeros(6), prior, cfg, 0.1)
     with pytest.raises(InputError, match="must be > 0"):
         register_sweep(P, np.zeros(10), P, np.eye(4), np.zeros(6), prior, cfg, 0.0)
+    with pytest.raises(InputError, match="previous_twist"):
+        register_sweep(P, np.zeros(10), P, np.eye(4), np.zeros(6), prior, cfg, 0.1, previous_twist=np.zeros(5))
+    with pytest.raises(InputError, match="previous_twist"):
+        register_sweep(P, np.zeros(10), P, np.eye(4), np.zeros(6), prior, cfg, 0.1, previous_twist=np.full(6, np.nan))
+    with pytest.raises(InputError, match="motion model"):
+        deskew(P, np.zeros(10), np.zeros(6), model="spline")  # type: ignore[arg-type]

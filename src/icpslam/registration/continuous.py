@@ -151,6 +151,9 @@ def register_sweep(
         raise InputError(f"register_sweep: {P.shape[0]} points need as many finite times, got {t.shape[0]}")
     if not point_sigma > 0 or prior.sigma.shape != (6,) or not np.all(prior.sigma > 0) or not prior.dt_s > 0:
         raise InputError("register_sweep: point_sigma, the prior's six sigmas and its dt must be > 0")
+    prev = None if previous_twist is None else np.asarray(previous_twist, dtype=float).reshape(-1)
+    if prev is not None and (prev.shape != (6,) or not np.all(np.isfinite(prev))):
+        raise InputError(f"register_sweep: previous_twist must be 6 finite numbers (v, omega), got {prev}")
     tgt = _as_cloud(target, "target")
     T = _as_init(init, 3)
     xi = np.asarray(twist, dtype=float).reshape(6).copy()
@@ -169,7 +172,6 @@ def register_sweep(
     # The twist changing linearly from the previous sweep's (at its middle, prior.dt_s before this one's) to xi at
     # this sweep's middle t_c: alpha = (xi - xi_prev) / dt, so a point's displacement is s_i xi + const with
     # s_i = t_i + (t_i^2 / 2 - t_c t_i) / dt.
-    prev = None if previous_twist is None else np.asarray(previous_twist, dtype=float).reshape(6)
     t_c = 0.5 * (float(np.min(t)) + float(np.max(t))) if t.size else 0.0
 
     def rate_of(xi: FloatArray) -> tuple[FloatArray, float] | None:

@@ -23,6 +23,7 @@ it through unchanged.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import TYPE_CHECKING, Literal
 
@@ -132,7 +133,9 @@ def deskew(
     if rate is None:
         T = motion_exp(uniq[:, None] * xi[None, :], model)  # (K, 4, 4)
     else:
-        alpha = np.asarray(rate[0], dtype=float).reshape(6)
+        alpha = np.asarray(rate[0], dtype=float).reshape(-1)
+        if alpha.shape != (6,) or not np.all(np.isfinite(alpha)) or not math.isfinite(float(rate[1])):
+            raise InputError(f"deskew: rate must be (6 finite numbers, a finite time), got {rate}")
         c = float(rate[1]) - t_ref
         T = motion_exp(uniq[:, None] * xi[None, :] + (0.5 * uniq**2 - c * uniq)[:, None] * alpha[None, :], model)
     # Each point moved by its pose in a compiled loop instead of gathering a 3x3 matrix per point for einsum (3.3
