@@ -364,7 +364,7 @@ class FrontEnd:
 
     def deskew(self, pre: PreprocessedScan, prediction: Prediction) -> Source:
         """The kept points deskewed with the prediction's twist, and the registered subset."""
-        cloud = deskewed(pre.points, pre.times, prediction.twist, self.config.sweep_motion)
+        cloud = self._deskewed(pre.points, pre.times, prediction.twist)
         index, _ = voxel_indices(cloud, self.config.source_voxel)
         done = pre.times is not None and prediction.twist is not None
         if done:
@@ -430,12 +430,10 @@ class FrontEnd:
             # prediction's twist is wrong wherever the motion changes, e.g. entering a turn). GICP's source
             # covariances need the whole kept cloud deskewed alike (SourceSupport).
             if cfg.method == "gicp":
-                cloud = deskewed(source.points, source.times, twist, self.config.sweep_motion)
+                cloud = self._deskewed(source.points, source.times, twist)
                 points = cloud[source.index]
             else:
-                points = deskewed(
-                    source.points[source.index], source.times[source.index], twist, self.config.sweep_motion
-                )
+                points = self._deskewed(source.points[source.index], source.times[source.index], twist)
             self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
         last = self.state.last
@@ -548,18 +546,14 @@ class FrontEnd:
         def moved(T: FloatArray) -> FloatArray:
             """The kept points deskewed with the motion of the hypothesis T (T_target_lidar), as level 2 deskews
             its start."""
-            return deskewed(source.points, source.times, self._twist(frame @ T, stamp), self.config.sweep_motion)
+            return self._deskewed(source.points, source.times, self._twist(frame @ T, stamp))
 
         deskew = moved if source.times is not None and self.config.recovery.deskew_hypotheses and not raw else None
 
         def own(twist: FloatArray | None) -> FloatArray | None:
             """A level answer's scan as it registered it: deskewed with the sweep twist it estimated (continuous
             time), else as deskew places any hypothesis."""
-            return (
-                None
-                if deskew is None or twist is None
-                else deskewed(source.points, source.times, twist, self.config.sweep_motion)
-            )
+            return None if deskew is None or twist is None else self._deskewed(source.points, source.times, twist)
 
         # Nothing rejected (a search for want of a velocity): the final level's answer stands unless beaten.
         standing = None
@@ -745,7 +739,7 @@ class FrontEnd:
         cloud = (
             source.cloud
             if twist is None or source.times is None
-            else deskewed(source.points, source.times, twist, self.config.sweep_motion)
+            else self._deskewed(source.points, source.times, twist)
         )
         rows = np.arange(cloud.shape[0])
         n = self.config.level2_refine_points
@@ -822,6 +816,13 @@ class FrontEnd:
         above = points[~segment_ground_patches(points)]
         return above if above.shape[0] >= max(MIN_BLIND_POINTS, points.shape[0] // 10) else points
 
+    def _deskewed(
+        self, P: FloatArray, times: FloatArray | None, twist: FloatArray | None,
+        rate: tuple[FloatArray, float] | None = None,
+    ) -> FloatArray:  # fmt: skip
+        """:func:`deskewed` under the configured ``sweep_motion``."""
+        return deskewed(P, times, twist, self.config.sweep_motion, rate)
+
     def _kept_cloud(
         self, source: Source, twist: FloatArray, rate: tuple[FloatArray, float] | None = None
     ) -> FloatArray:
@@ -833,7 +834,7 @@ class FrontEnd:
             and np.array_equal(refined.twist, twist)
         ):  # fmt: skip
             return refined.cloud
-        return deskewed(source.points, source.times, twist, self.config.sweep_motion, rate)
+        return self._deskewed(source.points, source.times, twist, rate)
 
     def _threshold(self, adaptive: AdaptiveThreshold) -> float:
         cfg = self.config
@@ -896,11 +897,10 @@ class FrontEnd:
         twist = self._twist(e.T_world_lidar, stamp)
         self._deskew_first_keyframe(twist)
         local = self.keyframes.local_map()
-        cloud = deskewed(
+        cloud = self._deskewed(
             source.points,
             source.times,
             e.twist if e.twist is not None else twist,
-            self.config.sweep_motion,
             e.twist_rate if e.twist is not None else None,
         )
         pts = cloud[voxel_rows(cloud, rc.voxel, "closest")]
@@ -934,4 +934,4 @@ class FrontEnd:
             return
         P0, t0 = s.first_raw
         if t0 is not None:
-            self._set_first_keyframe(deskewed(P0, t0, twist, self.config.sweep_motion))
+            self._set_first_keyframe(self._deskewed(P0, t0, twist))
