@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import bz2
+import importlib.abc
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +14,7 @@ import pytest
 import yaml
 
 from icpslam import __version__
+from icpslam.cli import entry
 from icpslam.cli.main import describe, main
 from icpslam.errors import IcpSlamError
 
@@ -179,3 +182,51 @@ def test_errors_from_bad_input_are_one_line_and_exit_1(tmp_path: Path, capsys: p
     # --debug: the traceback, for a bug report
     with pytest.raises(IcpSlamError):
         main(["--debug", "slam2d", str(tmp_path / "missing.clf"), "--out", str(tmp_path / "r2"), "--quiet"])
+
+
+# ------------------------------------------------------------------------------------------ Ctrl-C
+
+
+def test_ctrl_c_in_a_command_is_one_line_and_exit_130(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """typer turns a KeyboardInterrupt into exit code 130 and says nothing (CI on 191cac4): main says
+    ``interrupted``, and the run folder is not there."""
+    import icpslam.runs.slam3d as runs
+
+    def interrupted(*_: object, **__: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runs, "open_lidar", interrupted)
+    assert main(["slam3d", str(tmp_path), "-o", str(tmp_path / "run"), "-q"]) == 130
+    assert capsys.readouterr().err.strip() == "interrupted"
+    assert not (tmp_path / "run").exists()
+
+
+def test_ctrl_c_while_the_command_loads_is_exit_130(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The process's entry catches a Ctrl-C during the import of the command modules (CI on 191cac4: a SIGINT
+    during a slow start-up killed the process, exit -2, with an import traceback)."""
+
+    class Interrupting(importlib.abc.MetaPathFinder):
+        def find_spec(self, name: str, *_: object) -> None:
+            if name == "icpslam.cli.main":
+                raise KeyboardInterrupt
+
+    monkeypatch.delitem(sys.modules, "icpslam.cli.main")
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    assert entry() == 130
+    assert capsys.readouterr().err == "interrupted\n"
+
+
+def test_after_the_command_the_process_ignores_ctrl_c(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Once the command has returned its outputs are whole; the interpreter's shutdown restores the default SIGINT
+    handler, so a Ctrl-C then would kill a finished run (exit -2): the entry ignores SIGINT from there on."""
+    monkeypatch.setattr(sys, "argv", ["icpslam", "--version"])
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        assert entry() == 0
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

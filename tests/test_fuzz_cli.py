@@ -306,14 +306,22 @@ def test_interrupted_runs_leave_nothing(
 
 def test_ctrl_c_during_slam3d_leaves_nothing(inputs: dict[str, Path], tmp_path: Path) -> None:
     """A real SIGINT (issue 19's example: slam3d left trajectories and map.ply without config.yaml, metrics.json
-    and log.txt): sent once the run is under way, the process exits 130 and --out does not exist."""
+    and log.txt): sent once the run is under way, the process exits 130 and --out does not exist.
+
+    "Under way" is known, not guessed: the process loads the command and the run's modules, says so on stderr, then
+    runs the command through the same entry as the console script. (A fixed wait, as before, was load-dependent:
+    CI on 191cac4 sent the signal during the start-up's imports and failed. Ctrl-C there is
+    tests/test_cli.py's.)"""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    argv = [sys.executable, "-m", "icpslam.cli", "slam3d", str(inputs["kitti"]), "-o", str(out), "--no-plots"]
+    start = ("import sys; import icpslam.cli.main, icpslam.runs.slam3d; from icpslam.cli import entry; "
+             "sys.stderr.write('loaded\\n'); sys.exit(entry())")  # fmt: skip
+    argv = [sys.executable, "-c", start, "slam3d", str(inputs["kitti"]), "-o", str(out), "--no-plots"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    deadline = time.monotonic() + 4.0  # imported and under way (or writing, if it is that far)
-    while proc.poll() is None and time.monotonic() < deadline and not out.with_name("run.incomplete").exists():
-        time.sleep(0.05)
+    assert proc.stderr is not None
+    loaded = proc.stderr.readline()
+    assert loaded == "loaded\n", loaded + proc.stderr.read()
+    time.sleep(0.3)  # into the run (the first scan's search alone takes longer), or writing if it is that far
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -323,6 +331,8 @@ def test_ctrl_c_during_slam3d_leaves_nothing(inputs: dict[str, Path], tmp_path: 
     )
     if proc.returncode == 0:
         failure = None if (out / "metrics.json").is_file() and not leftovers(out, snapshot(out)) else "half a run"
+    if proc.returncode == 130 and "interrupted" not in err:
+        failure = "exit 130 without its message"
     TALLY.add("slam3d", "SIGINT (real signal)", failure)
     assert failure is None and "Traceback" not in err, err
 

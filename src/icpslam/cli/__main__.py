@@ -2,6 +2,6 @@
 
 import sys
 
-from icpslam.cli.main import main
+from icpslam.cli import entry
 
-sys.exit(main())
+sys.exit(entry())

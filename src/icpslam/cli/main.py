@@ -180,6 +180,20 @@ def main(argv: list[str] | None = None) -> int:
         warnings.showwarning = previous
 
 
+def _interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` stands for a Ctrl-C: a KeyboardInterrupt in its chain. A Ctrl-C while a compiled module
+    initializes surfaces as that module's ImportError ("initialization failed", e.g. gtsam's, imported lazily by a
+    command), with the KeyboardInterrupt as its cause."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console) -> int:
     try:
         # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
@@ -205,6 +219,9 @@ def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console)
             raise
         return fail(describe(exc))
     except Exception as exc:
+        if _interrupted(exc):
+            err.print("interrupted")
+            return 130
         # Usage errors (click's, or the copy typer vendors) arrive here with standalone_mode=False.
         if callable(getattr(exc, "format_message", None)) and isinstance(getattr(exc, "exit_code", None), int):
             return usage_error(exc, fail)
@@ -219,4 +236,7 @@ def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console)
 
             return fail(describe_validation_error(None, exc))
         return fail(f"internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback)")
+    if code == 130:
+        # typer (0.2x) turns a KeyboardInterrupt into Exit(130) itself, which standalone_mode=False returns silently
+        err.print("interrupted")
     return code if isinstance(code, int) else 0
