@@ -47,6 +47,7 @@ def test_scans_wait_for_odometry_covering_their_stamp() -> None:
     sync = ScanSync(RosNodeConfig(odom_wait=1.0))
     sync.add_scan(_pending(10.0, 0))  # before any odometry: waits (the first odometry may be in flight)
     assert sync.ready(now=0.1) == []
+    assert sync.ready(now=60.0) == [] and sync.drops.total == 0  # however long: only its stamp can rule it out
     sync.add_odometry(9.9, np.array([0.0, 0.0, 0.0]))
     assert sync.ready(now=0.2) == []  # odometry does not reach 10.0 yet
     sync.add_odometry(10.1, np.array([1.0, 0.0, 0.2]))
@@ -69,6 +70,27 @@ def test_drops_are_counted_by_reason() -> None:
     assert sync.drops.counts["no_odometry_in_time"] == 2 and sync.drops.total == 6
     sync.add_scan(_pending(4.5, 6, received=5.0))  # older than the first odometry sample: dropped at once
     assert sync.ready(now=5.0) == [] and sync.drops.counts["before_first_odometry"] == 1
+
+
+def test_a_scan_is_dropped_before_the_first_odometry_by_its_stamp_not_by_its_wait() -> None:
+    """CI on 191cac4: a node starting on a loaded machine read its first odometry more than odom_wait after the first
+    scans and dropped 4 of them; scans wait for the first sample, which decides from the stamps alone."""
+    sync = ScanSync(RosNodeConfig(odom_wait=1.0))
+    sync.add_scan(_pending(9.0, 0, received=0.0))
+    sync.add_scan(_pending(10.0, 1, received=0.0))
+    assert sync.ready(now=30.0) == []  # 30 s without odometry: both still wait
+    for t in (9.5, 9.9, 10.3):
+        sync.add_odometry(t, np.zeros(3))
+    ((pending, _),) = sync.ready(now=30.1)
+    assert pending.stamp == 10.0 and dict(sync.drops.counts) == {"before_first_odometry": 1}  # 9.0 < 9.5
+    sync.add_scan(_pending(11.0, 2, received=31.0))
+    assert sync.ready(now=31.0, flush=True) == [] and sync.drops.counts["no_odometry_in_time"] == 1
+
+
+def test_flush_drops_scans_that_never_saw_odometry() -> None:
+    sync = ScanSync(RosNodeConfig(odom_wait=1.0))
+    sync.add_scan(_pending(10.0, 0))
+    assert sync.ready(now=5.0, flush=True) == [] and dict(sync.drops.counts) == {"before_first_odometry": 1}
 
 
 def test_a_backlog_is_not_mistaken_for_missing_odometry() -> None:

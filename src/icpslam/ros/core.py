@@ -9,7 +9,9 @@ odometry covers its header stamp, then takes T_odom_base interpolated at that st
 (:meth:`~icpslam.datasets.laserscan.PoseSeries.interpolate`, the same gap and tolerance), so a node given the
 messages of a bag sees the scans the offline run of that bag sees. A scan whose odometry does not come within
 ``odom_wait`` seconds, or that falls in an odometry gap, is dropped and counted by reason; so is a scan pushed out
-of a full queue (the node is behind), and a gap in the scans' header ``seq`` (lost in transport).
+of a full queue (the node is behind), and a gap in the scans' header ``seq`` (lost in transport). Before the first
+odometry sample, scans wait without a time limit (only the queue bounds them): a scan is dropped as
+``before_first_odometry`` when its stamp precedes that sample, as the bag reader drops it, not for arriving early.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ class RosNodeConfig(Config):
     max_odometry_gap: float = cfield(0.5, "Largest odometry spacing to interpolate across (as the bag reader)", "s",
                                      gt=0)  # fmt: skip
     stamp_tolerance: float = cfield(1e-3, "A scan this close to an odometry sample takes that sample", "s", ge=0)
-    odom_wait: float = cfield(2.0, "A scan waits this long (wall time) for odometry covering its stamp", "s", gt=0)
+    odom_wait: float = cfield(2.0, "A scan waits this long (wall time) for odometry covering its stamp, once the "
+                              "first odometry has come (before it, scans wait in the queue)", "s", gt=0)  # fmt: skip
     queue_size: int = cfield(2000, "Scans buffered while the pipeline is busy; beyond, the oldest is dropped",
                              "scans", ge=1)  # fmt: skip
     map_period: float = cfield(2.0, "Publish the live map at most this often (wall time); 0 = never", "s", ge=0)
@@ -150,8 +153,13 @@ class ScanSync:
             if st == 0:
                 self._made(p, poses[0], out)
                 self.last_handout = now
-            elif (st == 1 or not self.odom_t) and not flush and self.waited(p, now) < self.cfg.odom_wait:
-                break  # odometry for this stamp may still come (none at all yet: the first may be in flight)
+            elif not self.odom_t and not flush:
+                # No odometry at all yet: the first may be in flight however long the scans have waited (a node
+                # starting on a loaded machine; CI on 191cac4 lost 4 scans this way). Whether a scan precedes the
+                # odometry is known only from the first sample's stamp; until then the queue bounds the wait.
+                break
+            elif st == 1 and not flush and self.waited(p, now) < self.cfg.odom_wait:
+                break  # odometry for this stamp may still come
             else:
                 reason = {-1: "before_first_odometry", 1: "no_odometry_in_time", 2: "odometry_gap"}[st]
                 self.drops.counts[reason] += 1
