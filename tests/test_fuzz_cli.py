@@ -801,9 +801,17 @@ def test_ros_node_stopped_before_a_master_answers(tmp_path: Path) -> None:
         skip_unless_required(f"ROS 1 not installed ({exc}); `make ros` installs it", "the ROS node tests to run")
     env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{free_port()}", "ROS_HOME": str(tmp_path),
            "ROS_LOG_DIR": str(tmp_path / "log"), "PYTHONUNBUFFERED": "1"}  # fmt: skip
-    argv = [sys.executable, "-m", "icpslam.cli", "ros", "slam2d"]
+    # Signalled once the modules are loaded (the process says so) and then 4 s on, while it waits for the master,
+    # which it does for ever: a fixed 4 s from the start, as before, can fall in the start-up's imports on a loaded
+    # machine, where Ctrl-C is rightly 'interrupted', exit 130 (tests/test_cli.py).
+    start = ("import sys; import icpslam.cli.main, icpslam.ros.ros1 as r; r.import_rospy(); "
+             "from icpslam.cli import entry; sys.stderr.write('loaded\\n'); sys.exit(entry())")  # fmt: skip
+    argv = [sys.executable, "-c", start, "ros", "slam2d"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(4.0)  # imported, and waiting for the master
+    assert proc.stderr is not None
+    loaded = proc.stderr.readline()
+    assert loaded == "loaded\n", loaded + proc.stderr.read()
+    time.sleep(4.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     ours = [ln for ln in err.splitlines() if ln.startswith("error:")]  # rospy logs its retries itself
