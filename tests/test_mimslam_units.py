@@ -12,8 +12,8 @@ from icpslam.errors import InputError
 from icpslam.geometry import se3
 from icpslam.posegraph.graph import EdgeKind, from_matrix, to_matrix
 from icpslam.posegraph.optimizer import IncrementalOptimizer, OptimizerConfig
-from icpslam.slam3d.config import default_optimizer_config
-from icpslam.slam3d.frontend import deskew_twist, window_twist
+from icpslam.slam3d.config import MimSlamConfig, default_optimizer_config
+from icpslam.slam3d.frontend import FrontEnd, deskew_twist, extrapolation_error, window_twist
 from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
 from icpslam.slam3d.loop_closure import (
     LoopClosure3DConfig,
@@ -319,3 +319,45 @@ def test_deskew_twist_averages_the_tilt_rates_only(rng: np.random.Generator) -> 
     )
     assert window_twist([], T_end, t_end, 10) is None
     assert deskew_twist([(t_end, noisy[29])], T_end, t_end, 10) is None
+
+
+def _car(k: int, dt: float = 0.1) -> np.ndarray:
+    """A car at 6 m/s turning at 30 deg/s: a constant twist in its own frame (a screw)."""
+    return se3.exp(k * dt * np.array([6.0, 0.0, 0.0, 0.0, 0.0, np.radians(30.0)]))
+
+
+def _swing(k: int, dt: float = 0.1) -> np.ndarray:
+    """A sensor carried at 6 m/s along x that swings in yaw by +-30 deg every 2 s: its velocity stays put in the
+    world while it turns."""
+    T = np.eye(4)
+    T[:3, :3] = se3.so3_exp(np.array([0.0, 0.0, np.radians(30.0) * np.sin(np.pi * k * dt)]))
+    T[:3, 3] = [6.0 * k * dt, 0.0, 0.0]
+    return T
+
+
+def test_extrapolation_error_tells_a_car_from_a_swinging_sensor() -> None:
+    """Each model extrapolates its own motion exactly and the other's by centimetres (the 0.6 m step of a frame)."""
+    car = [(0.1 * k, _car(k)) for k in range(3)]
+    swing = [(0.1 * k, _swing(k)) for k in range(3, 6)]
+    assert extrapolation_error(car, "screw") == pytest.approx(0.0, abs=1e-9)
+    assert extrapolation_error(car, "decoupled") > 0.02
+    assert extrapolation_error(swing, "decoupled") < 0.002  # the yaw rate changes a little from frame to frame
+    assert extrapolation_error(swing, "screw") > 0.02
+    assert extrapolation_error(car[:2], "screw") is None
+    assert extrapolation_error([car[0], car[1], (0.1, car[2][1])], "screw") is None  # no time between two
+
+
+@pytest.mark.parametrize(("path", "expected"), [(_car, "screw"), (_swing, "decoupled")])
+def test_auto_sweep_motion_follows_the_data(path: object, expected: str) -> None:
+    """``sweep_motion: auto`` starts as the screw and takes the model that extrapolates the frames better; the
+    configured model when it is not auto."""
+    assert callable(path)
+    for motion in ("auto", "screw", "decoupled"):
+        front = FrontEnd(MimSlamConfig(sweep_motion=motion), KeyframeStore(map_voxel=0.5, local_keyframes=2))
+        for k in range(20):
+            front.advance(0.1 * k, path(k), np.zeros((0, 3)), None)
+        chosen = expected if motion == "auto" else motion
+        assert front.state.motion == chosen
+        assert sum(front.state.motion_frames.values()) == 20
+        if motion != "auto":
+            assert front.state.motion_errors == {} and front.state.motion_frames[motion] == 20

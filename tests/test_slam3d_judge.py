@@ -506,15 +506,17 @@ def test_a_frame_nothing_explains_is_lost_and_the_map_reanchors() -> None:
 STRESS_SWEEPS = 100  # 10 s of the sparse world at 6 m/s: 60 m
 
 
-def _stress_run(name: str, seed: int, config: MimSlamConfig | None = None) -> tuple[MimSlam, list[LidarScan]]:
-    """The pipeline (``config``, default: the default levels 1+2) over 10 s of stress preset ``name``'s draw ``seed``
-    of the sparse world."""
+def _stress_run(
+    name: str, seed: int, config: MimSlamConfig | None = None, sweeps: int | None = None
+) -> tuple[MimSlam, list[LidarScan]]:
+    """The pipeline (``config``, default: the default levels 1+2) over 10 s (``sweeps`` sweeps of 0.1 s) of stress
+    preset ``name``'s draw ``seed`` of the sparse world."""
     from icpslam.sim.lidar3d import WorldConfig, sensor_preset, stress_scenario
 
     world = WorldConfig(preset="sparse", length=300.0, laps=1)
     sc, kept = stress_scenario(name, sensor_preset("hdl64e", columns=720), length=300.0, seed=seed, world=world)
     sim = sc.simulator()
-    scans = [sim.frame(k).scan for k in kept if k < STRESS_SWEEPS]
+    scans = [sim.frame(k).scan for k in kept if k < (STRESS_SWEEPS if sweeps is None else sweeps)]
     slam = MimSlam(config or MimSlamConfig(levels=2))
     for s in scans:
         slam.process(s)
@@ -635,3 +637,15 @@ def test_rejections_by_reason_in_metrics_and_summary(shared_data: Path, tmp_path
     assert dict(summary_rows(m))["degenerate matches kept"] == f"{m['count_degenerate']} of {m['frames_processed'] - 1}"
     m3 = {**m, "count_degenerate": 4}
     assert dict(summary_rows(m3))["degenerate matches kept"] == f"4 of {m['frames_processed'] - 1}"
+
+
+def test_auto_sweep_motion_switches_to_decoupled_on_a_swinging_sensor() -> None:
+    """turns60 (the sensor swings at up to 60 deg/s while it drives straight on): ``sweep_motion: auto`` leaves the
+    screw within the first 1.5 s, says so in the log, and counts the frames under each model."""
+    slam, scans = _stress_run("turns60", 0, MimSlamConfig(levels=2, sweep_motion="auto"), sweeps=25)
+    res = slam.result()
+    switches = [line for line in res.log if "motion model screw -> decoupled" in line]
+    assert switches, res.log
+    counts = res.counts
+    assert 0 < counts["motion_screw_frames"] <= 15 and counts["motion_decoupled_frames"] > 0
+    assert counts["motion_decoupled_frames"] + counts["motion_screw_frames"] == len(scans)

@@ -37,8 +37,10 @@ from icpslam.registration.config import Kernel, Method
 from icpslam.registration.judge import MatchJudgeConfig
 from icpslam.slam3d.loop_closure import LoopClosure3DConfig
 from icpslam.slam3d.recovery import RecoveryConfig
-from icpslam.spatial.deskew import MotionModel
 from icpslam.spatial.preprocess import PreprocessConfig
+
+SweepMotion = Literal["screw", "decoupled", "auto"]
+"""A motion model (:data:`~icpslam.spatial.deskew.MotionModel`) or ``auto``: chosen from the data as it goes."""
 
 DeskewMode = Literal["auto", "off", "azimuth"]
 ContinuousTime = Literal["off", "level2", "both"]
@@ -156,14 +158,21 @@ class MimSlamConfig(Config):
         "deg/s^2",
         gt=0,
     )
-    sweep_motion: MotionModel = cfield(
+    sweep_motion: SweepMotion = cfield(
         "screw",
         "How the sensor moves over a sweep and from one frame to the next, for the deskew, the continuous-time "
         "twist and its tie to the previous pose. screw: a constant twist in the sensor's frame (a helix: a car's "
         "velocity turns with its heading); decoupled: the translation along a straight line in the world and the "
         "rotation about the sensor (CT-ICP's interpolation: a sensor that swings while its vehicle drives on, whose "
-        "velocity stays put in the world as the sensor turns)",
+        "velocity stays put in the world as the sensor turns); auto: the one of the two that has extrapolated the "
+        "recent frames' poses better (each new pose against the one the model predicts from the two before it, "
+        "averaged over about five frames; starts as screw, switches when the other's error is under "
+        "sweep_motion_margin times its own)",
     )
+    sweep_motion_margin: float = cfield(
+        0.7, "auto sweep_motion: the other model's error must be under this fraction of the current one's to switch",
+        gt=0, le=1,
+    )  # fmt: skip
     ct_twist_rate: bool = cfield(
         False,
         "Continuous time: the twist changes linearly over the sweep, from the previous sweep's twist (at that "

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -45,7 +45,7 @@ from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
 from icpslam.slam3d.recovery import GlobalFeatures, Hypothesis, RecoveryResult, ground_rows, recover
 from icpslam.spatial import voxel_indices, voxel_rows
-from icpslam.spatial.deskew import MotionModel, deskew, twist_from_poses
+from icpslam.spatial.deskew import MOTION_MODELS, MotionModel, deskew, motion_exp, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan, segment_ground_patches
 
 FloatArray = NDArray[np.float64]
@@ -76,6 +76,27 @@ def window_twist(
     if not stamp_end > stamp0:
         return None
     return twist_from_poses(T0, T_end, stamp_end - stamp0, model)
+
+
+_MOTION_AVERAGING = 0.2
+"""``sweep_motion: auto``: the weight of the newest frame in each model's running error (about five frames)."""
+
+
+def extrapolation_error(recent: Sequence[tuple[float, FloatArray]], model: MotionModel) -> float | None:
+    """How far (m) the newest pose of ``recent`` ((stamp, T_world_lidar), newest last) lies from the pose that
+    ``model`` extrapolates from the two before it: the motion between those two, as a twist per second
+    (:func:`~icpslam.spatial.deskew.twist_from_poses`), carried on over the newest gap
+    (:func:`~icpslam.spatial.deskew.motion_exp`). A car's velocity turns with its heading (the screw predicts it);
+    a sensor that swings on a straight path keeps its velocity in the world (decoupled). None without three poses
+    or with a gap that is not positive."""
+    if len(recent) < 3:
+        return None
+    (t0, T_a), (t1, T_b), (t2, T_c) = recent[-3], recent[-2], recent[-1]
+    if not (t1 > t0 and t2 > t1):
+        return None
+    twist = twist_from_poses(T_a, T_b, t1 - t0, model)
+    T_pred = T_b @ motion_exp((t2 - t1) * twist, model)
+    return float(np.linalg.norm(T_pred[:3, 3] - T_c[:3, 3]))
 
 
 def constant_velocity(recent: Sequence[tuple[float, FloatArray]], stamp: float) -> FloatArray:
@@ -316,6 +337,14 @@ class FrontEndState:
     """The previous sweep's own twist (``continuous_time``), None when it was not estimated."""
     refined: RefinedCloud | None = None
     """This frame's kept cloud as level 2's fine refinement deskewed it, with its model (until :meth:`update`)."""
+    motion: MotionModel = "screw"
+    """The motion model in use (``sweep_motion: auto`` chooses it; else the configured one)."""
+    motion_errors: dict[str, float] = field(default_factory=dict)
+    """auto: each model's extrapolation error (:func:`extrapolation_error`), averaged over the recent frames (m)."""
+    motion_samples: int = 0
+    """auto: how many frames' errors are in ``motion_errors``."""
+    motion_frames: Counter[str] = field(default_factory=Counter)
+    """Frames registered under each motion model."""
 
     @property
     def last(self) -> tuple[float, FloatArray] | None:
@@ -337,6 +366,7 @@ class FrontEnd:
             judge2=MatchJudge(config.judge),
             rng=np.random.default_rng(config.recovery.seed),
             refine_rng=np.random.default_rng(config.level2_refine_seed),
+            motion="screw" if config.sweep_motion == "auto" else config.sweep_motion,
         )
 
     def predict(self, stamp: float, T_prior_last_current: FloatArray | None) -> Prediction:
@@ -353,7 +383,7 @@ class FrontEnd:
         dt = stamp - last[0]
         dt_prev = last[0] - s.recent[-2][0] if len(s.recent) >= 2 else None
         if dt > 0 and T_prior_last_current is not None:
-            twist = twist_from_poses(np.eye(4), V, dt, self.config.sweep_motion)
+            twist = twist_from_poses(np.eye(4), V, dt, self.state.motion)
         elif s.sweep_twist is not None:
             # The previous sweep's own twist: one sweep closer to this one than the motion up to its stamp.
             twist = s.sweep_twist
@@ -519,13 +549,17 @@ class FrontEnd:
             target, key = self.keyframes.local_map(), ("map", self.keyframes.version)
             frame, judge = np.eye(4), s.judge2
             answers = [
-                (n, e.T_world_lidar, e.registration, e.twist) for n, e in (("level1", level1), ("level2", estimate))
+                (n, e.T_world_lidar, e.registration, e.twist, e.twist_rate)
+                for n, e in (("level1", level1), ("level2", estimate))
             ]
         else:
             assert s.target is not None
             target, key = s.target, ("scan", id(s.target))
             frame, judge = last[1], s.judge1
-            answers = [("level1", se3.inverse(last[1]) @ level1.T_world_lidar, level1.registration, level1.twist)]
+            answers = [
+                ("level1", se3.inverse(last[1]) @ level1.T_world_lidar, level1.registration, level1.twist,
+                 level1.twist_rate)
+            ]  # fmt: skip
         # Poses of the search are T_target_lidar: the world (local map) or the previous scan's frame.
         T_prev = se3.inverse(frame) @ last[1]
         T_pred = se3.inverse(frame) @ prediction.T_world_predicted
@@ -550,16 +584,18 @@ class FrontEnd:
 
         deskew = moved if source.times is not None and self.config.recovery.deskew_hypotheses and not raw else None
 
-        def own(twist: FloatArray | None) -> FloatArray | None:
+        def own(twist: FloatArray | None, rate: tuple[FloatArray, float] | None) -> FloatArray | None:
             """A level answer's scan as it registered it: deskewed with the sweep twist it estimated (continuous
-            time), else as deskew places any hypothesis."""
-            return None if deskew is None or twist is None else self._deskewed(source.points, source.times, twist)
+            time; and the twist's rate, with ``ct_twist_rate``), else as deskew places any hypothesis."""
+            if deskew is None or twist is None:
+                return None
+            return self._deskewed(source.points, source.times, twist, rate)
 
         # Nothing rejected (a search for want of a velocity): the final level's answer stands unless beaten.
         standing = None
         if level1.accepted and estimate.accepted:
             standing = "level2" if self.config.steps.scan_to_map else "level1"
-        given = [(n, T, r, own(w)) for n, T, r, w in answers if r is not None]
+        given = [(n, T, r, own(w, a)) for n, T, r, w, a in answers if r is not None]
         result = recover(
             source.cloud, target, target_key=key, answers=given,
             T_predicted=T_pred, T_previous=T_prev, judge=judged, config=self.config.recovery, cache=s.search_targets,
@@ -667,7 +703,32 @@ class FrontEnd:
             s.covariance_since_keyframe += covariance
         s.recent.append((stamp, T))
         s.target = cloud
+        s.motion_frames[s.motion] += 1
+        if self.config.sweep_motion == "auto":
+            self._choose_motion()
         return T
+
+    def _choose_motion(self) -> None:
+        """``sweep_motion: auto``: average each model's extrapolation error of the newest pose and switch to the
+        other model when its average falls under ``sweep_motion_margin`` times the current one's (hysteresis: on
+        a straight drive the two agree and the model stays)."""
+        s = self.state
+        errors = {m: extrapolation_error(s.recent, m) for m in MOTION_MODELS}
+        if any(e is None for e in errors.values()):
+            return
+        s.motion_samples += 1
+        # The mean of the first samples, then a running average of about 1 / _MOTION_AVERAGING frames; no switch
+        # before that many samples (the first frames' errors are as much noise as motion).
+        w = max(_MOTION_AVERAGING, 1.0 / s.motion_samples)
+        for model, e in errors.items():
+            assert e is not None
+            s.motion_errors[model] = (
+                e if s.motion_samples == 1 else s.motion_errors[model] + w * (e - s.motion_errors[model])
+            )
+        other: MotionModel = "decoupled" if s.motion == "screw" else "screw"
+        if s.motion_samples * _MOTION_AVERAGING >= 1.0:
+            if s.motion_errors[other] < self.config.sweep_motion_margin * s.motion_errors[s.motion]:
+                s.motion = other
 
     def take_covariance(self) -> FloatArray:
         """The registration covariances summed since the last keyframe (for its odometry edge), reset to zero."""
@@ -717,7 +778,7 @@ class FrontEnd:
         c = self.config
         prior = MotionPrior.from_acceleration(
             T_previous, prediction.dt_s, float(np.max(times, initial=0.0)), c.ct_acceleration,
-            math.radians(c.ct_angular_acceleration), c.sweep_motion,
+            math.radians(c.ct_angular_acceleration), self.state.motion,
         )  # fmt: skip
         previous = self.state.sweep_twist if c.ct_twist_rate and not prediction.blind else None
         return register_sweep(
@@ -820,8 +881,8 @@ class FrontEnd:
         self, P: FloatArray, times: FloatArray | None, twist: FloatArray | None,
         rate: tuple[FloatArray, float] | None = None,
     ) -> FloatArray:  # fmt: skip
-        """:func:`deskewed` under the configured ``sweep_motion``."""
-        return deskewed(P, times, twist, self.config.sweep_motion, rate)
+        """:func:`deskewed` under the motion model in use (``sweep_motion``)."""
+        return deskewed(P, times, twist, self.state.motion, rate)
 
     def _kept_cloud(
         self, source: Source, twist: FloatArray, rate: tuple[FloatArray, float] | None = None
@@ -847,7 +908,7 @@ class FrontEnd:
         of them already (the prediction, before this scan is registered)."""
         hist = list(self.state.recent)
         return deskew_twist(
-            hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window, self.config.sweep_motion
+            hist[: len(hist) - ago], T_end, stamp_end, self.config.deskew_tilt_window, self.state.motion
         )
 
     def _rerun_level2(

@@ -56,6 +56,7 @@ from icpslam.slam3d.keyframes import Keyframe3D, KeyframeStore, keyframe_needed
 from icpslam.slam3d.loop_closure import LoopCandidate3D
 from icpslam.slam3d.recovery import RECOVERY_KINDS, recovery_kind
 from icpslam.spatial import voxel_downsample
+from icpslam.spatial.deskew import MOTION_MODELS
 from icpslam.spatial.preprocess import PreprocessedScan, preprocess_scan
 
 __all__ = [
@@ -417,7 +418,12 @@ class MimSlam:
         keyframe whose odometry edge has only the platform's motion limits over ``dt`` as its stds, and the map
         and the motion model start again from it (re-anchoring)."""
         cfg = self.config
+        motion = self.front.state.motion
         T = self.front.advance(scan.stamp, T, cloud, covariance)
+        if self.front.state.motion != motion:
+            errors = ", ".join(f"{m} {e * 100:.1f} cm" for m, e in self.front.state.motion_errors.items())
+            now = self.front.state.motion
+            self.log(f"frame {scan.index}: motion model {motion} -> {now} (extrapolation errors {errors})")
         kf: Keyframe3D | None = None
         if (
             lost
@@ -515,7 +521,13 @@ class MimSlam:
             keyframes=self.keyframes,
             graph=graph,
             candidates=list(self.candidates),
-            counts=dict(self.counts),
+            counts=dict(self.counts)
+            | (
+                # sweep_motion auto: the frames it registered under each model (metrics count_motion_*_frames)
+                {f"motion_{m}_frames": int(self.front.state.motion_frames[m]) for m in MOTION_MODELS}
+                if self.config.sweep_motion == "auto"
+                else {}
+            ),
             judgement=dict(self.judgement),
             timing_ms={k: np.asarray(v) for k, v in self._timing.items()},
             log=list(self._log),
