@@ -296,6 +296,11 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
             "MIM_SLAM (3 levels, sweep_motion decoupled, ct_twist_rate; KITTI only)",
             lambda s, k: run_mim(s, MimSlamConfig(sweep_motion="decoupled", ct_twist_rate=True)) if k else None,
         ),
+        # The motion model chosen from the data (auto: the one that extrapolates the recent poses better).
+        "mim_auto": (
+            "MIM_SLAM (3 levels, sweep_motion auto, ct_twist_rate; KITTI only)",
+            lambda s, k: run_mim(s, MimSlamConfig(sweep_motion="auto", ct_twist_rate=True)) if k else None,
+        ),
         "kiss": ("KISS-ICP", lambda s, k: run_kiss(s, k, deskew=False)),
         "small_gicp": ("small_gicp GICP (frame to frame)", run_small_gicp),
     }
@@ -430,6 +435,7 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
     seeds = (0, 1, 2, 3, 4, 5)
     rigid = FINER["mim"].with_overrides({"continuous_time": "off"})
     swing = FINER["mim"].with_overrides({"sweep_motion": "decoupled", "ct_twist_rate": True})
+    auto = FINER["mim"].with_overrides({"sweep_motion": "auto", "ct_twist_rate": True})
     for table, config, what in (
         ("seeds", FINER["mim"], "The default configuration"),
         ("seeds_rigid", rigid, "The same with `continuous_time: off` (the rigid deskew of every sweep)"),
@@ -438,6 +444,12 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
             swing,
             "The same with `sweep_motion: decoupled` and `ct_twist_rate: true` (the straight-line motion model and "
             "a twist that changes over the sweep, for a sensor that swings)",
+        ),
+        (
+            "seeds_auto",
+            auto,
+            "The same with `sweep_motion: auto` and `ct_twist_rate: true` (the motion model that extrapolates the "
+            "recent poses better, screw or decoupled, chosen as the run goes)",
         ),
     ):
         lines += [
