@@ -195,6 +195,10 @@ def _interrupted(exc: BaseException) -> bool:
 
 
 def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console) -> int:
+    def interrupted() -> int:
+        err.print("interrupted")
+        return 130
+
     try:
         # With standalone_mode=False click returns the code of a `typer.Exit(n)` instead of raising it.
         code = app(args=args, standalone_mode=False, prog_name="icpslam")
@@ -209,19 +213,16 @@ def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console)
         cause = exc.__context__
         if isinstance(cause, EOFError):
             return fail(describe(cause))
-        err.print("interrupted")
-        return 130
+        return interrupted()
     except KeyboardInterrupt:
-        err.print("interrupted")
-        return 130
+        return interrupted()
     except _INPUT_ERRORS as exc:
         if debug:
             raise
         return fail(describe(exc))
     except Exception as exc:
         if _interrupted(exc):
-            err.print("interrupted")
-            return 130
+            return interrupted()
         # Usage errors (click's, or the copy typer vendors) arrive here with standalone_mode=False.
         if callable(getattr(exc, "format_message", None)) and isinstance(getattr(exc, "exit_code", None), int):
             return usage_error(exc, fail)
@@ -238,5 +239,5 @@ def _run(args: list[str], debug: bool, fail: Callable[[str], int], err: Console)
         return fail(f"internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback)")
     if code == 130:
         # typer (0.2x) turns a KeyboardInterrupt into Exit(130) itself, which standalone_mode=False returns silently
-        err.print("interrupted")
+        return interrupted()
     return code if isinstance(code, int) else 0

@@ -420,9 +420,8 @@ class MimSlam:
         cfg = self.config
         motion = self.front.state.motion
         T = self.front.advance(scan.stamp, T, cloud, covariance)
-        if self.front.state.motion != motion:
+        if (now := self.front.state.motion) != motion:
             errors = ", ".join(f"{m} {e * 100:.1f} cm" for m, e in self.front.state.motion_errors.items())
-            now = self.front.state.motion
             self.log(f"frame {scan.index}: motion model {motion} -> {now} (extrapolation errors {errors})")
         kf: Keyframe3D | None = None
         if (
