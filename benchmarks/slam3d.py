@@ -278,6 +278,25 @@ def real_methods() -> dict[str, tuple[str, Callable[[Callable[[], Iterable[Any]]
             "MIM_SLAM (3 levels, method gicp, source_voxel and map_voxel 0.25 m)",
             lambda s, k: run_mim(s, FINER["mim_gicp_025"]),
         ),
+        # The fine configuration: levels 1 and 2 as by default (point-to-plane on a 1.5 m voxel of the scan) onto a
+        # 0.25 m map, then GICP of the scan's 0.25 m kept points onto the local map (level2_refine_points): 8000 of
+        # them drawn with level2_refine_seed (the seed rows show what the draw moves, KITTI only), or all of them.
+        "mim_fine": (
+            "MIM_SLAM (3 levels, map_voxel 0.25 m, level2_refine_points 8000)",
+            lambda s, k: run_mim(s, FINER["mim_fine"]),
+        ),
+        "mim_fine_seed1": (
+            "MIM_SLAM (the same, level2_refine_seed 1; KITTI only)",
+            lambda s, k: run_mim(s, FINER["mim_fine"].with_overrides({"level2_refine_seed": 1})) if k else None,
+        ),
+        "mim_fine_seed2": (
+            "MIM_SLAM (the same, level2_refine_seed 2; KITTI only)",
+            lambda s, k: run_mim(s, FINER["mim_fine"].with_overrides({"level2_refine_seed": 2})) if k else None,
+        ),
+        "mim_fine_all": (
+            "MIM_SLAM (3 levels, map_voxel 0.25 m, level2_refine_points 1000000: every kept point)",
+            lambda s, k: run_mim(s, FINER["mim_fine_all"]),
+        ),
         # KITTI's .bin sweeps carry no per-point time: times from each point's azimuth (continuous time at level 2
         # then estimates each sweep's twist). Only on KITTI: the FAST-LIO keyframes are a Livox cone's, deskewed.
         # Since the KITTI reader marks its scans raw spinning sweeps, the default does this on KITTI (deskew auto):
@@ -370,8 +389,10 @@ FINER = {
     "mim": MimSlamConfig(),
     "mim_gicp_s05": MimSlamConfig(method="gicp", source_voxel=0.5),
     "mim_gicp_025": MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25),
+    "mim_fine": MimSlamConfig(map_voxel=0.25, level2_refine_points=8000),
+    "mim_fine_all": MimSlamConfig(map_voxel=0.25, level2_refine_points=1_000_000),
 }
-"""The default and the finer-voxel GICP configurations of the real-sequence table, for their costs elsewhere."""
+"""The default and the finer-voxel configurations of the real-sequence table, for their costs elsewhere."""
 
 
 def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[str, Any]]:
