@@ -1,0 +1,23 @@
+"""benchmarks/stress_oracle.py: each sweep registered from its true pose onto the true map (perfect deskew)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from icpslam.slam3d.config import MimSlamConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from stress_oracle import optimum_errors  # noqa: E402
+
+
+@pytest.mark.slow
+def test_from_the_truth_the_regular_preset_stays_within_centimetres() -> None:
+    """The first second of the regular preset: every match is made (9 after the first sweep) and its optimum lies
+    within a few centimetres of the truth (measured 0.011 m median over 100 sweeps of seed 0); a registration
+    that started anywhere but the true pose, or a map placed wrongly, is metres off."""
+    r = optimum_errors("regular", 0, MimSlamConfig(), sweeps=10)
+    assert r["matches"] == 9
+    assert r["median_m"] < 0.05 and r["max_m"] < 0.2
