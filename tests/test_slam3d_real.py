@@ -69,3 +69,22 @@ def test_kitti_mini_frame_to_frame_at_or_below_small_gicp(shared_data: Path, tmp
     m = _run(shared_data / "lidar3d" / "kitti_mini" / "sequences" / seq, tmp_path / seq)
     assert m["frames_lost"] == 0
     assert m["rpe_trans_mean_m"] <= _peer(f"kitti_mini_{seq}/small_gicp", "rpe_t_mean_m")
+
+
+# The fine configuration (docs/slam3d.md, "The fine configuration"): a 0.25 m map, and level 2's pose refined by
+# GICP of every kept point onto it. It meets item 7 on every kitti_mini sequence, by 0.2-22 mm, at several times the
+# default's time per frame on these dense scans (not the default: item 8's 10 frames/s on the 2 km benchmark).
+# Every kept point, not a seeded draw of 8000 of them: the draw moves 05 by up to 1 mm, across small_gicp's figure
+# (benchmarks/results/slam3d_real.md, the level2_refine_seed rows).
+FINE = ("--set", "map_voxel=0.25", "--set", "level2_refine_points=1000000")
+
+
+@pytest.mark.slow
+@pytest.mark.data
+@pytest.mark.parametrize("seq", ["01", "03", "05"])
+def test_kitti_mini_fine_configuration_at_or_below_small_gicp(shared_data: Path, tmp_path: Path, seq: str) -> None:
+    m = _run(shared_data / "lidar3d" / "kitti_mini" / "sequences" / seq, tmp_path / seq, *FINE)
+    assert m["frames_lost"] == 0
+    assert m["rpe_trans_mean_m"] <= _peer(f"kitti_mini_{seq}/small_gicp", "rpe_t_mean_m")
+    # the figure of the benchmark's row for the same configuration (the CLI reads the frames as the benchmark does)
+    assert m["rpe_trans_mean_m"] == pytest.approx(_peer(f"kitti_mini_{seq}/mim_fine_all", "rpe_t_mean_m"), abs=1e-9)
