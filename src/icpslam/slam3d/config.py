@@ -190,9 +190,9 @@ class MimSlamConfig(Config):
         "registers one point per source_voxel, cheap but coarse. 8000 points: kitti_mini's frame-to-frame error "
         "12-40 % lower, the FAST-LIO keyframes' ATE 57-70 % lower, at 1.3-1.7 times the time per frame of a dense "
         "(130k-point) scan (benchmarks/results/kitti_fine.md); with map_voxel 0.25 kitti_mini's is at or below "
-        "small_gicp GICP's on 01, 03 and 05, at about twice the default's time per frame (docs/slam3d.md, 'The fine "
-        "configuration'; on 05 by 0.2 mm, which the draw's seed can cross: a number above the kept points' count "
-        "registers all of them)",
+        "small_gicp GICP's on 01, 03 and 05, at about twice the default's time per frame on dense simulated scans "
+        "(docs/slam3d.md, 'The fine configuration'; on 05 by 0.2 mm, which the draw's seed can cross: a number "
+        "above the kept points' count registers all of them)",
         "points",
         ge=0,
     )
