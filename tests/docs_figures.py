@@ -21,7 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-MARKER = re.compile(r"(?P<value>-?\d[\d,]*(?:\.\d+)?)(?P<pct> ?%)?<!-- fig: (?P<source>\S+) (?P<key>\S+) -->")
+# A minus sign belongs to the figure unless it follows a digit or a marker: "0.17<!-- fig: .. -->-0.89<!-- .. -->"
+# is a range, whose dash a refresh must keep.
+MARKER = re.compile(
+    r"(?P<value>(?:(?<![\d>])-)?\d[\d,]*(?:\.\d+)?)(?P<pct> ?%)?<!-- fig: (?P<source>\S+) (?P<key>\S+) -->"
+)
 
 
 @dataclass(frozen=True)

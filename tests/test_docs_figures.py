@@ -59,3 +59,13 @@ def test_refresh_rewrites_stale_figures_at_their_precision(tmp_path: Path) -> No
     assert new == "ATE 0.071<!-- fig: r.json a.b --> m, 1,234<!-- fig: r.json n --> loops, 14 %<!-- fig: r.json p -->"
     assert all(mismatch(f, lambda s: tmp_path / s) is None for f in figures(new, "p.md"))
     assert refresh(new, lambda s: tmp_path / s) == (new, 0)
+
+
+def test_refresh_keeps_the_dash_of_a_range_and_the_sign_of_a_negative(tmp_path: Path) -> None:
+    from docs_figures import refresh
+
+    (tmp_path / "r.json").write_text('{"lo": 0.21, "hi": 0.93, "neg": -0.52}')
+    text = "0.17<!-- fig: r.json lo -->-0.89<!-- fig: r.json hi --> m, bias -0.50<!-- fig: r.json neg --> m"
+    new, changed = refresh(text, lambda s: tmp_path / s)
+    assert changed == 3
+    assert new == "0.21<!-- fig: r.json lo -->-0.93<!-- fig: r.json hi --> m, bias -0.52<!-- fig: r.json neg --> m"
