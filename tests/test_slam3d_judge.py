@@ -313,6 +313,35 @@ def test_the_blind_grid_finds_a_motion_outside_every_local_basin() -> None:
     assert np.array_equal(T[:3, :3], np.eye(3)) and np.allclose(T, shift, atol=1e-9)
 
 
+def test_the_blind_grid_on_several_threads_is_the_same_grid() -> None:
+    """``MimSlamConfig.workers`` reaches the grid start's k-d tree queries (``recover(..., workers=)``): the pose on
+    two threads, or on all cores (0 and -1, as the config allows), equals the one-thread pose to the bit."""
+    ground, poles = _poles_and_ground(np.random.default_rng(4))
+    target = np.vstack([ground, poles])
+    T_true = se3.from_rt(se3.so3_exp([0.0, 0.0, math.radians(9.0)]), [3.0, 0.4, 0.0])
+    above = se3.transform_points(se3.inverse(T_true), poles)
+    one = grid_search(above, target, np.eye(4), RecoveryConfig(), np.random.default_rng(0))
+    for workers in (2, 0, -1):
+        T = grid_search(above, target, np.eye(4), RecoveryConfig(), np.random.default_rng(0), workers=workers)
+        assert np.array_equal(T, one), workers
+
+
+def test_the_pipeline_gives_the_grid_its_workers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first motion's search (no velocity yet) runs the grid with the pipeline's ``workers``."""
+    import icpslam.slam3d.recovery as recovery
+
+    seen: list[int] = []
+    real = recovery.grid_search
+
+    def spy(*args: object, workers: int = 1, **kwargs: object) -> np.ndarray:
+        seen.append(workers)
+        return real(*args, workers=workers, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(recovery, "grid_search", spy)
+    _stress_run("regular", 0, MimSlamConfig(levels=2, workers=2), sweeps=3)
+    assert seen and set(seen) == {2}
+
+
 @pytest.mark.slow
 def test_a_blind_first_match_finds_a_large_first_motion() -> None:
     """The sparse world at 2 Hz: the first motion is 3.0 m and 8.7 deg, the prediction no motion at all. The

@@ -600,7 +600,7 @@ class FrontEnd:
             source.cloud, target, target_key=key, answers=given,
             T_predicted=T_pred, T_previous=T_prev, judge=judged, config=self.config.recovery, cache=s.search_targets,
             features=s.search_features, rng=s.rng, good_cost=judge.typical_cost(), fit_cost=fit_cost, deskew=deskew,
-            standing=standing, restart_answers=raw,
+            standing=standing, restart_answers=raw, workers=self.config.workers,
         )  # fmt: skip
         best = result.best
         if best is None:

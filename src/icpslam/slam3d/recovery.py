@@ -281,6 +281,7 @@ def recover(
     deskew: DeskewFn | None = None,
     standing: str | None = None,
     restart_answers: bool = False,
+    workers: int = 1,
 ) -> RecoveryResult:
     """The wide-basin search of ``points`` (the scan, its own frame) against ``target`` (the local map, or the
     previous scan; ``target_key`` its version), all poses T_target_source: ``answers`` are the levels' matches, rejected
@@ -296,7 +297,9 @@ def recover(
     than the true one (the sparse world's first 0.6 m step at 10 Hz ranked 0.36 m off). ``standing`` names an
     answer that was not rejected (a search for want of a velocity): it stays unless another ranks better by more
     than ``tie_cost``. ``restart_answers``: the answers are registered again from their poses on ``points`` (they
-    were made on other clouds, e.g. deskewed ones, which ``points`` are not) and enter with where they end."""
+    were made on other clouds, e.g. deskewed ones, which ``points`` are not) and enter with where they end.
+    ``workers``: threads of the grid start's nearest-neighbour queries (-1: all cores; the poses do not depend on
+    it)."""
     t0 = time.perf_counter()
     rows = voxel_rows(points, config.voxel, "closest") if points.shape[0] else np.zeros(0, dtype=np.intp)
     src = points[rows]
@@ -343,7 +346,7 @@ def recover(
         start("zero_motion", T_previous)
     if standing is not None and config.blind_grid and ground is not None:
         above = np.flatnonzero(~ground)
-        T_grid = grid_search(src[above], target, T_predicted, config, rng)
+        T_grid = grid_search(src[above], target, T_predicted, config, rng, workers=workers)
         thin = np.flatnonzero(ground)
         thin = thin[voxel_rows(src[thin], config.grid_ground_voxel, "closest")]
         start("grid", T_grid, np.sort(np.concatenate([above, thin])), config.registration(pyramid=False))
@@ -366,14 +369,16 @@ def recover(
 
 
 def grid_search(
-    points: FloatArray, target: FloatArray, T_center: FloatArray, config: RecoveryConfig, rng: np.random.Generator
-) -> FloatArray:
+    points: FloatArray, target: FloatArray, T_center: FloatArray, config: RecoveryConfig, rng: np.random.Generator,
+    workers: int = 1,
+) -> FloatArray:  # fmt: skip
     """The pose T_target_source of an exhaustive grid over x, y and yaw about ``T_center`` (in its own frame: the
     sensor's) where ``points`` (the scan's points above the ground, its frame) fit ``target`` best, coarse to fine: a
     grid four times coarser over the whole range, then the fine one around the best three coarse cells. A pose's
     score is the truncated least squares of its points' nearest-neighbour distances, truncated at twice the grid's
     spacing, as in a correlative scan matcher (Olson, "Real-time correlative scan matching", ICRA 2009): no local
-    basin to miss, only the grid's resolution."""
+    basin to miss, only the grid's resolution. ``workers``: threads of its k-d tree queries (-1: all cores), which
+    return the same distances whatever their number."""
     if points.shape[0] > config.grid_points:
         points = points[np.sort(rng.choice(points.shape[0], config.grid_points, replace=False))]
     # The target in the centre's frame: each candidate pose is then a turn about z and a shift in x, y.
@@ -393,7 +398,7 @@ def grid_search(
         shift = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
         q = turned[:, None, :, :] + shift[None, :, None, :]  # (yaw, shift, point, 3)
         cap = 2.0 * step
-        d, _ = tree.query(q.reshape(-1, 3), distance_upper_bound=cap)
+        d, _ = tree.query(q.reshape(-1, 3), distance_upper_bound=cap, workers=workers if workers > 0 else -1)
         cost = np.mean(np.minimum(d, cap).reshape(yaws.size * shift.shape[0], -1) ** 2, axis=1) / cap**2
         poses = np.column_stack([np.tile(shift[:, :2], (yaws.size, 1)), np.repeat(yaws, shift.shape[0])])
         return poses, cost
