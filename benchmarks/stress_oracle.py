@@ -50,22 +50,20 @@ def optimum_errors(name: str, seed: int, config: MimSlamConfig, sweeps: int = SW
     sim = sc.simulator()
     frames = [sim.frame(k) for k in kept if k < sweeps]
     reg = config.registration(1.0, level=2)
-    kept_pts: list[np.ndarray] = []
     sources: list[np.ndarray] = []
     T_world: list[np.ndarray] = []
+    placed: list[np.ndarray] = []  # each sweep's kept points at its true pose (world frame), the true map's parts
     for f in frames:
         P = f.points_undistorted
-        P = P[np.linalg.norm(P, axis=1) > config.min_range]
-        kept_pts.append(voxel_downsample(P, config.map_voxel))
-        sources.append(voxel_downsample(kept_pts[-1], config.source_voxel))
+        P = voxel_downsample(P[np.linalg.norm(P, axis=1) > config.min_range], config.map_voxel)
+        sources.append(voxel_downsample(P, config.source_voxel))
         T = f.scan.T_world_lidar
         assert T is not None  # the simulator's scans carry their true pose
         T_world.append(T)
+        placed.append(se3.transform_points(T, P))
     errors, degenerate = [], 0
     for k in range(1, len(frames)):
-        lo = max(0, k - MAP_SWEEPS)
-        local = np.vstack([se3.transform_points(T_world[j], kept_pts[j]) for j in range(lo, k)])
-        local = voxel_downsample(local, config.map_voxel)
+        local = voxel_downsample(np.vstack(placed[max(0, k - MAP_SWEEPS) : k]), config.map_voxel)
         r = register(sources[k], local, init=T_world[k], config=reg)
         E = se3.inverse(T_world[k]) @ r.T_target_source
         errors.append(float(np.linalg.norm(E[:3, 3])))

@@ -43,6 +43,7 @@ from icpslam.registration.global_ import Features, GlobalRegistrationConfig, glo
 from icpslam.registration.judge import Verdict
 from icpslam.registration.result import USABLE
 from icpslam.spatial import voxel_rows
+from icpslam.spatial.kdtree import scipy_workers
 from icpslam.spatial.preprocess import segment_ground_patches
 
 FloatArray = NDArray[np.float64]
@@ -398,7 +399,7 @@ def grid_search(
         shift = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
         q = turned[:, None, :, :] + shift[None, :, None, :]  # (yaw, shift, point, 3)
         cap = 2.0 * step
-        d, _ = tree.query(q.reshape(-1, 3), distance_upper_bound=cap, workers=workers if workers > 0 else -1)
+        d, _ = tree.query(q.reshape(-1, 3), distance_upper_bound=cap, workers=scipy_workers(workers))
         cost = np.mean(np.minimum(d, cap).reshape(yaws.size * shift.shape[0], -1) ** 2, axis=1) / cap**2
         poses = np.column_stack([np.tile(shift[:, :2], (yaws.size, 1)), np.repeat(yaws, shift.shape[0])])
         return poses, cost

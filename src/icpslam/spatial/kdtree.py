@@ -16,6 +16,12 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 
+def scipy_workers(workers: int) -> int:
+    """SciPy's thread count for ``workers`` as the configs take it: 0 and -1 both mean all cores (as the compiled
+    kernels' ``resolve_threads``), where SciPy accepts only -1."""
+    return -1 if workers <= 0 else workers
+
+
 class KDTree:
     """K-D tree on an (N, D) point set."""
 
@@ -49,7 +55,7 @@ class KDTree:
         Q = np.asarray(queries, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.dim:
             raise InputError(f"query points must be (M, {self.dim}), got shape {Q.shape}")
-        d, i = self._tree.query(Q, k=k, distance_upper_bound=distance_upper_bound, workers=workers)
+        d, i = self._tree.query(Q, k=k, distance_upper_bound=distance_upper_bound, workers=scipy_workers(workers))
         i = np.asarray(i, dtype=np.intp)
         miss = i >= len(self)
         if np.any(miss):
@@ -59,5 +65,5 @@ class KDTree:
     def query_radius(self, queries: ArrayLike, radius: float, workers: int = 1) -> list[list[int]]:
         """Indices of all points within ``radius`` of each query."""
         Q = np.asarray(queries, dtype=float)
-        out = self._tree.query_ball_point(Q, r=radius, workers=workers)
+        out = self._tree.query_ball_point(Q, r=radius, workers=scipy_workers(workers))
         return [list(x) for x in out]
