@@ -230,3 +230,30 @@ def test_after_the_command_the_process_ignores_ctrl_c(monkeypatch: pytest.Monkey
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_ctrl_c_inside_llvmlite_waits_and_is_sent_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An interrupt that arrives inside llvmlite (numba compiling through LLVM's C callbacks, where an exception
+    cannot leave and the process crashed) is not raised there: it is sent again a moment later. Anywhere else it is
+    a KeyboardInterrupt, as Python's default handler makes it."""
+    import os
+    import signal
+    import sys
+    import time
+
+    from icpslam.cli import on_sigint
+
+    sent: list[tuple[int, int]] = []
+    monkeypatch.setattr(os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    fake = compile(
+        "def callback(handler):\n    handler(2, sys._getframe())\n", f"{os.sep}x{os.sep}llvmlite{os.sep}ee.py", "exec"
+    )
+    scope: dict[str, object] = {"sys": sys}
+    exec(fake, scope)
+    scope["callback"](on_sigint)  # type: ignore[operator]
+    deadline = time.monotonic() + 5.0
+    while not sent and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert sent == [(os.getpid(), signal.SIGINT)]
+    with pytest.raises(KeyboardInterrupt):
+        on_sigint(2, sys._getframe())
