@@ -11,6 +11,7 @@ from icpslam.geometry import se3
 from icpslam.sim.lidar3d import WorldConfig, make_scenario, sensor_preset
 from icpslam.spatial.deskew import (
     azimuth_times,
+    convert_twist,
     deskew,
     deskew_scan,
     motion_exp,
@@ -83,6 +84,28 @@ def test_the_decoupled_model_is_exact_for_a_sensor_that_turns_on_a_straight_line
     np.testing.assert_allclose(twist_from_poses(T0, se3.exp(0.1 * xi), 0.1), xi, atol=1e-12)
     with pytest.raises(InputError, match="motion model"):
         twist_from_poses(T0, T1, 0.1, "spline")  # type: ignore[arg-type]
+
+
+def test_a_twist_carried_into_the_other_motion_model_ends_at_the_same_pose(rng: np.random.Generator) -> None:
+    """``convert_twist``: the twist under the other model reaches, over the span, the pose the given one reaches
+    (both directions, and back to the same numbers); unchanged under the same model; the two paths differ in
+    between (a helix against a straight line), and its numbers differ from the given twist's."""
+    for _ in range(20):
+        xi = rng.normal(size=6) * np.array([6, 1, 0.2, 0.05, 0.05, 1.0])
+        for a, b in (("screw", "decoupled"), ("decoupled", "screw")):
+            out = convert_twist(xi, 0.1, a, b)  # type: ignore[arg-type]
+            np.testing.assert_allclose(motion_exp(0.1 * out, b), motion_exp(0.1 * xi, a), atol=1e-12)  # type: ignore[arg-type]
+            np.testing.assert_allclose(convert_twist(out, 0.1, b, a), xi, atol=1e-9)  # type: ignore[arg-type]
+            assert np.linalg.norm(out[:3] - xi[:3]) > 1e-3
+        np.testing.assert_array_equal(convert_twist(xi, 0.1, "screw", "screw"), xi)
+    xi = np.array([6.0, 0.0, 0.0, 0.0, 0.0, np.radians(60.0)])
+    mid_screw = motion_exp(0.05 * xi, "screw")[:3, 3]
+    mid_line = motion_exp(0.05 * convert_twist(xi, 0.1, "screw", "decoupled"), "decoupled")[:3, 3]
+    assert np.linalg.norm(mid_screw - mid_line) > 1e-3
+    with pytest.raises(InputError, match="span"):
+        convert_twist(xi, 0.0, "screw", "decoupled")
+    with pytest.raises(InputError, match="motion model"):
+        convert_twist(xi, 0.1, "screw", "spline")  # type: ignore[arg-type]
 
 
 def test_reference_times_and_frames(rng: np.random.Generator) -> None:

@@ -26,7 +26,7 @@ from icpslam.slam3d.loop_closure import (
     verify_candidate,
 )
 from icpslam.spatial import voxel_downsample
-from icpslam.spatial.deskew import twist_from_poses
+from icpslam.spatial.deskew import convert_twist, twist_from_poses
 
 
 def _pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
@@ -361,3 +361,25 @@ def test_auto_sweep_motion_follows_the_data(path: object, expected: str) -> None
         assert sum(front.state.motion_frames.values()) == 20
         if motion != "auto":
             assert front.state.motion_errors == {} and front.state.motion_frames[motion] == 20
+
+
+def test_a_switch_of_motion_model_carries_the_sweep_twist_over() -> None:
+    """When ``sweep_motion: auto`` switches, the previous sweep's twist (the next sweep's guess and the start of its
+    twist's rate) is re-expressed in the new model, the same motion over a sweep: before, the screw's numbers were
+    read as the straight line's. Without a switch it stays as it was."""
+    front = FrontEnd(MimSlamConfig(sweep_motion="auto"), KeyframeStore(map_voxel=0.5, local_keyframes=2))
+    switched = 0
+    for k in range(20):
+        twist = twist_from_poses(_swing(k - 1), _swing(k), 0.1) if k else None
+        front.state.sweep_twist = twist
+        before = front.state.motion
+        front.advance(0.1 * k, _swing(k), np.zeros((0, 3)), None)
+        if front.state.motion != before:
+            switched += 1
+            assert twist is not None and front.state.sweep_twist is not None
+            expected = convert_twist(twist, front.config.sweep_period, before, front.state.motion)
+            np.testing.assert_array_equal(front.state.sweep_twist, expected)
+            assert np.linalg.norm(front.state.sweep_twist[:3] - twist[:3]) > 1e-3
+        else:
+            assert front.state.sweep_twist is twist
+    assert switched == 1 and front.state.motion == "decoupled"

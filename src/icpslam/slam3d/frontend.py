@@ -45,7 +45,7 @@ from icpslam.slam3d.keyframes import KeyframeStore
 from icpslam.slam3d.loop_closure import target_to_tangent_covariance
 from icpslam.slam3d.recovery import GlobalFeatures, Hypothesis, RecoveryResult, ground_rows, recover
 from icpslam.spatial import voxel_indices, voxel_rows
-from icpslam.spatial.deskew import MOTION_MODELS, MotionModel, deskew, motion_exp, twist_from_poses
+from icpslam.spatial.deskew import MOTION_MODELS, MotionModel, convert_twist, deskew, motion_exp, twist_from_poses
 from icpslam.spatial.preprocess import PreprocessedScan, segment_ground_patches
 
 FloatArray = NDArray[np.float64]
@@ -728,6 +728,10 @@ class FrontEnd:
         other: MotionModel = "decoupled" if s.motion == "screw" else "screw"
         if s.motion_samples * _MOTION_AVERAGING >= 1.0:
             if s.motion_errors[other] < self.config.sweep_motion_margin * s.motion_errors[s.motion]:
+                if s.sweep_twist is not None:
+                    # The next sweep's guess and its twist's rate start from this sweep's twist: carry it over
+                    # into the new model's parametrization (the same motion over a sweep), not as numbers.
+                    s.sweep_twist = convert_twist(s.sweep_twist, self.config.sweep_period, s.motion, other)
                 s.motion = other
 
     def take_covariance(self) -> FloatArray:

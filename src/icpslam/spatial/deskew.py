@@ -95,6 +95,24 @@ def twist_from_poses(T_prev: ArrayLike, T_curr: ArrayLike, dt: float, model: Mot
     return se3.log(se3.inverse(A) @ B) / dt
 
 
+def convert_twist(xi: ArrayLike, span: float, source: MotionModel, target: MotionModel) -> FloatArray:
+    """The twist under ``target`` that moves the sensor, over ``span`` seconds from the sweep's stamp, to the pose
+    ``xi`` reaches under ``source`` (:func:`motion_exp`): a sweep's twist carried over a change of motion model
+    (``sweep_motion: auto``). Equal end poses; the paths between differ (a helix against a straight line)."""
+    if not span > 0:
+        raise InputError(f"span must be > 0 s, got {span}")
+    xi = np.asarray(xi, dtype=float)
+    if source == target:
+        return xi.copy()
+    P = motion_exp(span * xi, source)
+    if target == "screw":
+        return se3.log(P) / span
+    if target != "decoupled":
+        raise InputError(f"unknown motion model {target!r}; known: {', '.join(MOTION_MODELS)}")
+    # (Exp(t omega), t v): the straight line's velocity in the frame at the stamp, as motion_exp reads it.
+    return np.concatenate([P[:3, 3], se3.so3_log(P[:3, :3])]) / span
+
+
 def deskew(
     points: ArrayLike,
     times: ArrayLike,
