@@ -159,11 +159,17 @@ def run_kiss(scans: Callable[[], Iterable[Any]], kitti: bool, deskew: bool = Tru
     return {"poses": np.array(poses), "ms": np.array(ms), "result": None}
 
 
+FINE: dict[str, Any] = {"map_voxel": 0.25, "level2_refine_points": 8000}
+"""The fine configuration: levels 1 and 2 onto a 0.25 m map, level 2's pose refined by GICP of 8000 kept points."""
+
+
 def methods(loop: LoopClosure3DConfig) -> dict[str, Callable[[Callable[[], Iterable[Any]], bool], dict[str, Any]]]:
     return {
         "standard ICP (level 1)": lambda s, k: run_mim(s, MimSlamConfig(levels=1, loop=loop)),
         "MIM_SLAM levels 1+2 (no loop closure)": lambda s, k: run_mim(s, MimSlamConfig(levels=2, loop=loop)),
         "MIM_SLAM (3 levels)": lambda s, k: run_mim(s, MimSlamConfig(levels=3, loop=loop)),
+        # The configuration that meets kitti_mini's target (docs/slam3d.md, "The fine configuration"): its cost here.
+        "MIM_SLAM (3 levels, fine)": lambda s, k: run_mim(s, MimSlamConfig(levels=3, loop=loop, **FINE)),
         "KISS-ICP": lambda s, k: run_kiss(s, k),
         "KISS-ICP (no deskew)": lambda s, k: run_kiss(s, k, deskew=False),
     }
@@ -173,6 +179,7 @@ SHORT = {
     "l1": "standard ICP (level 1)",
     "l2": "MIM_SLAM levels 1+2 (no loop closure)",
     "mim": "MIM_SLAM (3 levels)",
+    "mim_fine": "MIM_SLAM (3 levels, fine)",
     "kiss": "KISS-ICP",
     "kiss_nodeskew": "KISS-ICP (no deskew)",
 }
@@ -389,7 +396,7 @@ FINER = {
     "mim": MimSlamConfig(),
     "mim_gicp_s05": MimSlamConfig(method="gicp", source_voxel=0.5),
     "mim_gicp_025": MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25),
-    "mim_fine": MimSlamConfig(map_voxel=0.25, level2_refine_points=8000),
+    "mim_fine": MimSlamConfig(**FINE),
     "mim_fine_all": MimSlamConfig(map_voxel=0.25, level2_refine_points=1_000_000),
 }
 """The default and the finer-voxel configurations of the real-sequence table, for their costs elsewhere."""
