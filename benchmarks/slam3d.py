@@ -441,7 +441,7 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         "| configuration | urban frames/s | urban ATE (m) | " + " | ".join(STRESS_PRESETS) + " |",
         "|---|---|---|" + "---|" * len(STRESS_PRESETS),
     ]
-    default_seed0: dict[str, tuple[float, int]] = {}
+    seed0: dict[str, dict[str, tuple[float, int]]] = {}  # per configuration: seed 0 of the tables over seeds below
     for key, config in FINER.items():
         out = run_mim(lambda: urban, config)
         s = scores(ks.ground_truth[: len(urban)], out, ks.Tr)
@@ -449,8 +449,7 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         cells = []
         for name, scans in stress.items():
             ate, lost = stress_ate(config, scans)
-            if key == "mim":
-                default_seed0[name] = (ate, lost)  # seed 0 of the table over seeds below
+            seed0.setdefault(key, {})[name] = (ate, lost)
             row[f"stress_{name}_ate_m"] = ate
             row[f"stress_{name}_lost"] = lost
             cells.append(f"{ate:.3f} ({lost})")
@@ -459,31 +458,51 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
         lines.append(f"| {label} | {row['urban_fps']:.1f} | {row['urban_ate_m']:.3f} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
     # The presets above are one draw of the scenario (seed 0: the sweeps kept, the sensor's noise). The same presets
-    # over more seeds, default configuration: a figure that holds on seed 0 only is not a property of the method.
+    # over more seeds: a figure that holds on seed 0 only is not a property of the method.
     seeds = (0, 1, 2, 3, 4, 5)
     rigid = FINER["mim"].with_overrides({"continuous_time": "off"})
     swing = FINER["mim"].with_overrides({"sweep_motion": "decoupled", "ct_twist_rate": True})
     auto = FINER["mim"].with_overrides({"sweep_motion": "auto", "ct_twist_rate": True})
-    for table, config, what in (
-        ("seeds", FINER["mim"], "The default configuration"),
-        ("seeds_rigid", rigid, "The same with `continuous_time: off` (the rigid deskew of every sweep)"),
+    tables: tuple[tuple[str, MimSlamConfig, str, str | None], ...] = (
+        ("seeds", FINER["mim"], "The default configuration", "mim"),
+        ("seeds_rigid", rigid, "The same with `continuous_time: off` (the rigid deskew of every sweep)", None),
         (
             "seeds_swing",
             swing,
             "The same with `sweep_motion: decoupled` and `ct_twist_rate: true` (the straight-line motion model and "
             "a twist that changes over the sweep, for a sensor that swings)",
+            None,
         ),
         (
             "seeds_auto",
             auto,
             "The same with `sweep_motion: auto` and `ct_twist_rate: true` (the motion model that extrapolates the "
             "recent poses better, screw or decoupled, chosen as the run goes)",
+            None,
         ),
-    ):
+        (
+            "seeds_fine",
+            FINER["mim_fine"],
+            "The fine configuration (`map_voxel` 0.25 m, `level2_refine_points` 8000)",
+            "mim_fine",
+        ),
+    )
+    # Each preset and seed is simulated once and run by every configuration (the simulation is about 40 % of a
+    # run); the scans are the same whichever configuration comes first.
+    by_table: dict[str, dict[str, list[tuple[float, int]]]] = {t: {} for t, _, _, _ in tables}
+    for name in STRESS_PRESETS:
+        for sd in seeds:
+            scans = stress[name] if sd == 0 else stress_scans(name, sd)
+            for table, config, _, first in tables:
+                r = seed0[first][name] if sd == 0 and first is not None else stress_ate(config, scans)
+                by_table[table].setdefault(name, []).append(r)
+                print(f"  {table} {name} seed {sd}: {r[0]:.4f} ({r[1]})", flush=True)
+            del scans
+    for table, _, what, first in tables:
         lines += [
             "",
             f"{what} on the same presets over scenario seeds {seeds[0]}-{seeds[-1]}"
-            + (" (seed 0 is the row above)" if table == "seeds" else "")
+            + (" (seed 0 is the row above)" if first is not None else "")
             + ": ATE (m) per seed, frames lost in brackets.",
             "",
             "| preset | "
@@ -491,12 +510,7 @@ def finer_cost_section(cache: Path, frames: int = 300) -> tuple[list[str], dict[
             + " | median | within 2x of the regular preset's |",
             "|---|" + "---|" * (len(seeds) + 2),
         ]
-        by_seed: dict[str, list[tuple[float, int]]] = {}
-        for name in STRESS_PRESETS:
-            by_seed[name] = [
-                default_seed0[name] if sd == 0 and table == "seeds" else stress_ate(config, stress_scans(name, sd))
-                for sd in seeds
-            ]
+        by_seed = by_table[table]
         regular = [a for a, _ in by_seed["regular"]]
         for name, runs in by_seed.items():
             ates = [a for a, _ in runs]
