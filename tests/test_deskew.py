@@ -104,8 +104,9 @@ def test_a_twist_carried_into_the_other_motion_model_ends_at_the_same_pose(rng: 
     assert np.linalg.norm(mid_screw - mid_line) > 1e-3
     with pytest.raises(InputError, match="span"):
         convert_twist(xi, 0.0, "screw", "decoupled")
-    with pytest.raises(InputError, match="motion model"):
-        convert_twist(xi, 0.1, "screw", "spline")  # type: ignore[arg-type]
+    for a, b in (("screw", "spline"), ("spline", "screw"), ("spline", "spline")):
+        with pytest.raises(InputError, match="motion model 'spline'"):
+            convert_twist(xi, 0.1, a, b)  # type: ignore[arg-type]
 
 
 def test_reference_times_and_frames(rng: np.random.Generator) -> None:

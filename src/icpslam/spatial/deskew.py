@@ -101,14 +101,15 @@ def convert_twist(xi: ArrayLike, span: float, source: MotionModel, target: Motio
     (``sweep_motion: auto``). Equal end poses; the paths between differ (a helix against a straight line)."""
     if not span > 0:
         raise InputError(f"span must be > 0 s, got {span}")
+    for model in (source, target):
+        if model not in MOTION_MODELS:
+            raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
     xi = np.asarray(xi, dtype=float)
     if source == target:
         return xi.copy()
     P = motion_exp(span * xi, source)
     if target == "screw":
         return se3.log(P) / span
-    if target != "decoupled":
-        raise InputError(f"unknown motion model {target!r}; known: {', '.join(MOTION_MODELS)}")
     # (Exp(t omega), t v): the straight line's velocity in the frame at the stamp, as motion_exp reads it.
     return np.concatenate([P[:3, 3], se3.so3_log(P[:3, :3])]) / span
 
