@@ -397,7 +397,7 @@ FINER = {
     "mim_gicp_s05": MimSlamConfig(method="gicp", source_voxel=0.5),
     "mim_gicp_025": MimSlamConfig(method="gicp", source_voxel=0.25, map_voxel=0.25),
     "mim_fine": MimSlamConfig(**FINE),
-    "mim_fine_all": MimSlamConfig(map_voxel=0.25, level2_refine_points=1_000_000),
+    "mim_fine_all": MimSlamConfig(**{**FINE, "level2_refine_points": 1_000_000}),  # every kept point
 }
 """The default and the finer-voxel configurations of the real-sequence table, for their costs elsewhere."""
 

@@ -64,14 +64,18 @@ MotionModel = Literal["screw", "decoupled"]
 MOTION_MODELS: tuple[MotionModel, ...] = ("screw", "decoupled")
 
 
+def _check_model(model: str) -> None:
+    if model not in MOTION_MODELS:
+        raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
+
+
 def motion_exp(D: ArrayLike, model: MotionModel = "screw") -> FloatArray:
     """The poses (..., 4, 4) that displacements D (..., 6) = (translation, rotation vector) give under ``model``:
     se3.exp for ``"screw"``; (Exp(D_omega), D_v) for ``"decoupled"``."""
+    _check_model(model)
     D = np.asarray(D, dtype=float)
     if model == "screw":
         return se3.exp(D)
-    if model != "decoupled":
-        raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
     T = np.zeros((*D.shape[:-1], 4, 4))
     T[..., :3, :3] = se3.so3_exp(D[..., 3:])
     T[..., :3, 3] = D[..., :3]
@@ -86,12 +90,11 @@ def twist_from_poses(T_prev: ArrayLike, T_curr: ArrayLike, dt: float, model: Mot
     Log(R_prev^T R_curr) / dt."""
     if not dt > 0:
         raise InputError(f"dt must be > 0 s, got {dt}")
+    _check_model(model)
     A, B = np.asarray(T_prev, float), np.asarray(T_curr, float)
     if model == "decoupled":
         v = B[:3, :3].T @ (B[:3, 3] - A[:3, 3])
         return np.concatenate([v, se3.so3_log(A[:3, :3].T @ B[:3, :3])]) / dt
-    if model != "screw":
-        raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
     return se3.log(se3.inverse(A) @ B) / dt
 
 
@@ -101,9 +104,8 @@ def convert_twist(xi: ArrayLike, span: float, source: MotionModel, target: Motio
     (``sweep_motion: auto``). Equal end poses; the paths between differ (a helix against a straight line)."""
     if not span > 0:
         raise InputError(f"span must be > 0 s, got {span}")
-    for model in (source, target):
-        if model not in MOTION_MODELS:
-            raise InputError(f"unknown motion model {model!r}; known: {', '.join(MOTION_MODELS)}")
+    _check_model(source)
+    _check_model(target)
     xi = np.asarray(xi, dtype=float)
     if source == target:
         return xi.copy()
